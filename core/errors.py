@@ -1,0 +1,66 @@
+"""Exceptions and warnings raised by flatslip.
+
+Every error flatslip raises derives from :class:`FlatslipError`, so callers can
+catch the library's failures without catching unrelated ones. Backend and
+solver exceptions are re-raised as flatslip errors so that no third-party
+exception type leaks through the public API.
+"""
+
+from __future__ import annotations
+
+
+class FlatslipError(Exception):
+    """Base class of every error raised by flatslip."""
+
+
+class InvalidInputError(FlatslipError, ValueError):
+    """An argument has the wrong shape, type, units or range.
+
+    The message names the argument, what was received and what would be valid.
+    """
+
+
+class UnknownComponentError(FlatslipError, KeyError):
+    """A component name is not registered for the requested layer kind."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class DuplicateComponentError(FlatslipError):
+    """Two plugins registered the same (kind, name)."""
+
+
+class SolverError(FlatslipError):
+    """A numerical solver failed (infeasible QP, non-convergence, ...)."""
+
+
+class SimulationError(FlatslipError):
+    """A simulator backend failed or diverged."""
+
+
+class FlatslipWarning(UserWarning):
+    """Warnings issued by flatslip (for example a plugin that failed to load)."""
+
+
+def check_shape(name: str, value, shape: tuple[int, ...], owner: str = ""):
+    """Return ``value`` as a float array of ``shape`` or raise :class:`InvalidInputError`.
+
+    Args:
+        name: Argument name used in the message.
+        value: Array-like to check.
+        shape: Expected shape.
+        owner: Optional component or function name prefixed to the message.
+    """
+    import numpy as np
+
+    prefix = f"{owner}: " if owner else ""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{prefix}{name} must be a float array of shape {shape}, got {value!r}") from exc
+    if arr.shape != tuple(shape):
+        raise InvalidInputError(f"{prefix}{name} must have shape {tuple(shape)}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{prefix}{name} must be finite, got {arr}")
+    return arr

@@ -1,0 +1,227 @@
+"""Abstract interfaces of flatslip's layers.
+
+Each layer kind is an abstract base class. Plugins register concrete classes
+(or factories) under a name through :mod:`flatslip.core.hookspecs`. Every factory is
+called as ``factory(robot, **options)`` with the shared :class:`~flatslip.core.robot.RobotModel`;
+the registry passes only the options the factory's signature accepts.
+
+The control loop calls these plain methods; hooks are never called inside it.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from flatslip.core.robot import RobotModel
+from flatslip.core.types import (
+    CentroidalState,
+    ContactReading,
+    EstimatedState,
+    Foothold,
+    GaitCommand,
+    Measurement,
+    MPCProblem,
+    MPCSolution,
+    RobotState,
+    SagittalState,
+    StancePlan,
+    WBCCommand,
+    WBCOutput,
+)
+
+#: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
+KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator")
+
+
+class Component(ABC):
+    """Common base: a named component of one layer kind.
+
+    Attributes:
+        kind: Layer kind, one of :data:`KINDS`.
+        name: Registered name (set by the registry when created through it).
+        capabilities: Declared capabilities (e.g. ``{"deterministic"}``) used by the
+            conformance kit to select checks.
+    """
+
+    kind: str = ""
+    name: str = ""
+    capabilities: frozenset[str] = frozenset()
+
+
+class StancePlanner(Component):
+    """Plans one stance of the actuated SLIP in the sagittal plane."""
+
+    kind = "stance_planner"
+
+    @abstractmethod
+    def plan(self, touchdown: SagittalState, command: GaitCommand) -> StancePlan:
+        """Plan the stance that starts at ``touchdown`` and lifts off toward ``command``.
+
+        Args:
+            touchdown: CoM state relative to the stance foot at touchdown.
+            command: Commanded flight speed and apex height for the flight after lift-off.
+
+        Returns:
+            The planned stance.
+
+        Raises:
+            SolverError: When no plan exists (infeasible QP); the message says why.
+        """
+
+    @abstractmethod
+    def value(self, touchdown: SagittalState, command: GaitCommand) -> float:
+        """The optimal value V_S of the plan from ``touchdown`` (``inf`` when infeasible).
+
+        Cheaper than :meth:`plan` where possible: the foothold planner calls it many times.
+        """
+
+    @abstractmethod
+    def evaluate(self, plan: StancePlan, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample ``plan`` at time ``t`` (s since touchdown, clipped to [0, T]).
+
+        Returns:
+            (position, velocity, acceleration) of the CoM relative to the foot in the
+            sagittal plane, each shape (2,) as (x, z).
+        """
+
+
+class FootholdPlanner(Component):
+    """Chooses where the next stance foot lands."""
+
+    kind = "foothold_planner"
+
+    @abstractmethod
+    def foothold(self, state: CentroidalState, command: GaitCommand, foot: int) -> Foothold:
+        """Plan the touchdown of ``foot`` (0 left, 1 right).
+
+        During stance of the other foot, the result is the nominal target for the swing
+        leg; during flight it is re-evaluated online from the instantaneous state.
+
+        Args:
+            state: Current CoM/base state (world frame).
+            command: Current running command.
+            foot: Index of the foot that will land.
+        """
+
+
+class MPC(Component):
+    """Receding-horizon planner of ground forces on the single-rigid-body model."""
+
+    kind = "mpc"
+
+    @abstractmethod
+    def solve(self, problem: MPCProblem) -> MPCSolution:
+        """Solve one MPC problem. Never returns NaN; on solver failure returns the previous
+        solution shifted with ``ok=False``."""
+
+
+class WholeBodyController(Component):
+    """Maps task references to joint torques at the control rate."""
+
+    kind = "wbc"
+
+    @abstractmethod
+    def compute(self, state: RobotState, command: WBCCommand) -> WBCOutput:
+        """One control tick: torques realising the commanded task accelerations.
+
+        Args:
+            state: Estimated robot state (flatslip conventions).
+            command: Task references.
+        """
+
+
+class StateEstimator(Component):
+    """Turns sensor measurements into the state a controller may see."""
+
+    kind = "estimator"
+
+    def reset(self, measurement: Measurement) -> None:
+        """Initialise from a first measurement (default: nothing to do)."""
+
+    @abstractmethod
+    def update(self, measurement: Measurement) -> EstimatedState:
+        """Estimate the state from the latest measurement."""
+
+
+class Backend(Component):
+    """A physics simulator running the robot, with flatslip's conventions.
+
+    Conventions (the backends must obey them exactly so controllers cannot tell them apart):
+    world z up, x forward; base quaternion (w, x, y, z); base linear and angular velocity in
+    the world frame; joints in canonical order; torques clamped to the model's limits.
+    """
+
+    kind = "backend"
+
+    robot: RobotModel
+    dt: float
+
+    @abstractmethod
+    def reset(self, state: RobotState) -> None:
+        """Set the full simulator state (time is set to ``state.t``) and zero all forces."""
+
+    @abstractmethod
+    def step(self, tau: np.ndarray, n: int = 1) -> None:
+        """Advance ``n`` physics steps holding joint torques ``tau`` (6,), N·m, clamped to limits."""
+
+    @abstractmethod
+    def get_state(self) -> RobotState:
+        """The simulator's full state in flatslip conventions."""
+
+    @abstractmethod
+    def com(self) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-body CoM position (m) and velocity (m/s) in the world frame, each (3,)."""
+
+    @abstractmethod
+    def foot_positions(self) -> np.ndarray:
+        """Foot sphere centres in the world frame, m, shape (2, 3)."""
+
+    @abstractmethod
+    def contacts(self) -> ContactReading:
+        """Per-foot contact flags and forces as the simulator computes them.
+
+        ``max_normal_force`` is the maximum since the previous call.
+        """
+
+    @abstractmethod
+    def set_ground_friction(self, mu: float) -> None:
+        """Set the effective foot-ground friction coefficient."""
+
+    @abstractmethod
+    def hold_base(self, fixed: bool) -> None:
+        """Fix the floating base in the world at its current pose (for controller tests)."""
+
+    @abstractmethod
+    def apply_base_impulse(self, impulse: np.ndarray) -> None:
+        """Apply a base impulse J (3,), N·s, world frame: the base linear velocity changes by
+        J / total mass at once, so the whole robot's momentum changes by J."""
+
+    def measure(self) -> Measurement:
+        """Sensor data for the state estimator."""
+        state = self.get_state()
+        return Measurement(t=state.t, true_state=state, contact=self.contacts())
+
+    @property
+    def time(self) -> float:
+        """Simulation time in s."""
+        return self.get_state().t
+
+    @property
+    def version(self) -> str:
+        """Version of the underlying simulator."""
+        return "unknown"
+
+    def warnings(self) -> list[str]:
+        """Simulator warnings issued since the last reset (empty when healthy)."""
+        return []
+
+    def close(self) -> None:
+        """Release simulator resources."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

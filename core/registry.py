@@ -1,0 +1,222 @@
+"""Loading plugins and looking components up by layer kind and name.
+
+The reference stack registers through the ``flatslip`` entry-point group exactly as
+a third-party distribution would. Set ``FLATSLIP_DISABLE_PLUGIN_AUTOLOAD=1`` to skip
+entry-point loading (tests use it to stay isolated from whatever is installed), or
+``FLATSLIP_LOAD_PLUGINS=dist1,dist2`` to load only the named distributions.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import warnings
+from dataclasses import dataclass
+from importlib import import_module, metadata
+from types import ModuleType
+from typing import Any, Callable
+
+import pluggy
+
+from flatslip.core import hookspecs
+from flatslip.core.errors import (
+    DuplicateComponentError,
+    FlatslipWarning,
+    InvalidInputError,
+    UnknownComponentError,
+)
+from flatslip.core.interfaces import KINDS
+
+ENTRY_POINT_GROUP = "flatslip"
+DISABLE_AUTOLOAD_ENV = "FLATSLIP_DISABLE_PLUGIN_AUTOLOAD"
+LOAD_ONLY_ENV = "FLATSLIP_LOAD_PLUGINS"
+
+
+@dataclass(frozen=True)
+class ComponentInfo:
+    """A registered component.
+
+    Attributes:
+        kind: Layer kind.
+        name: Component name, unique within its kind.
+        factory: ``factory(robot, **options)`` builds the component.
+        distribution: Name of the distribution that registered it (``None`` if registered
+            programmatically).
+        version: That distribution's version.
+        description: One line for listings.
+    """
+
+    kind: str
+    name: str
+    factory: Callable[..., Any]
+    distribution: str | None
+    version: str | None
+    description: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly view used by ``flatslip plugins --json``."""
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "distribution": self.distribution,
+            "version": self.version,
+            "description": self.description,
+        }
+
+
+class Registry:
+    """Components by (kind, name), loaded from pluggy plugins.
+
+    Args:
+        autoload: Load the ``flatslip`` entry points. ``None`` (default) loads them unless
+            the environment variable ``FLATSLIP_DISABLE_PLUGIN_AUTOLOAD`` is set.
+    """
+
+    def __init__(self, autoload: bool | None = None):
+        self.pm = pluggy.PluginManager(hookspecs.PROJECT)
+        self.pm.add_hookspecs(hookspecs)
+        self._components: dict[tuple[str, str], ComponentInfo] = {}
+        self._plugin_dist: dict[int, tuple[str | None, str | None]] = {}
+        if autoload is None:
+            autoload = not os.environ.get(DISABLE_AUTOLOAD_ENV)
+        if autoload:
+            self.load_entry_points()
+        self.pm.check_pending()
+
+    # -- loading ---------------------------------------------------------------------------
+    def load_entry_points(self) -> None:
+        """Import every module of the ``flatslip`` entry-point group and register it.
+
+        A module that fails to import produces a :class:`FlatslipWarning` naming its
+        distribution; the others still load.
+        """
+        only = os.environ.get(LOAD_ONLY_ENV)
+        allowed = {s.strip() for s in only.split(",") if s.strip()} if only else None
+        for ep in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+            dist = ep.dist.name if ep.dist is not None else None
+            version = ep.dist.version if ep.dist is not None else None
+            if allowed is not None and dist not in allowed:
+                continue
+            try:
+                plugin = ep.load()
+            except Exception as exc:  # noqa: BLE001 - any import failure must not stop the others
+                warnings.warn(
+                    f"flatslip plugin {ep.name!r} from distribution {dist!r} failed to load "
+                    f"({type(exc).__name__}: {exc}); its components are unavailable",
+                    FlatslipWarning,
+                    stacklevel=2,
+                )
+                continue
+            self.register_plugin(plugin, name=f"{dist}:{ep.name}", distribution=dist, version=version)
+
+    def register_plugin(
+        self,
+        plugin: ModuleType | object,
+        name: str | None = None,
+        distribution: str | None = None,
+        version: str | None = None,
+    ) -> None:
+        """Register a plugin object (usually a module with hook implementations) and collect
+        its components. Use this in tests or notebooks to add a plugin without installing it.
+        """
+        if isinstance(plugin, str):
+            plugin = import_module(plugin)
+        if self.pm.is_registered(plugin):
+            return
+        self.pm.register(plugin, name=name)
+        self.pm.check_pending()
+        caller = self.pm.subset_hook_caller("flatslip_register_components", remove_plugins=[
+            p for p in self.pm.get_plugins() if p is not plugin
+        ])
+
+        def register(kind: str, name: str, factory: Callable[..., Any], description: str = "") -> None:
+            self.add(kind, name, factory, distribution=distribution, version=version, description=description)
+
+        caller(register=register)
+
+    def add(
+        self,
+        kind: str,
+        name: str,
+        factory: Callable[..., Any],
+        distribution: str | None = None,
+        version: str | None = None,
+        description: str = "",
+    ) -> None:
+        """Register one component directly."""
+        if kind not in KINDS:
+            raise InvalidInputError(f"unknown layer kind {kind!r} for component {name!r}; valid kinds: {', '.join(KINDS)}")
+        if not callable(factory):
+            raise InvalidInputError(f"factory of {kind} {name!r} must be callable, got {factory!r}")
+        key = (kind, name)
+        if key in self._components:
+            other = self._components[key]
+            raise DuplicateComponentError(
+                f"{kind} {name!r} is registered twice: by distribution {other.distribution!r} "
+                f"and by distribution {distribution!r}; uninstall one of them"
+            )
+        if not description:
+            doc = inspect.getdoc(factory) or ""
+            description = doc.splitlines()[0] if doc else ""
+        self._components[key] = ComponentInfo(kind, name, factory, distribution, version, description)
+
+    # -- lookup ----------------------------------------------------------------------------
+    def components(self, kind: str | None = None) -> list[ComponentInfo]:
+        """All registered components, optionally of one kind, sorted by (kind, name)."""
+        if kind is not None and kind not in KINDS:
+            raise InvalidInputError(f"unknown layer kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+        items = [c for c in self._components.values() if kind is None or c.kind == kind]
+        return sorted(items, key=lambda c: (KINDS.index(c.kind), c.name))
+
+    def names(self, kind: str) -> list[str]:
+        """Registered names of one kind."""
+        return [c.name for c in self.components(kind)]
+
+    def get(self, kind: str, name: str) -> ComponentInfo:
+        """The component ``name`` of ``kind``; raises :class:`UnknownComponentError` listing
+        the available names."""
+        if kind not in KINDS:
+            raise InvalidInputError(f"unknown layer kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+        try:
+            return self._components[(kind, name)]
+        except KeyError:
+            available = ", ".join(self.names(kind)) or "none"
+            raise UnknownComponentError(
+                f"no {kind} named {name!r}; available {kind} components: {available}"
+            ) from None
+
+    def create(self, kind: str, name: str, robot=None, **options: Any):
+        """Build component ``name`` of ``kind`` with ``factory(robot, **options)``.
+
+        Options the factory does not accept are dropped, so a stack can offer the same
+        context (for example the stance planner to a foothold planner) to every component.
+        """
+        info = self.get(kind, name)
+        accepted = _accepted_options(info.factory, options)
+        component = info.factory(robot, **accepted)
+        try:
+            component.name = name
+        except AttributeError:
+            pass
+        return component
+
+
+def _accepted_options(factory: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return options
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return options
+    return {k: v for k, v in options.items() if k in params}
+
+
+_default: Registry | None = None
+
+
+def get_registry(reload: bool = False) -> Registry:
+    """The process-wide registry, loaded on first use."""
+    global _default
+    if _default is None or reload:
+        _default = Registry()
+    return _default

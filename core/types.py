@@ -1,0 +1,359 @@
+"""Typed data exchanged between flatslip's layers.
+
+Conventions shared by every layer and backend (see also :mod:`flatslip.core.conventions`):
+
+* World frame: z up, x forward (the running direction), y to the left.
+* Base orientation: unit quaternion in (w, x, y, z) order.
+* Base linear and angular velocities: expressed in the world frame.
+* Joint arrays: shape (6,), canonical order :data:`flatslip.core.robot.JOINT_NAMES`.
+* Per-foot arrays: first axis is the foot, 0 = left, 1 = right.
+* Units: SI (m, s, kg, N, N·m, rad).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flatslip.core.errors import check_shape
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Full floating-base state of the robot.
+
+    Attributes:
+        t: Time in s.
+        base_pos: Base origin position in the world frame, m, shape (3,).
+        base_quat: Base orientation, unit quaternion (w, x, y, z), shape (4,).
+        base_lin_vel: Base origin linear velocity in the world frame, m/s, shape (3,).
+        base_ang_vel: Base angular velocity in the world frame, rad/s, shape (3,).
+        q: Joint positions in rad, canonical order, shape (6,).
+        qd: Joint velocities in rad/s, canonical order, shape (6,).
+    """
+
+    t: float
+    base_pos: np.ndarray
+    base_quat: np.ndarray
+    base_lin_vel: np.ndarray
+    base_ang_vel: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+
+    @staticmethod
+    def make(
+        base_pos,
+        base_quat=(1.0, 0.0, 0.0, 0.0),
+        base_lin_vel=(0.0, 0.0, 0.0),
+        base_ang_vel=(0.0, 0.0, 0.0),
+        q=None,
+        qd=None,
+        t: float = 0.0,
+    ) -> "RobotState":
+        """Build a validated state; ``q`` and ``qd`` default to zeros.
+
+        The quaternion is normalised; a zero quaternion raises
+        :class:`~flatslip.core.errors.InvalidInputError`.
+        """
+        quat = check_shape("base_quat", base_quat, (4,), "RobotState")
+        norm = float(np.linalg.norm(quat))
+        if norm < 1e-9:
+            from flatslip.core.errors import InvalidInputError
+
+            raise InvalidInputError("RobotState: base_quat must be a unit quaternion (w, x, y, z), got zero")
+        return RobotState(
+            t=float(t),
+            base_pos=check_shape("base_pos", base_pos, (3,), "RobotState"),
+            base_quat=quat / norm,
+            base_lin_vel=check_shape("base_lin_vel", base_lin_vel, (3,), "RobotState"),
+            base_ang_vel=check_shape("base_ang_vel", base_ang_vel, (3,), "RobotState"),
+            q=np.zeros(6) if q is None else check_shape("q", q, (6,), "RobotState"),
+            qd=np.zeros(6) if qd is None else check_shape("qd", qd, (6,), "RobotState"),
+        )
+
+
+@dataclass(frozen=True)
+class ContactReading:
+    """Foot contacts as a simulator (or a foot sensor) reports them.
+
+    Attributes:
+        in_contact: Whether each foot touches the ground, shape (2,), bool.
+            A foot counts as in contact when its normal force exceeds the
+            backend's threshold (1 N by default).
+        forces: Ground reaction force on each foot in the world frame, N, shape (2, 3).
+        max_normal_force: Largest normal force on each foot over the physics steps
+            since the previous reading, N, shape (2,). Impacts in PyBullet last a
+            single physics step, so control-rate readers need this maximum.
+        other_ground_contact: True when any body other than the feet touches the ground
+            (a fall, by flatslip's definition).
+    """
+
+    in_contact: np.ndarray
+    forces: np.ndarray
+    max_normal_force: np.ndarray
+    other_ground_contact: bool = False
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the robot's sensors give the state estimator at one instant.
+
+    A backend produces it; only the estimator reads it. The ground-truth
+    estimator passes ``true_state`` through; a realistic estimator would use
+    only joint encoders and IMU-like fields.
+
+    Attributes:
+        t: Time in s.
+        true_state: The simulator's full state (ground truth).
+        contact: Foot contact reading.
+    """
+
+    t: float
+    true_state: RobotState
+    contact: ContactReading
+
+
+@dataclass(frozen=True)
+class EstimatedState:
+    """The state estimator's output: everything a controller may see.
+
+    Attributes:
+        t: Time in s.
+        state: Estimated floating-base state.
+        contact: Estimated contact flags, shape (2,), bool (left, right).
+    """
+
+    t: float
+    state: RobotState
+    contact: np.ndarray
+
+
+@dataclass(frozen=True)
+class GaitCommand:
+    """A running command, with flatslip's definitions (the paper's Fig. 3).
+
+    Attributes:
+        speed: Commanded forward speed in m/s: the CoM's horizontal speed in
+            flight (its speed at apex), not the stride-average speed.
+        apex_height: Commanded CoM height at the top of the flight, m.
+        lateral_speed: Commanded lateral CoM speed in m/s (0 for the paper's runs).
+        heading: Commanded yaw in rad (0: run along +x).
+    """
+
+    speed: float
+    apex_height: float
+    lateral_speed: float = 0.0
+    heading: float = 0.0
+
+
+@dataclass(frozen=True)
+class SagittalState:
+    """CoM state of the planar SLIP, relative to the stance foot.
+
+    Attributes:
+        x: Horizontal CoM position relative to the foot, m (positive: CoM ahead of foot).
+        z: CoM height above the foot contact point, m.
+        xd: Horizontal CoM velocity, m/s.
+        zd: Vertical CoM velocity, m/s.
+    """
+
+    x: float
+    z: float
+    xd: float
+    zd: float
+
+    def as_array(self) -> np.ndarray:
+        """(x, z, xd, zd) as a float array, shape (4,)."""
+        return np.array([self.x, self.z, self.xd, self.zd], dtype=float)
+
+
+@dataclass(frozen=True)
+class StancePlan:
+    """One planned stance of the actuated SLIP (the paper's section II.B).
+
+    Time ``t`` runs from 0 at touchdown to ``duration`` at the planned lift-off.
+    Positions are relative to the stance foot, in the sagittal plane.
+
+    Attributes:
+        duration: Planned stance time T in s.
+        t: Sample times in s, shape (K,).
+        x, z: Planned CoM position relative to the foot, m, shape (K,) each.
+        xd, zd: Planned CoM velocity, m/s, shape (K,) each.
+        xdd, zdd: Planned CoM acceleration, m/s², shape (K,) each.
+        u1: Leg-length actuator displacement, m, shape (K,).
+        u2: Hip torque about the foot, N·m, shape (K,).
+        force: Planned ground force on the foot (fx, fz), N, shape (K, 2).
+        liftoff: Planned CoM state at lift-off.
+        target: Desired lift-off state y_d the plan aimed at.
+        value: Optimal value V_S of the planning QP (dimensionless cost).
+        coefficients: Flat-output coefficients (implementation-defined), kept so that
+            :meth:`~flatslip.core.interfaces.StancePlanner.evaluate` can sample the
+            plan at any time without re-solving.
+    """
+
+    duration: float
+    t: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    xd: np.ndarray
+    zd: np.ndarray
+    xdd: np.ndarray
+    zdd: np.ndarray
+    u1: np.ndarray
+    u2: np.ndarray
+    force: np.ndarray
+    liftoff: SagittalState
+    target: SagittalState
+    value: float
+    coefficients: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+@dataclass(frozen=True)
+class Foothold:
+    """A planned touchdown location.
+
+    Attributes:
+        position: Foot contact point in the world frame, m, shape (3,). z is the ground height.
+        touchdown_angle: Leg angle from the vertical in the sagittal plane at touchdown,
+            rad, positive with the foot ahead of the CoM.
+        time_to_touchdown: Predicted time until touchdown in s (ballistic flight), or
+            ``nan`` when the planner does not predict it.
+        value: The criterion the planner minimised (V_S for the value-function planner),
+            ``nan`` when not applicable.
+    """
+
+    position: np.ndarray
+    touchdown_angle: float
+    time_to_touchdown: float = float("nan")
+    value: float = float("nan")
+
+
+@dataclass(frozen=True)
+class CentroidalState:
+    """CoM and base orientation state used by the foothold planners and the MPC.
+
+    Attributes:
+        t: Time in s.
+        com_pos: CoM position in the world frame, m, shape (3,).
+        com_vel: CoM velocity in the world frame, m/s, shape (3,).
+        euler: Base Z-Y-X Euler angles (roll, pitch, yaw), rad, shape (3,).
+        omega: Base angular velocity in the world frame, rad/s, shape (3,).
+        foot_pos: Foot contact points in the world frame, m, shape (2, 3).
+        contact: Estimated contact flags, shape (2,), bool.
+    """
+
+    t: float
+    com_pos: np.ndarray
+    com_vel: np.ndarray
+    euler: np.ndarray
+    omega: np.ndarray
+    foot_pos: np.ndarray
+    contact: np.ndarray
+
+
+@dataclass(frozen=True)
+class MPCProblem:
+    """One convex MPC problem on the single-rigid-body model (paper's eq. 7-8).
+
+    The horizon has n steps of possibly unequal length (an event-aligned grid).
+    The SRB state is x = [Θ, p, ω, ṗ] (12,): Z-Y-X Euler angles (roll, pitch, yaw) in rad,
+    CoM position in m (world), angular velocity in rad/s (world), CoM velocity in m/s (world).
+
+    Attributes:
+        x0: Current SRB state, shape (12,).
+        x_ref: Reference states x_1..x_n, shape (n, 12).
+        dt: Length of each step in s, shape (n,).
+        contact: Contact schedule, True where foot i is in stance during step k, shape (n, 2).
+        foot_pos: Foot contact positions in the world frame during each step, m, shape (n, 2, 3).
+        mass: SRB mass in kg.
+        inertia: SRB inertia about the CoM in the body frame, kg·m², shape (3, 3).
+        mu: Friction coefficient of the pyramid.
+        fz_max: Upper bound on each stance foot's normal force, N.
+    """
+
+    x0: np.ndarray
+    x_ref: np.ndarray
+    dt: np.ndarray
+    contact: np.ndarray
+    foot_pos: np.ndarray
+    mass: float
+    inertia: np.ndarray
+    mu: float = 0.6
+    fz_max: float = 400.0
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """Result of one MPC update.
+
+    Attributes:
+        forces: Planned ground forces per step and foot in the world frame, N, shape (n, 2, 3).
+        states: Predicted SRB states x_0..x_n, shape (n + 1, 12).
+        ok: False when the solver failed and this is the previous solution shifted.
+        status: Human-readable solver status.
+        solve_time: Wall time of assembly plus solve in s.
+    """
+
+    forces: np.ndarray
+    states: np.ndarray
+    ok: bool = True
+    status: str = "optimal"
+    solve_time: float = 0.0
+
+
+@dataclass(frozen=True)
+class WBCCommand:
+    """Task references for the whole-body controller at one tick.
+
+    Attributes:
+        stance: Which feet are in stance (their contact is constrained), shape (2,), bool.
+        com_pos: Reference CoM position in the world frame, m, shape (3,).
+        com_vel: Reference CoM velocity in the world frame, m/s, shape (3,).
+        com_acc: Feedforward CoM acceleration in the world frame, m/s², shape (3,).
+        base_quat: Reference base orientation, (w, x, y, z), shape (4,).
+        base_ang_vel: Reference base angular velocity in the world frame, rad/s, shape (3,).
+        base_ang_acc: Feedforward base angular acceleration in the world frame, rad/s², shape (3,).
+        foot_pos: Reference foot positions in the world frame, m, shape (2, 3). Used for swing feet.
+        foot_vel: Reference foot velocities in the world frame, m/s, shape (2, 3).
+        foot_acc: Feedforward foot accelerations in the world frame, m/s², shape (2, 3).
+        forces: MPC ground forces for the stance feet in the world frame, N, shape (2, 3)
+            (a reference the WBC may regularise toward; zero for swing feet).
+    """
+
+    stance: np.ndarray
+    com_pos: np.ndarray
+    com_vel: np.ndarray
+    com_acc: np.ndarray
+    base_quat: np.ndarray
+    base_ang_vel: np.ndarray
+    base_ang_acc: np.ndarray
+    foot_pos: np.ndarray
+    foot_vel: np.ndarray
+    foot_acc: np.ndarray
+    forces: np.ndarray
+
+
+@dataclass(frozen=True)
+class WBCOutput:
+    """Result of one whole-body control tick.
+
+    Attributes:
+        tau: Joint torques in N·m, canonical order, within the model's limits, shape (6,).
+        base_lin_acc: Commanded base-origin linear acceleration in the world frame, m/s², (3,)
+            (the time derivative of ``RobotState.base_lin_vel``).
+        base_ang_acc: Commanded base angular acceleration in the world frame, rad/s², (3,).
+        qdd: Commanded joint accelerations, rad/s², shape (6,).
+        forces: Ground forces the controller planned on each foot (world frame), N, (2, 3);
+            zero for swing feet.
+        ok: False when the solver failed and ``tau`` is the documented fallback.
+        status: Human-readable solver status.
+    """
+
+    tau: np.ndarray
+    base_lin_acc: np.ndarray
+    base_ang_acc: np.ndarray
+    qdd: np.ndarray
+    forces: np.ndarray
+    ok: bool = True
+    status: str = "optimal"

@@ -1,0 +1,1 @@
+"""flatslip plugins.estimators."""

@@ -1,0 +1,32 @@
+"""The ground-truth state estimator: passes the simulator's state through.
+
+It is the default estimator. Contact flags come from the measured foot normal forces
+(the maximum since the previous reading, so single-step impacts are not missed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import StateEstimator
+from flatslip.core.types import EstimatedState, Measurement
+
+
+class GroundTruthEstimator(StateEstimator):
+    """Ground truth: the simulator's state and contact flags, unchanged."""
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(self, robot=None, contact_threshold: float = 1.0):
+        self.robot = robot
+        self.contact_threshold = float(contact_threshold)
+
+    def update(self, measurement: Measurement) -> EstimatedState:
+        contact = np.asarray(measurement.contact.max_normal_force) > self.contact_threshold
+        return EstimatedState(t=measurement.t, state=measurement.true_state, contact=contact)
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register("estimator", "ground_truth", GroundTruthEstimator)
