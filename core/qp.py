@@ -1,0 +1,294 @@
+"""A thin layer over dense quadratic-program solvers.
+
+Every QP in flatslip has the form::
+
+    minimise    ½ xᵀ P x + qᵀ x
+    subject to  G x ≤ h,   A x = b,   lb ≤ x ≤ ub
+
+with x of size n. Two entry points:
+
+* :class:`DenseQP` holds preallocated problem arrays of a fixed size. A controller that
+  solves a QP of the same shape at every tick fills the arrays in place (``qp.P[...] = ...``)
+  and calls :meth:`DenseQP.solve`; with the default solver ``"daqp"`` nothing is allocated
+  per call except the solution returned by daqp itself.
+* :func:`solve_qp` solves a one-off problem given as arrays (it builds a :class:`DenseQP`).
+
+Solvers: ``"daqp"`` (the default) is called through daqp's native ``daqp.solve``: its
+constraint format ``blower ≤ [x_bounded; C x] ≤ bupper`` with per-row ``sense`` flags lets the
+equalities, the inequalities and the bounds share one buffer, so no stacking is needed at
+solve time. Any other name is passed to :func:`qpsolvers.solve_problem` (any *dense* solver
+installed, e.g. ``"quadprog"``); see :func:`available_solvers`.
+
+Row layout of the daqp buffers (also what :class:`DenseQP` exposes as views)::
+
+    bupper/blower = [ ub/lb (n) | b (n_eq) | h / -inf (n_ineq) ]
+    C             =           [ A (n_eq, n) ; G (n_ineq, n) ]
+
+Infinite entries of ``h``, ``lb`` or ``ub`` mean "no constraint" (daqp never activates them),
+so a row can be switched off at run time by setting its bound to ``inf`` instead of
+reshaping the problem.
+
+Failures: :meth:`DenseQP.solve` returns a :class:`QPResult` whose ``ok`` is False and whose
+``status`` says why (``x`` is then zeros, never NaN or a partial iterate), or raises
+:class:`~flatslip.core.errors.SolverError` when called with ``raise_on_failure=True``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flatslip.core.errors import InvalidInputError, SolverError
+
+#: Meaning of daqp's exit flags (daqp >= 0.5). Positive flags are successes.
+DAQP_EXITFLAGS: dict[int, str] = {
+    1: "optimal",
+    2: "optimal (soft constraints violated)",
+    -1: "primal infeasible",
+    -2: "cycling detected",
+    -3: "unbounded",
+    -4: "iteration limit reached",
+    -5: "nonconvex problem",
+    -6: "initial active set overdetermined",
+    -7: "time limit reached",
+}
+
+_DAQP_EQUALITY = 5  # daqp "sense" flag of an equality row
+
+
+def available_solvers() -> list[str]:
+    """Names accepted by ``solver=``: ``"daqp"`` plus every dense solver qpsolvers finds."""
+    names = ["daqp"]
+    try:
+        import qpsolvers
+
+        names += [s for s in qpsolvers.dense_solvers if s != "daqp"]
+    except ImportError:  # pragma: no cover - qpsolvers is a declared dependency
+        pass
+    return names
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Outcome of one QP solve.
+
+    Attributes:
+        x: Solution, shape (n,). Zeros when ``ok`` is False (never NaN).
+        ok: True when the solver reports an optimal solution.
+        status: Human-readable status (``"optimal"`` or the failure reason).
+        solver: Name of the solver that ran.
+        objective: ½ xᵀPx + qᵀx at ``x`` (``nan`` when ``ok`` is False).
+        iterations: Solver iterations (-1 when the backend does not report them).
+        solve_time: Wall time of the solver call in s (assembly excluded).
+        exitflag: Backend's raw status code (daqp's exit flag; 1/0 for qpsolvers backends).
+    """
+
+    x: np.ndarray
+    ok: bool
+    status: str
+    solver: str
+    objective: float
+    iterations: int = -1
+    solve_time: float = 0.0
+    exitflag: int = 0
+
+
+class DenseQP:
+    """A dense QP of fixed size with preallocated arrays, filled in place and re-solved.
+
+    Args:
+        n: Number of decision variables.
+        n_eq: Number of equality rows (``A``, ``b``).
+        n_ineq: Number of inequality rows (``G``, ``h``); an inequality row may also carry a
+            lower bound through :attr:`h_lower` (``h_lower ≤ G x ≤ h``), which costs one
+            row instead of two.
+        solver: ``"daqp"`` (native API) or the name of a dense qpsolvers backend.
+        settings: Solver settings passed through as keyword arguments (daqp: e.g.
+            ``iter_limit``, ``primal_tol``; qpsolvers: backend options).
+
+    Attributes (all preallocated; write into them, do not rebind):
+        P: Cost Hessian (n, n), symmetric positive (semi)definite.
+        q: Cost gradient (n,).
+        A: Equality matrix (n_eq, n), a view into the shared constraint buffer.
+        b: Equality right-hand side (n_eq,).
+        G: Inequality matrix (n_ineq, n), a view into the shared constraint buffer.
+        h: Inequality upper bounds (n_ineq,), ``inf`` disables a row.
+        h_lower: Inequality lower bounds (n_ineq,), ``-inf`` by default.
+        lb, ub: Variable bounds (n,), ``∓inf`` by default.
+    """
+
+    def __init__(self, n: int, n_eq: int = 0, n_ineq: int = 0, solver: str = "daqp", **settings):
+        if n <= 0 or n_eq < 0 or n_ineq < 0:
+            raise InvalidInputError(
+                f"DenseQP: sizes must be n > 0, n_eq >= 0, n_ineq >= 0, got n={n}, n_eq={n_eq}, n_ineq={n_ineq}"
+            )
+        if solver not in available_solvers():
+            raise InvalidInputError(
+                f"DenseQP: unknown QP solver {solver!r}; available dense solvers: {', '.join(available_solvers())}"
+            )
+        self.n, self.n_eq, self.n_ineq = int(n), int(n_eq), int(n_ineq)
+        self.solver = solver
+        self.settings = dict(settings)
+        m = self.n_eq + self.n_ineq
+        self.P = np.zeros((n, n))
+        self.q = np.zeros(n)
+        self._C = np.zeros((m, n))
+        self.A = self._C[: self.n_eq]
+        self.G = self._C[self.n_eq :]
+        self._upper = np.full(n + m, np.inf)
+        self._lower = np.full(n + m, -np.inf)
+        self.ub = self._upper[:n]
+        self.lb = self._lower[:n]
+        self.b = self._upper[n : n + self.n_eq]
+        self._b_lower = self._lower[n : n + self.n_eq]
+        self.h = self._upper[n + self.n_eq :]
+        self.h_lower = self._lower[n + self.n_eq :]
+        self.b[:] = 0.0
+        self.h[:] = 0.0
+        self._sense = np.zeros(n + m, dtype=np.int32)
+        self._sense[n : n + self.n_eq] = _DAQP_EQUALITY
+        self._fixed = np.zeros(n, dtype=bool)
+
+    def solve(self, raise_on_failure: bool = False) -> QPResult:
+        """Solve the problem currently held in the arrays.
+
+        Args:
+            raise_on_failure: Raise :class:`SolverError` instead of returning ``ok=False``.
+
+        Returns:
+            The result; ``x`` is zeros (not NaN) on failure.
+        """
+        if self.solver == "daqp":
+            result = self._solve_daqp()
+        else:
+            result = self._solve_qpsolvers()
+        if raise_on_failure and not result.ok:
+            raise SolverError(f"QP solver {result.solver!r} failed: {result.status} (n={self.n}, "
+                              f"n_eq={self.n_eq}, n_ineq={self.n_ineq})")
+        return result
+
+    def _solve_daqp(self) -> QPResult:
+        import daqp
+
+        np.copyto(self._b_lower, self.b)
+        # A variable with lb == ub is an equality for daqp; as two active inequalities it
+        # would make the active set degenerate.
+        np.equal(self.lb, self.ub, out=self._fixed)
+        np.multiply(self._fixed, _DAQP_EQUALITY, out=self._sense[: self.n], casting="unsafe")
+        t0 = time.perf_counter()
+        x, fval, exitflag, info = daqp.solve(
+            self.P, self.q, self._C, self._upper, self._lower, self._sense, **self.settings
+        )
+        elapsed = time.perf_counter() - t0
+        ok = exitflag > 0 and bool(np.all(np.isfinite(x)))
+        status = DAQP_EXITFLAGS.get(int(exitflag), f"daqp exit flag {exitflag}")
+        if not ok:
+            return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), int(info.get("iterations", -1)),
+                            elapsed, int(exitflag))
+        return QPResult(np.asarray(x), True, status, "daqp", float(fval), int(info.get("iterations", -1)),
+                        elapsed, int(exitflag))
+
+    def _solve_qpsolvers(self) -> QPResult:
+        import qpsolvers
+
+        G_rows, h_rows = self._qpsolvers_inequalities()
+        problem = qpsolvers.Problem(
+            self.P,
+            self.q,
+            G_rows if len(h_rows) else None,
+            h_rows if len(h_rows) else None,
+            self.A.copy() if self.n_eq else None,
+            self.b.copy() if self.n_eq else None,
+        )
+        t0 = time.perf_counter()
+        try:
+            solution = qpsolvers.solve_problem(problem, solver=self.solver, **self.settings)
+        except Exception as exc:  # noqa: BLE001 - backend errors must not leak (see core.errors)
+            return QPResult(np.zeros(self.n), False, f"{type(exc).__name__}: {exc}", self.solver, float("nan"),
+                            solve_time=time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        x = solution.x
+        ok = bool(solution.found) and x is not None and bool(np.all(np.isfinite(x)))
+        if not ok:
+            return QPResult(np.zeros(self.n), False, "no solution found", self.solver, float("nan"),
+                            solve_time=elapsed)
+        obj = float(0.5 * x @ self.P @ x + self.q @ x)
+        return QPResult(np.asarray(x, dtype=float), True, "optimal", self.solver, obj, solve_time=elapsed, exitflag=1)
+
+    def _qpsolvers_inequalities(self) -> tuple[np.ndarray, np.ndarray]:
+        """One-sided rows G' x ≤ h' for qpsolvers: two-sided rows and finite bounds unfolded,
+        infinite ones dropped (some backends mishandle infinite bounds)."""
+        upper = np.isfinite(self.h)
+        lower = np.isfinite(self.h_lower)
+        eye = np.eye(self.n)
+        has_ub = np.isfinite(self.ub)
+        has_lb = np.isfinite(self.lb)
+        G_rows = np.vstack([self.G[upper], -self.G[lower], eye[has_ub], -eye[has_lb]])
+        h_rows = np.concatenate([self.h[upper], -self.h_lower[lower], self.ub[has_ub], -self.lb[has_lb]])
+        return G_rows, h_rows
+
+
+def solve_qp(
+    P,
+    q,
+    G=None,
+    h=None,
+    A=None,
+    b=None,
+    lb=None,
+    ub=None,
+    solver: str = "daqp",
+    raise_on_failure: bool = False,
+    **settings,
+) -> QPResult:
+    """Solve min ½xᵀPx + qᵀx s.t. Gx ≤ h, Ax = b, lb ≤ x ≤ ub once.
+
+    Args:
+        P: Cost Hessian (n, n). q: Cost gradient (n,).
+        G, h: Inequalities (m, n), (m,) or None.
+        A, b: Equalities (p, n), (p,) or None.
+        lb, ub: Bounds (n,) or None (``±inf`` entries allowed).
+        solver: ``"daqp"`` or any dense qpsolvers backend name.
+        raise_on_failure: Raise :class:`SolverError` instead of returning ``ok=False``.
+        settings: Passed to the solver.
+
+    For repeated solves of one shape, use :class:`DenseQP` to avoid the allocations here.
+    """
+    P = np.asarray(P, dtype=float)
+    if P.ndim != 2 or P.shape[0] != P.shape[1]:
+        raise InvalidInputError(f"solve_qp: P must be a square matrix (n, n), got shape {P.shape}")
+    n = P.shape[0]
+    q = _vector("q", q, n)
+    G = np.zeros((0, n)) if G is None else np.atleast_2d(np.asarray(G, dtype=float))
+    A = np.zeros((0, n)) if A is None else np.atleast_2d(np.asarray(A, dtype=float))
+    if G.shape[1] != n or A.shape[1] != n:
+        raise InvalidInputError(f"solve_qp: G and A must have n={n} columns, got G {G.shape}, A {A.shape}")
+    qp = DenseQP(n, A.shape[0], G.shape[0], solver=solver, **settings)
+    qp.P[:] = P
+    qp.q[:] = q
+    if G.shape[0]:
+        if h is None:
+            raise InvalidInputError("solve_qp: G is given but h is None")
+        qp.G[:] = G
+        qp.h[:] = _vector("h", h, G.shape[0])
+    if A.shape[0]:
+        if b is None:
+            raise InvalidInputError("solve_qp: A is given but b is None")
+        qp.A[:] = A
+        qp.b[:] = _vector("b", b, A.shape[0])
+    if lb is not None:
+        qp.lb[:] = _vector("lb", lb, n, allow_inf=True)
+    if ub is not None:
+        qp.ub[:] = _vector("ub", ub, n, allow_inf=True)
+    return qp.solve(raise_on_failure=raise_on_failure)
+
+
+def _vector(name: str, value, n: int, allow_inf: bool = False) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise InvalidInputError(f"solve_qp: {name} must have shape ({n},), got {np.shape(value)}")
+    if np.any(np.isnan(arr)) or (not allow_inf and not np.all(np.isfinite(arr))):
+        raise InvalidInputError(f"solve_qp: {name} must be finite{' or ±inf' if allow_inf else ''}, got {arr}")
+    return arr
