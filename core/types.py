@@ -270,6 +270,8 @@ class MPCProblem:
         inertia: SRB inertia about the CoM in the body frame, kg·m², shape (3, 3).
         mu: Friction coefficient of the pyramid.
         fz_max: Upper bound on each stance foot's normal force, N.
+        t0: Time of x0 in s (absolute). Lets an MPC shift its previous solution onto a new
+            grid when a solve fails.
     """
 
     x0: np.ndarray
@@ -281,6 +283,7 @@ class MPCProblem:
     inertia: np.ndarray
     mu: float = 0.6
     fz_max: float = 400.0
+    t0: float = 0.0
 
 
 @dataclass(frozen=True)
