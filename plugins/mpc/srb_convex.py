@@ -1,0 +1,254 @@
+"""``srb_convex``: the convex MPC of the paper's section II.D on the single-rigid-body model.
+
+Problem (8) over an n-step horizon of possibly unequal steps (an event-aligned grid)::
+
+    min  Σ_k ‖x_{k+1} − x_{k+1}^ref‖²_Q + ‖u_k‖²_R
+    s.t. x_{k+1} = A_k x_k + B_k u_k + g_k                      (7), see flatslip.core.srb
+         |f_x|, |f_y| ≤ μ f_z,  f_z_min ≤ f_z ≤ f_z_max         (8c) for feet in stance
+         F_i,k = 0                                              (8d) for feet in swing
+
+Decisions (the paper is silent or ambiguous):
+
+* **Units of R_k.** Table II gives R = diag(0.1, 0.1, 0.5) per foot. Read in N⁻² it swamps the
+  state cost (0.5·(200 N)² against 20·(1 cm)²) and the SRB falls in the first stance. We read
+  R in **kN⁻²** (forces in kilonewtons): R_SI = R · 1e-6 N⁻² (``force_unit=1000``). Body-weight
+  units (R / (m g)², ≈ 8e-5 N⁻² here) were tried on the prototype's analysis: above 1e-5 the
+  lateral-push recovery was already marginal. Q is used as printed, in SI (rad, m, rad/s, m/s).
+* **(8d) by elimination.** Swing-leg forces are not decision variables at all, so they are zero
+  exactly, and the QP shrinks to the stance forces only (3 per stance foot per step).
+* **Condensed, vectorised.** States are eliminated (x = S_x x_0 + S_u U + s_g); because
+  A_c² = 0 the transition products are sums (see :mod:`flatslip.core.srb`), so S_u is built by
+  two ``einsum`` calls and a mask, without Python loops over step pairs.
+* **Lever arms from the predicted path.** A first solve uses lever arms about the reference
+  CoM path; the problem is then re-linearised once about the predicted CoM path and orientation
+  of that solution and solved again (``relinearize=1``). With the constant lateral reference
+  of the paper, lever arms about the reference are wrong by the lateral CoM excursion, which on
+  the prototype made the lateral-push case fall.
+* **Scaling.** The QP variables are forces in units of body weight (m g), so the Hessian is
+  well conditioned for DAQP; this changes nothing in the solution.
+* **Failure.** On a solver failure the previous solution is resampled onto the new grid
+  (by absolute time, :attr:`MPCProblem.t0`), zeroed on swing feet, projected onto the friction
+  pyramid and propagated through (7); ``ok=False`` and the status says why. Before any
+  successful solve the fallback shares the body weight between the stance feet. Never NaN.
+
+The QP is solved through :mod:`flatslip.core.qp` (daqp native by default; any dense
+qpsolvers backend by name with ``solver=``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from flatslip.core.errors import InvalidInputError, check_shape
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import MPC
+from flatslip.core.qp import DenseQP, available_solvers
+from flatslip.core.srb import NX, SRBParams, discretize, linearize
+from flatslip.core.types import MPCProblem, MPCSolution
+
+#: Table II state weights for x = [Θ, p, ω, ṗ], SI units.
+Q_TABLE_II = np.array([5, 10, 20, 20, 20, 40, 0.1, 0.1, 0.3, 1, 1, 2], dtype=float)
+#: Table II force weights (f_x, f_y, f_z) per foot, read in kN⁻² (see the module docstring).
+R_TABLE_II = np.array([0.1, 0.1, 0.5], dtype=float)
+
+
+class SRBConvexMPC(MPC):
+    """Convex MPC on the linearised SRB model (paper's eq. 7-8), condensed and solved by DAQP.
+
+    Args:
+        robot: Unused except for the documented factory signature.
+        state_weights: Diagonal of Q_k, (12,), SI units.
+        force_weights: Diagonal of R_k for one foot (f_x, f_y, f_z), (3,), per ``force_unit``².
+        force_unit: Force unit in N in which ``force_weights`` are read (1000: kN, the default;
+            1.0 reads R in SI N⁻²).
+        fz_min: Lower bound on a stance foot's normal force, N.
+        relinearize: Number of re-linearisations about the predicted path (0 or more).
+        solver: QP solver name (``"daqp"`` or any dense qpsolvers backend).
+    """
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(self, robot=None, state_weights=Q_TABLE_II, force_weights=R_TABLE_II,
+                 force_unit: float = 1000.0, fz_min: float = 0.0, relinearize: int = 1,
+                 solver: str = "daqp"):
+        self.robot = robot
+        self.Q = check_shape("state_weights", state_weights, (NX,), "srb_convex")
+        self.R = check_shape("force_weights", force_weights, (3,), "srb_convex")
+        if np.any(self.Q < 0) or np.any(self.R <= 0):
+            raise InvalidInputError("srb_convex: state_weights must be >= 0 and force_weights > 0")
+        if force_unit <= 0:
+            raise InvalidInputError(f"srb_convex: force_unit must be a positive force in N, got {force_unit}")
+        if solver not in available_solvers():
+            raise InvalidInputError(f"srb_convex: unknown QP solver {solver!r}; available: {', '.join(available_solvers())}")
+        self.force_unit = float(force_unit)
+        self.fz_min = float(fz_min)
+        self.relinearize = int(relinearize)
+        self.solver = solver
+        self._qps: dict[int, DenseQP] = {}
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None  # (step start times, forces)
+        #: Linearisation points (euler (n, 3), p (n, 3)) of the last solve, for inspection.
+        self.last_linearization: tuple[np.ndarray, np.ndarray] | None = None
+        #: Number of QP solves of the last update.
+        self.last_qp_count = 0
+
+    # -- validation ----------------------------------------------------------------------------
+    @staticmethod
+    def _check(problem: MPCProblem) -> int:
+        x_ref = np.asarray(problem.x_ref, dtype=float)
+        if x_ref.ndim != 2 or x_ref.shape[1] != NX or x_ref.shape[0] < 1:
+            raise InvalidInputError(f"srb_convex: x_ref must have shape (n, 12) with n >= 1, got {x_ref.shape}")
+        n = x_ref.shape[0]
+        check_shape("x0", problem.x0, (NX,), "srb_convex")
+        check_shape("x_ref", x_ref, (n, NX), "srb_convex")
+        dt = check_shape("dt", problem.dt, (n,), "srb_convex")
+        if np.any(dt <= 0):
+            raise InvalidInputError(f"srb_convex: every step length dt must be positive (s), got {dt}")
+        if np.shape(problem.contact) != (n, 2):
+            raise InvalidInputError(f"srb_convex: contact must have shape ({n}, 2), got {np.shape(problem.contact)}")
+        check_shape("foot_pos", problem.foot_pos, (n, 2, 3), "srb_convex")
+        check_shape("inertia", problem.inertia, (3, 3), "srb_convex")
+        if problem.mass <= 0 or problem.mu <= 0 or problem.fz_max <= 0:
+            raise InvalidInputError("srb_convex: mass, mu and fz_max must be positive")
+        return n
+
+    # -- condensing ------------------------------------------------------------------------------
+    def condense(self, problem: MPCProblem, lin_euler: np.ndarray, lin_pos: np.ndarray):
+        """Condensed prediction X = free + S U for the stance forces U.
+
+        Args:
+            problem: The MPC problem.
+            lin_euler, lin_pos: Linearisation point of each step, (n, 3) each.
+
+        Returns:
+            (free (n, 12), S (n*12, 3*m), active (m, 2) int array of (step, foot)) with S in
+            N⁻¹ units (unscaled forces).
+        """
+        params = SRBParams(mass=float(problem.mass), inertia=np.asarray(problem.inertia, float))
+        dt = np.asarray(problem.dt, dtype=float)
+        n = dt.shape[0]
+        A_c, B_c, g_c = linearize(lin_euler, lin_pos, problem.foot_pos, params)
+        A_d, B_d, g_d = discretize(A_c, B_c, g_c, dt)
+        # D_k = Σ_{i<=k} (A_d,i − I): Φ(k+1, j+1) = I + D_k − D_j (module docstring of srb).
+        D = np.cumsum(A_d - np.eye(NX), axis=0)
+        x0 = np.asarray(problem.x0, dtype=float)
+        G = np.cumsum(g_d, axis=0)
+        DG = np.cumsum((D @ g_d[:, :, None])[:, :, 0], axis=0)
+        free = x0[None, :] + D @ x0 + G + (D @ G[:, :, None])[:, :, 0] - DG
+        contact = np.asarray(problem.contact, dtype=bool)
+        steps, feet = np.nonzero(contact)
+        m = steps.shape[0]
+        if m == 0:
+            return free, np.zeros((n * NX, 0)), np.zeros((0, 2), dtype=int)
+        B_act = B_d.reshape(n, NX, 2, 3)[steps, :, feet, :]  # (m, 12, 3)
+        # Block (k, a) of S is (I + D_k − D_j(a)) B_a for j(a) <= k: with the blocks side by
+        # side, (12, 3m), row k of S is (I + D_k) B_cat − (D_j B)_cat, one batched matmul.
+        B_cat = B_act.transpose(1, 0, 2).reshape(NX, 3 * m)
+        DjB_cat = (D[steps] @ B_act).transpose(1, 0, 2).reshape(NX, 3 * m)
+        S = B_cat[None] + D @ B_cat - DjB_cat[None]  # (n, 12, 3m)
+        S *= np.repeat(steps[None, :] <= np.arange(n)[:, None], 3, axis=1)[:, None, :]
+        S = S.reshape(n * NX, 3 * m)
+        return free, S, np.stack([steps, feet], axis=1)
+
+    def _qp(self, m: int) -> DenseQP:
+        qp = self._qps.get(m)
+        if qp is None:
+            qp = DenseQP(3 * m, 0, 4 * m, solver=self.solver)
+            qp.G[:] = np.kron(np.eye(m), np.array([[1, 0, -1], [-1, 0, -1], [0, 1, -1], [0, -1, -1]], float))
+            qp.h[:] = 0.0
+            self._qps[m] = qp
+        return qp
+
+    def _solve_once(self, problem: MPCProblem, lin_euler, lin_pos):
+        free, S, active = self.condense(problem, lin_euler, lin_pos)
+        n = free.shape[0]
+        m = active.shape[0]
+        forces = np.zeros((n, 2, 3))
+        if m == 0:
+            return forces, free, True, "optimal (no stance in horizon)"
+        weight = problem.mass * 9.81
+        Ss = S * weight  # variables in body weights
+        Qbar = np.tile(self.Q, n)
+        e0 = (free - np.asarray(problem.x_ref, dtype=float)).reshape(-1)
+        QS = Qbar[:, None] * Ss
+        qp = self._qp(m)
+        Rs = np.tile(self.R, m) * (weight / self.force_unit) ** 2
+        np.matmul(Ss.T, QS, out=qp.P)
+        qp.P[np.diag_indices(3 * m)] += Rs
+        np.matmul(QS.T, e0, out=qp.q)
+        # Friction pyramid rows carry μ in the f_z column.
+        mu = float(problem.mu)
+        qp.G[np.arange(4 * m), np.repeat(3 * np.arange(m) + 2, 4)] = -mu
+        fz_max = problem.fz_max / weight
+        qp.lb[:] = np.tile([-mu * fz_max, -mu * fz_max, max(self.fz_min, 0.0) / weight], m)
+        qp.ub[:] = np.tile([mu * fz_max, mu * fz_max, fz_max], m)
+        result = qp.solve()
+        if not result.ok:
+            return None, None, False, f"{result.solver}: {result.status}"
+        U = result.x * weight
+        forces[active[:, 0], active[:, 1]] = U.reshape(m, 3)
+        states = free + (S @ U).reshape(n, NX)
+        return forces, states, True, result.status
+
+    # -- public API ------------------------------------------------------------------------------
+    def solve(self, problem: MPCProblem) -> MPCSolution:
+        t_start = time.perf_counter()
+        n = self._check(problem)
+        x0 = np.asarray(problem.x0, dtype=float)
+        x_ref = np.asarray(problem.x_ref, dtype=float)
+        # First pass: step k linearised at the midpoint of the reference (x_0 for k = 0).
+        path = np.vstack([x0, x_ref])
+        lin = 0.5 * (path[:-1] + path[1:])
+        forces = states = None
+        ok, status = False, ""
+        self.last_qp_count = 0
+        for it in range(1 + max(self.relinearize, 0)):
+            f_it, s_it, ok_it, status_it = self._solve_once(problem, lin[:, 0:3], lin[:, 3:6])
+            self.last_qp_count += 1
+            if not ok_it:
+                ok, status = False, status_it
+                break
+            forces, states, ok, status = f_it, s_it, True, status_it
+            path = np.vstack([x0, states])
+            lin_next = 0.5 * (path[:-1] + path[1:])
+            if it < self.relinearize:
+                lin = lin_next
+        if ok:
+            self.last_linearization = (lin[:, 0:3].copy(), lin[:, 3:6].copy())
+            t_grid = problem.t0 + np.concatenate([[0.0], np.cumsum(problem.dt)[:-1]])
+            self._previous = (t_grid, forces.copy())
+            return MPCSolution(forces=forces, states=np.vstack([x0, states]), ok=True, status=status,
+                               solve_time=time.perf_counter() - t_start)
+        forces, states = self._fallback(problem, lin)
+        return MPCSolution(forces=forces, states=states, ok=False,
+                           status=f"solver failed ({status}); previous solution shifted",
+                           solve_time=time.perf_counter() - t_start)
+
+    def _fallback(self, problem: MPCProblem, lin: np.ndarray):
+        n = np.asarray(problem.dt).shape[0]
+        contact = np.asarray(problem.contact, dtype=bool)
+        mid = problem.t0 + np.cumsum(problem.dt) - 0.5 * np.asarray(problem.dt)
+        if self._previous is not None:
+            t_prev, f_prev = self._previous
+            idx = np.clip(np.searchsorted(t_prev, mid, side="right") - 1, 0, len(t_prev) - 1)
+            forces = f_prev[idx].copy()
+        else:
+            forces = np.zeros((n, 2, 3))
+            n_stance = np.maximum(contact.sum(axis=1), 1)
+            forces[:, :, 2] = problem.mass * 9.81 / n_stance[:, None]
+        forces[~contact] = 0.0
+        forces[..., 2] = np.clip(forces[..., 2], 0.0, problem.fz_max)
+        lim = problem.mu * forces[..., 2]
+        forces[..., 0] = np.clip(forces[..., 0], -lim, lim)
+        forces[..., 1] = np.clip(forces[..., 1], -lim, lim)
+        free, S, active = self.condense(problem, lin[:, 0:3], lin[:, 3:6])
+        U = forces[active[:, 0], active[:, 1]].reshape(-1)
+        states = free + (S @ U).reshape(n, NX) if U.size else free
+        return forces, np.vstack([np.asarray(problem.x0, float), states])
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register("mpc", "srb_convex", SRBConvexMPC,
+             description="Convex MPC on the single-rigid-body model (paper II.D), condensed, DAQP")
