@@ -1,0 +1,370 @@
+"""MuJoCo simulator backend.
+
+Reads the robot's MJCF (robot plus floor scene) and runs it with flatslip's conventions.
+
+Boundary conversions (see :mod:`flatslip.core.conventions`):
+
+* The free joint's ``qpos[3:7]`` is already (w, x, y, z); ``qvel[0:3]`` is the base origin's
+  linear velocity in the world frame and ``qvel[3:6]`` the angular velocity in the *base*
+  frame, which this backend rotates to the world frame (and back on :meth:`reset`).
+* Joint values are gathered by joint name into the canonical order, whatever order the MJCF
+  declares them in.
+
+Choices (the paper is silent on all of these):
+
+* Gravity is forced to (0, 0, -9.81) and the time step to ``dt`` whatever the MJCF says, so
+  that both backends run the same physics; contact softness (``solref``/``solimp``) and the
+  friction cone stay with the model (``models/``), which is their single source of truth.
+* Torques go through the MJCF's torque actuators when each joint has a plain motor
+  (gain only, no bias); otherwise they are written to ``qfrc_applied``. Either way they are
+  clamped to ``robot.torque_limits`` first.
+* Contacts are read after every ``mj_step``: the reading is the force the constraint solver
+  applied during that step. ``max_normal_force`` and ``other_ground_contact`` accumulate over
+  the steps since the previous :meth:`contacts` call.
+* :meth:`hold_base` activates a weld equality between the world and the base, added to the
+  model at load time through ``MjSpec`` (inactive until asked for). Its ``solref`` is set to
+  ``2 dt`` (the stiffest MuJoCo accepts without its safety clamp) and ``solimp`` to 0.9999, so
+  a held base drifts by micrometres under full joint torques (the tests measure it). Resetting
+  the base state every step instead would give the joints the dynamics of a free-floating
+  robot, which is not what a held robot does.
+* :meth:`apply_base_impulse` adds J / m_total to the free joint's linear velocity at once;
+  angular and joint velocities are unchanged, so every body's velocity changes by the same
+  amount and the total momentum by exactly J (the paper's method).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatslip.core.conventions import quat_to_matrix
+from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationError, check_shape
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import Backend
+from flatslip.core.robot import GRAVITY, RobotModel
+from flatslip.core.types import ContactReading, RobotState
+
+try:
+    import mujoco
+except ImportError as exc:  # pragma: no cover - mujoco is a hard dependency
+    raise FlatslipError(
+        "the MuJoCo backend needs the 'mujoco' package (pip install mujoco==4.0.1)"
+    ) from exc
+
+#: Normal force in N above which a foot counts as in contact.
+CONTACT_THRESHOLD = 1.0
+
+_HOLD_WELD_NAME = "flatslip_hold_base"
+
+
+class MujocoBackend(Backend):
+    """The robot in MuJoCo, headless.
+
+    Args:
+        robot: Robot description; ``robot.mjcf_path`` must hold the robot and a floor plane
+            attached to the world body.
+        dt: Physics time step in s (default 1 ms).
+        contact_threshold: Normal force in N above which a foot counts as in contact.
+    """
+
+    capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
+
+    def __init__(self, robot: RobotModel, dt: float = 1e-3, contact_threshold: float = CONTACT_THRESHOLD):
+        if robot is None:
+            raise InvalidInputError("MujocoBackend: robot is required (flatslip.models.load_robot())")
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise InvalidInputError(f"MujocoBackend: dt must be a positive time step in s, got {dt!r}")
+        self.robot = robot
+        self.dt = float(dt)
+        self.contact_threshold = float(contact_threshold)
+        self.m, self._hold_eq = self._load(robot)
+        self.m.opt.timestep = self.dt
+        self.m.opt.gravity[:] = (0.0, 0.0, -GRAVITY)
+        self.d = mujoco.MjData(self.m)
+        self._tau_max = np.asarray(robot.torque_limits, dtype=float)
+        self._index_model(robot)
+        self._held = False
+        self._fwd_dirty = True
+        self._forces = np.zeros((2, 3))
+        self._max_fn = np.zeros(2)
+        self._other_contact = False
+        self._contact_buf = np.zeros(6)
+        mujoco.mj_forward(self.m, self.d)
+        self._fwd_dirty = False
+
+    # -- construction ----------------------------------------------------------------------
+    def _load(self, robot: RobotModel):
+        try:
+            spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+        except Exception as exc:  # noqa: BLE001 - re-raise MuJoCo's errors as flatslip's
+            raise FlatslipError(f"MujocoBackend: cannot load MJCF {robot.mjcf_path}: {exc}") from exc
+        weld = spec.add_equality()
+        weld.name = _HOLD_WELD_NAME
+        weld.type = mujoco.mjtEq.mjEQ_WELD
+        weld.objtype = mujoco.mjtObj.mjOBJ_BODY
+        weld.name1 = "world"
+        weld.name2 = robot.base_link
+        weld.active = False
+        weld.solref = [2.0 * self.dt, 1.0]
+        weld.solimp = [0.9999, 0.9999, 0.001, 0.5, 2.0]
+        try:
+            model = spec.compile()
+        except Exception as exc:  # noqa: BLE001
+            raise FlatslipError(f"MujocoBackend: cannot compile MJCF {robot.mjcf_path}: {exc}") from exc
+        return model, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, _HOLD_WELD_NAME)
+
+    def _index_model(self, robot: RobotModel) -> None:
+        m = self.m
+        base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.base_link)
+        if base < 0:
+            raise FlatslipError(f"MujocoBackend: MJCF has no body {robot.base_link!r} (robot.base_link)")
+        free = [j for j in range(m.njnt) if m.jnt_bodyid[j] == base and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+        if len(free) != 1:
+            raise FlatslipError(f"MujocoBackend: body {robot.base_link!r} must carry exactly one free joint")
+        self._base_body = base
+        self._free_qadr = int(m.jnt_qposadr[free[0]])
+        self._free_vadr = int(m.jnt_dofadr[free[0]])
+        qadr, vadr, jids = [], [], []
+        for name in robot.joint_names:
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0:
+                names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, k) for k in range(m.njnt)]
+                raise FlatslipError(f"MujocoBackend: MJCF has no joint {name!r}; joints: {names}")
+            jids.append(j)
+            qadr.append(int(m.jnt_qposadr[j]))
+            vadr.append(int(m.jnt_dofadr[j]))
+        self._jq = np.array(qadr)
+        self._jv = np.array(vadr)
+        self._actuator, self._gear = self._find_motors(jids)
+
+        self._foot_bodies = []
+        for name in robot.foot_links:
+            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+            if b < 0:
+                raise FlatslipError(f"MujocoBackend: MJCF has no body {name!r} (robot.foot_links)")
+            self._foot_bodies.append(b)
+        # The foot sphere of each foot body: the geom whose contact with the floor is "the foot".
+        self._foot_geoms = []
+        for b in self._foot_bodies:
+            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE
+                     and (m.geom_contype[g] or m.geom_conaffinity[g])]
+            if len(geoms) != 1:
+                raise FlatslipError(f"MujocoBackend: foot body {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)!r} "
+                                    f"must have exactly one colliding sphere geom, found {len(geoms)}")
+            self._foot_geoms.append(geoms[0])
+        self._floor_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE}
+        if not self._floor_geoms:
+            raise FlatslipError("MujocoBackend: MJCF has no floor (a plane geom on the world body)")
+        robot_bodies = {b for b in range(m.nbody) if self._is_descendant(b, base)}
+        self._robot_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies}
+
+    def _is_descendant(self, body: int, root: int) -> bool:
+        while body > 0:
+            if body == root:
+                return True
+            body = int(self.m.body_parentid[body])
+        return False
+
+    def _find_motors(self, joint_ids: list[int]):
+        m = self.m
+        act, gear = [], []
+        for j, tau_max in zip(joint_ids, self._tau_max):
+            found = [a for a in range(m.nu) if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
+                     and m.actuator_trnid[a, 0] == j]
+            if len(found) != 1:
+                return None, None
+            a = found[0]
+            scale = m.actuator_gear[a, 0] * m.actuator_gainprm[a, 0]
+            plain = (m.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+                     and m.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE
+                     and m.actuator_dyntype[a] == mujoco.mjtDyn.mjDYN_NONE
+                     and scale > 0.0
+                     and not m.actuator_forcelimited[a])
+            if plain and m.actuator_ctrllimited[a]:
+                lo, hi = m.actuator_ctrlrange[a] * scale
+                plain = lo <= -tau_max + 1e-9 and hi >= tau_max - 1e-9
+            if not plain:
+                # A narrower or shaped actuator would change the torque we were asked for.
+                return None, None
+            act.append(a)
+            gear.append(scale)
+        return np.array(act), np.array(gear)
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self, state: RobotState) -> None:
+        if not isinstance(state, RobotState):
+            raise InvalidInputError(f"MujocoBackend.reset: expected a RobotState, got {type(state).__name__}")
+        m, d = self.m, self.d
+        mujoco.mj_resetData(m, d)
+        qa, va = self._free_qadr, self._free_vadr
+        quat = np.asarray(state.base_quat, dtype=float)
+        quat = quat / np.linalg.norm(quat)
+        R = quat_to_matrix(quat)
+        d.qpos[qa:qa + 3] = state.base_pos
+        d.qpos[qa + 3:qa + 7] = quat
+        d.qvel[va:va + 3] = state.base_lin_vel
+        d.qvel[va + 3:va + 6] = R.T @ np.asarray(state.base_ang_vel, dtype=float)
+        d.qpos[self._jq] = state.q
+        d.qvel[self._jv] = state.qd
+        d.time = float(state.t)
+        d.eq_active[self._hold_eq] = 0
+        self._held = False
+        self._forces[:] = 0.0
+        self._max_fn[:] = 0.0
+        self._other_contact = False
+        mujoco.mj_forward(m, d)
+        self._fwd_dirty = False
+
+    def get_state(self) -> RobotState:
+        d = self.d
+        qa, va = self._free_qadr, self._free_vadr
+        quat = d.qpos[qa + 3:qa + 7].copy()
+        R = quat_to_matrix(quat)
+        return RobotState(
+            t=float(d.time),
+            base_pos=d.qpos[qa:qa + 3].copy(),
+            base_quat=quat / np.linalg.norm(quat),
+            base_lin_vel=d.qvel[va:va + 3].copy(),
+            base_ang_vel=R @ d.qvel[va + 3:va + 6],
+            q=d.qpos[self._jq].copy(),
+            qd=d.qvel[self._jv].copy(),
+        )
+
+    def _forward(self) -> None:
+        # mj_step leaves positions-derived quantities at the state before integration;
+        # recompute them only when someone asks for them.
+        if self._fwd_dirty:
+            mujoco.mj_forward(self.m, self.d)
+            self._fwd_dirty = False
+
+    def com(self) -> tuple[np.ndarray, np.ndarray]:
+        self._forward()
+        mujoco.mj_subtreeVel(self.m, self.d)
+        b = self._base_body
+        return self.d.subtree_com[b].copy(), self.d.subtree_linvel[b].copy()
+
+    def foot_positions(self) -> np.ndarray:
+        self._forward()
+        return self.d.xpos[self._foot_bodies].copy()
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, tau: np.ndarray, n: int = 1) -> None:
+        tau = check_shape("tau", tau, (6,), "MujocoBackend.step")
+        if int(n) != n or n < 1:
+            raise InvalidInputError(f"MujocoBackend.step: n must be a positive integer, got {n!r}")
+        tau = np.clip(tau, -self._tau_max, self._tau_max)
+        m, d = self.m, self.d
+        if self._actuator is not None:
+            d.ctrl[self._actuator] = tau / self._gear
+        else:
+            d.qfrc_applied[self._jv] = tau
+        for _ in range(int(n)):
+            mujoco.mj_step(m, d)
+            self._read_contacts()
+        self._fwd_dirty = True
+        if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
+            raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
+                                  f"(warnings: {self.warnings()})")
+
+    def _read_contacts(self) -> None:
+        m, d = self.m, self.d
+        forces = np.zeros((2, 3))
+        con = d.contact
+        for i in range(d.ncon):
+            if con.efc_address[i] < 0:
+                continue
+            g1, g2 = int(con.geom1[i]), int(con.geom2[i])
+            floor1, floor2 = g1 in self._floor_geoms, g2 in self._floor_geoms
+            if floor1 == floor2:
+                continue  # self-collision, or not the floor
+            other = g2 if floor1 else g1
+            mujoco.mj_contactForce(m, d, i, self._contact_buf)
+            # The contact normal points from geom1 to geom2; the force acts on geom2 along it.
+            f = con.frame[i].reshape(3, 3).T @ self._contact_buf[:3]
+            if not floor1:
+                f = -f
+            if other == self._foot_geoms[0]:
+                forces[0] += f
+            elif other == self._foot_geoms[1]:
+                forces[1] += f
+            elif other in self._robot_geoms and self._contact_buf[0] > 0.0:
+                self._other_contact = True
+        self._forces = forces
+        np.maximum(self._max_fn, forces[:, 2], out=self._max_fn)
+
+    def contacts(self) -> ContactReading:
+        fn = self._forces[:, 2].copy()
+        reading = ContactReading(
+            in_contact=fn > self.contact_threshold,
+            forces=self._forces.copy(),
+            max_normal_force=np.maximum(self._max_fn, fn),
+            other_ground_contact=bool(self._other_contact),
+        )
+        # The next reading's maximum starts from the force now acting.
+        self._max_fn = np.maximum(fn, 0.0)
+        self._other_contact = False
+        return reading
+
+    # -- world -----------------------------------------------------------------------------
+    def set_ground_friction(self, mu: float) -> None:
+        """Set the sliding friction of the floor and the feet to ``mu``.
+
+        MuJoCo combines two geoms' friction by their priority (the feet have priority in
+        the model) or by the maximum, so setting both makes ``mu`` the effective value.
+        """
+        mu = float(mu)
+        if not (np.isfinite(mu) and mu >= 0.0):
+            raise InvalidInputError(f"MujocoBackend.set_ground_friction: mu must be >= 0, got {mu!r}")
+        for g in list(self._floor_geoms) + self._foot_geoms:
+            self.m.geom_friction[g, 0] = mu
+
+    def hold_base(self, fixed: bool) -> None:
+        """Weld the base to the world at its current pose (``True``) or release it.
+
+        The weld is a stiff MuJoCo equality constraint (see the module docstring). The base
+        velocity is zeroed when the weld engages so the constraint does not have to absorb it.
+        """
+        m, d = self.m, self.d
+        if fixed:
+            qa, va = self._free_qadr, self._free_vadr
+            data = m.eq_data[self._hold_eq]
+            data[:] = 0.0
+            data[3:6] = d.qpos[qa:qa + 3]
+            data[6:10] = d.qpos[qa + 3:qa + 7]
+            data[10] = 1.0  # torquescale
+            d.qvel[va:va + 6] = 0.0
+            d.eq_active[self._hold_eq] = 1
+        else:
+            d.eq_active[self._hold_eq] = 0
+        self._held = bool(fixed)
+        self._fwd_dirty = True
+
+    def apply_base_impulse(self, impulse: np.ndarray) -> None:
+        J = check_shape("impulse", impulse, (3,), "MujocoBackend.apply_base_impulse")
+        va = self._free_vadr
+        self.d.qvel[va:va + 3] += J / self.robot.total_mass
+        self._fwd_dirty = True
+
+    # -- diagnostics -----------------------------------------------------------------------
+    @property
+    def version(self) -> str:
+        return f"mujoco {mujoco.__version__}"
+
+    def warnings(self) -> list[str]:
+        """MuJoCo's warning counters (``d.warning``) that are non-zero since the last reset."""
+        out = []
+        for name, w in mujoco.mjtWarning.__members__.items():
+            if name == "mjNWARNING":
+                continue
+            stat = self.d.warning[int(w)]
+            if stat.number > 0:
+                out.append(f"{name}: {stat.number} time(s), last info {stat.lastinfo}")
+        return out
+
+    def close(self) -> None:
+        self.d = None
+        self.m = None
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register("backend", "mujoco", MujocoBackend)

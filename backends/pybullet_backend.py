@@ -1,0 +1,369 @@
+"""PyBullet simulator backend (headless, ``DIRECT`` mode).
+
+Reads the robot's URDF and runs it with flatslip's conventions.
+
+Boundary conversions (see :mod:`flatslip.core.conventions`):
+
+* PyBullet quaternions are (x, y, z, w); flatslip's are (w, x, y, z).
+* PyBullet diagonalises a non-diagonal inertia tensor into a rotated *inertial* frame and
+  ``getBasePositionAndOrientation``/``getBaseVelocity`` report that frame (its origin is the
+  base CoM, its orientation the principal axes: -26° of pitch for this robot). The backend
+  converts to the URDF link frame with the local inertial pose from ``getDynamicsInfo``:
+  ``T_link = T_inertial · T_local⁻¹`` and ``v_link = v_com + ω × (p_link - p_com)``, and the
+  inverse on :meth:`reset`. Angular velocity is in the world frame in both.
+* Joint values are gathered by joint name into the canonical order.
+
+Choices (the paper is silent on all of these):
+
+* The URDF is loaded with ``URDF_USE_INERTIA_FROM_FILE`` (PyBullet would otherwise recompute
+  the inertia from the collision shapes) and ``URDF_USE_SELF_COLLISION |
+  URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS``. The MJCF's contype/conaffinity bits make
+  the two legs collide with each other and everything collide with the floor, but no link
+  collide with the base or with its own leg; in a serial leg every same-leg pair and every
+  base-leg pair is an ancestor pair, so excluding all ancestors gives the same set.
+* PyBullet's default velocity motors are switched off (``VELOCITY_CONTROL`` with force 0) so
+  that torque control is real; joint damping and the per-body linear/angular damping (0.04
+  by default) are zeroed, since MuJoCo and the controllers' models have none; the joint
+  speed cap (100 rad/s by default) is raised so that it never acts.
+* Friction: PyBullet multiplies the two surfaces' coefficients. The plane has 1.0, so each
+  link's own coefficient is the effective one: the feet get ``mu`` (0.6), other links the
+  model's 0.6.
+* Torques are set with ``TORQUE_CONTROL`` before every physics step (PyBullet applies them
+  for one step), clamped to ``robot.torque_limits``.
+* Contacts are read after every ``stepSimulation``: an impact in PyBullet often lasts one
+  physics step, so ``max_normal_force`` keeps the maximum since the previous
+  :meth:`contacts` call.
+* :meth:`reset` first restores the world saved right after loading (``saveState``), which
+  also clears the solver's cached contact impulses, so that two runs from the same state
+  give identical trajectories.
+* :meth:`hold_base` adds a ``JOINT_FIXED`` constraint between the base and the world at the
+  base's current pose (``createConstraint``), with a large ``maxForce``.
+* :meth:`apply_base_impulse` adds J / m_total to the base's linear velocity; angular and
+  joint velocities are unchanged, so every link's velocity changes by the same amount and
+  the total momentum by exactly J (the paper's method).
+"""
+
+from __future__ import annotations
+
+from importlib import metadata
+
+import numpy as np
+
+from flatslip.core.conventions import quat_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
+from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationError, check_shape
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import Backend
+from flatslip.core.robot import GRAVITY, RobotModel
+from flatslip.core.types import ContactReading, RobotState
+
+try:
+    import pybullet as pb
+except ImportError as exc:  # pragma: no cover - pybullet is a hard dependency
+    raise FlatslipError("the PyBullet backend needs the 'pybullet' package (pip install pybullet)") from exc
+
+#: Normal force in N above which a foot counts as in contact.
+CONTACT_THRESHOLD = 1.0
+#: Friction coefficient of the ground plane; PyBullet multiplies it with each link's.
+PLANE_FRICTION = 1.0
+_HOLD_MAX_FORCE = 1e6  # N: far above anything 33.5 N·m joints or gravity can produce
+
+
+def _qmul_xyzw(a, b) -> np.ndarray:
+    # Hamilton product in PyBullet's (x, y, z, w) order, in double precision: PyBullet's own
+    # multiplyTransforms works in single precision (errors of 1e-8).
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])
+
+
+class PyBulletBackend(Backend):
+    """The robot in PyBullet, headless (``DIRECT`` mode).
+
+    Args:
+        robot: Robot description; ``robot.urdf_path`` is loaded.
+        dt: Physics time step in s (default 1 ms).
+        contact_threshold: Normal force in N above which a foot counts as in contact.
+        solver_iterations: PyBullet's ``numSolverIterations`` (default 50, PyBullet's own).
+    """
+
+    capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        dt: float = 1e-3,
+        contact_threshold: float = CONTACT_THRESHOLD,
+        solver_iterations: int = 50,
+    ):
+        if robot is None:
+            raise InvalidInputError("PyBulletBackend: robot is required (flatslip.models.load_robot())")
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise InvalidInputError(f"PyBulletBackend: dt must be a positive time step in s, got {dt!r}")
+        self.robot = robot
+        self.dt = float(dt)
+        self.contact_threshold = float(contact_threshold)
+        self._tau_max = np.asarray(robot.torque_limits, dtype=float)
+        self._cid = pb.connect(pb.DIRECT)
+        if self._cid < 0:
+            raise FlatslipError("PyBulletBackend: cannot start a PyBullet DIRECT client")
+        cid = self._cid
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=cid)
+        pb.setTimeStep(self.dt, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSubSteps=0, numSolverIterations=int(solver_iterations),
+                                     deterministicOverlappingPairs=1, physicsClientId=cid)
+        plane_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        self._plane = pb.createMultiBody(0.0, plane_shape, physicsClientId=cid)
+        pb.changeDynamics(self._plane, -1, lateralFriction=PLANE_FRICTION, restitution=0.0,
+                          rollingFriction=0.0, spinningFriction=0.0, physicsClientId=cid)
+        flags = (pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_SELF_COLLISION
+                 | pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS)
+        try:
+            self._body = pb.loadURDF(str(robot.urdf_path), basePosition=(0.0, 0.0, 10.0),
+                                     useFixedBase=False, flags=flags, physicsClientId=cid)
+        except pb.error as exc:
+            pb.disconnect(cid)
+            raise FlatslipError(f"PyBulletBackend: cannot load URDF {robot.urdf_path}: {exc}") from exc
+        self._index_model(robot)
+        self._configure_dynamics(robot)
+        self._hold = None
+        self._forces = np.zeros((2, 3))
+        self._max_fn = np.zeros(2)
+        self._other_contact = False
+        self._initial_world = pb.saveState(physicsClientId=cid)
+        self._t = 0.0
+
+    # -- construction ----------------------------------------------------------------------
+    def _index_model(self, robot: RobotModel) -> None:
+        cid, body = self._cid, self._body
+        base_name = pb.getBodyInfo(body, physicsClientId=cid)[0].decode()
+        if base_name != robot.base_link:
+            raise FlatslipError(f"PyBulletBackend: URDF root link is {base_name!r}, expected {robot.base_link!r}")
+        joints, links = {}, {}
+        self._n_links = pb.getNumJoints(body, physicsClientId=cid)
+        self._revolute = []
+        for j in range(self._n_links):
+            info = pb.getJointInfo(body, j, physicsClientId=cid)
+            joints[info[1].decode()] = j
+            links[info[12].decode()] = j
+            if info[2] != pb.JOINT_FIXED:
+                self._revolute.append(j)
+        missing = [n for n in robot.joint_names if n not in joints]
+        if missing:
+            raise FlatslipError(f"PyBulletBackend: URDF lacks joints {missing}; it has {sorted(joints)}")
+        self._joints = [joints[n] for n in robot.joint_names]
+        missing = [n for n in robot.foot_links if n not in links]
+        if missing:
+            raise FlatslipError(f"PyBulletBackend: URDF lacks foot links {missing}; it has {sorted(links)}")
+        self._feet = [links[n] for n in robot.foot_links]
+        dyn = pb.getDynamicsInfo(body, -1, physicsClientId=cid)
+        # Pose of the base's inertial (principal-axes) frame in the base link frame.
+        self._local_pos = np.asarray(dyn[3], dtype=float)
+        self._local_orn = np.asarray(dyn[4], dtype=float)
+        self._local_orn_conj = self._local_orn * np.array([-1.0, -1.0, -1.0, 1.0])
+        self._masses = np.array([pb.getDynamicsInfo(body, k, physicsClientId=cid)[0]
+                                 for k in range(-1, self._n_links)])
+        self._all_links = list(range(self._n_links))
+
+    def _configure_dynamics(self, robot: RobotModel) -> None:
+        cid, body = self._cid, self._body
+        for k in range(-1, self._n_links):
+            pb.changeDynamics(body, k, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              restitution=0.0, rollingFriction=0.0, spinningFriction=0.0,
+                              maxJointVelocity=1e4, physicsClientId=cid)
+            if k not in self._feet:
+                pb.changeDynamics(body, k, lateralFriction=float(robot.mu), physicsClientId=cid)
+        self.set_ground_friction(robot.mu)
+        # Without this, every joint has a velocity motor that brakes it like a damper.
+        pb.setJointMotorControlArray(body, self._revolute, pb.VELOCITY_CONTROL,
+                                     forces=[0.0] * len(self._revolute), physicsClientId=cid)
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self, state: RobotState) -> None:
+        if not isinstance(state, RobotState):
+            raise InvalidInputError(f"PyBulletBackend.reset: expected a RobotState, got {type(state).__name__}")
+        cid, body = self._cid, self._body
+        self.hold_base(False)
+        pb.restoreState(self._initial_world, physicsClientId=cid)
+        quat = np.asarray(state.base_quat, dtype=float)
+        quat = quat / np.linalg.norm(quat)
+        R = quat_to_matrix(quat)
+        pos_i = np.asarray(state.base_pos, dtype=float) + R @ self._local_pos
+        orn_i = _qmul_xyzw(quat_wxyz_to_xyzw(quat), self._local_orn)
+        omega = np.asarray(state.base_ang_vel, dtype=float)
+        v_com = np.asarray(state.base_lin_vel, dtype=float) + np.cross(omega, R @ self._local_pos)
+        pb.resetBasePositionAndOrientation(body, pos_i, orn_i, physicsClientId=cid)
+        pb.resetBaseVelocity(body, v_com, omega, physicsClientId=cid)
+        for j, q, qd in zip(self._joints, state.q, state.qd):
+            pb.resetJointState(body, j, float(q), float(qd), physicsClientId=cid)
+        self._t = float(state.t)
+        self._forces[:] = 0.0
+        self._max_fn[:] = 0.0
+        self._other_contact = False
+
+    def _base_link_pose(self):
+        pos_i, orn_i = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
+        orn = _qmul_xyzw(orn_i, self._local_orn_conj)
+        pos = np.asarray(pos_i) - quat_to_matrix(quat_xyzw_to_wxyz(orn)) @ self._local_pos
+        return pos, orn, np.asarray(pos_i)
+
+    def get_state(self) -> RobotState:
+        cid, body = self._cid, self._body
+        pos, orn, pos_i = self._base_link_pose()
+        v_com, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+        omega = np.asarray(omega)
+        v = np.asarray(v_com) + np.cross(omega, pos - pos_i)
+        js = pb.getJointStates(body, self._joints, physicsClientId=cid)
+        quat = quat_xyzw_to_wxyz(orn)
+        return RobotState(
+            t=self._t,
+            base_pos=pos,
+            base_quat=quat / np.linalg.norm(quat),
+            base_lin_vel=v,
+            base_ang_vel=omega,
+            q=np.array([s[0] for s in js]),
+            qd=np.array([s[1] for s in js]),
+        )
+
+    def com(self) -> tuple[np.ndarray, np.ndarray]:
+        cid, body = self._cid, self._body
+        pos_i, _ = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        v_i, _ = pb.getBaseVelocity(body, physicsClientId=cid)
+        links = pb.getLinkStates(body, self._all_links, computeLinkVelocity=1,
+                                 computeForwardKinematics=1, physicsClientId=cid)
+        # Link state index 0 is the link's CoM position, 6 its CoM linear velocity (world).
+        p = np.vstack([pos_i] + [s[0] for s in links])
+        v = np.vstack([v_i] + [s[6] for s in links])
+        m = self._masses
+        return m @ p / m.sum(), m @ v / m.sum()
+
+    def foot_positions(self) -> np.ndarray:
+        states = pb.getLinkStates(self._body, self._feet, computeForwardKinematics=1,
+                                  physicsClientId=self._cid)
+        # Index 4 is the URDF link frame: the foot link's origin is the sphere centre.
+        return np.array([s[4] for s in states])
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, tau: np.ndarray, n: int = 1) -> None:
+        tau = check_shape("tau", tau, (6,), "PyBulletBackend.step")
+        if int(n) != n or n < 1:
+            raise InvalidInputError(f"PyBulletBackend.step: n must be a positive integer, got {n!r}")
+        forces = np.clip(tau, -self._tau_max, self._tau_max).tolist()
+        cid, body = self._cid, self._body
+        for _ in range(int(n)):
+            pb.setJointMotorControlArray(body, self._joints, pb.TORQUE_CONTROL, forces=forces,
+                                         physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            self._t += self.dt
+            self._read_contacts()
+        pos = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
+        if not np.all(np.isfinite(pos)):
+            raise SimulationError(f"PyBulletBackend: the simulation diverged at t = {self._t:.4f} s")
+
+    def _read_contacts(self) -> None:
+        forces = np.zeros((2, 3))
+        left, right = self._feet
+        for c in pb.getContactPoints(bodyA=self._body, bodyB=self._plane, physicsClientId=self._cid):
+            fn = c[9]
+            # Force on the robot (body A): normal along contactNormalOnB, friction along the
+            # two lateral directions as PyBullet reports them.
+            f = fn * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+            link = c[3]
+            if link == left:
+                forces[0] += f
+            elif link == right:
+                forces[1] += f
+            elif fn > 0.0:
+                self._other_contact = True
+        self._forces = forces
+        np.maximum(self._max_fn, forces[:, 2], out=self._max_fn)
+
+    def contacts(self) -> ContactReading:
+        fn = self._forces[:, 2].copy()
+        reading = ContactReading(
+            in_contact=fn > self.contact_threshold,
+            forces=self._forces.copy(),
+            max_normal_force=np.maximum(self._max_fn, fn),
+            other_ground_contact=bool(self._other_contact),
+        )
+        self._max_fn = np.maximum(fn, 0.0)
+        self._other_contact = False
+        return reading
+
+    # -- world -----------------------------------------------------------------------------
+    def set_ground_friction(self, mu: float) -> None:
+        """Make ``mu`` the effective foot-ground friction coefficient.
+
+        PyBullet multiplies the coefficients of the two surfaces; the plane keeps 1.0 and
+        the feet get ``mu``.
+        """
+        mu = float(mu)
+        if not (np.isfinite(mu) and mu >= 0.0):
+            raise InvalidInputError(f"PyBulletBackend.set_ground_friction: mu must be >= 0, got {mu!r}")
+        for foot in self._feet:
+            pb.changeDynamics(self._body, foot, lateralFriction=mu / PLANE_FRICTION, physicsClientId=self._cid)
+
+    def hold_base(self, fixed: bool) -> None:
+        """Fix the base to the world at its current pose (``True``) or release it.
+
+        Uses a ``JOINT_FIXED`` constraint (see the module docstring). The base velocity is
+        zeroed when the constraint engages.
+        """
+        cid, body = self._cid, self._body
+        if fixed and self._hold is None:
+            pos_i, orn_i = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+            pb.resetBaseVelocity(body, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), physicsClientId=cid)
+            self._hold = pb.createConstraint(body, -1, -1, -1, pb.JOINT_FIXED, (0.0, 0.0, 0.0),
+                                             parentFramePosition=(0.0, 0.0, 0.0),
+                                             childFramePosition=pos_i, childFrameOrientation=orn_i,
+                                             physicsClientId=cid)
+            pb.changeConstraint(self._hold, maxForce=_HOLD_MAX_FORCE, physicsClientId=cid)
+        elif not fixed and self._hold is not None:
+            pb.removeConstraint(self._hold, physicsClientId=cid)
+            self._hold = None
+
+    def apply_base_impulse(self, impulse: np.ndarray) -> None:
+        J = check_shape("impulse", impulse, (3,), "PyBulletBackend.apply_base_impulse")
+        cid, body = self._cid, self._body
+        v, w = pb.getBaseVelocity(body, physicsClientId=cid)
+        pb.resetBaseVelocity(body, np.asarray(v) + J / self.robot.total_mass, w, physicsClientId=cid)
+
+    # -- diagnostics -----------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return self._t
+
+    @property
+    def version(self) -> str:
+        try:
+            return f"pybullet {metadata.version('pybullet')} (API {pb.getAPIVersion(physicsClientId=self._cid)})"
+        except metadata.PackageNotFoundError:  # pragma: no cover
+            return f"pybullet (API {pb.getAPIVersion()})"
+
+    def warnings(self) -> list[str]:
+        """PyBullet has no warning counters; divergence raises in :meth:`step` instead."""
+        return []
+
+    def close(self) -> None:
+        if self._cid is not None and self._cid >= 0:
+            try:
+                pb.disconnect(self._cid)
+            except pb.error:
+                pass
+            self._cid = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register("backend", "pybullet", PyBulletBackend)
