@@ -64,6 +64,7 @@ class _Model:
         self.base_box_center = np.asarray(raw["base"]["collision_center"], dtype=float)
         leg = raw["leg"]
         self.thigh_r = float(leg["thigh_collision_radius"])
+        self.thigh_len = float(leg["thigh_collision_length"])
         self.shank_r = float(leg["shank_collision_radius"])
         self.shank_len = float(leg["shank_collision_length"])
         self.timestep = float(raw["simulation"]["timestep"])
@@ -81,7 +82,7 @@ class _Model:
     def collision(self, part: str):
         """(kind, size, centre) of a leg link's collision primitive in its frame, or None."""
         if part == "thigh":
-            return "cylinder", (self.thigh_r, self.spec.thigh_length), (0.0, 0.0, -0.5 * self.spec.thigh_length)
+            return "cylinder", (self.thigh_r, self.thigh_len), (0.0, 0.0, -0.5 * self.thigh_len)
         if part == "shank":
             return "cylinder", (self.shank_r, self.shank_len), (0.0, 0.0, -0.5 * self.shank_len)
         if part == "foot":

@@ -60,13 +60,13 @@
       <inertia ixx="0.0002053333333" ixy="0" ixz="0" iyy="0.0002053333333" iyz="0" izz="4.4e-05"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.018" length="0.2"/></geometry>
+      <origin xyz="0 0 -0.095" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.018" length="0.19"/></geometry>
       <material name="thigh"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.018" length="0.2"/></geometry>
+      <origin xyz="0 0 -0.095" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.018" length="0.19"/></geometry>
     </collision>
     <contact>
       <lateral_friction value="0.6"/>
@@ -158,13 +158,13 @@
       <inertia ixx="0.0002053333333" ixy="0" ixz="0" iyy="0.0002053333333" iyz="0" izz="4.4e-05"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.018" length="0.2"/></geometry>
+      <origin xyz="0 0 -0.095" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.018" length="0.19"/></geometry>
       <material name="thigh"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.018" length="0.2"/></geometry>
+      <origin xyz="0 0 -0.095" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.018" length="0.19"/></geometry>
     </collision>
     <contact>
       <lateral_friction value="0.6"/>

@@ -46,8 +46,8 @@
         <body name="left_thigh" pos="0 0 -0.02">
           <inertial pos="0 0 -0.04" mass="0.22" diaginertia="0.0002053333333 0.0002053333333 4.4e-05"/>
           <joint name="left_hip_flexion" axis="0 1 0" range="-2 1.2"/>
-          <geom class="visual" type="cylinder" size="0.018 0.1" pos="0 0 -0.1" rgba="0.8 0.45 0.1 1"/>
-          <geom name="left_thigh" class="left_leg" type="cylinder" size="0.018 0.1" pos="0 0 -0.1"/>
+          <geom class="visual" type="cylinder" size="0.018 0.095" pos="0 0 -0.095" rgba="0.8 0.45 0.1 1"/>
+          <geom name="left_thigh" class="left_leg" type="cylinder" size="0.018 0.095" pos="0 0 -0.095"/>
           <body name="left_shank" pos="0 0 -0.2">
             <inertial pos="0 0 -0.1" mass="0.08" diaginertia="0.0002695466667 0.0002695466667 5.76e-06"/>
             <joint name="left_knee" axis="0 1 0" range="0.2 2.6"/>
@@ -69,8 +69,8 @@
         <body name="right_thigh" pos="0 0 -0.02">
           <inertial pos="0 0 -0.04" mass="0.22" diaginertia="0.0002053333333 0.0002053333333 4.4e-05"/>
           <joint name="right_hip_flexion" axis="0 1 0" range="-2 1.2"/>
-          <geom class="visual" type="cylinder" size="0.018 0.1" pos="0 0 -0.1" rgba="0.8 0.45 0.1 1"/>
-          <geom name="right_thigh" class="right_leg" type="cylinder" size="0.018 0.1" pos="0 0 -0.1"/>
+          <geom class="visual" type="cylinder" size="0.018 0.095" pos="0 0 -0.095" rgba="0.8 0.45 0.1 1"/>
+          <geom name="right_thigh" class="right_leg" type="cylinder" size="0.018 0.095" pos="0 0 -0.095"/>
           <body name="right_shank" pos="0 0 -0.2">
             <inertial pos="0 0 -0.1" mass="0.08" diaginertia="0.0002695466667 0.0002695466667 5.76e-06"/>
             <joint name="right_knee" axis="0 1 0" range="0.2 2.6"/>
