@@ -1,0 +1,217 @@
+"""Rigid-body terms of the robot from pinocchio, for controllers and for the closed loop.
+
+:class:`RobotDynamics` loads the model's URDF with a free-flyer root and, from a flatslip
+:class:`~flatslip.core.types.RobotState`, computes everything a whole-body controller needs:
+mass matrix, nonlinear effects, CoM with its Jacobian and drift, and per foot the sphere centre
+and the ground contact point with their Jacobians and drifts. It never reads a simulator: the
+controller must be the same code whichever backend runs the robot, as it would be on hardware.
+
+Conventions:
+
+* Generalised velocity v (12,) and acceleration a (12,) are pinocchio's: base twist in the
+  base (local) frame as (linear, angular), then the six joints in canonical order
+  (:data:`flatslip.core.robot.JOINT_NAMES`). Use
+  :func:`flatslip.core.conventions.pinocchio_acc_to_world` to turn ``a`` into flatslip's
+  world-frame base accelerations.
+* Every point Jacobian J (3, 12) maps v to the point's velocity in the world frame; its
+  drift is the point's acceleration at a = 0 ("J̇v"), so the point's world acceleration is
+  ``J @ a + drift``.
+* Dynamics: ``M a + nle = Sᵀ τ + Σ_i J_contact_iᵀ F_i`` with F_i the world-frame ground
+  force on foot i, M symmetric (pinocchio's ``crba`` fills only its upper triangle; it is
+  symmetrised here).
+
+The foot sphere (radius r) touches flat ground at its lowest point p = c − r ẑ, where c is
+the sphere centre. The foot rolls: the material point at the contact changes as the shank
+turns, while the offset d = −r ẑ stays fixed *in the world*. Hence
+
+* contact Jacobian: J_p = J_c − [d]× J_ω (velocity of the foot's material point at p; the
+  same matrix maps the contact force to generalised forces, as the force acts at p);
+* no-slip while rolling means v_p = 0 at every instant; differentiating with d world-fixed
+  gives a_c + α × d = 0, so the contact drift is drift_c − [d]× drift_ω, without the
+  ω × (ω × d) term the material point itself would have;
+* the *swing* task tracks the lowest point c − r ẑ as well, whose velocity is the centre's
+  (d is constant in the world), so foot references are in the same frame as footholds
+  (the contact point, z = ground height).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flatslip.core.errors import InvalidInputError
+from flatslip.core.robot import RobotModel
+from flatslip.core.types import RobotState
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """[w]×, the (3, 3) matrix with [w]× x = w × x."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+class RobotDynamics:
+    """pinocchio model of a :class:`~flatslip.core.robot.RobotModel` and its terms at one state.
+
+    Call :meth:`update` with a state, then read the attributes (all preallocated, overwritten
+    by the next :meth:`update`; copy them to keep them).
+
+    Attributes:
+        model, data: pinocchio model (free-flyer root) and its data.
+        M: Mass matrix, symmetric, (12, 12).
+        nle: Nonlinear effects C(q, v) v + g(q) (gravity included), (12,).
+        com: Whole-body CoM in the world frame, m, (3,).
+        com_vel: CoM velocity in the world frame, m/s, (3,).
+        J_com: CoM Jacobian (3, 12). com_drift: CoM acceleration at a = 0, m/s², (3,).
+        R: Base rotation world <- base, (3, 3).
+        foot_centre: Foot-sphere centres in the world, m, (2, 3).
+        foot_centre_vel: Their world velocities, m/s, (2, 3).
+        J_foot: Foot-centre linear Jacobians (2, 3, 12). foot_drift: their drifts (2, 3).
+        J_foot_ang: Foot angular-velocity (world) Jacobians (2, 3, 12).
+        contact_point: Lowest points of the foot spheres, m, (2, 3).
+        J_contact: Rolling-contact Jacobians (2, 3, 12). contact_drift: their drifts (2, 3).
+    """
+
+    def __init__(self, robot: RobotModel):
+        import pinocchio as pin
+
+        self._pin = pin
+        self.robot = robot
+        self.model = pin.buildModelFromUrdf(str(robot.urdf_path), pin.JointModelFreeFlyer())
+        self.data = self.model.createData()
+        self.nv = self.model.nv
+        if self.nv != 6 + len(robot.joint_names):
+            raise InvalidInputError(
+                f"RobotDynamics: {robot.urdf_path} has {self.nv - 6} actuated DoF, expected "
+                f"{len(robot.joint_names)} ({', '.join(robot.joint_names)})"
+            )
+        names = list(self.model.names)
+        missing = [j for j in robot.joint_names if j not in names]
+        if missing:
+            raise InvalidInputError(
+                f"RobotDynamics: joints {missing} not in {robot.urdf_path}; its joints: {names[2:]}"
+            )
+        # Canonical joint k lives at pinocchio velocity index v_index[k].
+        self.v_index = np.array([self.model.joints[self.model.getJointId(j)].idx_v for j in robot.joint_names])
+        self.q_index = np.array([self.model.joints[self.model.getJointId(j)].idx_q for j in robot.joint_names])
+        self._identity_order = bool(np.array_equal(self.v_index, np.arange(6, self.nv)))
+        frame_names = [f.name for f in self.model.frames]
+        for link in robot.foot_links:
+            if not self.model.existFrame(link):
+                raise InvalidInputError(f"RobotDynamics: foot link {link!r} not in {robot.urdf_path}; frames: {frame_names}")
+        self.foot_frames = [self.model.getFrameId(link) for link in robot.foot_links]
+        self.foot_radius = float(robot.foot_radius)
+        self._d = np.array([0.0, 0.0, -self.foot_radius])
+        self._skew_d = skew(self._d)
+        self._a0 = np.zeros(self.nv)
+        self._lower = np.tril_indices(self.nv, -1)
+        self.q_pin = np.zeros(self.model.nq)
+        self.v_pin = np.zeros(self.nv)
+
+        self.M = np.zeros((self.nv, self.nv))
+        self.nle = np.zeros(self.nv)
+        self.com = np.zeros(3)
+        self.com_vel = np.zeros(3)
+        self.J_com = np.zeros((3, self.nv))
+        self.com_drift = np.zeros(3)
+        self.R = np.eye(3)
+        self.foot_centre = np.zeros((2, 3))
+        self.foot_centre_vel = np.zeros((2, 3))
+        self.J_foot = np.zeros((2, 3, self.nv))
+        self.J_foot_ang = np.zeros((2, 3, self.nv))
+        self.foot_drift = np.zeros((2, 3))
+        self.foot_ang_drift = np.zeros((2, 3))
+        self.contact_point = np.zeros((2, 3))
+        self.J_contact = np.zeros((2, 3, self.nv))
+        self.contact_drift = np.zeros((2, 3))
+
+    # -- conversions -----------------------------------------------------------------------
+    def to_pinocchio(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        """flatslip state -> pinocchio (q (13,), v (12,)) in this model's joint order.
+
+        Same result as :func:`flatslip.core.conventions.state_to_pinocchio` (a test checks it),
+        computed with pinocchio's quaternion to stay cheap inside the control loop. Also sets
+        :attr:`R` to the base rotation.
+        """
+        quat = state.base_quat
+        q = self.q_pin
+        q[0:3] = state.base_pos
+        q[3:6] = quat[1:4]
+        q[6] = quat[0]
+        # Normalised like conventions.quat_to_matrix, so a slightly off-unit estimate is harmless.
+        q[3:7] /= math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
+        R = self._pin.Quaternion(q[3:7]).toRotationMatrix()
+        self.R[:] = R
+        v = self.v_pin
+        np.matmul(state.base_lin_vel, R, out=v[0:3])  # Rᵀ v_world
+        np.matmul(state.base_ang_vel, R, out=v[3:6])
+        q[self.q_index] = state.q
+        v[self.v_index] = state.qd
+        return q, v
+
+    def acc_to_world(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """pinocchio acceleration (12,) at the last :meth:`update` state -> flatslip's
+        (base_lin_acc world (3,), base_ang_acc world (3,), qdd canonical (6,)).
+
+        Same as :func:`flatslip.core.conventions.pinocchio_acc_to_world` (a test checks it):
+        d/dt (R v_l) = R (a_l + ω_l × v_l) and d/dt (R ω_l) = R α_l.
+        """
+        v = self.v_pin
+        lin = self.R @ (a[0:3] + self._pin.skew(v[3:6]) @ v[0:3])
+        ang = self.R @ a[3:6]
+        return lin, ang, a[self.v_index]
+
+    def joint_rows(self, x: np.ndarray) -> np.ndarray:
+        """The canonical-order joint entries of a pinocchio-ordered vector (12,) -> (6,)."""
+        return x[self.v_index]
+
+    # -- computation -----------------------------------------------------------------------
+    def update(self, state: RobotState) -> None:
+        """Compute every term at ``state`` (flatslip conventions)."""
+        pin = self._pin
+        m, d = self.model, self.data
+        q, v = self.to_pinocchio(state)
+        pin.crba(m, d, q)
+        # crba fills the upper triangle only.
+        np.copyto(self.M, d.M)
+        self.M[self._lower] = self.M.T[self._lower]
+        self.nle[:] = pin.nonLinearEffects(m, d, q, v)
+        pin.computeJointJacobians(m, d, q)
+        # Forward kinematics to the acceleration level with a = 0 gives every drift term.
+        pin.centerOfMass(m, d, q, v, self._a0)
+        self.com[:] = d.com[0]
+        self.com_vel[:] = d.vcom[0]
+        self.com_drift[:] = d.acom[0]
+        self.J_com[:] = pin.jacobianCenterOfMass(m, d, q, False)
+        pin.updateFramePlacements(m, d)
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        for i, fid in enumerate(self.foot_frames):
+            J6 = pin.getFrameJacobian(m, d, fid, lwa)
+            acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
+            self.foot_centre[i] = d.oMf[fid].translation
+            self.J_foot[i] = J6[:3]
+            self.J_foot_ang[i] = J6[3:]
+            self.foot_drift[i] = acc.linear
+            self.foot_ang_drift[i] = acc.angular
+        np.matmul(self.J_foot, v, out=self.foot_centre_vel)
+        self.contact_point[:] = self.foot_centre + self._d
+        # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring).
+        np.subtract(self.J_foot, self._skew_d @ self.J_foot_ang, out=self.J_contact)
+        np.subtract(self.foot_drift, self.foot_ang_drift @ self._skew_d.T, out=self.contact_drift)
+
+    # -- convenience for the closed loop ---------------------------------------------------
+    # These two reuse the model's data: they replace the terms of the last update().
+    def com_state(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-body CoM position (m) and velocity (m/s) in the world frame at ``state``."""
+        pin = self._pin
+        q, v = self.to_pinocchio(state)
+        pin.centerOfMass(self.model, self.data, q, v)
+        return self.data.com[0].copy(), self.data.vcom[0].copy()
+
+    def foot_points(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        """Foot-sphere centres and ground contact points (centre − r ẑ), world, m, each (2, 3)."""
+        pin = self._pin
+        q, _ = self.to_pinocchio(state)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        centres = np.array([self.data.oMf[f].translation for f in self.foot_frames])
+        return centres, centres + self._d

@@ -1,0 +1,376 @@
+"""``tsc_qp``: the paper's task-space whole-body controller (section III, eqs. 11-19).
+
+One quadratic program per tick over x = [q̈ (12), F (3 per stance foot)], with q̈ in
+pinocchio's convention (local base twist derivative, then joints in canonical order; see
+:mod:`flatslip.core.robot_dynamics`) and F the world-frame ground forces::
+
+    min  Σ_tasks w_t ‖J_t q̈ + J̇_t q̇ − ẍ_t^cmd‖²  +  w_F ‖F − F_mpc‖²  +  w_q̈ ‖q̈_joints‖² + w_b ‖q̈_base‖²
+    s.t. H_b q̈ + C_b = J_c,bᵀ F                        floating-base rows of (15)/(18b)
+         J_c q̈ + J̇_c q̇ = 0                            stance feet, (16)/(18d), rolling contact
+         |F_x|, |F_y| ≤ μ F_z,  0 ≤ F_z ≤ F_z,max       friction pyramid (17)/(18c), μ = 0.6
+         −τ̄ ≤ H_j q̈ + C_j − J_c,jᵀ F ≤ τ̄               torque limits (18e) on the torques of (19)
+         q̈_min ≤ q̈_joints ≤ q̈_max                       joint position limits (see below)
+
+Design choices (where the paper is silent or needs care):
+
+* **Dynamics elimination.** The torques are not decision variables: the six floating-base
+  rows of (15) are the only dynamics equality, and the torques come from the six joint rows,
+  τ = H_j q̈ + C_j − J_c,jᵀ F (eq. 19 with S = [0 I]); the torque limits are two-sided rows on
+  that expression. This keeps the QP at 12 + 3 n_c variables instead of 18 + 3 n_c.
+* **Sign of the feedback.** Eqs. (13)/(14) are printed as ẍ^cmd = ẍ^ff + K_P (p − p^ref) +
+  K_D (ṗ − ṗ^ref). With positive gains that pushes the error away; the stabilising law used
+  here is ẍ^cmd = ẍ^ff + K_P (p^ref − p) + K_D (ṗ^ref − ṗ) (tested in tests/test_wbc.py).
+* **Base orientation task (3D).** The paper's Q_1 is 6×6: CoM and orientation. The task is
+  ω̇^cmd = ω̇^ff + K_P,R log(R^ref Rᵀ) + K_D,R (ω^ref − ω) in the world frame, with weight
+  ``w_orientation`` (default 1, like the CoM, as Q_1 = I in Table II).
+* **Swing feet.** Only feet that are not in stance get the swing task (14), weight
+  ``w_swing`` (Table II: Q_2 = 10⁶). The tracked point is the lowest point of the foot sphere
+  (centre − r ẑ), so foot references live in the same frame as footholds.
+* **Point foot = rolling sphere.** The stance constraint and the force's point of application
+  are the sphere's ground contact point, foot_radius below its centre; the constraint is the
+  rolling no-slip condition (see :mod:`flatslip.core.robot_dynamics`).
+* **Strict convexity.** Small regularisation toward the MPC forces (``w_force``) and on the
+  accelerations (``w_joint_acc`` on joints, ``w_base_acc`` on the base) makes the Hessian
+  positive definite in every contact configuration, including flight.
+* **Joint position limits.** A cheap bound on each joint acceleration so that after one control
+  period the joint velocity toward a stop does not exceed √(2 q̈_safe · distance), i.e. the
+  joint can still brake at ``joint_limit_deceleration`` before its limit; past the limit the
+  joint must accelerate back at q̈_safe. This is placo's joint-limit rule, so the two plugins
+  behave alike. If these bounds make the QP infeasible (they can conflict with the torque
+  limits after a hard impact), the QP is solved again without them and ``status`` says so.
+* **Failure.** If the QP still fails, the output holds the previous tick's torques (zeros on
+  the first tick), zero accelerations and forces, ``ok=False`` and the solver status; never NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from flatslip.core.errors import InvalidInputError, check_shape
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.qp import DenseQP, available_solvers
+from flatslip.core.robot import RobotModel
+from flatslip.core.robot_dynamics import RobotDynamics
+from flatslip.core.types import RobotState, WBCCommand, WBCOutput
+
+
+@dataclass(frozen=True)
+class WBCSettings:
+    """Gains, weights and limits shared by both reference whole-body controllers.
+
+    Gains are per axis (the same on x, y, z); weights are dimensionless multipliers of squared
+    accelerations (m²/s⁴ or rad²/s⁴), except ``w_force`` which multiplies N².
+
+    Attributes:
+        com_kp: CoM position gain K_P,CoM, 1/s².
+        com_kd: CoM velocity gain K_D,CoM, 1/s.
+        orientation_kp: Base orientation gain, 1/s².
+        orientation_kd: Base angular-velocity gain, 1/s.
+        swing_kp: Swing-foot position gain K_P,C, 1/s².
+        swing_kd: Swing-foot velocity gain K_D,C, 1/s.
+        w_com: Weight of the CoM task (Table II Q_1 = 1).
+        w_orientation: Weight of the base orientation task (Q_1 = 1).
+        w_swing: Weight of each swing-foot task (Table II Q_2 = 10⁶).
+        w_force: Weight pulling stance forces toward the MPC's, 1/N² (tsc_qp only; placo
+            has no force-reference regularisation, see :mod:`.placo_dynamics`).
+        w_joint_acc: Joint-acceleration damping weight (strict convexity).
+        w_base_acc: Base-acceleration damping weight (strict convexity).
+        mu: Friction coefficient of the pyramid.
+        fz_max: Upper bound on each stance foot's normal force, N.
+        joint_limits: Respect joint position limits (see the module docstring).
+        joint_limit_deceleration: Braking acceleration q̈_safe toward a joint stop, rad/s².
+        control_dt: Control period in s (the joint-limit rule looks one period ahead).
+    """
+
+    com_kp: float = 100.0
+    com_kd: float = 20.0
+    orientation_kp: float = 100.0
+    orientation_kd: float = 20.0
+    swing_kp: float = 900.0
+    swing_kd: float = 60.0
+    w_com: float = 1.0
+    w_orientation: float = 1.0
+    w_swing: float = 1e6
+    w_force: float = 1e-4
+    w_joint_acc: float = 1e-5
+    w_base_acc: float = 1e-7
+    mu: float = 0.6
+    fz_max: float = 400.0
+    joint_limits: bool = True
+    joint_limit_deceleration: float = 100.0
+    control_dt: float = 0.002
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("float", float) and (not math.isfinite(value) or value < 0):
+                raise InvalidInputError(f"WBCSettings: {f.name} must be finite and >= 0, got {value!r}")
+        if self.mu <= 0 or self.fz_max <= 0 or self.control_dt <= 0 or self.joint_limit_deceleration <= 0:
+            raise InvalidInputError(
+                "WBCSettings: mu, fz_max, control_dt and joint_limit_deceleration must be > 0, got "
+                f"mu={self.mu}, fz_max={self.fz_max}, control_dt={self.control_dt}, "
+                f"joint_limit_deceleration={self.joint_limit_deceleration}"
+            )
+
+
+_COMMAND_SHAPES = (("com_pos", (3,)), ("com_vel", (3,)), ("com_acc", (3,)), ("base_quat", (4,)),
+                   ("base_ang_vel", (3,)), ("base_ang_acc", (3,)), ("foot_pos", (2, 3)),
+                   ("foot_vel", (2, 3)), ("foot_acc", (2, 3)), ("forces", (2, 3)))
+
+
+def check_command(command: WBCCommand, owner: str, full: bool = False) -> None:
+    """Raise :class:`InvalidInputError` naming the first malformed field of ``command``.
+
+    The fast path (``full=False``, run every tick) checks types and shapes only; callers run
+    the full check (values finite) when an assembled quantity turns out non-finite, so a NaN
+    reference is reported by name at no cost in the normal case.
+    """
+    if not isinstance(command, WBCCommand):
+        raise InvalidInputError(f"{owner}: command must be a WBCCommand, got {type(command).__name__}")
+    if np.shape(command.stance) != (2,):
+        raise InvalidInputError(
+            f"{owner}: command.stance must have shape (2,) (left, right), got {np.shape(command.stance)}")
+    for name, shape in _COMMAND_SHAPES:
+        value = getattr(command, name)
+        if full or not isinstance(value, np.ndarray) or value.shape != shape:
+            check_shape(f"command.{name}", value, shape, owner)
+
+
+def check_state(state: RobotState, owner: str) -> None:
+    """Raise :class:`InvalidInputError` when ``state`` is not a finite :class:`RobotState`."""
+    if not isinstance(state, RobotState):
+        raise InvalidInputError(f"{owner}: state must be a RobotState, got {type(state).__name__}")
+    for name, shape in (("base_pos", (3,)), ("base_quat", (4,)), ("base_lin_vel", (3,)),
+                        ("base_ang_vel", (3,)), ("q", (6,)), ("qd", (6,))):
+        check_shape(f"state.{name}", getattr(state, name), shape, owner)
+
+
+def joint_acceleration_bounds(q, qd, lower, upper, deceleration: float, dt: float):
+    """Joint-acceleration bounds (6,), (6,) that keep each joint able to stop before its limit.
+
+    After one period dt the velocity toward a stop must not exceed √(2 q̈_safe · distance);
+    beyond a stop the joint must come back at q̈_safe (placo's rule, shared by both plugins).
+    """
+    up = np.sqrt(2.0 * deceleration * np.maximum(upper - q, 0.0))
+    down = np.sqrt(2.0 * deceleration * np.maximum(q - lower, 0.0))
+    qdd_max = np.where(q > upper, -deceleration, (up - qd) / dt)
+    qdd_min = np.where(q < lower, deceleration, (-down - qd) / dt)
+    return qdd_min, qdd_max
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (the SO(3) logarithm)."""
+    import pinocchio as pin
+
+    return pin.log3(np.ascontiguousarray(R))
+
+
+class _Layout:
+    """Preallocated QP of one stance configuration (which feet are constrained)."""
+
+    def __init__(self, stance: tuple[bool, bool], settings: WBCSettings, solver: str, nv: int, solver_settings):
+        self.feet = [i for i in range(2) if stance[i]]
+        self.swing = [i for i in range(2) if not stance[i]]
+        nc = len(self.feet)
+        self.nc = nc
+        nf = 3 * nc
+        n = nv + nf
+        # Rows: base dynamics (6) + stance acceleration (3 nc) equalities; friction (4 nc) and
+        # torque (6, two-sided) inequalities.
+        self.qp = DenseQP(n, 6 + nf, 4 * nc + (nv - 6), solver=solver, **solver_settings)
+        qp = self.qp
+        for k in range(nc):
+            col = nv + 3 * k
+            rows = qp.G[4 * k : 4 * k + 4]
+            rows[0, col], rows[0, col + 2] = 1.0, -settings.mu
+            rows[1, col], rows[1, col + 2] = -1.0, -settings.mu
+            rows[2, col + 1], rows[2, col + 2] = 1.0, -settings.mu
+            rows[3, col + 1], rows[3, col + 2] = -1.0, -settings.mu
+            qp.h[4 * k : 4 * k + 4] = 0.0
+            qp.lb[col + 2] = 0.0
+            qp.ub[col + 2] = settings.fz_max
+        self.torque_rows = slice(4 * nc, 4 * nc + nv - 6)
+        self.force_cols = slice(nv, n)
+        idx = np.arange(nf)
+        qp.P[nv + idx, nv + idx] = settings.w_force
+        # Accelerations' damping sits on the diagonal and is added to the task Hessian each tick.
+        self.acc_damping = np.concatenate([np.full(6, settings.w_base_acc), np.full(nv - 6, settings.w_joint_acc)])
+        self.diag = np.arange(nv)
+        n_task = 6 + 3 * len(self.swing)
+        self.T = np.zeros((n_task, nv))  # stacked √w-scaled task Jacobians
+        self.e = np.zeros(n_task)  # √w-scaled (drift − commanded acceleration)
+
+
+class TaskSpaceQP(WholeBodyController):
+    """The paper's task-space QP (section III) with daqp (or any dense qpsolvers backend).
+
+    Args:
+        robot: The robot model (its URDF is loaded with pinocchio).
+        solver: QP solver name (``"daqp"`` by default; see :func:`flatslip.core.qp.available_solvers`).
+        solver_settings: Options passed to the solver.
+        **gains: Any field of :class:`WBCSettings` (gains, weights, limits).
+    """
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(self, robot: RobotModel, solver: str = "daqp", solver_settings: dict | None = None, **gains):
+        if robot is None:
+            raise InvalidInputError("tsc_qp needs the robot model: factory(robot, **options)")
+        if solver not in available_solvers():
+            raise InvalidInputError(f"tsc_qp: unknown QP solver {solver!r}; available: {', '.join(available_solvers())}")
+        unknown = set(gains) - {f.name for f in fields(WBCSettings)}
+        if unknown:
+            raise InvalidInputError(
+                f"tsc_qp: unknown options {sorted(unknown)}; valid: solver, solver_settings, "
+                f"{', '.join(f.name for f in fields(WBCSettings))}"
+            )
+        self.robot = robot
+        self.settings = WBCSettings(**gains)
+        self.dyn = RobotDynamics(robot)
+        nv = self.dyn.nv
+        self.nv = nv
+        self._layouts = {
+            (a, b): _Layout((a, b), self.settings, solver, nv, solver_settings or {})
+            for a in (False, True)
+            for b in (False, True)
+        }
+        self._tau_max = np.asarray(robot.torque_limits, dtype=float)
+        self._q_lower = np.asarray(robot.joint_lower, dtype=float)
+        self._q_upper = np.asarray(robot.joint_upper, dtype=float)
+        self._jsel = self.dyn.v_index
+        s = self.settings
+        self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
+        self._r_offset = np.array([0.0, 0.0, -robot.foot_radius])
+        self._tau_prev = np.zeros(len(robot.joint_names))
+        import pinocchio
+
+        self._pin = pinocchio
+        self.last_result = None
+
+    # -- one tick ----------------------------------------------------------------------------
+    def compute(self, state: RobotState, command: WBCCommand) -> WBCOutput:
+        check_command(command, "tsc_qp")
+        if not isinstance(state, RobotState):
+            check_state(state, "tsc_qp")
+        s = self.settings
+        dyn = self.dyn
+        dyn.update(state)
+        stance = (bool(command.stance[0]), bool(command.stance[1]))
+        lay = self._layouts[stance]
+        qp = lay.qp
+        nv = self.nv
+        T, e = lay.T, lay.e
+
+        # CoM task (13), stabilising sign (module docstring).
+        w = self._sw["w_com"]
+        com_cmd = command.com_acc + s.com_kp * (command.com_pos - dyn.com) + s.com_kd * (command.com_vel - dyn.com_vel)
+        T[0:3] = w * dyn.J_com
+        e[0:3] = w * (dyn.com_drift - com_cmd)
+        # Base orientation: world angular acceleration R ω̇_local (drift-free).
+        w = self._sw["w_orientation"]
+        R = dyn.R
+        omega = state.base_ang_vel
+        qr = command.base_quat
+        R_ref = self._pin.Quaternion(qr[0], qr[1], qr[2], qr[3]).normalized().toRotationMatrix()
+        ori_cmd = (command.base_ang_acc + s.orientation_kp * rotation_log(R_ref @ R.T)
+                   + s.orientation_kd * (command.base_ang_vel - omega))
+        T[3:6] = 0.0
+        T[3:6, 3:6] = w * R
+        e[3:6] = -w * ori_cmd
+        # Swing feet (14), on the sphere's lowest point.
+        w = self._sw["w_swing"]
+        for k, i in enumerate(lay.swing):
+            rows = slice(6 + 3 * k, 9 + 3 * k)
+            point = dyn.foot_centre[i] + self._r_offset
+            cmd = (command.foot_acc[i] + s.swing_kp * (command.foot_pos[i] - point)
+                   + s.swing_kd * (command.foot_vel[i] - dyn.foot_centre_vel[i]))
+            T[rows] = w * dyn.J_foot[i]
+            e[rows] = w * (dyn.foot_drift[i] - cmd)
+
+        P_aa = qp.P[:nv, :nv]
+        np.matmul(T.T, T, out=P_aa)
+        P_aa[lay.diag, lay.diag] += lay.acc_damping
+        np.matmul(T.T, e, out=qp.q[:nv])
+        if not (math.isfinite(float(e.sum())) and math.isfinite(float(T.sum()))):
+            check_command(command, "tsc_qp", full=True)
+            check_state(state, "tsc_qp")
+
+        # Contacts: floating-base rows and stance-foot rows.
+        M, nle = dyn.M, dyn.nle
+        feet = lay.feet
+        nc = lay.nc
+        A = qp.A
+        A[0:6, :nv] = M[0:6]
+        qp.b[0:6] = -nle[0:6]
+        G = qp.G
+        tr = lay.torque_rows
+        G[tr, :nv] = M[self._jsel]
+        nle_j = nle[self._jsel]
+        np.subtract(self._tau_max, nle_j, out=qp.h[tr])
+        np.subtract(-self._tau_max, nle_j, out=qp.h_lower[tr])
+        if nc:
+            Jc = dyn.J_contact[feet].reshape(3 * nc, nv)  # (3 nc, 12)
+            A[0:6, nv:] = -Jc[:, 0:6].T
+            A[6:, :nv] = Jc
+            qp.b[6:] = -dyn.contact_drift[feet].reshape(-1)
+            G[tr, nv:] = -Jc[:, self._jsel].T
+            f_ref = np.asarray(command.forces, dtype=float)[feet].reshape(-1)
+            np.multiply(f_ref, -s.w_force, out=qp.q[nv:])
+
+        limits_relaxed = False
+        if s.joint_limits:
+            qdd_min, qdd_max = joint_acceleration_bounds(
+                state.q, state.qd, self._q_lower, self._q_upper, s.joint_limit_deceleration, s.control_dt
+            )
+            qp.lb[self._jsel] = qdd_min
+            qp.ub[self._jsel] = qdd_max
+        result = qp.solve()
+        if not result.ok and s.joint_limits:
+            qp.lb[self._jsel] = -np.inf
+            qp.ub[self._jsel] = np.inf
+            result = qp.solve()
+            limits_relaxed = result.ok
+        self.last_result = result
+        if not result.ok:
+            return self._fallback(result.status)
+
+        x = result.x
+        a = x[:nv]
+        forces = np.zeros((2, 3))
+        tau_full = M @ a + nle
+        if nc:
+            F = x[nv:]
+            tau_full -= Jc.T @ F
+            forces[feet] = F.reshape(nc, 3)
+        tau = np.clip(tau_full[self._jsel], -self._tau_max, self._tau_max)
+        self._tau_prev = tau
+        lin, ang, qdd = dyn.acc_to_world(a)
+        status = "optimal (joint limits relaxed)" if limits_relaxed else result.status
+        return WBCOutput(tau=tau, base_lin_acc=lin, base_ang_acc=ang, qdd=qdd, forces=forces,
+                         ok=True, status=status)
+
+    def _fallback(self, status: str) -> WBCOutput:
+        return WBCOutput(
+            tau=self._tau_prev.copy(),
+            base_lin_acc=np.zeros(3),
+            base_ang_acc=np.zeros(3),
+            qdd=np.zeros(len(self._tau_prev)),
+            forces=np.zeros((2, 3)),
+            ok=False,
+            status=f"{status}; holding the previous tick's torques",
+        )
+
+
+def factory(robot: RobotModel, **options) -> TaskSpaceQP:
+    """The paper's task-space QP whole-body controller (daqp; options: WBCSettings fields, solver)."""
+    return TaskSpaceQP(robot, **options)
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register("wbc", "tsc_qp", factory,
+             description="The paper's task-space QP (section III): CoM, orientation and swing tasks, daqp")
