@@ -212,12 +212,16 @@ class TaskSpaceQP(WholeBodyController):
         robot: The robot model (its URDF is loaded with pinocchio).
         solver: QP solver name (``"daqp"`` by default; see :func:`flatslip.core.qp.available_solvers`).
         solver_settings: Options passed to the solver.
+        fixed_base: Treat the base as welded to the world (test stands,
+            ``Backend.hold_base(True)``): the floating-base dynamics rows become q̈_base = 0
+            and the weld absorbs the base wrench.
         **gains: Any field of :class:`WBCSettings` (gains, weights, limits).
     """
 
     capabilities = frozenset({"deterministic"})
 
-    def __init__(self, robot: RobotModel, solver: str = "daqp", solver_settings: dict | None = None, **gains):
+    def __init__(self, robot: RobotModel, solver: str = "daqp", solver_settings: dict | None = None,
+                 fixed_base: bool = False, **gains):
         if robot is None:
             raise InvalidInputError("tsc_qp needs the robot model: factory(robot, **options)")
         if solver not in available_solvers():
@@ -225,10 +229,11 @@ class TaskSpaceQP(WholeBodyController):
         unknown = set(gains) - {f.name for f in fields(WBCSettings)}
         if unknown:
             raise InvalidInputError(
-                f"tsc_qp: unknown options {sorted(unknown)}; valid: solver, solver_settings, "
+                f"tsc_qp: unknown options {sorted(unknown)}; valid: solver, solver_settings, fixed_base, "
                 f"{', '.join(f.name for f in fields(WBCSettings))}"
             )
         self.robot = robot
+        self.fixed_base = bool(fixed_base)
         self.settings = WBCSettings(**gains)
         self.dyn = RobotDynamics(robot)
         nv = self.dyn.nv
@@ -242,6 +247,7 @@ class TaskSpaceQP(WholeBodyController):
         self._q_lower = np.asarray(robot.joint_lower, dtype=float)
         self._q_upper = np.asarray(robot.joint_upper, dtype=float)
         self._jsel = self.dyn.v_index
+        self._base_selector = np.eye(6, nv)
         s = self.settings
         self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
         self._r_offset = np.array([0.0, 0.0, -robot.foot_radius])
@@ -304,8 +310,12 @@ class TaskSpaceQP(WholeBodyController):
         feet = lay.feet
         nc = lay.nc
         A = qp.A
-        A[0:6, :nv] = M[0:6]
-        qp.b[0:6] = -nle[0:6]
+        if self.fixed_base:
+            A[0:6, :nv] = self._base_selector
+            qp.b[0:6] = 0.0
+        else:
+            A[0:6, :nv] = M[0:6]
+            qp.b[0:6] = -nle[0:6]
         G = qp.G
         tr = lay.torque_rows
         G[tr, :nv] = M[self._jsel]
@@ -314,7 +324,7 @@ class TaskSpaceQP(WholeBodyController):
         np.subtract(-self._tau_max, nle_j, out=qp.h_lower[tr])
         if nc:
             Jc = dyn.J_contact[feet].reshape(3 * nc, nv)  # (3 nc, 12)
-            A[0:6, nv:] = -Jc[:, 0:6].T
+            A[0:6, nv:] = 0.0 if self.fixed_base else -Jc[:, 0:6].T
             A[6:, :nv] = Jc
             qp.b[6:] = -dyn.contact_drift[feet].reshape(-1)
             G[tr, nv:] = -Jc[:, self._jsel].T
