@@ -1,0 +1,571 @@
+"""Stance planner ``flat_slip``: the differentially flat SLIP QP of the paper's section II.B.
+
+The flat outputs x(t), z(t) (CoM relative to the stance foot) are degree-N polynomials
+(N = 9, Table II) written in the **Bernstein basis of normalised time** s = t / T ∈ [0, 1].
+A monomial basis in seconds makes this QP so badly conditioned that solvers report it
+infeasible or return wrong "optimal" points; Bernstein coefficients are control points in
+metres, all of the same size, and their convex-hull property turns continuous force
+constraints into a few linear rows (below).
+
+The QP (the paper's eq. 5, with the changes listed after it)::
+
+    min_γ  ∫_0^T ||Φ̄(t)γ - y_ref(t)||²_Q1 dt + ||Φ̄(T)γ - y_d||²_Q2 + w_u2 ∫_0^T u2_lin(t)² dt
+    s.t.   Φ̄(0)γ = y_0                       (initial position, velocity, acceleration)
+           ẍ(T) = 0, z̈(T) = -g               (the ground force vanishes at lift-off)
+           ż(T) ≥ ε                          (the CoM leaves upward; (5c) acts on ż, not ẋ)
+           μ f_z(t) ± f_x(t) ≥ 0 on [0, T]   (unilateral force inside the friction pyramid)
+
+* y = (x, ẋ, ẍ, z, ż, z̈); Q1 = I6, Q2 = 1e6 I6 (Table II) by default.
+* y_ref is the passive SLIP simulated from the touchdown state until its lift-off, and
+  T is that lift-off time; y_ref is fitted by a degree-N Bernstein polynomial (least squares
+  on positions and normalised velocities and accelerations), so the integral cost is the
+  exact quadratic form (γ - γ_ref)ᵀ M(T) (γ - γ_ref) with M(T) = T G0 + G1 / T + G2 / T³
+  built from Gram matrices of the basis on [0, 1].
+* y_0 uses the passive acceleration at the given state (zero input at the start): at a
+  touchdown with l = l0 that is (0, -g), the force-free contact.
+* **Lift-off condition.** The paper's (5c) prints ``ẋ(T) > 0``; the condition a flight
+  phase needs is on the vertical velocity, ż(T) > 0 (the paper's own eq. 9). With the
+  gravity term restored in eq. (1b) (see :mod:`flatslip.core.slip`), z̈(T) = -g means the
+  vertical ground force vanishes; flatslip also imposes ẍ(T) = 0, the horizontal force
+  vanishing, which the friction pyramid at t = T would force anyway (f_z = 0 ⇒ f_x = 0).
+* **Ground-force constraints (not in the paper).** The paper's QP leaves the friction cone
+  for touchdown states off the nominal gait. The planned ground force is m (ẍ, z̈ + g), a
+  polynomial of degree N - 2 in s whose Bernstein coefficients are linear in γ. Requiring the
+  (degree-elevated) Bernstein coefficients of μ f_z ± f_x to be ≥ 0 guarantees the
+  constraint on the whole interval, not only at collocation points (convex-hull property).
+  The two end coefficients equal the end values, which the equality constraints fix to zero
+  at a touchdown, so they are dropped (and the initial force is checked directly).
+* **Terminal cost and hip torque (closed-loop lesson).** The lift-off x position is free by
+  default (its Q2 weight is zero) and ∫u2² dt is penalised with weight ``hip_torque_weight``
+  (1/(N² m² s)). On a point-foot robot u2 acts on the body as a pitch torque; with the printed
+  terminal cost the planner corrects speed errors almost entirely with u2 and the body pitches
+  over. u2 = m (x (z̈ + g) - z ẍ) is bilinear in γ, so the penalty uses its first-order
+  expansion about the passive reference (exact where the plan equals the reference and linear
+  in γ, so the problem stays a QP); the reported u2 is the exact flatness inversion. Speed is
+  then regulated by foot placement, the foothold planner's job.
+* **Desired lift-off state y_d.** From the command: the passive periodic gait at the
+  commanded flight speed and apex (:func:`flatslip.core.slip.passive_fixed_point`) gives the
+  lift-off height z_d and x_d; ẋ_d = commanded speed, ż_d = sqrt(2 g (H - z_d)) so the
+  ballistic flight peaks at the commanded apex H, ẍ_d = 0, z̈_d = -g.
+* **Fallback reference.** When the passive SLIP from the touchdown state never lifts off
+  upward (it falls, or reaches l0 moving down, or is already extending at contact), T is the
+  nominal (fixed-point) stance time and y_ref the passive stance ODE integrated over [0, T].
+  The QP still plans a lift-off reaching y_d; V_S is then large, which is what the foothold
+  planner needs to avoid such touchdowns.
+
+Numerics: the equality constraints are written in normalised time, so their null space
+is a constant matrix; the least-squares cost restricted to it is reduced by a QR
+factorisation to ||v - v*||² (identity Hessian) and the inequalities are mapped into v. The
+unconstrained optimum is taken when it satisfies every inequality; otherwise DAQP solves the
+well-conditioned QP and its exit flag is checked. V_S is evaluated as the residual norm
+||R γ - r||², never by expanding the quadratic form (which loses all digits to cancellation
+with Q2 = 1e6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from functools import lru_cache
+
+import daqp
+import numpy as np
+import scipy.linalg as sla
+
+from flatslip.core.errors import InvalidInputError, SolverError
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import StancePlanner
+from flatslip.core.slip import (
+    FixedPoint,
+    PassiveStance,
+    SlipParams,
+    flat_inputs,
+    ground_force,
+    liftoff_vertical_speed,
+    passive_fixed_point,
+    simulate_passive_stance,
+)
+from flatslip.core.types import GaitCommand, SagittalState, StancePlan
+
+#: Order of the six flat-output components in Q1, Q2 and y vectors.
+Y_COMPONENTS: tuple[str, ...] = ("x", "xd", "xdd", "z", "zd", "zdd")
+
+
+# --------------------------------------------------------------------------------------
+# Bernstein basis on [0, 1]
+# --------------------------------------------------------------------------------------
+def bernstein(n: int, s) -> np.ndarray:
+    """Bernstein basis polynomials of degree ``n`` at ``s``: shape (len(s), n + 1)."""
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    i = np.arange(n + 1)
+    binom = np.array([math.comb(n, k) for k in i], dtype=float)
+    return binom * s[:, None] ** i * (1.0 - s[:, None]) ** (n - i)
+
+
+def difference_operator(n: int, order: int) -> np.ndarray:
+    """Matrix mapping degree-``n`` Bernstein coefficients to those of the ``order``-th
+    s-derivative (degree n - order): shape (n - order + 1, n + 1)."""
+    d = np.eye(n + 1)
+    for j in range(order):
+        m = n - j
+        d = m * (d[1:] - d[:-1])
+    return d
+
+
+def elevation_operator(n: int, r: int) -> np.ndarray:
+    """Matrix raising degree-``n`` Bernstein coefficients to degree ``n + r``."""
+    e = np.eye(n + 1)
+    for j in range(r):
+        m = n + j
+        up = np.zeros((m + 2, m + 1))
+        for i in range(m + 2):
+            if i <= m:
+                up[i, i] += 1.0 - i / (m + 1)
+            if i >= 1:
+                up[i, i - 1] += i / (m + 1)
+        e = up @ e
+    return e
+
+
+@dataclass(frozen=True)
+class _Basis:
+    """Everything about the basis that does not depend on the problem data."""
+
+    n: int
+    fit_s: np.ndarray
+    fit_pinv: np.ndarray  # (n+1, 3 * n_fit): coefficients from [x; T xd; T^2 xdd]
+    gram: tuple[np.ndarray, np.ndarray, np.ndarray]
+    quad_s: np.ndarray
+    quad_w: np.ndarray
+    quad_b: tuple[np.ndarray, np.ndarray, np.ndarray]
+    d1: np.ndarray
+    d2: np.ndarray
+    friction_rows: np.ndarray  # rows on the degree-(n-2) coefficients (elevated), interior only
+    eq_normal: np.ndarray  # (8, 2(n+1)) normalised equality rows
+    eq_pinv: np.ndarray  # (2(n+1), 8) minimum-norm particular solution map
+    null: np.ndarray  # (2(n+1), 2(n+1) - 8) orthonormal null-space basis
+
+
+@lru_cache(maxsize=8)
+def _basis(n: int, elevation: int) -> _Basis:
+    if n < 5:
+        raise InvalidInputError(f"flat_slip: polynomial degree must be at least 5 (8 equality constraints), got {n}")
+    n_fit = 3 * n
+    k = np.arange(n_fit)
+    fit_s = 0.5 - 0.5 * np.cos(np.pi * (k + 0.5) / n_fit)  # Chebyshev nodes on [0, 1]
+    b0 = bernstein(n, fit_s)
+    d1 = difference_operator(n, 1)
+    d2 = difference_operator(n, 2)
+    b1 = bernstein(n - 1, fit_s) @ d1
+    b2 = bernstein(n - 2, fit_s) @ d2
+    fit_pinv = np.linalg.pinv(np.vstack([b0, b1, b2]))
+
+    gs, gw = np.polynomial.legendre.leggauss(n + 2)
+    gs = 0.5 * (gs + 1.0)
+    gw = 0.5 * gw
+    g_b = [bernstein(n, gs), bernstein(n - 1, gs) @ d1, bernstein(n - 2, gs) @ d2]
+    gram = tuple((b.T * gw) @ b for b in g_b)
+
+    # The linearised u2 penalty integrand has degree <= 4n - 4: Gauss with 2n - 1 nodes is exact.
+    qs, qw = np.polynomial.legendre.leggauss(2 * n - 1)
+    qs = 0.5 * (qs + 1.0)
+    qw = 0.5 * qw
+    quad_b = (bernstein(n, qs), bernstein(n - 1, qs) @ d1, bernstein(n - 2, qs) @ d2)
+
+    elev = elevation_operator(n - 2, elevation)
+    friction_rows = (elev @ d2)[1:-1]
+
+    nc = n + 1
+    e0 = bernstein(n, [0.0])[0]
+    e1 = bernstein(n, [1.0])[0]
+    rows = []
+    for axis in range(2):
+        for r in (e0, (bernstein(n - 1, [0.0]) @ d1)[0], (bernstein(n - 2, [0.0]) @ d2)[0]):
+            row = np.zeros(2 * nc)
+            row[axis * nc:(axis + 1) * nc] = r
+            rows.append(row)
+    for axis in range(2):
+        row = np.zeros(2 * nc)
+        row[axis * nc:(axis + 1) * nc] = (bernstein(n - 2, [1.0]) @ d2)[0]
+        rows.append(row)
+    eq = np.array(rows)
+    q, _ = np.linalg.qr(eq.T, mode="complete")
+    null = q[:, eq.shape[0]:]
+    eq_pinv = np.linalg.pinv(eq)
+    _ = e1
+    return _Basis(n, fit_s, fit_pinv, gram, qs, qw, quad_b, d1, d2, friction_rows, eq, eq_pinv, null)
+
+
+# --------------------------------------------------------------------------------------
+# The planner
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Solution:
+    gamma: np.ndarray  # (2, n+1) Bernstein coefficients of x and z in m
+    duration: float
+    value: float
+    fallback: bool
+    target: SagittalState
+    qp_status: str
+
+
+class FlatSlipPlanner(StancePlanner):
+    """Differentially flat SLIP stance planner (QP over Bernstein coefficients).
+
+    Args:
+        robot: Robot model (mass, nominal CoM height and friction are read from it when given).
+        stiffness: Leg stiffness k in N/m (default from :meth:`SlipParams.from_robot`).
+        rest_length: Leg rest length l0 in m (same).
+        params: A full :class:`SlipParams` (overrides the three above).
+        degree: Polynomial degree N of the flat outputs (Table II: 9).
+        q1: Running weight Q1: a scalar or the 6 diagonal entries over (x, ẋ, ẍ, z, ż, z̈).
+        q2: Terminal weight Q2: a scalar or the 6 diagonal entries (Table II: 1e6).
+        free_liftoff_x: Zero the terminal weight on x (the lift-off position is free).
+        hip_torque_weight: Weight w_u2 of ∫u2² dt in 1/(N² m² s) (0 disables the penalty).
+        mu: Friction coefficient of the pyramid (default: robot.mu or 0.6).
+        friction: Impose the ground-force constraints (False gives the paper's QP).
+        friction_elevation: Degree elevation of the force polynomial for its Bernstein rows
+            (tighter hull, more rows).
+        min_liftoff_speed: ε in ż(T) ≥ ε, m/s.
+        n_samples: Samples in a returned :class:`StancePlan`.
+        dt: Step of the passive-stance RK4 integration, s.
+    """
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(
+        self,
+        robot=None,
+        stiffness: float | None = None,
+        rest_length: float | None = None,
+        params: SlipParams | None = None,
+        degree: int = 9,
+        q1=1.0,
+        q2=1e6,
+        free_liftoff_x: bool = True,
+        hip_torque_weight: float = 10.0,
+        mu: float | None = None,
+        friction: bool = True,
+        friction_elevation: int = 4,
+        min_liftoff_speed: float = 1e-3,
+        n_samples: int = 51,
+        dt: float = 0.004,
+    ):
+        self.robot = robot
+        self.params = params or SlipParams.from_robot(robot, stiffness=stiffness, rest_length=rest_length)
+        if mu is None:
+            mu = float(getattr(robot, "mu", 0.6)) if robot is not None else 0.6
+        if not (mu > 0 and math.isfinite(mu)):
+            raise InvalidInputError(f"flat_slip: mu must be a positive friction coefficient, got {mu!r}")
+        self.mu = float(mu)
+        self.degree = int(degree)
+        self.q1 = self._weights("q1", q1)
+        q2w = self._weights("q2", q2)
+        if free_liftoff_x:
+            q2w[0] = 0.0
+        self.q2 = q2w
+        if not (hip_torque_weight >= 0 and math.isfinite(hip_torque_weight)):
+            raise InvalidInputError(f"flat_slip: hip_torque_weight must be >= 0, got {hip_torque_weight!r}")
+        self.hip_torque_weight = float(hip_torque_weight)
+        self.friction = bool(friction)
+        self.min_liftoff_speed = float(min_liftoff_speed)
+        self.n_samples = int(n_samples)
+        if self.n_samples < 2:
+            raise InvalidInputError(f"flat_slip: n_samples must be >= 2, got {n_samples!r}")
+        self.dt = float(dt)
+        self.basis = _basis(self.degree, int(friction_elevation))
+        self._fixed_points: OrderedDict[tuple[float, float], FixedPoint | None] = OrderedDict()
+        self._precompute()
+
+    def _precompute(self) -> None:
+        """Problem structure that does not depend on the touchdown state."""
+        nb = self.basis
+        nc = nb.n + 1
+        self._running_axes = [a for a in range(2) if np.any(self.q1[3 * a:3 * a + 3])]
+        # Terminal terms on x, ẋ, z, ż (the accelerations at T are equality constraints).
+        self._terminal_terms = [
+            (axis, order, math.sqrt(self.q2[3 * axis + order]))
+            for axis in range(2) for order in (0, 1) if self.q2[3 * axis + order] > 0
+        ]
+        n_quad = len(nb.quad_w) if self.hip_torque_weight > 0 else 0
+        self._n_rows = nc * len(self._running_axes) + len(self._terminal_terms) + n_quad
+        rows = []
+        h_unit = []
+        if self.friction:
+            fr = nb.friction_rows
+            rows += [np.hstack([-fr, self.mu * fr]), np.hstack([fr, self.mu * fr])]
+            h_unit += [np.full(fr.shape[0], -self.mu * self.params.gravity)] * 2
+        zrow = np.zeros((1, 2 * nc))
+        zrow[0, nc:] = nb.d1[-1]
+        rows.append(zrow)
+        h_unit.append(np.zeros(1))
+        self._ineq_G = np.vstack(rows)
+        self._ineq_GZ = self._ineq_G @ nb.null
+        self._ineq_h_unit = np.concatenate(h_unit)
+        self._eye = np.eye(nb.null.shape[1])
+        self._sense = np.zeros(self._ineq_G.shape[0], dtype=np.intc)
+
+    @staticmethod
+    def _weights(name: str, w) -> np.ndarray:
+        arr = np.asarray(w, dtype=float)
+        if arr.ndim == 0:
+            arr = np.full(6, float(arr))
+        if arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise InvalidInputError(
+                f"flat_slip: {name} must be a non-negative scalar or 6 diagonal weights over "
+                f"{Y_COMPONENTS}, got {w!r}"
+            )
+        return arr.copy()
+
+    # -- the command --------------------------------------------------------------------
+    def nominal(self, command: GaitCommand) -> FixedPoint | None:
+        """The passive periodic gait at the command (cached), or ``None`` if none exists."""
+        key = (float(command.speed), float(command.apex_height))
+        if key in self._fixed_points:
+            self._fixed_points.move_to_end(key)
+            return self._fixed_points[key]
+        try:
+            fp = passive_fixed_point(key[0], key[1], self.params, dt=self.dt)
+        except (SolverError, InvalidInputError):
+            fp = None
+        self._fixed_points[key] = fp
+        if len(self._fixed_points) > 128:
+            self._fixed_points.popitem(last=False)
+        return fp
+
+    def nominal_stance_time(self, command: GaitCommand) -> float:
+        """Stance time of the nominal gait, s (the vertical-bounce half period if none)."""
+        fp = self.nominal(command)
+        if fp is not None:
+            return fp.stance_time
+        return math.pi * math.sqrt(self.params.mass / self.params.stiffness)
+
+    def target(self, command: GaitCommand) -> SagittalState:
+        """Desired lift-off state y_d for ``command`` (relative to the stance foot).
+
+        Raises:
+            InvalidInputError: For a non-positive commanded speed or apex, or an apex below
+                the lift-off height.
+        """
+        v, h = float(command.speed), float(command.apex_height)
+        if not (math.isfinite(v) and v > 0):
+            raise InvalidInputError(f"flat_slip: command.speed must be a positive flight speed in m/s, got {v!r}")
+        if not (math.isfinite(h) and h > 0):
+            raise InvalidInputError(f"flat_slip: command.apex_height must be positive (m), got {h!r}")
+        fp = self.nominal(command)
+        if fp is not None:
+            x_d, z_d = fp.liftoff.x, fp.liftoff.z
+        else:
+            # No passive gait: lift off at the angle whose stance sweep covers v T_s (Raibert).
+            l0 = self.params.rest_length
+            angle = math.asin(min(0.5, 0.5 * v * self.nominal_stance_time(command) / l0))
+            x_d, z_d = l0 * math.sin(angle), l0 * math.cos(angle)
+        zd_d = liftoff_vertical_speed(h, z_d, self.params.gravity)
+        return SagittalState(x=x_d, z=z_d, xd=v, zd=zd_d)
+
+    # -- reference ----------------------------------------------------------------------
+    def reference(self, touchdown: SagittalState, command: GaitCommand) -> tuple[PassiveStance, bool]:
+        """The passive reference from ``touchdown`` and whether it is the fallback one."""
+        t_nom = self.nominal_stance_time(command)
+        stance = simulate_passive_stance(touchdown, self.params, dt=self.dt, t_max=3.0 * t_nom)
+        if stance.valid and stance.duration >= 0.25 * t_nom:
+            return stance, False
+        return simulate_passive_stance(touchdown, self.params, dt=self.dt, t_end=t_nom), True
+
+    # -- the QP -------------------------------------------------------------------------
+    def _check_state(self, touchdown: SagittalState) -> SagittalState:
+        if not isinstance(touchdown, SagittalState):
+            try:
+                touchdown = SagittalState(*np.asarray(touchdown, dtype=float).reshape(4))
+            except Exception as exc:  # noqa: BLE001
+                raise InvalidInputError(
+                    f"flat_slip: touchdown must be a SagittalState or (x, z, xd, zd), got {touchdown!r}"
+                ) from exc
+        arr = touchdown.as_array()
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"flat_slip: touchdown state must be finite, got {arr}")
+        if touchdown.z <= 0.0:
+            raise InvalidInputError(f"flat_slip: the CoM must be above the foot (z > 0), got z = {touchdown.z}")
+        if math.hypot(touchdown.x, touchdown.z) > self.params.rest_length * (1 + 1e-6):
+            raise InvalidInputError(
+                f"flat_slip: the leg from foot to CoM is {math.hypot(touchdown.x, touchdown.z):.4f} m, longer "
+                f"than the rest length l0 = {self.params.rest_length:.4f} m: not a stance state"
+            )
+        return touchdown
+
+    def _solve(self, touchdown: SagittalState, command: GaitCommand) -> _Solution:
+        touchdown = self._check_state(touchdown)
+        target = self.target(command)
+        ref, fallback = self.reference(touchdown, command)
+        p = self.params
+        nb = self.basis
+        nc = nb.n + 1
+        T = ref.duration
+        g = p.gravity
+        m = p.mass
+
+        # Reference fit in normalised time (positions, T·velocities, T²·accelerations).
+        samples, acc = ref.sample(nb.fit_s * T)
+        rhs = np.concatenate([samples[:, :2], T * samples[:, 2:], (T * T) * acc], axis=0)
+        c_ref2 = nb.fit_pinv @ rhs  # (nc, 2): columns x, z
+        c_ref = c_ref2.T.reshape(-1)
+
+        R = np.zeros((self._n_rows, 2 * nc))
+        r = np.zeros(self._n_rows)
+        row = 0
+        # Running cost: per axis M = T (q_p G0 + q_v G1 / T² + q_a G2 / T⁴) = L Lᵀ.
+        g0, g1, g2 = nb.gram
+        lts = {}
+        for axis in self._running_axes:
+            w = self.q1[3 * axis:3 * axis + 3]
+            key = (w[0], w[1], w[2])
+            if key not in lts:
+                lts[key] = np.linalg.cholesky(T * (w[0] * g0 + (w[1] / T**2) * g1 + (w[2] / T**4) * g2)).T
+            lt = lts[key]
+            sl = slice(axis * nc, (axis + 1) * nc)
+            R[row:row + nc, sl] = lt
+            r[row:row + nc] = lt @ c_ref[sl]
+            row += nc
+        # Terminal cost on the weighted components not fixed by equalities (ẍ(T), z̈(T) are).
+        y_d = (target.x, target.xd, 0.0, target.z, target.zd, -g)
+        for axis, order, sw in self._terminal_terms:
+            sl = slice(axis * nc, (axis + 1) * nc)
+            if order == 0:
+                R[row, axis * nc + nc - 1] = sw
+            else:
+                R[row, sl] = (sw / T) * nb.d1[-1]
+            r[row] = sw * y_d[3 * axis + order]
+            row += 1
+        # Hip-torque penalty, linearised about the reference.
+        if self.hip_torque_weight > 0:
+            qb0, _, qb2 = nb.quad_b
+            ref_q = qb0 @ c_ref2
+            acc_q = (qb2 @ c_ref2) / T**2
+            xr, zr = ref_q[:, 0], ref_q[:, 1]
+            xddr, zddr = acc_q[:, 0], acc_q[:, 1]
+            u2r = m * (xr * (zddr + g) - zr * xddr)
+            sw = np.sqrt(self.hip_torque_weight * T * nb.quad_w) * m
+            nq = len(sw)
+            jx = (sw * (zddr + g))[:, None] * qb0 - (sw * zr / T**2)[:, None] * qb2
+            jz = (sw * xr / T**2)[:, None] * qb2 - (sw * xddr)[:, None] * qb0
+            R[row:row + nq, :nc] = jx
+            R[row:row + nq, nc:] = jz
+            r[row:row + nq] = jx @ c_ref[:nc] + jz @ c_ref[nc:] - (sw / m) * u2r
+            row += nq
+
+        # Equalities in normalised form (x, T ẋ, T² ẍ at 0 per axis; T² ẍ, T² z̈ at T).
+        a0x, a0z = _passive_acc(touchdown, p)
+        e_vec = np.array([
+            touchdown.x, T * touchdown.xd, T * T * a0x,
+            touchdown.z, T * touchdown.zd, T * T * a0z,
+            0.0, -g * T * T,
+        ])
+        gamma_p = nb.eq_pinv @ e_vec
+        RZ = R @ nb.null
+        rt = r - R @ gamma_p
+        Qf, Rf = np.linalg.qr(RZ)
+        v_star = Qf.T @ rt
+        Rf_inv = np.linalg.inv(Rf)
+
+        # Inequalities G γ >= h, with G independent of T; in v = Rf w: (G Z Rf⁻¹) v >= h - G γ_p.
+        if self.friction:
+            f0x, f0z = m * a0x, m * (a0z + g)
+            if abs(f0x) > self.mu * f0z + 1e-9 * m * g:
+                raise SolverError(
+                    f"flat_slip: the ground force at the initial state ({f0x:.2f}, {f0z:.2f}) N is already "
+                    f"outside the friction pyramid (mu = {self.mu}); no plan from this state is executable"
+                )
+        h = self._ineq_h_unit * (T * T)
+        h[-1] = self.min_liftoff_speed * T
+        Gv = self._ineq_GZ @ Rf_inv
+        hv = h - self._ineq_G @ gamma_p
+        status = "unconstrained"
+        if np.any(Gv @ v_star < hv - 1e-12 * (1.0 + np.abs(hv))):
+            norms = np.sqrt(np.einsum("ij,ij->i", Gv, Gv))
+            norms[norms == 0] = 1.0
+            A = Gv / norms[:, None]
+            lower = hv / norms
+            upper = np.full_like(lower, 1e30)
+            v_opt, _, exitflag, _ = daqp.solve(self._eye, -v_star, A, upper, lower, self._sense)
+            if exitflag != 1:
+                reason = {-1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit",
+                          -5: "non-convex", -6: "initial working set overdetermined"}.get(exitflag, f"exit flag {exitflag}")
+                raise SolverError(
+                    f"flat_slip: the stance QP from touchdown {touchdown} toward speed {command.speed} m/s, apex "
+                    f"{command.apex_height} m is {reason} (DAQP); the ground-force constraints (mu = {self.mu}) or "
+                    f"the lift-off condition cannot be met from this state"
+                )
+            v = np.asarray(v_opt)
+            status = "optimal"
+        else:
+            v = v_star
+        gamma = gamma_p + nb.null @ (Rf_inv @ v)
+        res = R @ gamma - r
+        value = float(res @ res)
+        return _Solution(gamma.reshape(2, nc), T, value, fallback, target, status)
+
+    # -- public API ---------------------------------------------------------------------
+    def value(self, touchdown: SagittalState, command: GaitCommand) -> float:
+        """V_S of the plan from ``touchdown`` (``inf`` when the QP is infeasible)."""
+        try:
+            return self._solve(touchdown, command).value
+        except SolverError:
+            return float("inf")
+
+    def solve_info(self, touchdown: SagittalState, command: GaitCommand) -> dict:
+        """Diagnostics of one solve: value, duration, whether the fallback reference was
+        used, and the QP status ("unconstrained" when no inequality was active)."""
+        sol = self._solve(touchdown, command)
+        return {"value": sol.value, "duration": sol.duration, "fallback": sol.fallback, "qp_status": sol.qp_status}
+
+    def plan(self, touchdown: SagittalState, command: GaitCommand) -> StancePlan:
+        sol = self._solve(touchdown, command)
+        T = sol.duration
+        t = np.linspace(0.0, T, self.n_samples)
+        pos, vel, acc = self._eval(sol.gamma, T, t)
+        u1, u2 = flat_inputs(pos[:, 0], pos[:, 1], acc[:, 0], acc[:, 1], self.params)
+        force = ground_force(acc[:, 0], acc[:, 1], self.params)
+        lo = SagittalState(float(pos[-1, 0]), float(pos[-1, 1]), float(vel[-1, 0]), float(vel[-1, 1]))
+        return StancePlan(
+            duration=T, t=t, x=pos[:, 0], z=pos[:, 1], xd=vel[:, 0], zd=vel[:, 1], xdd=acc[:, 0], zdd=acc[:, 1],
+            u1=u1, u2=u2, force=force, liftoff=lo, target=sol.target, value=sol.value,
+            coefficients=sol.gamma.copy(),
+        )
+
+    def _eval(self, gamma: np.ndarray, T: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.basis.n
+        s = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) / T, 0.0, 1.0)
+        b0 = bernstein(n, s)
+        b1 = bernstein(n - 1, s) @ self.basis.d1
+        b2 = bernstein(n - 2, s) @ self.basis.d2
+        pos = b0 @ gamma.T
+        vel = (b1 @ gamma.T) / T
+        acc = (b2 @ gamma.T) / T**2
+        return pos, vel, acc
+
+    def evaluate(self, plan: StancePlan, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        coeffs = np.asarray(plan.coefficients, dtype=float)
+        if coeffs.shape != (2, self.basis.n + 1):
+            raise InvalidInputError(
+                f"flat_slip: plan.coefficients must have shape (2, {self.basis.n + 1}) (Bernstein coefficients "
+                f"of x and z from this planner's degree {self.basis.n}), got {coeffs.shape}"
+            )
+        pos, vel, acc = self._eval(coeffs, plan.duration, [t])
+        return pos[0], vel[0], acc[0]
+
+
+def _passive_acc(state: SagittalState, p: SlipParams) -> tuple[float, float]:
+    l = math.hypot(state.x, state.z)
+    a = p.stiffness * (p.rest_length - l) / (l * p.mass)
+    return a * state.x, a * state.z - p.gravity
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register(
+        "stance_planner",
+        "flat_slip",
+        FlatSlipPlanner,
+        description="differentially flat SLIP stance QP (Bernstein basis, friction-constrained)",
+    )
