@@ -328,7 +328,7 @@ def _rk4_step(x, z, xd, zd, h, c, l0, g):
 def simulate_passive_stance(
     touchdown: SagittalState | np.ndarray,
     params: SlipParams,
-    dt: float = 0.004,
+    dt: float = 0.005,
     t_max: float = 1.0,
     t_end: float | None = None,
 ) -> PassiveStance:
@@ -361,14 +361,11 @@ def simulate_passive_stance(
     ts = [0.0]
     xs = [(x, z, xd, zd)]
 
-    def acc(s):
-        l = math.sqrt(s[0] * s[0] + s[1] * s[1])
-        a = c * (l0 - l) / l
-        return (a * s[0], a * s[1] - g)
-
     def finish(reason: str, lifted: bool) -> PassiveStance:
         st = np.array(xs)
-        accs = np.array([acc(s) for s in xs])
+        l = np.sqrt(st[:, 0] ** 2 + st[:, 1] ** 2)
+        a = c * (l0 - l) / l
+        accs = np.stack([a * st[:, 0], a * st[:, 1] - g], axis=1)
         valid = lifted and st[-1, 3] > 0.0
         return PassiveStance(np.array(ts), st, accs, ts[-1], lifted, bool(valid), reason, params)
 
@@ -385,23 +382,51 @@ def simulate_passive_stance(
     l = math.sqrt(x * x + z * z)
     if l >= l0 - 1e-12 and (x * xd + z * zd) >= 0.0:
         return finish("immediate", True)
-    s = xs[0]
     t = 0.0
     z_fall = 0.2 * l0
-    while t < t_max:
-        s_new = _rk4_step(*s, dt, c, l0, g)
-        l_new = math.sqrt(s_new[0] ** 2 + s_new[1] ** 2)
+    sqrt = math.sqrt
+    h = dt
+    hh = 0.5 * h
+    h6 = h / 6.0
+    n_max = int(t_max / dt) + 1
+    for _ in range(n_max):
+        # One RK4 step, inlined: this loop is the foothold search's hot path.
+        r = sqrt(x * x + z * z)
+        a = c * (l0 - r) / r
+        k1u, k1w = a * x, a * z - g
+        x2, z2 = x + hh * xd, z + hh * zd
+        u2, w2 = xd + hh * k1u, zd + hh * k1w
+        r = sqrt(x2 * x2 + z2 * z2)
+        a = c * (l0 - r) / r
+        k2u, k2w = a * x2, a * z2 - g
+        x3, z3 = x + hh * u2, z + hh * w2
+        u3, w3 = xd + hh * k2u, zd + hh * k2w
+        r = sqrt(x3 * x3 + z3 * z3)
+        a = c * (l0 - r) / r
+        k3u, k3w = a * x3, a * z3 - g
+        x4, z4 = x + h * u3, z + h * w3
+        u4, w4 = xd + h * k3u, zd + h * k3w
+        r = sqrt(x4 * x4 + z4 * z4)
+        a = c * (l0 - r) / r
+        k4u, k4w = a * x4, a * z4 - g
+        xn = x + h6 * (xd + 2 * u2 + 2 * u3 + u4)
+        zn = z + h6 * (zd + 2 * w2 + 2 * w3 + w4)
+        xdn = xd + h6 * (k1u + 2 * k2u + 2 * k3u + k4u)
+        zdn = zd + h6 * (k1w + 2 * k2w + 2 * k3w + k4w)
+        l_new = sqrt(xn * xn + zn * zn)
         if l_new >= l0:
-            # Regula falsi (Illinois) on the step length for l(h) = l0.
+            s = (x, z, xd, zd)
+            # Regula falsi (Illinois) on the step length of the RK4 map for l(h) = l0.
             lo, hi = 0.0, dt
-            f_lo = math.sqrt(s[0] ** 2 + s[1] ** 2) - l0
+            f_lo = sqrt(x * x + z * z) - l0
             f_hi = l_new - l0
-            s_hit = s_new
+            s_hit = (xn, zn, xdn, zdn)
+            hm = dt
             side = 0
             for _ in range(30):
                 hm = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
                 s_m = _rk4_step(*s, hm, c, l0, g)
-                f_m = math.sqrt(s_m[0] ** 2 + s_m[1] ** 2) - l0
+                f_m = sqrt(s_m[0] ** 2 + s_m[1] ** 2) - l0
                 s_hit = s_m
                 if abs(f_m) < 1e-13 or hi - lo < 1e-12:
                     break
@@ -419,11 +444,13 @@ def simulate_passive_stance(
             xs.append(s_hit)
             return finish("liftoff", True)
         t += dt
+        x, z, xd, zd = xn, zn, xdn, zdn
         ts.append(t)
-        xs.append(s_new)
-        s = s_new
-        if s[1] < z_fall:
+        xs.append((x, z, xd, zd))
+        if z < z_fall:
             return finish("fell", False)
+        if t >= t_max:
+            break
     return finish("time", False)
 
 
@@ -484,7 +511,7 @@ def flight_time(liftoff: SagittalState, touchdown_height: float, gravity: float 
     return (liftoff.zd + math.sqrt(disc)) / gravity
 
 
-def apex_return_map(speed: float, apex_height: float, angle: float, params: SlipParams, dt: float = 0.004):
+def apex_return_map(speed: float, apex_height: float, angle: float, params: SlipParams, dt: float = 0.005):
     """One stride of the passive SLIP: apex (speed, height) and touchdown angle → next apex.
 
     Returns:
@@ -503,7 +530,7 @@ def passive_fixed_point(
     speed: float,
     apex_height: float,
     params: SlipParams | None = None,
-    dt: float = 0.004,
+    dt: float = 0.005,
     max_angle: float = math.radians(45.0),
 ) -> FixedPoint:
     """The passive periodic gait at flight speed ``speed`` (m/s) and apex ``apex_height`` (m).
@@ -570,3 +597,37 @@ def passive_fixed_point(
         peak_leg_force=float(peak),
         params=params,
     )
+
+
+def time_to_touchdown(height: float, vz: float, touchdown_height: float, gravity: float = GRAVITY) -> float:
+    """Time (s) until a ballistic CoM at ``height`` (m) with vertical speed ``vz`` (m/s)
+    descends to ``touchdown_height``; ``nan`` when it never does from now on (the apex is
+    below that height, or the CoM is already below it and falling).
+    """
+    disc = vz * vz + 2.0 * gravity * (height - touchdown_height)
+    if disc < 0.0:
+        return float("nan")
+    t = (vz + math.sqrt(disc)) / gravity
+    return t if t >= 0.0 else float("nan")
+
+
+def touchdown_from_flight(height: float, vx: float, vz: float, angle: float, params: SlipParams):
+    """Touchdown reached by ballistic flight for a leg angle.
+
+    Args:
+        height: Current CoM height above the ground, m.
+        vx: Horizontal CoM speed along the running direction, m/s.
+        vz: Vertical CoM speed, m/s.
+        angle: Leg angle from the vertical at touchdown, rad (positive: foot ahead).
+        params: SLIP parameters.
+
+    Returns:
+        (time to touchdown in s, touchdown :class:`SagittalState` relative to the foot), or
+        ``None`` when the flight never descends to the touchdown height l0 cos(angle).
+    """
+    l0 = params.rest_length
+    z_td = l0 * math.cos(angle)
+    t = time_to_touchdown(height, vz, z_td, params.gravity)
+    if not math.isfinite(t):
+        return None
+    return t, SagittalState(x=-l0 * math.sin(angle), z=z_td, xd=float(vx), zd=float(vz - params.gravity * t))

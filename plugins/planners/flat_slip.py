@@ -250,7 +250,7 @@ class FlatSlipPlanner(StancePlanner):
         friction_elevation: int = 4,
         min_liftoff_speed: float = 1e-3,
         n_samples: int = 51,
-        dt: float = 0.004,
+        dt: float = 0.005,
     ):
         self.robot = robot
         self.params = params or SlipParams.from_robot(robot, stiffness=stiffness, rest_length=rest_length)

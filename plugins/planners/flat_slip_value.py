@@ -1,0 +1,412 @@
+"""Foothold planner ``flat_slip_value``: the touchdown angle that minimises V_S (section II.C).
+
+Sagittal placement. The running direction is the commanded heading ψ: e = (cos ψ, sin ψ, 0)
+is "forward", n = (-sin ψ, cos ψ, 0) "lateral". In flight the CoM is ballistic, so each leg
+angle θ (from the vertical, positive with the foot ahead) gives a unique touchdown: the CoM
+descends to the height l0 cos θ above the ground after time t(θ), and the touchdown state
+relative to the foot is (-l0 sin θ, l0 cos θ, v_e, v_z - g t). The planner minimises the
+stance planner's optimal value V_S over θ with :func:`scipy.optimize.minimize_scalar`
+(bounded Brent), in a window around a guess (the nominal angle plus a speed-error term),
+re-centred when the optimum lands on a window edge. Negative angles are allowed (the foot
+behind the CoM, after a backward push). When the CoM's apex is below l0 the angles with
+l0 cos θ above the apex have no touchdown; the search then covers both admissible intervals.
+The foothold is the contact point on the ground (height ``ground_height``, flat ground),
+l0 sin θ ahead of the CoM at touchdown along e. (The foot sphere's centre is
+``robot.foot_radius`` above it; the SLIP leg is CoM to contact point.)
+
+Stance of the other leg (the swing leg's nominal target, the paper's "nominal target
+foothold"): the lift-off state is predicted from the current stance plan when one is given
+(``stance_plan=``; its planned lift-off relative to the stance foot) or else assumed to be the
+commanded nominal lift-off (the stance planner's y_d), and the flight from there is searched
+as above.
+
+Touchdown states whose QP is infeasible get a penalty that grows with the distance from
+the guess, so Brent is steered back toward feasible angles; when no angle in the window is
+feasible the planner falls back to the Raibert foothold (``value = inf`` tells the caller).
+Touchdown states whose passive reference never lifts off are handled by the stance
+planner's fallback reference (finite, large V_S).
+
+Lateral placement is not in the paper's planner; see :class:`LateralRule` (default: the
+CoM-line rule that worked in the SRB MPC loop; ``lateral_rule="hip_offset"`` gives the
+hip-offset Raibert rule that worked on a full-body prototype).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from flatslip.core.errors import InvalidInputError, check_shape
+from flatslip.core.hookspecs import hookimpl
+from flatslip.core.interfaces import FootholdPlanner, StancePlanner
+from flatslip.core.slip import SlipParams, time_to_touchdown, touchdown_from_flight
+from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
+
+
+# --------------------------------------------------------------------------------------
+# Shared by the foothold planners
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Flight:
+    """A predicted ballistic flight in the running frame.
+
+    Attributes:
+        origin: A world point on the ground under the flight's starting CoM, m, (3,).
+        e, n: Forward and lateral unit vectors in the world, (3,) each.
+        height: CoM height above the ground at the start, m.
+        ve: Forward CoM speed, m/s.
+        vz: Vertical CoM speed, m/s.
+        lateral: Lateral CoM coordinate along n (world origin), m.
+        vn: Lateral CoM speed, m/s.
+        t0: Time from now until the flight starts (0 in flight; the remaining stance time,
+            or nan when unknown, in stance).
+        ground_height: Ground z, m.
+    """
+
+    origin: np.ndarray
+    e: np.ndarray
+    n: np.ndarray
+    height: float
+    ve: float
+    vz: float
+    lateral: float
+    vn: float
+    t0: float
+    ground_height: float
+
+
+def running_axes(heading: float) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and lateral world unit vectors for a heading (yaw) in rad."""
+    c, s = math.cos(heading), math.sin(heading)
+    return np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+
+
+def _validate(state: CentroidalState, command: GaitCommand, foot: int, owner: str) -> None:
+    if not isinstance(state, CentroidalState):
+        raise InvalidInputError(f"{owner}: state must be a CentroidalState, got {type(state).__name__}")
+    if not isinstance(command, GaitCommand):
+        raise InvalidInputError(f"{owner}: command must be a GaitCommand, got {type(command).__name__}")
+    if foot not in (0, 1):
+        raise InvalidInputError(f"{owner}: foot must be 0 (left) or 1 (right), got {foot!r}")
+    check_shape("state.com_pos", state.com_pos, (3,), owner)
+    check_shape("state.com_vel", state.com_vel, (3,), owner)
+    check_shape("state.foot_pos", state.foot_pos, (2, 3), owner)
+
+
+def predict_flight(
+    state: CentroidalState,
+    command: GaitCommand,
+    foot: int,
+    liftoff: SagittalState | None,
+    ground_height: float,
+    time_to_liftoff: float | None = None,
+) -> Flight:
+    """The flight that precedes the touchdown of ``foot``.
+
+    In flight (no foot in contact) it starts now from the measured CoM state. When a foot is
+    in contact (the stance foot is the other one when it touches, else ``foot`` itself), it
+    starts at the predicted lift-off ``liftoff`` (relative to the stance foot), placed at the
+    stance foot's position; the lateral state is the current one.
+    """
+    e, n = running_axes(command.heading)
+    p = np.asarray(state.com_pos, dtype=float)
+    v = np.asarray(state.com_vel, dtype=float)
+    contact = np.asarray(state.contact, dtype=bool).reshape(-1)
+    other = 1 - foot
+    stance_foot = other if contact[other] else (foot if contact[foot] else None)
+    if stance_foot is None:
+        origin = np.array([p[0], p[1], ground_height])
+        return Flight(origin, e, n, float(p[2] - ground_height), float(v @ e), float(v[2]),
+                      float(p @ n), float(v @ n), 0.0, ground_height)
+    if liftoff is None:
+        raise InvalidInputError("predict_flight: a lift-off prediction is needed while a foot is in stance")
+    f = np.asarray(state.foot_pos[stance_foot], dtype=float)
+    origin = np.array([f[0], f[1], ground_height]) + liftoff.x * e
+    t0 = float(time_to_liftoff) if time_to_liftoff is not None else float("nan")
+    return Flight(origin, e, n, float(liftoff.z), float(liftoff.xd), float(liftoff.zd),
+                  float(p @ n), float(v @ n), t0, ground_height)
+
+
+class LateralRule:
+    """Lateral foot placement (not in the paper; both foothold planners use it).
+
+    With y the CoM's lateral coordinate (along n) predicted at touchdown and v_y its lateral
+    speed::
+
+        y_foot = y + side · hip_width + k_v (v_y - v_y,cmd) + k_p (y - y_ref)
+
+    * ``"com_line"`` (default): hip_width = 0, k_v = 0.19 s, k_p = 0.1. The foot lands
+      toward the CoM line; these gains stabilised the lateral motion in the SRB MPC loop
+      (a capture-point-like velocity term, k_v ≈ the stance time, plus a weak pull of the
+      CoM back to its reference line y_ref).
+    * ``"hip_offset"``: hip_width = the hip's lateral offset (0.08 m, from
+      ``robot.hip_offsets`` when given), k_v = 0.19 s, k_p = 0: the hip-offset Raibert rule
+      that ran on a full-body prototype.
+
+    side is +1 for the left foot (0) and -1 for the right (1). y_ref is latched from the CoM
+    at the first call (or set by ``lateral_reference``) and moves with the commanded lateral
+    speed; :meth:`reset` forgets it.
+    """
+
+    RULES = ("com_line", "hip_offset")
+
+    def __init__(self, rule: str = "com_line", robot=None, hip_width: float | None = None,
+                 velocity_gain: float | None = None, position_gain: float | None = None,
+                 lateral_reference: float | None = None):
+        if rule not in self.RULES:
+            raise InvalidInputError(f"lateral_rule must be one of {self.RULES}, got {rule!r}")
+        self.rule = rule
+        if hip_width is None:
+            if rule == "hip_offset":
+                offsets = getattr(robot, "hip_offsets", None) if robot is not None else None
+                hip_width = float(abs(np.asarray(offsets)[0, 1])) if offsets is not None else 0.08
+            else:
+                hip_width = 0.0
+        self.hip_width = float(hip_width)
+        self.velocity_gain = 0.19 if velocity_gain is None else float(velocity_gain)
+        self.position_gain = (0.1 if rule == "com_line" else 0.0) if position_gain is None else float(position_gain)
+        self._y_ref = None if lateral_reference is None else float(lateral_reference)
+        self._t_ref = None
+
+    def reset(self, lateral_reference: float | None = None) -> None:
+        """Forget (or set) the lateral reference line."""
+        self._y_ref = None if lateral_reference is None else float(lateral_reference)
+        self._t_ref = None
+
+    def reference(self, t: float, y_now: float, command: GaitCommand) -> float:
+        """The CoM reference line's lateral coordinate at time ``t`` (s)."""
+        if self._y_ref is None:
+            self._y_ref = float(y_now)
+        if self._t_ref is None:
+            self._t_ref = float(t)
+        return self._y_ref + command.lateral_speed * (t - self._t_ref)
+
+    def place(self, y_td: float, vy: float, t_state: float, y_now: float, command: GaitCommand, foot: int) -> float:
+        """Lateral foot coordinate (along n) for a touchdown with CoM at ``y_td``."""
+        side = 1.0 if foot == 0 else -1.0
+        y_ref = self.reference(t_state, y_now, command)
+        return (y_td + side * self.hip_width + self.velocity_gain * (vy - command.lateral_speed)
+                + self.position_gain * (y_td - y_ref))
+
+
+# --------------------------------------------------------------------------------------
+# The value-function planner
+# --------------------------------------------------------------------------------------
+class FlatSlipValuePlanner(FootholdPlanner):
+    """Touchdown angle minimising the flat-SLIP stance value V_S (bounded Brent search).
+
+    Args:
+        robot: Robot model (passed to the default stance planner and the lateral rule).
+        stance_planner: The planner whose ``value`` is minimised; a
+            :class:`~flatslip.plugins.planners.flat_slip.FlatSlipPlanner` is built when None.
+        ground_height: Ground z in the world, m (flat ground).
+        angle_bounds: Hard limits on the touchdown angle, rad (negative angles allowed).
+        window: Half-width of the Brent window around the guess, rad.
+        angle_tol: Brent's absolute tolerance on the angle, rad.
+        speed_gain: Guess slope dθ/dv in rad/(m/s) (≈ the V_S optimum's sensitivity).
+        lateral_rule, hip_width, lateral_velocity_gain, lateral_position_gain,
+        lateral_reference: See :class:`LateralRule`.
+        planner_options: Options for the default stance planner.
+    """
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(
+        self,
+        robot=None,
+        stance_planner: StancePlanner | None = None,
+        ground_height: float = 0.0,
+        angle_bounds: tuple[float, float] = (math.radians(-30.0), math.radians(45.0)),
+        window: float = math.radians(8.0),
+        angle_tol: float = 1e-4,
+        speed_gain: float = 0.4,
+        lateral_rule: str = "com_line",
+        hip_width: float | None = None,
+        lateral_velocity_gain: float | None = None,
+        lateral_position_gain: float | None = None,
+        lateral_reference: float | None = None,
+        planner_options: dict | None = None,
+    ):
+        if stance_planner is None:
+            from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
+
+            stance_planner = FlatSlipPlanner(robot, **(planner_options or {}))
+        if not hasattr(stance_planner, "value"):
+            raise InvalidInputError(f"flat_slip_value: stance_planner must be a StancePlanner, got {stance_planner!r}")
+        self.robot = robot
+        self.stance_planner = stance_planner
+        self.params: SlipParams = getattr(stance_planner, "params", None) or SlipParams.from_robot(robot)
+        lo, hi = float(angle_bounds[0]), float(angle_bounds[1])
+        if not (-math.pi / 2 < lo < hi < math.pi / 2):
+            raise InvalidInputError(f"flat_slip_value: angle_bounds must satisfy -pi/2 < lo < hi < pi/2, got {angle_bounds!r}")
+        self.angle_bounds = (lo, hi)
+        self.ground_height = float(ground_height)
+        self.window = float(window)
+        self.angle_tol = float(angle_tol)
+        self.speed_gain = float(speed_gain)
+        self.lateral = LateralRule(lateral_rule, robot, hip_width, lateral_velocity_gain,
+                                   lateral_position_gain, lateral_reference)
+        self.last_evaluations = 0
+
+    def reset(self) -> None:
+        """Forget the lateral reference line."""
+        self.lateral.reset()
+
+    # -- nominal gait -------------------------------------------------------------------
+    def _nominal_angle(self, command: GaitCommand) -> float:
+        nominal = getattr(self.stance_planner, "nominal", None)
+        fp = nominal(command) if nominal is not None else None
+        if fp is not None:
+            return fp.touchdown_angle
+        t_st = getattr(self.stance_planner, "nominal_stance_time", lambda c: 0.19)(command)
+        return math.asin(min(0.7, 0.5 * command.speed * t_st / self.params.rest_length))
+
+    def _nominal_liftoff(self, command: GaitCommand) -> SagittalState:
+        target = getattr(self.stance_planner, "target", None)
+        if target is not None:
+            return target(command)
+        # A stance planner without y_d: the symmetric lift-off of the nominal angle.
+        a = self._nominal_angle(command)
+        l0 = self.params.rest_length
+        z = l0 * math.cos(a)
+        zd = math.sqrt(max(0.0, 2 * self.params.gravity * (command.apex_height - z)))
+        return SagittalState(l0 * math.sin(a), z, command.speed, zd)
+
+    # -- search -------------------------------------------------------------------------
+    def search(self, flight: Flight, command: GaitCommand) -> tuple[float, float, int]:
+        """Minimise V_S over the touchdown angle for a flight.
+
+        Returns:
+            (angle in rad, V_S at it (``inf`` when no feasible angle), number of V_S evaluations).
+        """
+        p = self.params
+        l0 = p.rest_length
+        g = p.gravity
+        apex = flight.height + max(flight.vz, 0.0) ** 2 / (2 * g)
+        reach = apex if flight.vz > 0 else flight.height  # highest reachable touchdown height
+        theta_min = math.acos(min(1.0, reach / l0)) + 1e-9 if reach < l0 else 0.0
+        lo_b, hi_b = self.angle_bounds
+        guess = self._nominal_angle(command) + self.speed_gain * (flight.ve - command.speed)
+        guess = min(max(guess, lo_b), hi_b)
+        evaluations = 0
+
+        def cost(angle: float) -> float:
+            nonlocal evaluations
+            evaluations += 1
+            td = touchdown_from_flight(flight.height, flight.ve, flight.vz, angle, p)
+            if td is None:
+                return 1e9 * (1.0 + abs(angle - guess))
+            v = self.stance_planner.value(td[1], command)
+            if not math.isfinite(v):
+                return 1e9 * (1.0 + abs(angle - guess))
+            return v
+
+        def admissible(a: float, b: float) -> list[tuple[float, float]]:
+            out = []
+            pieces = ((-math.pi / 2, -theta_min), (theta_min, math.pi / 2)) if theta_min > 0 else ((-math.pi / 2, math.pi / 2),)
+            for lo, hi in pieces:
+                lo2, hi2 = max(a, lo, lo_b), min(b, hi, hi_b)
+                if hi2 - lo2 > 2 * self.angle_tol:
+                    out.append((lo2, hi2))
+            return out
+
+        best = (float("nan"), float("inf"))
+        center = guess
+        for _ in range(4):
+            intervals = admissible(center - self.window, center + self.window)
+            if not intervals:
+                # The window holds no admissible angle: move it to the nearest one.
+                cands = [a for a in (theta_min, -theta_min) if lo_b <= a <= hi_b]
+                if not cands:
+                    break
+                center = min(cands, key=lambda a: abs(a - center)) + math.copysign(self.window, center)
+                continue
+            shifted = False
+            for lo, hi in intervals:
+                res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": self.angle_tol})
+                if res.fun < best[1]:
+                    best = (float(res.x), float(res.fun))
+            a_best = best[0]
+            edge = 3 * self.angle_tol
+            if best[1] < 1e9 and any(
+                (abs(a_best - lo) < edge and lo > max(lo_b, -math.pi / 2) + edge and abs(lo) > theta_min + edge)
+                or (abs(a_best - hi) < edge and hi < hi_b - edge and abs(hi) > theta_min + edge)
+                for lo, hi in intervals
+            ):
+                center = a_best + (self.window if any(abs(a_best - hi) < edge for _, hi in intervals) else -self.window)
+                shifted = True
+            if not shifted:
+                break
+        value = best[1] if best[1] < 1e9 else float("inf")
+        return best[0], value, evaluations
+
+    def foothold(
+        self,
+        state: CentroidalState,
+        command: GaitCommand,
+        foot: int,
+        stance_plan: StancePlan | None = None,
+        time_to_liftoff: float | None = None,
+    ) -> Foothold:
+        """Plan the touchdown of ``foot`` (module docstring).
+
+        Args:
+            state: Current CoM/base state (world frame).
+            command: Running command.
+            foot: 0 (left) or 1 (right).
+            stance_plan: In stance, the current stance plan; its lift-off state (relative to the
+                stance foot) seeds the flight prediction. Without it the commanded nominal
+                lift-off is assumed.
+            time_to_liftoff: In stance, the remaining stance time (s), added to
+                ``time_to_touchdown``; without it ``time_to_touchdown`` is nan in stance.
+        """
+        _validate(state, command, foot, "flat_slip_value")
+        liftoff = None
+        if np.any(np.asarray(state.contact, dtype=bool)):
+            liftoff = stance_plan.liftoff if stance_plan is not None else self._nominal_liftoff(command)
+        flight = predict_flight(state, command, foot, liftoff, self.ground_height, time_to_liftoff)
+        angle, value, n_eval = self.search(flight, command)
+        self.last_evaluations = n_eval
+        if not math.isfinite(value):
+            from flatslip.plugins.planners.raibert import raibert_angle
+
+            angle = raibert_angle(flight, command, self.params, self._stance_time(command))
+        return self._foothold_at(flight, state, command, foot, angle, value)
+
+    def _stance_time(self, command: GaitCommand) -> float:
+        f = getattr(self.stance_planner, "nominal_stance_time", None)
+        return f(command) if f is not None else 0.19
+
+    def _foothold_at(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int,
+                     angle: float, value: float) -> Foothold:
+        return foothold_from_angle(flight, state, command, foot, angle, value, self.params, self.lateral)
+
+
+def foothold_from_angle(flight: Flight, state: CentroidalState, command: GaitCommand, foot: int, angle: float,
+                        value: float, params: SlipParams, lateral: LateralRule) -> Foothold:
+    """The world foothold for a touchdown angle after ``flight``."""
+    l0 = params.rest_length
+    t = time_to_touchdown(flight.height, flight.vz, l0 * math.cos(angle), params.gravity)
+    if not math.isfinite(t):
+        t = max(0.0, flight.vz / params.gravity)  # no touchdown at that angle: use the apex
+    forward = flight.ve * t + l0 * math.sin(angle)
+    y_now = float(np.asarray(state.com_pos) @ flight.n)
+    y_td = flight.lateral + flight.vn * (t + (flight.t0 if math.isfinite(flight.t0) else 0.0))
+    y_foot = lateral.place(y_td, flight.vn, state.t, y_now, command, foot)
+    pos = flight.origin + forward * flight.e
+    pos = pos - (pos @ flight.n) * flight.n + y_foot * flight.n
+    pos[2] = flight.ground_height
+    return Foothold(position=pos, touchdown_angle=float(angle), time_to_touchdown=float(flight.t0 + t), value=float(value))
+
+
+@hookimpl
+def flatslip_register_components(register):
+    register(
+        "foothold_planner",
+        "flat_slip_value",
+        FlatSlipValuePlanner,
+        description="touchdown angle minimising the flat-SLIP stance value V_S (Brent search)",
+    )
