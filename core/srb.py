@@ -376,7 +376,7 @@ class SRBSimulator:
                     s.contact[i] = True
                     s.feet[i, 2] = 0.0
                 else:
-                    s.feet[i, 2] = max(targets[i, 2], 1e-4)
+                    s.feet[i, 2] = max(targets[i, 2], 2e-3)  # hovering: clearly above ground_tol
 
     def step(self, stance, forces, foot_targets, duration: float) -> SRBSimState:
         """Advance by ``duration`` s holding the controller's command.
@@ -428,3 +428,107 @@ def _expm_so3(phi: np.ndarray) -> np.ndarray:
     if angle < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / angle**2 * (K @ K)
+
+
+# -- the reduced-order closed loop ------------------------------------------------------------
+@dataclass
+class SRBRunResult:
+    """Outcome of :func:`run_reduced_order`.
+
+    Attributes:
+        log: Arrays sampled at the control rate: ``t`` (T,), ``com_pos``/``com_vel`` (T, 3),
+            ``base_quat`` (T, 4, wxyz), ``base_omega`` (T, 3, world), ``contact`` (T, 2) bool as
+            the simulator has it, ``foot_pos`` (T, 2, 3), ``forces`` (T, 2, 3) applied ground
+            forces, ``cmd_vx`` (T,), ``phase`` (T,) int (the controller's: 0 flight, 1 left,
+            2 right stance), ``pushes`` (K, 4): t, Jx, Jy, Jz.
+        fell: Whether flatslip's fall criterion was met.
+        fall_time: Time of the fall in s, or None.
+        wall_time: Wall-clock time of the run in s.
+        timings: Compute time per layer in s (lists).
+        events: Controller contact events (t, "touchdown"/"liftoff", foot).
+        mpc_failures: MPC updates that returned ``ok=False``.
+    """
+
+    log: dict
+    fell: bool
+    fall_time: float | None
+    wall_time: float
+    timings: dict
+    events: list
+    mpc_failures: int
+
+
+def run_reduced_order(scenario, stack, params: SRBParams | None = None, control_period: float = 0.002,
+                      physics_dt: float = 1e-3, mu: float = 0.6, stop_on_fall: bool = True,
+                      progress=None) -> SRBRunResult:
+    """Run a planning stack on the SRB simulator through a scenario.
+
+    The SRB starts at the top of a flight at the commanded apex and speed, feet in the air.
+    The stack sees ground truth as its estimate (a :class:`~flatslip.core.types.CentroidalState`
+    built from the simulator) and its :class:`~flatslip.core.types.WBCCommand` is applied for
+    each control period: the stance feet push with the commanded forces (the MPC's input for
+    the current step, projected on the friction pyramid), the swing feet go to their targets.
+
+    Args:
+        scenario: A :class:`flatslip.core.scenarios.Scenario`.
+        stack: A :class:`flatslip.core.locomotion.LocomotionStack`.
+        params: SRB mass properties of the simulated body (default: the stack's).
+        control_period: Period of the stack's ticks, s.
+        physics_dt: Integration step, s.
+        mu: Ground friction of the simulator.
+        stop_on_fall: End the run at a fall.
+        progress: Optional callback ``progress(t, duration)``.
+    """
+    import time as _time
+
+    from flatslip.core.conventions import matrix_to_quat
+    from flatslip.core.types import CentroidalState
+
+    params = params or stack.srb
+    sim = SRBSimulator(params, mu=mu, dt=physics_dt)
+    cmd0 = scenario.command(0.0)
+    sim.reset([0.0, 0.0, cmd0.apex_height], [cmd0.speed, 0.0, 0.0],
+              feet=np.array([[0.0, 0.08, cmd0.apex_height - 0.35], [0.0, -0.08, cmd0.apex_height - 0.35]]))
+    pending = sorted(scenario.pushes, key=lambda p: p.time)
+    names = ("t", "com_pos", "com_vel", "base_quat", "base_omega", "contact", "foot_pos", "forces", "cmd_vx", "phase")
+    rows: dict[str, list] = {k: [] for k in names}
+    pushes: list[list[float]] = []
+
+    def estimate() -> CentroidalState:
+        s = sim.state
+        return CentroidalState(t=s.t, com_pos=s.pos.copy(), com_vel=s.vel.copy(), euler=s.euler,
+                               omega=s.omega.copy(), foot_pos=s.feet.copy(), contact=s.contact.copy())
+
+    n_ticks = int(round(scenario.duration / control_period))
+    fell, fall_t = False, None
+    wall0 = _time.perf_counter()
+    last_progress = wall0
+    stack.reset(estimate(), cmd0)
+    for _ in range(n_ticks):
+        est = estimate()
+        command = scenario.command(est.t)
+        out = stack.tick(est, command)
+        s = sim.state
+        for key, value in (("t", s.t), ("com_pos", s.pos.copy()), ("com_vel", s.vel.copy()),
+                           ("base_quat", matrix_to_quat(s.R)), ("base_omega", s.omega.copy()),
+                           ("contact", s.contact.copy()), ("foot_pos", s.feet.copy()), ("forces", s.forces.copy()),
+                           ("cmd_vx", command.speed), ("phase", stack.phase)):
+            rows[key].append(value)
+        if sim.fallen():
+            fell, fall_t = True, s.t
+            if stop_on_fall:
+                break
+        while pending and s.t >= pending[0].time - 1e-9 and (not pending[0].in_flight or not s.contact.any()):
+            push = pending.pop(0)
+            sim.apply_impulse(push.impulse)
+            pushes.append([s.t, *np.asarray(push.impulse, float)])
+        sim.step(out.stance, out.forces, out.foot_pos, control_period)
+        if progress is not None and _time.perf_counter() - last_progress > 0.5:
+            progress(sim.state.t, scenario.duration)
+            last_progress = _time.perf_counter()
+    log = {k: np.asarray(v) for k, v in rows.items()}
+    log["contact"] = log["contact"].astype(bool).reshape(-1, 2)
+    log["phase"] = log["phase"].astype(int)
+    log["pushes"] = np.asarray(pushes, float).reshape(-1, 4)
+    return SRBRunResult(log=log, fell=fell, fall_time=fall_t, wall_time=_time.perf_counter() - wall0,
+                        timings=stack.timings.as_dict(), events=list(stack.events), mpc_failures=stack.mpc_failures)

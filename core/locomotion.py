@@ -1,0 +1,519 @@
+"""The planning stack shared by the reduced-order SRB loop and the full-body controller.
+
+:class:`LocomotionStack` runs the paper's planning layers (Fig. 2) on *estimated* centroidal
+data (:class:`~flatslip.core.types.CentroidalState`), never on simulator internals, and
+returns a :class:`~flatslip.core.types.WBCCommand` at every control tick. In the SRB loop an
+ideal force source (:class:`flatslip.core.srb.SRBSimulator`) executes that command; on the
+full robot the whole-body controller does.
+
+Scheduling
+----------
+* :class:`ModeOrganizer`: lift-off (9) when both feet are off the ground and ṗ_z > 0;
+  touchdown (10) when a swing foot is on the ground and ṗ_z < 0. Requiring a falling CoM is
+  what prevents a spurious second touchdown right after lift-off (the prototype saw one 26 ms
+  after lift-off without it). A foot counts as on the ground when its contact flag is set or
+  its contact point is within ``ground_tol`` of the ground.
+* The stance planner runs at touchdown; the foothold planner at touchdown (nominal target for
+  the swing leg) and at ``planner_rate`` (30 Hz) in flight, from the instantaneous state.
+* The MPC runs at ``mpc_rate`` (30 Hz) and at every touchdown and lift-off.
+
+MPC references (the paper's section II.D)
+-----------------------------------------
+The horizon (``horizon`` = 0.4 s: one stance plus one flight) is a sequence of predicted
+phases: the rest of the current stance (from its stance plan), the ballistic flight from the
+plan's lift-off state down to the next touchdown height l0 cos(α) (α the foothold's
+touchdown angle), the next stance (planned from the predicted touchdown state at the planned
+foothold, so the reference is the stance planner's, not a copy of the last one), and so on.
+The grid is **event-aligned**: each predicted phase is split into equal steps no longer than
+``mpc_dt`` (0.025 s), so contact switches fall on step boundaries. The sagittal CoM reference
+comes from the stance plans and the ballistic flights; the lateral CoM reference is constant
+(the running line, set at reset and moved by the lateral speed command), the orientation
+reference is constant (level, yaw = commanded heading), angular velocity zero, as in the paper.
+The contact schedule comes from the planned stance time and the ballistic flight time.
+
+If the stance has outlasted its plan while the CoM still moves down, the stance is extended
+by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).
+
+Lateral foot placement (decision; the paper is silent)
+------------------------------------------------------
+With point feet the lateral dynamics is an inverted pendulum that only foot placement
+controls. Feet at hip width with a constant lateral reference fell within a second on the
+prototype; the default rule places each foot at the lateral capture point of the predicted
+touchdown state, pulled toward the running line::
+
+    y_foot = y_td + k_v · v_y + k_p · (y_td − y_line),   k_v = sqrt(h_n / g) ≈ 0.19 s, k_p = 0.1
+
+(``lateral_placement="capture_point"``); ``"planner"`` keeps the foothold planner's own
+lateral component.
+
+What a tick returns
+-------------------
+The :class:`WBCCommand` carries: the stance flags (the stance foot until its plan is over and
+the CoM rises), the MPC's forces for the current instant (the step of the last solution that
+contains it, zero for swing feet), the MPC's predicted CoM position and velocity interpolated
+at the current instant, the feedforward CoM acceleration ΣF/m − g, the level orientation
+reference, and foot targets: the contact point for a stance foot, the foothold for a swing
+foot (at ``swing_clearance`` while the CoM rises, descending so that it meets the ground when
+the CoM reaches the touchdown height).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flatslip.core.conventions import quat_from_euler_zyx
+from flatslip.core.errors import FlatslipError, SolverError
+from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
+from flatslip.core.srb import NX, SRBParams
+from flatslip.core.types import (
+    CentroidalState,
+    Foothold,
+    GaitCommand,
+    MPCProblem,
+    MPCSolution,
+    SagittalState,
+    StancePlan,
+    WBCCommand,
+)
+
+FLIGHT, LEFT_STANCE, RIGHT_STANCE = 0, 1, 2
+
+
+@dataclass
+class LocomotionConfig:
+    """Parameters of the planning stack (SI units).
+
+    Attributes:
+        horizon: MPC horizon in s.
+        mpc_dt: Longest MPC step in s (phases are split into equal steps no longer than it).
+        mpc_rate: MPC re-solve rate in Hz (plus every contact event).
+        planner_rate: Foothold re-evaluation rate in flight, Hz.
+        ground_tol: Contact point height counted as touching the ground, m.
+        min_phase: Shortest stance or flight before the next event is accepted, s (debounce).
+        stance_extension: Stance added to the MPC schedule when the plan is over but the CoM
+            still descends, s.
+        swing_clearance: Swing-foot height while the CoM rises, m.
+        lateral_placement: ``"capture_point"`` (default) or ``"planner"``.
+        lateral_kv: Capture-point gain on lateral velocity, s (sqrt(h_n / g)).
+        lateral_kp: Gain toward the running line (dimensionless).
+        step_width: Lateral distance between left and right footholds, m.
+        fz_max: Upper bound of a foot's normal force in the MPC, N.
+        mu: Friction coefficient used by the MPC.
+        rest_length: Leg length at touchdown in m; None takes the stance planner's l0.
+    """
+
+    horizon: float = 0.4
+    mpc_dt: float = 0.025
+    mpc_rate: float = 30.0
+    planner_rate: float = 30.0
+    ground_tol: float = 0.001
+    min_phase: float = 0.03
+    stance_extension: float = 0.05
+    swing_clearance: float = 0.05
+    lateral_placement: str = "capture_point"
+    lateral_kv: float = math.sqrt(0.365 / 9.81)
+    lateral_kp: float = 0.1
+    step_width: float = 0.0
+    fz_max: float = 400.0
+    mu: float = 0.6
+    rest_length: float | None = None
+
+
+class ModeOrganizer:
+    """Phase sequencing with the paper's lift-off (9) and touchdown (10) criteria.
+
+    Attributes:
+        phase: ``FLIGHT`` (0), ``LEFT_STANCE`` (1) or ``RIGHT_STANCE`` (2).
+        t_event: Time of the last transition, s.
+    """
+
+    def __init__(self, ground_tol: float = 0.001, min_phase: float = 0.03):
+        self.ground_tol = float(ground_tol)
+        self.min_phase = float(min_phase)
+        self.phase = FLIGHT
+        self.t_event = -math.inf
+
+    @property
+    def stance_foot(self) -> int | None:
+        """The foot in stance (0 left, 1 right) or None in flight."""
+        return None if self.phase == FLIGHT else self.phase - 1
+
+    def on_ground(self, state: CentroidalState) -> np.ndarray:
+        """Which feet touch the ground, (2,) bool."""
+        return np.asarray(state.contact, bool) | (np.asarray(state.foot_pos)[:, 2] <= self.ground_tol)
+
+    def reset(self, state: CentroidalState) -> None:
+        """Initial phase from the state: stance of a foot on the ground, else flight."""
+        ground = self.on_ground(state)
+        self.phase = FLIGHT if not ground.any() else (LEFT_STANCE if ground[0] else RIGHT_STANCE)
+        self.t_event = state.t
+
+    def update(self, state: CentroidalState) -> tuple[str, int] | None:
+        """Advance the phase; returns ``("touchdown", foot)``, ``("liftoff", foot)`` or None."""
+        if state.t - self.t_event < self.min_phase:
+            return None
+        ground = self.on_ground(state)
+        vz = float(state.com_vel[2])
+        if self.phase == FLIGHT:
+            if vz < 0.0 and ground.any():
+                foot = int(np.argmax(ground))
+                self.phase, self.t_event = foot + 1, state.t
+                return ("touchdown", foot)
+        elif not ground.any() and vz > 0.0:
+            foot = self.phase - 1
+            self.phase, self.t_event = FLIGHT, state.t
+            return ("liftoff", foot)
+        return None
+
+
+@dataclass
+class _Segment:
+    """A predicted phase of the horizon: [t0, t1) in absolute time."""
+
+    t0: float
+    t1: float
+    foot: int | None  # stance foot, None in flight
+    foot_pos: np.ndarray | None = None  # world contact point of the stance foot
+    plan: StancePlan | None = None
+    t_td: float = 0.0  # touchdown time of that stance (plan time origin)
+    start: np.ndarray | None = None  # flight: world CoM state (p (3,), v (3,)) at t0
+
+
+@dataclass
+class StackTimings:
+    """Compute time per layer in s, one entry per call."""
+
+    stance_planner: list = field(default_factory=list)
+    foothold_planner: list = field(default_factory=list)
+    mpc: list = field(default_factory=list)
+    tick: list = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, list[float]]:
+        return {"stance_planner": self.stance_planner, "foothold_planner": self.foothold_planner,
+                "mpc": self.mpc, "tick": self.tick}
+
+
+class LocomotionStack:
+    """Mode organizer, stance and foothold planning, MPC references and the MPC (Fig. 2).
+
+    Args:
+        stance_planner: A :class:`StancePlanner` (``flat_slip``).
+        foothold_planner: A :class:`FootholdPlanner` (``flat_slip_value`` or ``raibert``).
+        mpc: An :class:`MPC` (``srb_convex``).
+        srb: Mass properties for the MPC problem.
+        config: Stack parameters.
+    """
+
+    def __init__(self, stance_planner: StancePlanner, foothold_planner: FootholdPlanner, mpc: MPC,
+                 srb: SRBParams | None = None, config: LocomotionConfig | None = None):
+        self.stance_planner = stance_planner
+        self.foothold_planner = foothold_planner
+        self.mpc = mpc
+        self.srb = srb or SRBParams()
+        self.config = config or LocomotionConfig()
+        if self.config.lateral_placement not in ("capture_point", "planner"):
+            raise FlatslipError(f"lateral_placement must be 'capture_point' or 'planner', got "
+                                f"{self.config.lateral_placement!r}")
+        l0 = self.config.rest_length
+        if l0 is None:
+            params = getattr(stance_planner, "params", None)
+            l0 = float(getattr(params, "rest_length", 0.40))
+        self.rest_length = float(l0)
+        self.organizer = ModeOrganizer(self.config.ground_tol, self.config.min_phase)
+        self.timings = StackTimings()
+        self.events: list[tuple[float, str, int]] = []
+        self.mpc_failures = 0
+        self.planner_failures = 0
+        self._reset_fields()
+
+    def _reset_fields(self) -> None:
+        self.plan: StancePlan | None = None
+        self.t_touchdown = 0.0
+        self.stance_pos = np.zeros((2, 3))
+        self.foothold: Foothold | None = None
+        self.next_foot = 0
+        self.y_line = 0.0
+        self.solution: MPCSolution | None = None
+        self.solution_grid = np.zeros(1)
+        self.t_solution = -math.inf
+        self.t_foothold = -math.inf
+        self._next_plan: tuple[tuple, StancePlan] | None = None
+        self._t_last_tick: float | None = None
+
+    # -- helpers --------------------------------------------------------------------------
+    @staticmethod
+    def _axes(command: GaitCommand) -> tuple[np.ndarray, np.ndarray]:
+        e = np.array([math.cos(command.heading), math.sin(command.heading), 0.0])
+        n = np.array([-e[1], e[0], 0.0])
+        return e, n
+
+    @property
+    def phase(self) -> int:
+        """0 flight, 1 left stance, 2 right stance."""
+        return self.organizer.phase
+
+    def reset(self, state: CentroidalState, command: GaitCommand) -> None:
+        """Start from ``state``: phase from the feet, running line through the CoM."""
+        self._reset_fields()
+        self.organizer.reset(state)
+        _, n = self._axes(command)
+        self.y_line = float(np.dot(state.com_pos, n))
+        foot = self.organizer.stance_foot
+        if foot is None:
+            self.next_foot = 0
+            self._update_foothold(state, command)
+        else:
+            self._touchdown(state, command, foot)
+        self._solve_mpc(state, command)
+
+    def _sagittal(self, p, v, foot_pos, command) -> SagittalState:
+        e, _ = self._axes(command)
+        d = np.asarray(p) - np.asarray(foot_pos)
+        return SagittalState(float(d @ e), float(d[2]), float(np.dot(v, e)), float(v[2]))
+
+    def _touchdown(self, state: CentroidalState, command: GaitCommand, foot: int) -> None:
+        self.t_touchdown = state.t
+        self.stance_pos[foot] = np.asarray(state.foot_pos[foot], float)
+        self.next_foot = 1 - foot
+        td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
+        t0 = time.perf_counter()
+        try:
+            self.plan = self.stance_planner.plan(td, command)
+        except (SolverError, FlatslipError):
+            self.planner_failures += 1  # keep the previous plan's shape
+        self.timings.stance_planner.append(time.perf_counter() - t0)
+        self._update_foothold(state, command)
+
+    def _touchdown_height(self) -> float:
+        angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
+        return self.rest_length * math.cos(angle)
+
+    def _update_foothold(self, state: CentroidalState, command: GaitCommand) -> None:
+        t0 = time.perf_counter()
+        try:
+            fh = self.foothold_planner.foothold(state, command, self.next_foot)
+        except (SolverError, FlatslipError):
+            self.planner_failures += 1
+            fh = self.foothold
+        self.timings.foothold_planner.append(time.perf_counter() - t0)
+        if fh is None:
+            return
+        if self.config.lateral_placement == "capture_point":
+            fh = self._capture_point_lateral(state, command, fh)
+        self.foothold = fh
+        self.t_foothold = state.t
+
+    def _capture_point_lateral(self, state: CentroidalState, command: GaitCommand, fh: Foothold) -> Foothold:
+        _, n = self._axes(command)
+        if self.organizer.phase == FLIGHT:
+            tau = self._time_to_height(state.com_pos[2], state.com_vel[2], self._touchdown_height())
+            y_td = float(np.dot(state.com_pos, n) + np.dot(state.com_vel, n) * tau)
+        elif self.plan is not None:
+            t_lo = self.t_touchdown + self.plan.duration
+            y_td = float(np.dot(state.com_pos, n) + np.dot(state.com_vel, n) * max(t_lo - state.t, 0.0))
+        else:
+            y_td = float(np.dot(state.com_pos, n))
+        vy = float(np.dot(state.com_vel, n)) - command.lateral_speed
+        y_line = self.y_line
+        side = 0.5 * self.config.step_width * (1.0 if self.next_foot == 0 else -1.0)
+        y_foot = y_td + self.config.lateral_kv * vy + self.config.lateral_kp * (y_td - y_line) + side
+        pos = np.asarray(fh.position, float)
+        pos = pos - np.dot(pos, n) * n + y_foot * n
+        return Foothold(position=pos, touchdown_angle=fh.touchdown_angle, time_to_touchdown=fh.time_to_touchdown,
+                        value=fh.value)
+
+    @staticmethod
+    def _time_to_height(z: float, vz: float, h: float, g: float = 9.81) -> float:
+        """Time until a ballistic CoM at (z, vz) descends to height h (0 if already below)."""
+        disc = vz * vz + 2.0 * g * (z - h)
+        if disc < 0:
+            return 0.0
+        return max((vz + math.sqrt(disc)) / g, 0.0)
+
+    # -- horizon ----------------------------------------------------------------------------
+    def _predicted_plan(self, p_td, v_td, foot_pos, command) -> StancePlan | None:
+        key = (tuple(np.round(foot_pos, 4)), tuple(np.round(p_td, 4)), tuple(np.round(v_td, 4)),
+               command.speed, command.apex_height)
+        if self._next_plan is not None and self._next_plan[0] == key:
+            return self._next_plan[1]
+        t0 = time.perf_counter()
+        try:
+            plan = self.stance_planner.plan(self._sagittal(p_td, v_td, foot_pos, command), command)
+        except (SolverError, FlatslipError):
+            plan = self.plan
+        self.timings.stance_planner.append(time.perf_counter() - t0)
+        self._next_plan = (key, plan)
+        return plan
+
+    def _world_liftoff(self, plan: StancePlan, foot_pos: np.ndarray, command: GaitCommand) -> np.ndarray:
+        """World CoM state (p, v) (6,) at a plan's lift-off, on the running line laterally."""
+        e, n = self._axes(command)
+        lo = plan.liftoff
+        p = foot_pos + lo.x * e + np.array([0.0, 0.0, lo.z])
+        p = p - np.dot(p, n) * n + self.y_line * n
+        v = lo.xd * e + np.array([0.0, 0.0, lo.zd]) + command.lateral_speed * n
+        return np.concatenate([p, v])
+
+    def _segments(self, state: CentroidalState, command: GaitCommand) -> list[_Segment]:
+        """Predicted phases covering [t, t + horizon]: (rest of stance,) flight, next stance, flight."""
+        cfg = self.config
+        t_end = state.t + cfg.horizon
+        g = self.srb.gravity
+        h_td = self._touchdown_height()
+        _, n = self._axes(command)
+        segs: list[_Segment] = []
+        foot = self.organizer.stance_foot
+        if foot is not None and self.plan is not None:
+            t_lo = self.t_touchdown + self.plan.duration
+            if t_lo <= state.t + 1e-3 and state.com_vel[2] <= 0.0:
+                t_lo = state.t + cfg.stance_extension
+            t_lo = max(t_lo, state.t + 1e-3)
+            segs.append(_Segment(state.t, t_lo, foot, self.stance_pos[foot].copy(), self.plan, self.t_touchdown))
+            start = self._world_liftoff(self.plan, self.stance_pos[foot], command)
+            t_cursor = t_lo
+        else:
+            start = np.concatenate([state.com_pos, state.com_vel]).astype(float)
+            start[:3] += (self.y_line - np.dot(start[:3], n)) * n
+            t_cursor = state.t
+        if t_cursor >= t_end:
+            return segs
+        t_td = t_cursor + max(self._time_to_height(start[2], start[5], h_td, g), 1e-3)
+        segs.append(_Segment(t_cursor, max(t_td, t_end) if self.foothold is None else t_td, None, start=start))
+        if t_td >= t_end or self.foothold is None:
+            return segs
+        tau = t_td - t_cursor
+        p_td = start[:3] + start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+        v_td = start[3:] + np.array([0.0, 0.0, -g * tau])
+        c = np.asarray(self.foothold.position, float)
+        plan = self._predicted_plan(p_td, v_td, c, command)
+        if plan is None:
+            segs[-1].t1 = t_end
+            return segs
+        segs.append(_Segment(t_td, t_td + plan.duration, self.next_foot, c.copy(), plan, t_td))
+        t_cursor = t_td + plan.duration
+        if t_cursor < t_end:
+            # A stance after that one would need the foothold after next: ballistic instead.
+            segs.append(_Segment(t_cursor, t_end, None, start=self._world_liftoff(plan, c, command)))
+        return segs
+
+    def build_problem(self, state: CentroidalState, command: GaitCommand) -> MPCProblem:
+        """The MPC problem at ``state`` (event-aligned grid, references, contact schedule)."""
+        cfg = self.config
+        segs = self._segments(state, command)
+        t_end = state.t + cfg.horizon
+        edges, seg_of = [], []
+        for i, s in enumerate(segs):
+            a, b = s.t0, min(s.t1, t_end)
+            if b - a <= 1e-6:
+                continue
+            k = max(1, int(math.ceil((b - a) / cfg.mpc_dt - 1e-9)))
+            edges.extend(np.linspace(a, b, k + 1)[1:])
+            seg_of.extend([i] * k)
+        t_nodes = np.asarray(edges)
+        dt = np.diff(np.concatenate([[state.t], t_nodes]))
+        n = dt.shape[0]
+        e, nrm = self._axes(command)
+        x_ref = np.zeros((n, NX))
+        contact = np.zeros((n, 2), bool)
+        foot_pos = np.zeros((n, 2, 3))
+        foot_pos[:] = np.asarray(state.foot_pos, float)
+        g = self.srb.gravity
+        for k in range(n):
+            s = segs[seg_of[k]]
+            t = t_nodes[k]
+            if s.foot is not None:
+                pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
+                p = s.foot_pos + pos2[0] * e + np.array([0.0, 0.0, pos2[1]])
+                v = vel2[0] * e + np.array([0.0, 0.0, vel2[1]])
+                contact[k, s.foot] = True
+                foot_pos[k, s.foot] = s.foot_pos
+            else:
+                tau = t - s.t0
+                p = s.start[:3] + s.start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+                v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
+            p = p - np.dot(p, nrm) * nrm + (self.y_line + command.lateral_speed * (t - state.t)) * nrm
+            v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
+            x_ref[k, 3:6] = p
+            x_ref[k, 9:12] = v
+            x_ref[k, 2] = command.heading
+        x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
+        return MPCProblem(x0=x0, x_ref=x_ref, dt=dt, contact=contact, foot_pos=foot_pos, mass=self.srb.mass,
+                          inertia=self.srb.inertia, mu=cfg.mu, fz_max=cfg.fz_max, t0=state.t)
+
+    def _solve_mpc(self, state: CentroidalState, command: GaitCommand) -> None:
+        problem = self.build_problem(state, command)
+        t0 = time.perf_counter()
+        sol = self.mpc.solve(problem)
+        self.timings.mpc.append(time.perf_counter() - t0)
+        if not sol.ok:
+            self.mpc_failures += 1
+        self.solution = sol
+        self.solution_problem = problem
+        self.solution_grid = state.t + np.concatenate([[0.0], np.cumsum(problem.dt)])
+        self.t_solution = state.t
+
+    # -- the control tick ---------------------------------------------------------------------
+    def tick(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
+        """One control tick: events, planners and MPC when due, then the WBC command."""
+        t_start = time.perf_counter()
+        cfg = self.config
+        if self._t_last_tick is not None:
+            self.y_line += command.lateral_speed * (state.t - self._t_last_tick)
+        self._t_last_tick = state.t
+        event = self.organizer.update(state)
+        resolve = False
+        if event is not None:
+            kind, foot = event
+            self.events.append((state.t, kind, foot))
+            if kind == "touchdown":
+                self._touchdown(state, command, foot)
+            else:
+                self._update_foothold(state, command)
+            resolve = True
+        elif self.organizer.phase == FLIGHT and state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
+            self._update_foothold(state, command)
+        if resolve or state.t - self.t_solution >= 1.0 / cfg.mpc_rate - 1e-9:
+            self._solve_mpc(state, command)
+        out = self._command(state, command)
+        self.timings.tick.append(time.perf_counter() - t_start)
+        return out
+
+    def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
+        cfg = self.config
+        sol, grid = self.solution, self.solution_grid
+        k = int(np.clip(np.searchsorted(grid, state.t, side="right") - 1, 0, len(grid) - 2))
+        forces = sol.forces[k].copy()
+        w = float(np.clip((state.t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9), 0.0, 1.0))
+        x_pred = (1 - w) * sol.states[k] + w * sol.states[k + 1]
+        stance = np.zeros(2, bool)
+        foot = self.organizer.stance_foot
+        if foot is not None:
+            plan_over = self.plan is None or state.t - self.t_touchdown >= self.plan.duration
+            stance[foot] = not (plan_over and state.com_vel[2] > 0.0)
+        forces[~stance] = 0.0
+        feet = np.asarray(state.foot_pos, float).copy()
+        rising = state.com_vel[2] >= 0.0
+        for i in range(2):
+            if stance[i]:
+                feet[i] = self.stance_pos[i]
+                continue
+            if i == self.next_foot and self.foothold is not None:
+                target = np.asarray(self.foothold.position, float).copy()
+                gap = state.com_pos[2] - self._touchdown_height()
+                if self.organizer.phase == FLIGHT and not rising:
+                    target[2] = gap
+                else:
+                    target[2] = max(gap, cfg.swing_clearance)
+            else:
+                target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
+            feet[i] = target
+        acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
+        return WBCCommand(
+            stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
+            base_quat=quat_from_euler_zyx(np.array([0.0, 0.0, command.heading])),
+            base_ang_vel=np.zeros(3), base_ang_acc=np.zeros(3), foot_pos=feet,
+            foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
