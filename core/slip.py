@@ -114,13 +114,14 @@ class SlipParams:
             mass = float(getattr(robot, "total_mass", mass))
             extra = getattr(robot, "extra", None) or {}
             com_height = float(extra.get("nominal_com_height", com_height))
-        l0 = float(rest_length) if rest_length is not None else round(com_height + TOUCHDOWN_EXTENSION, 4)
-        if stiffness is not None:
-            k = float(stiffness)
-        elif robot is None and rest_length is None:
-            k = DEFAULT_STIFFNESS
+        if robot is None:
+            l0_derived, k_derived = DEFAULT_REST_LENGTH, DEFAULT_STIFFNESS
         else:
-            k = round(RELATIVE_STIFFNESS * mass * GRAVITY / l0, -1)
+            l0_derived = round(com_height + TOUCHDOWN_EXTENSION, 4)
+            k_derived = round(RELATIVE_STIFFNESS * mass * GRAVITY / l0_derived, -1)
+        # An override of one parameter leaves the other at its derived value.
+        l0 = float(rest_length) if rest_length is not None else l0_derived
+        k = float(stiffness) if stiffness is not None else k_derived
         return cls(mass=mass, stiffness=k, rest_length=l0, gravity=GRAVITY)
 
 
