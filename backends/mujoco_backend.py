@@ -13,8 +13,13 @@ Boundary conversions (see :mod:`flatslip.core.conventions`):
 Choices (the paper is silent on all of these):
 
 * Gravity is forced to (0, 0, -9.81) and the time step to ``dt`` whatever the MJCF says, so
-  that both backends run the same physics; contact softness (``solref``/``solimp``) and the
-  friction cone stay with the model (``models/``), which is their single source of truth.
+  that both backends run the same physics; contact softness (``solref``/``solimp``) stays
+  with the model (``models/``), which is its single source of truth.
+* The friction cone is forced to MuJoCo's elliptic cone. MuJoCo's default pyramidal cone
+  bounds |f_t1| + |f_t2| <= mu f_n in the contact's tangent axes (world x and y for the floor),
+  so a foot sliding along a world diagonal meets mu / sqrt(2) = 0.42 instead of 0.6 (measured;
+  PyBullet's friction is isotropic). The elliptic cone is Coulomb's isotropic cone, so
+  :meth:`set_ground_friction` means one coefficient in every direction, as in PyBullet.
 * Torques go through the MJCF's torque actuators when each joint has a plain motor
   (gain only, no bias); otherwise they are written to ``qfrc_applied``. Either way they are
   clamped to ``robot.torque_limits`` first.
@@ -79,6 +84,7 @@ class MujocoBackend(Backend):
         self.m, self._hold_eq = self._load(robot)
         self.m.opt.timestep = self.dt
         self.m.opt.gravity[:] = (0.0, 0.0, -GRAVITY)
+        self.m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         self.d = mujoco.MjData(self.m)
         self._tau_max = np.asarray(robot.torque_limits, dtype=float)
         self._index_model(robot)
