@@ -17,8 +17,9 @@ Conventions:
   drift is the point's acceleration at a = 0 ("J̇v"), so the point's world acceleration is
   ``J @ a + drift``.
 * Dynamics: ``M a + nle = Sᵀ τ + Σ_i J_contact_iᵀ F_i`` with F_i the world-frame ground
-  force on foot i, M symmetric (pinocchio's ``crba`` fills only its upper triangle; it is
-  symmetrised here).
+  force on foot i, M symmetric. pinocchio's C++ ``crba`` fills only the upper triangle; the
+  Python binding of pinocchio 3.8 already returns (and stores) the symmetric matrix, but the
+  copy is symmetrised here anyway so other versions cannot break it.
 
 The foot sphere (radius r) touches flat ground at its lowest point p = c − r ẑ, where c is
 the sphere centre. The foot rolls: the material point at the contact changes as the shank
@@ -172,7 +173,7 @@ class RobotDynamics:
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
         pin.crba(m, d, q)
-        # crba fills the upper triangle only.
+        # C++ crba fills the upper triangle only (see the module docstring).
         np.copyto(self.M, d.M)
         self.M[self._lower] = self.M.T[self._lower]
         self.nle[:] = pin.nonLinearEffects(m, d, q, v)

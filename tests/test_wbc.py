@@ -194,6 +194,27 @@ def test_robot_dynamics_terms_against_finite_differences():
         np.testing.assert_allclose(dyn.M, dyn.M.T, atol=0)
 
 
+@pytest.mark.parametrize("backend_name", BACKENDS)
+def test_com_and_feet_match_the_simulator(backend_name):
+    """What the closed loop reads from RobotDynamics agrees with the simulator's own values."""
+    backend = make_backend(backend_name)
+    dyn = RobotDynamics(ROBOT)
+    rng = np.random.default_rng(8)
+    try:
+        for _ in range(3):
+            state = state_near_nominal(rng, height=1.0)
+            backend.reset(state)
+            com, com_vel = dyn.com_state(state)
+            sim_com, sim_vel = backend.com()
+            np.testing.assert_allclose(com, sim_com, atol=1e-9)
+            np.testing.assert_allclose(com_vel, sim_vel, atol=1e-9)
+            centres, points = dyn.foot_points(state)
+            np.testing.assert_allclose(centres, backend.foot_positions(), atol=1e-9)
+            np.testing.assert_allclose(points[:, 2], centres[:, 2] - ROBOT.foot_radius, atol=1e-15)
+    finally:
+        backend.close()
+
+
 # -- QP solution properties ---------------------------------------------------------------------
 @pytest.mark.parametrize("name", PLUGINS)
 def test_solution_satisfies_constraints_at_random_states(name, controllers):
