@@ -34,17 +34,19 @@ The contact schedule comes from the planned stance time and the ballistic flight
 If the stance has outlasted its plan while the CoM still moves down, the stance is extended
 by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).
 
-Lateral foot placement (decision; the paper is silent)
-------------------------------------------------------
+Lateral balance (decision; the paper is silent)
+-----------------------------------------------
 With point feet the lateral dynamics is an inverted pendulum that only foot placement
-controls. Feet at hip width with a constant lateral reference fell within a second on the
-prototype; the default rule places each foot at the lateral capture point of the predicted
-touchdown state, pulled toward the running line::
-
-    y_foot = y_td + k_v · v_y + k_p · (y_td − y_line),   k_v = sqrt(h_n / g) ≈ 0.19 s, k_p = 0.1
-
-(``lateral_placement="capture_point"``); ``"planner"`` keeps the foothold planner's own
-lateral component.
+controls: feet at hip width with a constant lateral reference fell within a second on the
+prototype. Lateral placement is the foothold planner's job (both reference planners default
+to the CoM-line rule y_foot = y_td + 0.19 v_y + 0.1 (y_td − y_line), see
+:class:`flatslip.plugins.planners.flat_slip_value.LateralRule`); the stack uses the planner's
+foothold unchanged and gives the MPC the same running line (the CoM's lateral position at
+:meth:`LocomotionStack.reset`, moved by the lateral speed command) as its constant lateral
+reference. The MPC's lever arms come from its predicted path (``srb_convex`` re-linearises),
+not from that constant reference. While the other leg is in stance, foothold planners that
+accept ``stance_plan`` and ``time_to_liftoff`` get the current plan, so the nominal target
+follows the planned lift-off.
 
 What a tick returns
 -------------------
@@ -59,6 +61,7 @@ the CoM reaches the touchdown height).
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -97,13 +100,11 @@ class LocomotionConfig:
         stance_extension: Stance added to the MPC schedule when the plan is over but the CoM
             still descends, s.
         swing_clearance: Swing-foot height while the CoM rises, m.
-        lateral_placement: ``"capture_point"`` (default) or ``"planner"``.
-        lateral_kv: Capture-point gain on lateral velocity, s (sqrt(h_n / g)).
-        lateral_kp: Gain toward the running line (dimensionless).
-        step_width: Lateral distance between left and right footholds, m.
         fz_max: Upper bound of a foot's normal force in the MPC, N.
         mu: Friction coefficient used by the MPC.
         rest_length: Leg length at touchdown in m; None takes the stance planner's l0.
+        lateral_reference: The MPC's constant lateral CoM reference: ``"current"`` (the CoM's
+            lateral position when the MPC is solved) or ``"line"`` (the running line).
     """
 
     horizon: float = 0.4
@@ -114,13 +115,10 @@ class LocomotionConfig:
     min_phase: float = 0.03
     stance_extension: float = 0.05
     swing_clearance: float = 0.05
-    lateral_placement: str = "capture_point"
-    lateral_kv: float = math.sqrt(0.365 / 9.81)
-    lateral_kp: float = 0.1
-    step_width: float = 0.0
     fz_max: float = 400.0
     mu: float = 0.6
     rest_length: float | None = None
+    lateral_reference: str = "current"
 
 
 class ModeOrganizer:
@@ -215,9 +213,11 @@ class LocomotionStack:
         self.mpc = mpc
         self.srb = srb or SRBParams()
         self.config = config or LocomotionConfig()
-        if self.config.lateral_placement not in ("capture_point", "planner"):
-            raise FlatslipError(f"lateral_placement must be 'capture_point' or 'planner', got "
-                                f"{self.config.lateral_placement!r}")
+        try:
+            params = inspect.signature(foothold_planner.foothold).parameters
+            self._foothold_takes_plan = "stance_plan" in params and "time_to_liftoff" in params
+        except (TypeError, ValueError):
+            self._foothold_takes_plan = False
         l0 = self.config.rest_length
         if l0 is None:
             params = getattr(stance_planner, "params", None)
@@ -237,6 +237,7 @@ class LocomotionStack:
         self.foothold: Foothold | None = None
         self.next_foot = 0
         self.y_line = 0.0
+        self._y_ref = 0.0
         self.solution: MPCSolution | None = None
         self.solution_grid = np.zeros(1)
         self.t_solution = -math.inf
@@ -259,6 +260,8 @@ class LocomotionStack:
     def reset(self, state: CentroidalState, command: GaitCommand) -> None:
         """Start from ``state``: phase from the feet, running line through the CoM."""
         self._reset_fields()
+        if hasattr(self.foothold_planner, "reset"):
+            self.foothold_planner.reset()
         self.organizer.reset(state)
         _, n = self._axes(command)
         self.y_line = float(np.dot(state.com_pos, n))
@@ -292,39 +295,58 @@ class LocomotionStack:
         angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
         return self.rest_length * math.cos(angle)
 
-    def _update_foothold(self, state: CentroidalState, command: GaitCommand) -> None:
+    def _predicted_liftoff(self, state: CentroidalState, command: GaitCommand) -> CentroidalState | None:
+        """The CoM state at the current stance's planned lift-off, as a flight state.
+
+        Sagittal and vertical components come from the stance plan's lift-off; the lateral
+        ones (and the orientation) from the last MPC prediction at that instant, because the
+        stance changes the lateral velocity a lot (the foot is placed to do exactly that).
+        """
+        foot = self.organizer.stance_foot
+        if foot is None or self.plan is None or self.solution is None:
+            return None
+        t_lo = self.t_touchdown + self.plan.duration
+        if t_lo <= state.t:
+            return None
+        grid, X = self.solution_grid, self.solution.states
+        x = np.array([np.interp(t_lo, grid, X[:, i]) for i in range(NX)])
+        e, n = self._axes(command)
+        lo = self.plan.liftoff
+        c = self.stance_pos[foot]
+        p = c + lo.x * e + np.array([0.0, 0.0, lo.z])
+        p += (float(x[3:6] @ n) - float(p @ n)) * n
+        v = lo.xd * e + np.array([0.0, 0.0, lo.zd]) + float(x[9:12] @ n) * n
+        feet = np.asarray(state.foot_pos, float).copy()
+        feet[foot, 2] = max(feet[foot, 2], self.config.swing_clearance)
+        return CentroidalState(t=t_lo, com_pos=p, com_vel=v, euler=x[0:3], omega=x[6:9], foot_pos=feet,
+                               contact=np.zeros(2, bool))
+
+    def _update_foothold(self, state: CentroidalState, command: GaitCommand, predicted: bool = False) -> None:
+        """Foothold of the next foot: from ``state`` (flight, or nominal with the stance plan),
+        or with ``predicted`` from the predicted lift-off state of the current stance."""
+        extra = {}
+        query, t_offset = state, 0.0
+        foot = self.organizer.stance_foot
+        if predicted:
+            lo_state = self._predicted_liftoff(state, command)
+            if lo_state is not None:
+                query, t_offset = lo_state, lo_state.t - state.t
+        if query is state and foot is not None and self.plan is not None and self._foothold_takes_plan:
+            extra = {"stance_plan": self.plan,
+                     "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
         t0 = time.perf_counter()
         try:
-            fh = self.foothold_planner.foothold(state, command, self.next_foot)
+            fh = self.foothold_planner.foothold(query, command, self.next_foot, **extra)
+            if t_offset:
+                fh = Foothold(fh.position, fh.touchdown_angle, fh.time_to_touchdown + t_offset, fh.value)
         except (SolverError, FlatslipError):
             self.planner_failures += 1
             fh = self.foothold
         self.timings.foothold_planner.append(time.perf_counter() - t0)
         if fh is None:
             return
-        if self.config.lateral_placement == "capture_point":
-            fh = self._capture_point_lateral(state, command, fh)
         self.foothold = fh
         self.t_foothold = state.t
-
-    def _capture_point_lateral(self, state: CentroidalState, command: GaitCommand, fh: Foothold) -> Foothold:
-        _, n = self._axes(command)
-        if self.organizer.phase == FLIGHT:
-            tau = self._time_to_height(state.com_pos[2], state.com_vel[2], self._touchdown_height())
-            y_td = float(np.dot(state.com_pos, n) + np.dot(state.com_vel, n) * tau)
-        elif self.plan is not None:
-            t_lo = self.t_touchdown + self.plan.duration
-            y_td = float(np.dot(state.com_pos, n) + np.dot(state.com_vel, n) * max(t_lo - state.t, 0.0))
-        else:
-            y_td = float(np.dot(state.com_pos, n))
-        vy = float(np.dot(state.com_vel, n)) - command.lateral_speed
-        y_line = self.y_line
-        side = 0.5 * self.config.step_width * (1.0 if self.next_foot == 0 else -1.0)
-        y_foot = y_td + self.config.lateral_kv * vy + self.config.lateral_kp * (y_td - y_line) + side
-        pos = np.asarray(fh.position, float)
-        pos = pos - np.dot(pos, n) * n + y_foot * n
-        return Foothold(position=pos, touchdown_angle=fh.touchdown_angle, time_to_touchdown=fh.time_to_touchdown,
-                        value=fh.value)
 
     @staticmethod
     def _time_to_height(z: float, vz: float, h: float, g: float = 9.81) -> float:
@@ -354,7 +376,7 @@ class LocomotionStack:
         e, n = self._axes(command)
         lo = plan.liftoff
         p = foot_pos + lo.x * e + np.array([0.0, 0.0, lo.z])
-        p = p - np.dot(p, n) * n + self.y_line * n
+        p = p - np.dot(p, n) * n + self._y_ref * n
         v = lo.xd * e + np.array([0.0, 0.0, lo.zd]) + command.lateral_speed * n
         return np.concatenate([p, v])
 
@@ -377,7 +399,7 @@ class LocomotionStack:
             t_cursor = t_lo
         else:
             start = np.concatenate([state.com_pos, state.com_vel]).astype(float)
-            start[:3] += (self.y_line - np.dot(start[:3], n)) * n
+            start[:3] += (self._y_ref - np.dot(start[:3], n)) * n
             t_cursor = state.t
         if t_cursor >= t_end:
             return segs
@@ -403,6 +425,9 @@ class LocomotionStack:
     def build_problem(self, state: CentroidalState, command: GaitCommand) -> MPCProblem:
         """The MPC problem at ``state`` (event-aligned grid, references, contact schedule)."""
         cfg = self.config
+        _, nrm = self._axes(command)
+        y_now = float(np.dot(state.com_pos, nrm))
+        self._y_ref = self.y_line if cfg.lateral_reference == "line" else y_now
         segs = self._segments(state, command)
         t_end = state.t + cfg.horizon
         edges, seg_of = [], []
@@ -435,7 +460,7 @@ class LocomotionStack:
                 tau = t - s.t0
                 p = s.start[:3] + s.start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
                 v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
-            p = p - np.dot(p, nrm) * nrm + (self.y_line + command.lateral_speed * (t - state.t)) * nrm
+            p = p - np.dot(p, nrm) * nrm + (self._y_ref + command.lateral_speed * (t - state.t)) * nrm
             v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
             x_ref[k, 3:6] = p
             x_ref[k, 9:12] = v
@@ -474,8 +499,9 @@ class LocomotionStack:
             else:
                 self._update_foothold(state, command)
             resolve = True
-        elif self.organizer.phase == FLIGHT and state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
-            self._update_foothold(state, command)
+        elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
+            # In flight from the measured state; in stance from the predicted lift-off.
+            self._update_foothold(state, command, predicted=self.organizer.phase != FLIGHT)
         if resolve or state.t - self.t_solution >= 1.0 / cfg.mpc_rate - 1e-9:
             self._solve_mpc(state, command)
         out = self._command(state, command)
