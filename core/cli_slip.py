@@ -14,8 +14,6 @@ import argparse
 import json
 import math
 
-from flatslip.core.errors import InvalidInputError
-
 
 def _params(args):
     from flatslip.core.slip import SlipParams
@@ -120,4 +118,3 @@ def add_parser(subparsers) -> None:
         return 2
 
     p.set_defaults(func=_help)
-    _ = InvalidInputError

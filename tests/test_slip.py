@@ -157,3 +157,42 @@ def test_bad_inputs_name_the_problem():
         touchdown_state(0.6, 0.30, 0.0, SlipParams())
     with pytest.raises(InvalidInputError, match="speed"):
         passive_fixed_point(-0.5, 0.41)
+
+
+def test_cli_fixed_point_json(capsys):
+    import json
+
+    from flatslip.core.cli import main
+
+    assert main(["slip", "fixed-point", "--speed", "0.6", "--apex", "0.41", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"touchdown_angle_deg", "stance_time_s", "flight_time_s", "step_length_m", "k", "l0"}
+    fp = passive_fixed_point(0.6, 0.41)
+    assert out["touchdown_angle_deg"] == pytest.approx(math.degrees(fp.touchdown_angle))
+    assert out["k"] == 4000.0 and out["l0"] == 0.40
+    assert main(["slip", "fixed-point", "--speed", "0.6", "--apex", "0.41", "--l0", "0.42"]) == 3
+    assert "no periodic gait" in capsys.readouterr().err
+
+
+def test_cli_plan_json(capsys):
+    import json
+
+    from flatslip.core.cli import main
+
+    args = ["slip", "plan", "--speed", "0.6", "--apex", "0.41", "--td-vx", "0.7", "--td-angle", "8", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("t", "x", "z", "xd", "zd", "u1", "u2", "fx", "fz"):
+        assert len(out["samples"][key]) == 21
+    assert out["liftoff"]["xd"] == pytest.approx(0.6, abs=1e-3)
+    assert out["value"] > 0
+    assert main(args[:-1]) == 0 and "V_S" in capsys.readouterr().out
+    assert main(["slip", "plan", "--speed", "0.6", "--apex", "0.30", "--td-vx", "0.7", "--td-angle", "8"]) == 2
+
+
+def test_benchmark_runs():
+    from flatslip.core.bench_planners import run
+
+    result = run(repeats=3)
+    for key in ("passive_stance", "qp_solve", "value_eval", "full_plan", "foothold_search"):
+        assert result[key]["n"] == 3 and result[key]["median_ms"] > 0

@@ -71,7 +71,6 @@ from functools import lru_cache
 
 import daqp
 import numpy as np
-import scipy.linalg as sla
 
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
@@ -134,7 +133,7 @@ class _Basis:
 
     n: int
     fit_s: np.ndarray
-    fit_pinv: np.ndarray  # (n+1, 3 * n_fit): coefficients from [x; T xd; T^2 xdd]
+    fit_pinv: np.ndarray  # (n+1, 3 n_fit): coefficients from stacked [x; T ẋ; T² ẍ] samples
     gram: tuple[np.ndarray, np.ndarray, np.ndarray]
     quad_s: np.ndarray
     quad_w: np.ndarray
@@ -178,7 +177,6 @@ def _basis(n: int, elevation: int) -> _Basis:
 
     nc = n + 1
     e0 = bernstein(n, [0.0])[0]
-    e1 = bernstein(n, [1.0])[0]
     rows = []
     for axis in range(2):
         for r in (e0, (bernstein(n - 1, [0.0]) @ d1)[0], (bernstein(n - 2, [0.0]) @ d2)[0]):
@@ -193,7 +191,6 @@ def _basis(n: int, elevation: int) -> _Basis:
     q, _ = np.linalg.qr(eq.T, mode="complete")
     null = q[:, eq.shape[0]:]
     eq_pinv = np.linalg.pinv(eq)
-    _ = e1
     return _Basis(n, fit_s, fit_pinv, gram, qs, qw, quad_b, d1, d2, friction_rows, eq, eq_pinv, null)
 
 

@@ -21,11 +21,10 @@ import math
 
 import numpy as np
 
-from flatslip.core.errors import InvalidInputError
+from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import FootholdPlanner
 from flatslip.core.slip import SlipParams, liftoff_vertical_speed, passive_fixed_point
-from flatslip.core.errors import SolverError
 from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
 
 
