@@ -106,6 +106,11 @@ class RobotDynamics:
         self._skew_d = skew(self._d)
         self._a0 = np.zeros(self.nv)
         self._lower = np.tril_indices(self.nv, -1)
+        # Whether this pinocchio's Python crba already returns the full symmetric matrix
+        # (checked once at a random configuration, where the lower triangle is non-zero).
+        q_rand = pin.randomConfiguration(self.model, -np.ones(self.model.nq), np.ones(self.model.nq))
+        M_rand = pin.crba(self.model, self.data, q_rand)
+        self._crba_symmetric = bool(np.abs(np.tril(M_rand, -1)).max() > 0 and np.array_equal(M_rand, M_rand.T))
         self.q_pin = np.zeros(self.model.nq)
         self.v_pin = np.zeros(self.nv)
 
@@ -173,9 +178,9 @@ class RobotDynamics:
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
         pin.crba(m, d, q)
-        # C++ crba fills the upper triangle only (see the module docstring).
         np.copyto(self.M, d.M)
-        self.M[self._lower] = self.M.T[self._lower]
+        if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
+            self.M[self._lower] = self.M.T[self._lower]
         self.nle[:] = pin.nonLinearEffects(m, d, q, v)
         pin.computeJointJacobians(m, d, q)
         # Forward kinematics to the acceleration level with a = 0 gives every drift term.

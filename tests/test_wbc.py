@@ -192,6 +192,12 @@ def test_robot_dynamics_terms_against_finite_differences():
         M = pin.crba(REF.model, REF.data, q)
         np.testing.assert_allclose(dyn.M, np.triu(M) + np.triu(M, 1).T, atol=1e-12)
         np.testing.assert_allclose(dyn.M, dyn.M.T, atol=0)
+        # The symmetrising path (for pinocchio builds whose crba fills only the upper triangle).
+        forced = RobotDynamics(ROBOT)
+        forced._crba_symmetric = False
+        forced.data.M[:] = 0.0
+        forced.update(state)
+        np.testing.assert_allclose(forced.M, dyn.M, atol=1e-12)
 
 
 @pytest.mark.parametrize("backend_name", BACKENDS)

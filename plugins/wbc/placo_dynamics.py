@@ -68,7 +68,7 @@ def urdf_with_contact_frames(robot: RobotModel) -> str:
 class _StanceSolver:
     """One placo DynamicsSolver with the tasks of one stance configuration."""
 
-    def __init__(self, placo, pin, robot_wrapper, model: RobotModel, stance, settings: WBCSettings,
+    def __init__(self, placo, robot_wrapper, model: RobotModel, stance, settings: WBCSettings,
                  torque_cost: float, fixed_base: bool):
         s = settings
         solver = placo.DynamicsSolver(robot_wrapper)
@@ -158,8 +158,9 @@ class PlacoDynamicsWBC(WholeBodyController):
         self._foot_in_joint = [model.frames[f].placement.copy() for f in self._foot_frames]
         self._d = np.array([0.0, 0.0, -robot.foot_radius])
         self._rz = np.array([0.0, 0.0, robot.foot_radius])
+        self._zero3 = np.zeros(3)
         self._solvers = {
-            (a, b): _StanceSolver(placo, pin, self.rw, robot, (a, b), self.settings, torque_cost, self.fixed_base)
+            (a, b): _StanceSolver(placo, self.rw, robot, (a, b), self.settings, torque_cost, self.fixed_base)
             for a in (False, True)
             for b in (False, True)
         }
@@ -197,21 +198,22 @@ class PlacoDynamicsWBC(WholeBodyController):
         st = self._solvers[stance]
         model = rw.model
         if st.contacts:
+            qd = rw.state.qd
+            r = self.robot.foot_radius
             for i, (task, _) in st.contacts.items():
                 # Move the contact frame to the sphere's lowest point (world-vertical offset).
+                # No second kinematics pass is needed: pinocchio's getFrameJacobian (behind
+                # placo's frame tasks) recomputes the frame's placement from its parent joint.
                 T_foot = rw.get_T_world_frame(self._foot_names[i])
-                R_foot = T_foot[:3, :3]
                 placement = self._foot_in_joint[i].copy()
-                placement.translation = placement.translation + placement.rotation @ (R_foot.T @ self._d)
+                placement.translation = placement.translation + placement.rotation @ (T_foot[:3, :3].T @ self._d)
                 model.frames[self._contact_frames[i]].placement = placement
-            rw.update_kinematics()
-            qd = rw.state.qd
-            for i, (task, _) in st.contacts.items():
                 omega = rw.frame_jacobian(self._foot_names[i], "world")[3:6] @ qd
-                # placo constrains the material point: a_m = ω×(ω×d) is the rolling no-slip condition.
-                task.target_world = rw.get_T_world_frame(self._contact_names[i])[:3, 3]
-                task.dtarget_world = np.zeros(3)
-                task.ddtarget_world = np.cross(omega, np.cross(omega, self._d))
+                # placo constrains the material point, whose acceleration while rolling without
+                # slip is ω×(ω×d) = ω (ω·d) − d |ω|² (with d = −r ẑ).
+                task.target_world = T_foot[:3, 3] + self._d
+                task.dtarget_world = self._zero3
+                task.ddtarget_world = omega * (-r * omega[2]) - self._d * float(omega @ omega)
         st.com.target_world = command.com_pos
         st.com.dtarget_world = command.com_vel
         st.com.ddtarget_world = command.com_acc
