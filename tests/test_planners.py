@@ -176,6 +176,17 @@ def test_fallback_when_the_passive_reference_never_lifts_off(planner):
     assert err < 1e-3 and y_end[3] > 0
 
 
+def test_replanning_from_a_mid_stance_state(planner):
+    command = GaitCommand(0.6, APEX)
+    plan = planner.plan(touchdown_for(planner, 0.6, 0.05, 1.0), command)
+    i = int(0.85 * (len(plan.t) - 1))
+    late = SagittalState(plan.x[i], plan.z[i], plan.xd[i], plan.zd[i])
+    replan = planner.plan(late, command)
+    assert replan.duration < 0.3 * plan.duration  # the remaining stance, not a new one
+    err, y_end = replay(replan, planner)
+    assert err < 1e-3 and abs(y_end[2] - replan.target.xd) < 2e-3
+
+
 def test_infeasible_problems_raise_and_value_is_inf(monkeypatch):
     # A mid-stance state whose passive leg force is already outside the pyramid.
     tight = FlatSlipPlanner(mu=0.2)
@@ -288,8 +299,13 @@ def test_stance_mode_uses_the_current_plan(value_planner, planner):
     plan = planner.plan(touchdown_for(planner, 0.6, 0.1, 0.0), command)
     state = flight_state([0.0, 0.0, 0.36], [0.6, 0.0, 0.0], contact=(True, False))
     fh = value_planner.foothold(state, command, 1, stance_plan=plan)
-    expected = plan.liftoff.x + plan.liftoff.xd * 0  # from the plan's lift-off relative to the left foot
-    assert fh.position[0] > expected  # the next foot lands ahead of the lift-off CoM
+    lo = plan.liftoff  # relative to the left (stance) foot at the origin
+    t_flight = (lo.zd + math.sqrt(lo.zd**2 + 2 * G * (lo.z - L0 * math.cos(fh.touchdown_angle)))) / G
+    expected = lo.x + lo.xd * t_flight + L0 * math.sin(fh.touchdown_angle)
+    assert fh.position[0] == pytest.approx(expected, abs=1e-9)
+    assert fh.time_to_touchdown != fh.time_to_touchdown  # nan: the remaining stance time is unknown
+    # The plan lifts off at the commanded state, so the target is the nominal one.
+    assert abs(math.degrees(fh.touchdown_angle - passive_fixed_point(0.6, APEX).touchdown_angle)) < 0.5
 
 
 def test_lateral_rules():

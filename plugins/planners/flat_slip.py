@@ -47,8 +47,11 @@ The QP (the paper's eq. 5, with the changes listed after it)::
   commanded flight speed and apex (:func:`flatslip.core.slip.passive_fixed_point`) gives the
   lift-off height z_d and x_d; ẋ_d = commanded speed, ż_d = sqrt(2 g (H - z_d)) so the
   ballistic flight peaks at the commanded apex H, ẍ_d = 0, z̈_d = -g.
+* **Replanning.** ``plan`` accepts any stance state (l ≤ l0), not only touchdowns: the
+  reference then runs from that state to its lift-off, so the MPC can replan mid-stance.
 * **Fallback reference.** When the passive SLIP from the touchdown state never lifts off
-  upward (it falls, or reaches l0 moving down, or is already extending at contact), T is the
+  upward (it falls, or reaches l0 moving down, or is already extending at contact or after
+  less than a quarter of the nominal stance), T is the
   nominal (fixed-point) stance time and y_ref the passive stance ODE integrated over [0, T].
   The QP still plans a lift-off reaching y_d; V_S is then large, which is what the foothold
   planner needs to avoid such touchdowns.
@@ -366,7 +369,10 @@ class FlatSlipPlanner(StancePlanner):
         """The passive reference from ``touchdown`` and whether it is the fallback one."""
         t_nom = self.nominal_stance_time(command)
         stance = simulate_passive_stance(touchdown, self.params, dt=self.dt, t_max=3.0 * t_nom)
-        if stance.valid and stance.duration >= 0.25 * t_nom:
+        # A touchdown (l = l0) that lifts off again almost at once is a grazing contact, not a
+        # stance; a mid-stance state (replanning) may legitimately have little stance left.
+        at_touchdown = math.hypot(touchdown.x, touchdown.z) >= self.params.rest_length * (1 - 1e-6)
+        if stance.valid and (stance.duration >= 0.25 * t_nom or not at_touchdown):
             return stance, False
         return simulate_passive_stance(touchdown, self.params, dt=self.dt, t_end=t_nom), True
 
