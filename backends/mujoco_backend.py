@@ -224,13 +224,14 @@ class MujocoBackend(Backend):
         d = self.d
         qa, va = self._free_qadr, self._free_vadr
         quat = d.qpos[qa + 3:qa + 7].copy()
-        R = quat_to_matrix(quat)
+        omega = np.empty(3)
+        mujoco.mju_rotVecQuat(omega, d.qvel[va + 3:va + 6], quat)
         return RobotState(
             t=float(d.time),
             base_pos=d.qpos[qa:qa + 3].copy(),
-            base_quat=quat / np.linalg.norm(quat),
+            base_quat=quat,
             base_lin_vel=d.qvel[va:va + 3].copy(),
-            base_ang_vel=R @ d.qvel[va + 3:va + 6],
+            base_ang_vel=omega,
             q=d.qpos[self._jq].copy(),
             qd=d.qvel[self._jv].copy(),
         )
@@ -267,35 +268,48 @@ class MujocoBackend(Backend):
             mujoco.mj_step(m, d)
             self._read_contacts()
         self._fwd_dirty = True
-        if not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
+        if not np.isfinite(d.qpos.sum() + d.qvel.sum()):
             raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
                                   f"(warnings: {self.warnings()})")
 
     def _read_contacts(self) -> None:
         m, d = self.m, self.d
-        forces = np.zeros((2, 3))
-        con = d.contact
-        for i in range(d.ncon):
-            if con.efc_address[i] < 0:
-                continue
-            g1, g2 = int(con.geom1[i]), int(con.geom2[i])
-            floor1, floor2 = g1 in self._floor_geoms, g2 in self._floor_geoms
-            if floor1 == floor2:
-                continue  # self-collision, or not the floor
-            other = g2 if floor1 else g1
-            mujoco.mj_contactForce(m, d, i, self._contact_buf)
-            # The contact normal points from geom1 to geom2; the force acts on geom2 along it.
-            f = con.frame[i].reshape(3, 3).T @ self._contact_buf[:3]
-            if not floor1:
-                f = -f
-            if other == self._foot_geoms[0]:
-                forces[0] += f
-            elif other == self._foot_geoms[1]:
-                forces[1] += f
-            elif other in self._robot_geoms and self._contact_buf[0] > 0.0:
-                self._other_contact = True
-        self._forces = forces
-        np.maximum(self._max_fn, forces[:, 2], out=self._max_fn)
+        forces = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        ncon = d.ncon
+        if ncon:
+            con = d.contact
+            # One read of each contact array, then plain floats: element-wise access and
+            # 3-vector numpy arithmetic cost more than the physics step itself.
+            geoms = con.geom.tolist()
+            active = con.efc_address.tolist()
+            buf = self._contact_buf
+            for i in range(ncon):
+                if active[i] < 0:
+                    continue
+                g1, g2 = geoms[i]
+                floor1 = g1 in self._floor_geoms
+                if floor1 == (g2 in self._floor_geoms):
+                    continue  # self-collision, or not the floor
+                other = g2 if floor1 else g1
+                mujoco.mj_contactForce(m, d, i, buf)
+                if other == self._foot_geoms[0]:
+                    foot = 0
+                elif other == self._foot_geoms[1]:
+                    foot = 1
+                else:
+                    if other in self._robot_geoms and buf[0] > 0.0:
+                        self._other_contact = True
+                    continue
+                # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
+                # force acts on geom2 along the normal.
+                fn, f1, f2 = buf[0], buf[1], buf[2]
+                fr = con.frame[i].tolist()
+                sign = 1.0 if floor1 else -1.0
+                acc = forces[foot]
+                for k in range(3):
+                    acc[k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
+        self._forces = np.array(forces)
+        np.maximum(self._max_fn, self._forces[:, 2], out=self._max_fn)
 
     def contacts(self) -> ContactReading:
         fn = self._forces[:, 2].copy()

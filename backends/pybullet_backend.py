@@ -81,6 +81,19 @@ def _qmul_xyzw(a, b) -> np.ndarray:
     ])
 
 
+def _rotate_xyzw(q, v) -> np.ndarray:
+    # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z); scalar code because np.cross on
+    # 3-vectors costs ~15 us, more than a physics step.
+    x, y, z, w = q
+    vx, vy, vz = v
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return np.array([vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx])
+
+
+def _cross(a, b) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 class PyBulletBackend(Backend):
     """The robot in PyBullet, headless (``DIRECT`` mode).
 
@@ -166,6 +179,8 @@ class PyBulletBackend(Backend):
         self._local_pos = np.asarray(dyn[3], dtype=float)
         self._local_orn = np.asarray(dyn[4], dtype=float)
         self._local_orn_conj = self._local_orn * np.array([-1.0, -1.0, -1.0, 1.0])
+        # The link-to-CoM offset expressed in the inertial frame: R_local^T p_local.
+        self._local_offset = _rotate_xyzw(self._local_orn_conj, self._local_pos)
         self._masses = np.array([pb.getDynamicsInfo(body, k, physicsClientId=cid)[0]
                                  for k in range(-1, self._n_links)])
         self._all_links = list(range(self._n_links))
@@ -196,7 +211,7 @@ class PyBulletBackend(Backend):
         pos_i = np.asarray(state.base_pos, dtype=float) + R @ self._local_pos
         orn_i = _qmul_xyzw(quat_wxyz_to_xyzw(quat), self._local_orn)
         omega = np.asarray(state.base_ang_vel, dtype=float)
-        v_com = np.asarray(state.base_lin_vel, dtype=float) + np.cross(omega, R @ self._local_pos)
+        v_com = np.asarray(state.base_lin_vel, dtype=float) + _cross(omega, R @ self._local_pos)
         pb.resetBasePositionAndOrientation(body, pos_i, orn_i, physicsClientId=cid)
         pb.resetBaseVelocity(body, v_com, omega, physicsClientId=cid)
         for j, q, qd in zip(self._joints, state.q, state.qd):
@@ -208,22 +223,22 @@ class PyBulletBackend(Backend):
 
     def _base_link_pose(self):
         pos_i, orn_i = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
-        orn = _qmul_xyzw(orn_i, self._local_orn_conj)
-        pos = np.asarray(pos_i) - quat_to_matrix(quat_xyzw_to_wxyz(orn)) @ self._local_pos
-        return pos, orn, np.asarray(pos_i)
+        pos_i = np.asarray(pos_i)
+        # Offset of the link origin from the base CoM, in the world: -R_i (R_local^T p_local).
+        offset = -_rotate_xyzw(orn_i, self._local_offset)
+        return pos_i + offset, _qmul_xyzw(orn_i, self._local_orn_conj), offset
 
     def get_state(self) -> RobotState:
         cid, body = self._cid, self._body
-        pos, orn, pos_i = self._base_link_pose()
+        pos, orn, offset = self._base_link_pose()
         v_com, omega = pb.getBaseVelocity(body, physicsClientId=cid)
         omega = np.asarray(omega)
-        v = np.asarray(v_com) + np.cross(omega, pos - pos_i)
+        v = np.asarray(v_com) + _cross(omega, offset)
         js = pb.getJointStates(body, self._joints, physicsClientId=cid)
-        quat = quat_xyzw_to_wxyz(orn)
         return RobotState(
             t=self._t,
             base_pos=pos,
-            base_quat=quat / np.linalg.norm(quat),
+            base_quat=quat_xyzw_to_wxyz(orn),
             base_lin_vel=v,
             base_ang_vel=omega,
             q=np.array([s[0] for s in js]),
@@ -269,17 +284,19 @@ class PyBulletBackend(Backend):
         forces = np.zeros((2, 3))
         left, right = self._feet
         for c in pb.getContactPoints(bodyA=self._body, bodyB=self._plane, physicsClientId=self._cid):
-            fn = c[9]
-            # Force on the robot (body A): normal along contactNormalOnB, friction along the
-            # two lateral directions as PyBullet reports them.
-            f = fn * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-            link = c[3]
+            link, n, fn, f1, d1, f2, d2 = c[3], c[7], c[9], c[10], c[11], c[12], c[13]
             if link == left:
-                forces[0] += f
+                foot = 0
             elif link == right:
-                forces[1] += f
-            elif fn > 0.0:
-                self._other_contact = True
+                foot = 1
+            else:
+                if fn > 0.0:
+                    self._other_contact = True
+                continue
+            # Force on the robot (body A): normal along contactNormalOnB, friction along the
+            # two lateral directions with the signed magnitudes PyBullet reports.
+            for k in range(3):
+                forces[foot, k] += fn * n[k] + f1 * d1[k] + f2 * d2[k]
         self._forces = forces
         np.maximum(self._max_fn, forces[:, 2], out=self._max_fn)
 
