@@ -29,7 +29,8 @@ Choices (the paper is silent on all of these):
 * :meth:`hold_base` activates a weld equality between the world and the base, added to the
   model at load time through ``MjSpec`` (inactive until asked for). Its ``solref`` is set to
   ``2 dt`` (the stiffest MuJoCo accepts without its safety clamp) and ``solimp`` to 0.9999, so
-  a held base drifts by micrometres under full joint torques (the tests measure it). Resetting
+  a held base stays put: 0.2 µm and 7 µrad at most over 1 s of alternating full joint torques
+  (measured; the tests allow 10 µm and 100 µrad). Resetting
   the base state every step instead would give the joints the dynamics of a free-floating
   robot, which is not what a held robot does.
 * :meth:`apply_base_impulse` adds J / m_total to the free joint's linear velocity at once;
@@ -365,6 +366,10 @@ class MujocoBackend(Backend):
         self._fwd_dirty = True
 
     # -- diagnostics -----------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.d.time)
+
     @property
     def version(self) -> str:
         return f"mujoco {mujoco.__version__}"

@@ -32,6 +32,10 @@ with warnings.catch_warnings():
     # Plugins of other layers that do not import yet must not hide the backends.
     warnings.simplefilter("ignore")
     REGISTRY = Registry()
+# The reference backends are checked even when entry-point autoloading is switched off.
+for _name in ("mujoco", "pybullet"):
+    if _name not in REGISTRY.names("backend"):
+        REGISTRY.register_plugin(f"flatslip.backends.{_name}_backend")
 BACKENDS = REGISTRY.names("backend")
 
 ROBOT = load_robot()
