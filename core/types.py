@@ -317,9 +317,11 @@ class WBCCommand:
         base_quat: Reference base orientation, (w, x, y, z), shape (4,).
         base_ang_vel: Reference base angular velocity in the world frame, rad/s, shape (3,).
         base_ang_acc: Feedforward base angular acceleration in the world frame, rad/s², shape (3,).
-        foot_pos: Reference foot positions in the world frame, m, shape (2, 3). Used for swing feet.
-        foot_vel: Reference foot velocities in the world frame, m/s, shape (2, 3).
-        foot_acc: Feedforward foot accelerations in the world frame, m/s², shape (2, 3).
+        foot_pos: Reference positions of each foot's lowest point (sphere centre minus
+            foot_radius along world z: the point that touches flat ground, the same point as
+            :attr:`Foothold.position`) in the world frame, m, shape (2, 3). Used for swing feet.
+        foot_vel: Reference velocities of those points in the world frame, m/s, shape (2, 3).
+        foot_acc: Feedforward accelerations of those points in the world frame, m/s², shape (2, 3).
         forces: MPC ground forces for the stance feet in the world frame, N, shape (2, 3)
             (a reference the WBC may regularise toward; zero for swing feet).
     """
