@@ -77,7 +77,11 @@ class MujocoBackend(Backend):
     def __init__(self, robot: RobotModel, dt: float = 1e-3, contact_threshold: float = CONTACT_THRESHOLD):
         if robot is None:
             raise InvalidInputError("MujocoBackend: robot is required (flatslip.models.load_robot())")
-        if not (np.isfinite(dt) and dt > 0.0):
+        try:
+            valid_dt = bool(np.isfinite(float(dt)) and float(dt) > 0.0)
+        except (TypeError, ValueError):
+            valid_dt = False
+        if not valid_dt:
             raise InvalidInputError(f"MujocoBackend: dt must be a positive time step in s, got {dt!r}")
         self.robot = robot
         self.dt = float(dt)

@@ -116,7 +116,11 @@ class PyBulletBackend(Backend):
     ):
         if robot is None:
             raise InvalidInputError("PyBulletBackend: robot is required (flatslip.models.load_robot())")
-        if not (np.isfinite(dt) and dt > 0.0):
+        try:
+            valid_dt = bool(np.isfinite(float(dt)) and float(dt) > 0.0)
+        except (TypeError, ValueError):
+            valid_dt = False
+        if not valid_dt:
             raise InvalidInputError(f"PyBulletBackend: dt must be a positive time step in s, got {dt!r}")
         self.robot = robot
         self.dt = float(dt)
