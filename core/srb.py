@@ -336,6 +336,7 @@ class SRBSimulator:
         self.leg_max = float(leg_max)
         self.swing_clearance = float(swing_clearance)
         self._inertia_inv = np.linalg.inv(self.params.inertia)
+        self._t0, self._steps = 0.0, 0
         self.state = SRBSimState(0.0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3),
                                  np.zeros((2, 3)), np.zeros(2, bool), np.zeros((2, 3)))
 
@@ -348,6 +349,7 @@ class SRBSimulator:
         feet = check_shape("feet", feet, (2, 3), "SRBSimulator.reset").copy()
         contact = np.asarray(contact, dtype=bool).reshape(2)
         feet[contact, 2] = 0.0
+        self._t0, self._steps = float(t), 0
         self.state = SRBSimState(
             t=float(t), pos=pos.copy(), vel=check_shape("vel", vel, (3,), "SRBSimulator.reset").copy(),
             R=rotation_zyx(check_shape("euler", euler, (3,), "SRBSimulator.reset")),
@@ -412,7 +414,8 @@ class SRBSimulator:
             s.R = s.R @ _expm_so3(w_b_new * self.dt)
             s.omega = s.R @ w_b_new
             s.forces = F
-            s.t += self.dt
+            self._steps += 1
+            s.t = self._t0 + self._steps * self.dt  # no drift from summing dt
         return s
 
     def fallen(self, min_height: float = 0.2, max_tilt: float = np.deg2rad(45.0)) -> bool:
