@@ -191,3 +191,22 @@ def test_raibert_baseline_runs_in_the_loop():
     assert not result.fell
     m = metrics.compute_metrics(result.log, sc.apex, window=3.0)
     assert m["flight_vx_error_mps"] < 0.05 and m["apex_error_m"] < 0.02
+
+
+def test_template_command_writes_metrics_and_log(tmp_path):
+    import json
+
+    from flatslip.core.cli import main
+
+    out = tmp_path / "run"
+    status = main(["template", "--scenario", "push-lateral", "--duration", "2.0", "--out", str(out), "--quiet"])
+    assert status == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("fell", "n_stances", "flight_vx_error_mps", "apex_error_m", "timing_ms", "plugins"):
+        assert key in m
+    assert m["fell"] is False and m["n_stances"] >= 5 and m["plugins"]["mpc"] == "srb_convex"
+    log = np.load(out / "log.npz")
+    assert log["com_pos"].shape == (log["t"].shape[0], 3) and log["contact"].dtype == bool
+    assert log["pushes"].shape == (1, 4)
+    assert main(["template", "--mpc", "nope", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert main(["template", "--speed", "7", "--quiet"]) == 2
