@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _min_jerk(s: float) -> tuple[float, float, float]:
+def min_jerk(s: float) -> tuple[float, float, float]:
     """h(s), h'(s), h''(s) of the minimum-jerk profile 10s³ - 15s⁴ + 6s⁵ on s in [0, 1]."""
     s = min(max(s, 0.0), 1.0)
     h = s**3 * (10 - 15 * s + 6 * s**2)
@@ -50,7 +50,7 @@ class SwingTrajectory:
         """Position (m), velocity (m/s) and acceleration (m/s²) references at ``t``, each (3,)."""
         duration = max(self.t_end - self.t_start, 1e-3)
         s = (t - self.t_start) / duration
-        h, dh, ddh = _min_jerk(s)
+        h, dh, ddh = min_jerk(s)
         delta = self.target - self.start
         pos = self.start + delta * h
         vel = delta * dh / duration

@@ -1,0 +1,169 @@
+"""The full-body running controller: the paper's Fig. 2 on the 12-DoF robot.
+
+At every control tick (500 Hz) :class:`RunningController`
+
+1. turns the estimator's :class:`~flatslip.core.types.EstimatedState` into centroidal data with
+   pinocchio (:class:`~flatslip.core.robot_dynamics.RobotDynamics`: CoM, feet's lowest points),
+2. runs the planning stack (:class:`~flatslip.core.locomotion.LocomotionStack`: mode organizer,
+   stance and foothold planners on contact events, MPC at 30 Hz and at events),
+3. shapes the swing-foot references into smooth trajectories (:class:`~flatslip.core.swing`),
+4. and asks the whole-body controller for joint torques.
+
+It only ever sees what the estimator gives it; the runner holds the torques between ticks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from flatslip.core.conventions import euler_zyx_from_quat
+from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.locomotion import FLIGHT, LocomotionStack
+from flatslip.core.robot import RobotModel
+from flatslip.core.robot_dynamics import RobotDynamics
+from flatslip.core.swing import min_jerk
+from flatslip.core.types import CentroidalState, EstimatedState, GaitCommand, WBCCommand
+
+
+@dataclass
+class SwingConfig:
+    """Swing-leg shaping (the paper's section II.C on the full robot).
+
+    Attributes:
+        blend_time: Time over which a swing foot's horizontal reference moves from its
+            lift-off point to the planned foothold, s. The target itself keeps moving as the
+            foothold planner re-plans; the blend only removes the jump at lift-off.
+        max_speed: Largest swing-foot velocity reference, m/s.
+    """
+
+    blend_time: float = 0.15
+    max_speed: float = 4.0
+
+
+class RunningController:
+    """Planning stack + whole-body controller, driven by :func:`flatslip.core.runner.simulate`.
+
+    Args:
+        robot: The robot model (for pinocchio terms).
+        stack: The planning stack with its stance planner, foothold planner and MPC.
+        wbc: The whole-body controller.
+        command: ``command(t) -> GaitCommand``, the running command schedule.
+        swing: Swing-leg shaping parameters.
+    """
+
+    def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
+                 swing: SwingConfig | None = None):
+        self.robot = robot
+        self.stack = stack
+        self.wbc = wbc
+        self.command = command
+        self.swing = swing or SwingConfig()
+        self.dynamics = RobotDynamics(robot)
+        self._wbc_times: list[float] = []
+        self._swing_start = np.zeros((2, 3))
+        self._swing_t0 = np.full(2, -math.inf)
+        self._was_stance = np.zeros(2, bool)
+        self._prev_pos: np.ndarray | None = None
+        self._t_prev = -math.inf
+        self._cmd: GaitCommand | None = None
+        self.last_command: WBCCommand | None = None
+        self.wbc_failures = 0
+
+    # -- Controller protocol (flatslip.core.runner) ---------------------------------------------
+    @property
+    def phase(self) -> int:
+        return self.stack.phase
+
+    @property
+    def command_speed(self) -> float:
+        return float(self._cmd.speed) if self._cmd is not None else float("nan")
+
+    @property
+    def timings(self) -> dict[str, list[float]]:
+        out = dict(self.stack.timings.as_dict())
+        out["wbc"] = self._wbc_times
+        return out
+
+    def centroidal(self, estimate: EstimatedState) -> CentroidalState:
+        """Centroidal view of the estimated state (CoM and feet from pinocchio)."""
+        state = estimate.state
+        dyn = self.dynamics
+        dyn.update(state)
+        return CentroidalState(t=estimate.t, com_pos=dyn.com.copy(), com_vel=dyn.com_vel.copy(),
+                               euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
+                               foot_pos=dyn.contact_point.copy(), contact=np.asarray(estimate.contact, bool))
+
+    def reset(self, estimate: EstimatedState) -> None:
+        centroidal = self.centroidal(estimate)
+        self._cmd = self.command(estimate.t)
+        self.stack.reset(centroidal, self._cmd)
+        self._was_stance[:] = True
+        self._swing_start[:] = centroidal.foot_pos
+        self._swing_t0[:] = estimate.t
+        self._prev_pos, self._t_prev = None, -math.inf
+
+    def tick(self, estimate: EstimatedState) -> np.ndarray:
+        centroidal = self.centroidal(estimate)
+        self._cmd = self.command(estimate.t)
+        command = self.stack.tick(centroidal, self._cmd)
+        command = self._shape_swing(centroidal, command)
+        self.last_command = command
+        t0 = time.perf_counter()
+        out = self.wbc.compute(estimate.state, command)
+        self._wbc_times.append(time.perf_counter() - t0)
+        if not out.ok:
+            self.wbc_failures += 1
+        return out.tau
+
+    # -- swing shaping ----------------------------------------------------------------------------
+    def _shape_swing(self, state: CentroidalState, command: WBCCommand) -> WBCCommand:
+        """Smooth swing references with consistent velocities.
+
+        The stack gives each swing foot a *target* (the foothold, at a clearance height or, in
+        the falling part of the flight, at the height where a leg of rest length at the
+        touchdown angle meets the ground). That target moves, with the CoM and with
+        re-planning, but comes with zero velocity; a PD on a moving target with a zero velocity
+        reference lags by K_D·v/K_P (5 cm at 1 m/s here). The horizontal part is blended in
+        from the lift-off point over ``blend_time``, and the velocity reference is the
+        reference's own rate of change, clipped so that a re-planned target does not become an
+        impulse.
+        """
+        stance = np.asarray(command.stance, bool)
+        started = self._was_stance & ~stance
+        self._swing_start[started] = state.foot_pos[started]
+        self._swing_t0[started] = state.t
+        pos = np.array(command.foot_pos, float)
+        T = self.swing.blend_time
+        for i in np.flatnonzero(~stance):
+            s = (state.t - self._swing_t0[i]) / T
+            if s < 1.0:
+                h, _, _ = min_jerk(s)
+                pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
+        vel = np.array(command.foot_vel, float)
+        dt = state.t - self._t_prev
+        if self._prev_pos is not None and dt > 0:
+            rate = (pos - self._prev_pos) / dt
+            speed = np.linalg.norm(rate, axis=1, keepdims=True)
+            rate *= np.minimum(1.0, self.swing.max_speed / np.maximum(speed, 1e-12))
+            fresh = ~stance & ~started & ~self._was_stance
+            vel[fresh] = rate[fresh]
+        self._prev_pos, self._t_prev = pos, state.t
+        self._was_stance = stance.copy()
+        return replace(command, foot_pos=pos, foot_vel=vel)
+
+
+def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
+                     stack_config=None, swing: SwingConfig | None = None) -> RunningController:
+    """A :class:`RunningController` from components (as created by the registry)."""
+    from flatslip.core.srb import srb_params_from_robot
+
+    stack = LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot),
+                            config=stack_config)
+    return RunningController(robot, stack, wbc, command, swing)
+
+
+__all__ = ["FLIGHT", "RunningController", "SwingConfig", "build_controller"]
