@@ -44,6 +44,26 @@ class SwingConfig:
     max_speed: float = 4.0
 
 
+@dataclass
+class SpeedAdaptation:
+    """Stride-level integral correction of the forward-speed command.
+
+    The planners regulate speed on the SLIP model; the full robot loses a few cm/s per stride
+    to what the SLIP does not model (leg mass, the rolling foot, the WBC's tracking), which
+    shows as a steady flight-speed error of about 0.04 m/s at 0.6 m/s. At every touchdown
+    the flight's forward speed (constant in flight, so the touchdown CoM velocity) is
+    compared with the command and the error integrated into a bias added to the speed the
+    planning stack is given. Metrics always compare with the user's command.
+
+    Attributes:
+        gain: Fraction of each stride's speed error added to the bias (per stride).
+        max_bias: Bound of the bias, m/s.
+    """
+
+    gain: float = 0.3
+    max_bias: float = 0.15
+
+
 class RunningController:
     """Planning stack + whole-body controller, driven by :func:`flatslip.core.runner.simulate`.
 
@@ -56,12 +76,15 @@ class RunningController:
     """
 
     def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
-                 swing: SwingConfig | None = None):
+                 swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None):
         self.robot = robot
         self.stack = stack
         self.wbc = wbc
         self.command = command
         self.swing = swing or SwingConfig()
+        self.speed_adaptation = speed_adaptation or SpeedAdaptation()
+        self.speed_bias = 0.0
+        self._n_events = 0
         self.dynamics = RobotDynamics(robot)
         self._wbc_times: list[float] = []
         self._swing_start = np.zeros((2, 3))
@@ -100,7 +123,9 @@ class RunningController:
     def reset(self, estimate: EstimatedState) -> None:
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
+        self.speed_bias = 0.0
         self.stack.reset(centroidal, self._cmd)
+        self._n_events = len(self.stack.events)
         self._was_stance[:] = True
         self._swing_start[:] = centroidal.foot_pos
         self._swing_t0[:] = estimate.t
@@ -109,7 +134,8 @@ class RunningController:
     def tick(self, estimate: EstimatedState) -> np.ndarray:
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
-        command = self.stack.tick(centroidal, self._cmd)
+        command = self.stack.tick(centroidal, self._adapted(self._cmd))
+        self._adapt_speed(centroidal)
         command = self._shape_swing(centroidal, command)
         self.last_command = command
         t0 = time.perf_counter()
@@ -118,6 +144,22 @@ class RunningController:
         if not out.ok:
             self.wbc_failures += 1
         return out.tau
+
+    # -- speed adaptation ---------------------------------------------------------------------
+    def _adapted(self, command: GaitCommand) -> GaitCommand:
+        return replace(command, speed=command.speed + self.speed_bias)
+
+    def _adapt_speed(self, state: CentroidalState) -> None:
+        events = self.stack.events
+        for t, kind, _ in events[self._n_events:]:
+            if kind != "touchdown":
+                continue
+            heading = self._cmd.heading
+            v_flight = state.com_vel[0] * math.cos(heading) + state.com_vel[1] * math.sin(heading)
+            cfg = self.speed_adaptation
+            self.speed_bias = float(np.clip(self.speed_bias + cfg.gain * (self._cmd.speed - v_flight),
+                                            -cfg.max_bias, cfg.max_bias))
+        self._n_events = len(events)
 
     # -- swing shaping ----------------------------------------------------------------------------
     def _shape_swing(self, state: CentroidalState, command: WBCCommand) -> WBCCommand:
@@ -157,13 +199,14 @@ class RunningController:
 
 
 def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
-                     stack_config=None, swing: SwingConfig | None = None) -> RunningController:
+                     stack_config=None, swing: SwingConfig | None = None,
+                     speed_adaptation: SpeedAdaptation | None = None) -> RunningController:
     """A :class:`RunningController` from components (as created by the registry)."""
     from flatslip.core.srb import srb_params_from_robot
 
     stack = LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot),
                             config=stack_config)
-    return RunningController(robot, stack, wbc, command, swing)
+    return RunningController(robot, stack, wbc, command, swing, speed_adaptation)
 
 
-__all__ = ["FLIGHT", "RunningController", "SwingConfig", "build_controller"]
+__all__ = ["FLIGHT", "RunningController", "SpeedAdaptation", "SwingConfig", "build_controller"]
