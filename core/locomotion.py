@@ -13,8 +13,10 @@ Scheduling
   what prevents a spurious second touchdown right after lift-off (the prototype saw one 26 ms
   after lift-off without it). A foot counts as on the ground when its contact flag is set or
   its contact point is within ``ground_tol`` of the ground.
-* The stance planner runs at touchdown; the foothold planner at touchdown (nominal target for
-  the swing leg) and at ``planner_rate`` (30 Hz) in flight, from the instantaneous state.
+* The stance planner runs at touchdown (and for the predicted next stance of the horizon);
+  the foothold planner at touchdown (nominal target for the swing leg) and at
+  ``planner_rate`` (30 Hz): in flight from the instantaneous state, in stance from the
+  predicted lift-off state (see "Lateral balance").
 * The MPC runs at ``mpc_rate`` (30 Hz) and at every touchdown and lift-off.
 
 MPC references (the paper's section II.D)
@@ -23,13 +25,28 @@ The horizon (``horizon`` = 0.4 s: one stance plus one flight) is a sequence of p
 phases: the rest of the current stance (from its stance plan), the ballistic flight from the
 plan's lift-off state down to the next touchdown height l0 cos(α) (α the foothold's
 touchdown angle), the next stance (planned from the predicted touchdown state at the planned
-foothold, so the reference is the stance planner's, not a copy of the last one), and so on.
+foothold, so the reference is the stance planner's, not a copy of the last one), then
+ballistic flight to the end of the horizon.
 The grid is **event-aligned**: each predicted phase is split into equal steps no longer than
 ``mpc_dt`` (0.025 s), so contact switches fall on step boundaries. The sagittal CoM reference
-comes from the stance plans and the ballistic flights; the lateral CoM reference is constant
-(the running line, set at reset and moved by the lateral speed command), the orientation
-reference is constant (level, yaw = commanded heading), angular velocity zero, as in the paper.
-The contact schedule comes from the planned stance time and the ballistic flight time.
+comes from the stance plans and the ballistic flights; the lateral CoM reference and the
+orientation reference (level, yaw = commanded heading, zero angular velocity) are constant over
+the horizon, as in the paper. The contact schedule comes from the planned stance time and the
+ballistic flight time.
+
+Which constant for the lateral reference (decision): by default (``lateral_reference=
+"current"``) the CoM's lateral position when the MPC is solved, so the MPC damps lateral
+velocity but does not fight for lateral position; bringing the CoM back to the running line
+is left to foot placement (below), the only lever a point-foot runner has. With the running
+line as reference (``"line"``: the CoM's lateral position at reset, moved by the lateral speed
+command) the MPC trades roll for lateral position (Q_y = 20 > Q_roll = 5) through the stance
+force; both recover from the 6.5 N·s push in the SRB loop (speed error 0.005 vs 0.007 m/s over
+the last 5 s).
+
+Horizon and rates (decision): 0.4 s covers the rest of a stance, a flight and most of the next
+stance at 0.6 m/s (stance ≈ 0.19 s, flight ≈ 0.11 s); in the SRB loop the lateral push is
+also recovered with a 0.6 s horizon, δt = 0.03 s or a 100 Hz MPC, so the choice is not on
+a knife edge. The MPC update costs ≈ 0.56 ms (``python -m flatslip.core.bench_mpc``).
 
 If the stance has outlasted its plan while the CoM still moves down, the stance is extended
 by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).
@@ -37,16 +54,23 @@ by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).
 Lateral balance (decision; the paper is silent)
 -----------------------------------------------
 With point feet the lateral dynamics is an inverted pendulum that only foot placement
-controls: feet at hip width with a constant lateral reference fell within a second on the
-prototype. Lateral placement is the foothold planner's job (both reference planners default
+controls. Lateral placement is the foothold planner's job (both reference planners default
 to the CoM-line rule y_foot = y_td + 0.19 v_y + 0.1 (y_td − y_line), see
 :class:`flatslip.plugins.planners.flat_slip_value.LateralRule`); the stack uses the planner's
-foothold unchanged and gives the MPC the same running line (the CoM's lateral position at
-:meth:`LocomotionStack.reset`, moved by the lateral speed command) as its constant lateral
-reference. The MPC's lever arms come from its predicted path (``srb_convex`` re-linearises),
-not from that constant reference. While the other leg is in stance, foothold planners that
-accept ``stance_plan`` and ``time_to_liftoff`` get the current plan, so the nominal target
-follows the planned lift-off.
+foothold unchanged. Measured in the SRB loop: with that rule the 6.5 N·s lateral push is
+recovered (also with a 2 cm step width); with the hip-offset rule (feet at ±0.08 m) the SRB
+runs 10 s at 0.6 m/s but falls 0.17 s after the lateral push.
+
+The foothold matters to the MPC before touchdown too: the next stance in the horizon is
+planned at it. While the other leg is in stance, the nominal foothold extrapolates the
+*current* lateral velocity over the rest of the stance, which the stance itself is about to
+change (that is what the foot was placed for); an MPC planning the next stance at such a
+foothold (0.4 m off the CoM line after the lateral push) saturated the normal force and rolled
+the body by 30°. So, in stance, the stack re-evaluates the foothold at ``planner_rate`` from
+the **predicted lift-off state**: sagittal and vertical from the stance plan, lateral state and
+orientation from the last MPC prediction at the planned lift-off. At touchdown the nominal
+foothold comes from planners that accept ``stance_plan`` and ``time_to_liftoff`` with the new
+plan; in flight from the measured state.
 
 What a tick returns
 -------------------

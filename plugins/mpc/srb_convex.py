@@ -10,10 +10,13 @@ Problem (8) over an n-step horizon of possibly unequal steps (an event-aligned g
 Decisions (the paper is silent or ambiguous):
 
 * **Units of R_k.** Table II gives R = diag(0.1, 0.1, 0.5) per foot. Read in N⁻² it swamps the
-  state cost (0.5·(200 N)² against 20·(1 cm)²) and the SRB falls in the first stance. We read
-  R in **kN⁻²** (forces in kilonewtons): R_SI = R · 1e-6 N⁻² (``force_unit=1000``). Body-weight
-  units (R / (m g)², ≈ 8e-5 N⁻² here) were tried on the prototype's analysis: above 1e-5 the
-  lateral-push recovery was already marginal. Q is used as printed, in SI (rad, m, rad/s, m/s).
+  state cost (0.5·(200 N)² against 20·(1 cm)²): in the SRB loop the body falls 0.21 s into
+  the first stance (tests/test_srb_loop.py). We read R in **kN⁻²** (forces in kilonewtons):
+  R_SI = R · 1e-6 N⁻² (``force_unit=1000``, the default). Measured in the SRB loop at 0.6 m/s:
+  kN⁻² tracks the flight speed within 0.003 m/s; R per (body weight)² (``force_unit=m g``,
+  ≈ 1.6e-4 N⁻² on f_z) still runs but leaves a 0.025 m/s steady speed error; 1e-5 N⁻²
+  (``force_unit≈316``) also recovers from the 6.5 N·s lateral push. Q is used as printed, in
+  SI (rad, m, rad/s, m/s).
 * **(8d) by elimination.** Swing-leg forces are not decision variables at all, so they are zero
   exactly, and the QP shrinks to the stance forces only (3 per stance foot per step).
 * **Condensed, vectorised.** States are eliminated (x = S_x x_0 + S_u U + s_g); because
@@ -21,9 +24,15 @@ Decisions (the paper is silent or ambiguous):
   two ``einsum`` calls and a mask, without Python loops over step pairs.
 * **Lever arms from the predicted path.** A first solve uses lever arms about the reference
   CoM path; the problem is then re-linearised once about the predicted CoM path and orientation
-  of that solution and solved again (``relinearize=1``). With the constant lateral reference
-  of the paper, lever arms about the reference are wrong by the lateral CoM excursion, which on
-  the prototype made the lateral-push case fall.
+  of that solution and solved again (``relinearize=1``, 2 QPs, ≈0.56 ms per update). With a
+  constant lateral reference, lever arms about the reference are wrong by the lateral CoM
+  excursion (several cm after a push); the re-linearisation removes that error. (On the
+  prototype, without it, the lateral-push case fell; in flatslip's loop the stack's lateral
+  reference is the CoM's current lateral position, which keeps that error small, and the push
+  is recovered either way: the re-linearisation is kept for exactness of (7) about the path
+  actually predicted.)
+* **Horizon and grid** are the caller's (:class:`flatslip.core.locomotion.LocomotionStack`:
+  0.4 s, event-aligned steps of at most 0.025 s, solved at 30 Hz and at every contact event).
 * **Scaling.** The QP variables are forces in units of body weight (m g), so the Hessian is
   well conditioned for DAQP; this changes nothing in the solution.
 * **Failure.** On a solver failure the previous solution is resampled onto the new grid
