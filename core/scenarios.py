@@ -107,7 +107,6 @@ class SpeedSchedule:
         i = int(np.searchsorted(times, t, side="right")) - 1
         return float(values[max(i, 0)])
 
-    @property
     def change_times(self) -> list[float]:
         """Times at which a step command changes value (for checking step responses), s."""
         return [t for t, a, b in zip(self.times[1:], self.values, self.values[1:]) if a != b]

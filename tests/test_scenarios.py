@@ -23,7 +23,7 @@ def test_builtins_match_the_paper_experiments():
     assert (fixed.duration, fixed.apex, fixed.speed(0.0), fixed.speed(9.0)) == (10.0, 0.41, 0.6, 0.6)
     steps = load_scenario("speed-steps")
     assert [steps.speed(t) for t in (0.1, 2.9, 3.1, 6.1, 9.1, 11.9)] == [0.3, 0.3, 0.6, 0.3, 0.6, 0.6]
-    assert steps.speed.change_times == [3.0, 6.0, 9.0] and steps.duration == 12.0
+    assert steps.speed.change_times() == [3.0, 6.0, 9.0] and steps.duration == 12.0
     ramp = load_scenario("speed-ramp")
     assert ramp.speed(1.0) == 0.6 and ramp.speed(12.0) == pytest.approx(1.1)
     slope = (ramp.speed(3.0) - ramp.speed(2.5)) / 0.5
