@@ -532,6 +532,17 @@ class LocomotionStack:
         self.timings.tick.append(time.perf_counter() - t_start)
         return out
 
+    def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """World angular acceleration of the SRB under ``forces`` at the predicted state (6c)."""
+        from flatslip.core.srb import rotation_zyx
+
+        R = rotation_zyx(x_pred[0:3])
+        p = x_pred[3:6]
+        moment = np.cross(self.stance_pos - p, forces).sum(axis=0)
+        I_world = R @ self.srb.inertia @ R.T
+        omega = x_pred[6:9]
+        return np.linalg.solve(I_world, moment - np.cross(omega, I_world @ omega))
+
     def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
         cfg = self.config
         sol, grid = self.solution, self.solution_grid
@@ -564,6 +575,6 @@ class LocomotionStack:
         acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
         return WBCCommand(
             stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
-            base_quat=quat_from_euler_zyx(np.array([0.0, 0.0, command.heading])),
-            base_ang_vel=np.zeros(3), base_ang_acc=np.zeros(3), foot_pos=feet,
+            base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
+            base_ang_acc=self._angular_acc(x_pred, forces), foot_pos=feet,
             foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
