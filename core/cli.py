@@ -16,6 +16,8 @@ from flatslip.core.errors import FlatslipError, InvalidInputError
 #: Modules that contribute subcommands, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "flatslip.core.cli_run",
+    "flatslip.core.cli_compare",
+    "flatslip.core.cli_replay",
     "flatslip.core.cli_slip",
     "flatslip.core.cli_template",
 )

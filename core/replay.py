@@ -41,6 +41,7 @@ import contextlib  # noqa: E402 - MUJOCO_GL must be set before anything below im
 import io  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
+import warnings  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Iterator, Mapping  # noqa: E402
@@ -234,7 +235,7 @@ def _swapped_gl_context(module, cls):
 
 def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_HEIGHT, fps: float = VIDEO_FPS,
                   speed: float = 1.0, camera: TrackingCamera | None = None, max_frames: int | None = None,
-                  robot=None) -> Iterator[np.ndarray]:
+                  robot=None, antialias: bool = False) -> Iterator[np.ndarray]:
     """RGB frames of a run, uint8 (height, width, 3), one per ``1/fps`` s of playback.
 
     Args:
@@ -245,6 +246,9 @@ def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_
         camera: The tracking camera (default :class:`TrackingCamera`).
         max_frames: Stop after this many frames (None: the whole run).
         robot: Robot description (default ``load_robot()``).
+        antialias: 4x multisampling. Off by default: on a machine without a GPU (EGL on
+            llvmpipe) it doubles the render time (measured: 75 against 36 ms per 640 x 480
+            frame) for edges that H.264 blurs anyway.
     """
     import mujoco
 
@@ -264,6 +268,7 @@ def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_
     # the floor; a brighter one makes the legs readable in a small video.
     pose.m.vis.headlight.ambient[:] = 0.35
     pose.m.vis.headlight.diffuse[:] = 0.6
+    pose.m.vis.quality.offsamples = 4 if antialias else 0
     renderer = open_renderer(pose.m, width, height)
     try:
         for i in idx:
@@ -277,7 +282,7 @@ def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_
 
 def render_video(run_dir_or_log, path, fps: float = VIDEO_FPS, width: int = VIDEO_WIDTH, height: int = VIDEO_HEIGHT,
                  speed: float = 1.0, camera: TrackingCamera | None = None, max_frames: int | None = None,
-                 robot=None) -> Path:
+                 robot=None, antialias: bool = False) -> Path:
     """Render a run to an H.264 mp4 at ``path`` (offscreen; no display or GPU needed).
 
     Arguments as in :func:`render_frames`. Returns the path written. Width and height should be
@@ -289,7 +294,7 @@ def render_video(run_dir_or_log, path, fps: float = VIDEO_FPS, width: int = VIDE
     if path.suffix.lower() != ".mp4":
         raise InvalidInputError(f"replay: the video file must end in .mp4, got {str(path)!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames = render_frames(run_dir_or_log, width, height, fps, speed, camera, max_frames, robot)
+    frames = render_frames(run_dir_or_log, width, height, fps, speed, camera, max_frames, robot, antialias)
     try:
         writer = imageio.get_writer(str(path), fps=fps, codec="libx264", quality=7, pixelformat="yuv420p",
                                     macro_block_size=16, ffmpeg_log_level="error")
@@ -332,9 +337,18 @@ def _geom_transform(d, g: int, fix: np.ndarray) -> np.ndarray:
     return T @ fix
 
 
+def _import_meshcat():
+    with warnings.catch_warnings():
+        # meshcat 0.3.2 imports pyzmq's deprecated zmq.eventloop.ioloop; not ours to fix.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
+        import meshcat.servers.zmqserver  # noqa: F401
+    return meshcat
+
+
 @contextlib.contextmanager
 def _meshcat_visualizer():
-    import meshcat
+    meshcat = _import_meshcat()
 
     # meshcat prints the server's URL on stdout; a CLI's stdout is for its own report.
     with contextlib.redirect_stdout(io.StringIO()):
@@ -358,6 +372,7 @@ def write_html(run_dir_or_log, path, fps: float = VIDEO_FPS, speed: float = 1.0,
     The page plays the run once at ``speed`` on load (meshcat's controls replay, pause and
     scrub it) with the camera following the CoM horizontally. Returns the path written.
     """
+    _import_meshcat()
     from meshcat.animation import Animation
 
     path = Path(path)
