@@ -38,10 +38,12 @@ class SwingConfig:
             lift-off point to the planned foothold, s. The target itself keeps moving as the
             foothold planner re-plans; the blend only removes the jump at lift-off.
         max_speed: Largest swing-foot velocity reference, m/s.
+        max_acceleration: Largest swing-foot feedforward acceleration, m/s².
     """
 
     blend_time: float = 0.15
     max_speed: float = 4.0
+    max_acceleration: float = 30.0
 
 
 @dataclass
@@ -91,6 +93,7 @@ class RunningController:
         self._swing_t0 = np.full(2, -math.inf)
         self._was_stance = np.zeros(2, bool)
         self._prev_pos: np.ndarray | None = None
+        self._prev_vel = np.zeros((2, 3))
         self._t_prev = -math.inf
         self._cmd: GaitCommand | None = None
         self.last_command: WBCCommand | None = None
@@ -186,16 +189,23 @@ class RunningController:
                 h, _, _ = min_jerk(s)
                 pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
         vel = np.array(command.foot_vel, float)
+        acc = np.array(command.foot_acc, float)
         dt = state.t - self._t_prev
+        fresh = ~stance & ~started & ~self._was_stance
         if self._prev_pos is not None and dt > 0:
-            rate = (pos - self._prev_pos) / dt
-            speed = np.linalg.norm(rate, axis=1, keepdims=True)
-            rate *= np.minimum(1.0, self.swing.max_speed / np.maximum(speed, 1e-12))
-            fresh = ~stance & ~started & ~self._was_stance
-            vel[fresh] = rate[fresh]
-        self._prev_pos, self._t_prev = pos, state.t
+            vel[fresh] = _clip_norm((pos - self._prev_pos) / dt, self.swing.max_speed)[fresh]
+            # The falling-flight target follows the CoM down at -g: without this feedforward
+            # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
+            acc[fresh] = _clip_norm((vel - self._prev_vel) / dt, self.swing.max_acceleration)[fresh]
+        self._prev_pos, self._prev_vel, self._t_prev = pos, vel, state.t
         self._was_stance = stance.copy()
-        return replace(command, foot_pos=pos, foot_vel=vel)
+        return replace(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+
+
+def _clip_norm(rows: np.ndarray, limit: float) -> np.ndarray:
+    """Scale each row of ``rows`` (k, 3) down to a norm of at most ``limit``."""
+    norm = np.linalg.norm(rows, axis=1, keepdims=True)
+    return rows * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
 
 
 def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
