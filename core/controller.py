@@ -129,9 +129,9 @@ class RunningController:
         self.speed_bias = 0.0
         self.stack.reset(centroidal, self._cmd)
         self._n_events = len(self.stack.events)
-        self._was_stance[:] = True
+        self._was_stance[:] = False
         self._swing_start[:] = centroidal.foot_pos
-        self._swing_t0[:] = estimate.t
+        self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
         self._prev_pos, self._t_prev = None, -math.inf
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:

@@ -88,7 +88,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -355,7 +355,15 @@ class LocomotionStack:
             lo_state = self._predicted_liftoff(state, command)
             if lo_state is not None:
                 query, t_offset = lo_state, lo_state.t - state.t
-        if query is state and foot is not None and self.plan is not None and self._foothold_takes_plan:
+        in_stance_query = query is state and foot is not None
+        if in_stance_query:
+            # The planners tell stance from flight by the contact flags; the organizer's phase
+            # is what counts (at the touchdown tick the sensor flag may not be set yet, and the
+            # planner would then predict a flight from a CoM that is about to land).
+            contact = np.zeros(2, bool)
+            contact[foot] = True
+            query = replace(state, contact=contact)
+        if in_stance_query and self.plan is not None and self._foothold_takes_plan:
             extra = {"stance_plan": self.plan,
                      "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
         t0 = time.perf_counter()
