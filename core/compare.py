@@ -7,7 +7,12 @@ initial state (``flatslip run``'s :func:`~flatslip.core.cli_run.run_scenario`) a
 :func:`timing_differences` pairs their contact events:
 
 * **Stances** are those of :func:`flatslip.core.metrics.stances` (bounces shorter than 30 ms
-  bridged), from the contact flags each simulator reports (normal force above 1 N). Stance
+  bridged), from the contact flags each simulator reports (normal force above 1 N), after
+  dropping *scuffs*: contact runs shorter than ``min_contact`` (10 ms, 5 control ticks). A
+  scuff is not a stance but, bridged, it would move a lift-off: measured on ``fixed-speed``,
+  MuJoCo's foot, which sinks 0.4 mm into its soft floor under load, rises by that much as the
+  leg unloads and touches again for one tick 14 ms after lift-off, which made the first
+  stance 16 ms longer than PyBullet's (rigid contact, no scuff). The report counts them. Stance
   ``i`` of one run is paired with stance ``i`` of the other when both use the same foot; the
   first pair whose feet differ ends the pairing (the gaits have stopped being comparable, and
   the report says from which stance on).
@@ -100,6 +105,7 @@ class TimingDifferences:
         pairs: The paired stances in order.
         n_stances_a, n_stances_b: Stances of each run.
         first_mismatch: Index of the first stance whose feet differ (None: none did).
+        scuffs_a, scuffs_b: Contact runs shorter than ``min_contact`` dropped in each run.
         mean_speed_a, mean_speed_b: Mean forward CoM speed over [settle, end], m/s.
         settle: Start of the speed window, s.
     """
@@ -111,6 +117,8 @@ class TimingDifferences:
     mean_speed_a: float
     mean_speed_b: float
     settle: float
+    scuffs_a: int = 0
+    scuffs_b: int = 0
 
     def _abs(self, attr: str) -> np.ndarray:
         return np.abs([getattr(p, attr) for p in self.pairs]) if self.pairs else np.zeros(0)
@@ -127,6 +135,7 @@ class TimingDifferences:
         out["mean_speed_mps"] = [self.mean_speed_a, self.mean_speed_b]
         out["mean_speed_diff_mps"] = self.mean_speed_b - self.mean_speed_a
         out["speed_window_s"] = self.settle
+        out["scuffs_dropped"] = [self.scuffs_a, self.scuffs_b]
         return out
 
 
@@ -137,11 +146,30 @@ def mean_forward_speed(log: dict, settle: float = 1.0) -> float:
     return float(np.mean(np.asarray(log["com_vel"])[sel, 0])) if sel.any() else float("nan")
 
 
-def timing_differences(log_a: dict, log_b: dict, settle: float = 1.0, min_flight: float = 0.03) -> TimingDifferences:
+def drop_scuffs(log: dict, min_contact: float = 0.01) -> tuple[dict, int]:
+    """A copy of ``log`` whose ``contact`` (T, 2) has no contact run shorter than
+    ``min_contact`` s (a run of n samples lasts n sample periods), and how many were dropped."""
+    t = np.asarray(log["t"], float)
+    contact = np.array(log["contact"], dtype=bool)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    dropped = 0
+    for foot in range(contact.shape[1]):
+        edges = np.diff(np.concatenate([[0], contact[:, foot].astype(int), [0]]))
+        for i, j in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+            if (j - i) * period < min_contact - 1e-9:
+                contact[i:j, foot] = False
+                dropped += 1
+    return {**log, "contact": contact}, dropped
+
+
+def timing_differences(log_a: dict, log_b: dict, settle: float = 1.0, min_flight: float = 0.03,
+                       min_contact: float = 0.01) -> TimingDifferences:
     """Pair the stances of two runs and difference their contact events (module docstring)."""
     from flatslip.core.metrics import stances
 
-    sa, sb = stances(log_a, min_flight), stances(log_b, min_flight)
+    clean_a, scuffs_a = drop_scuffs(log_a, min_contact)
+    clean_b, scuffs_b = drop_scuffs(log_b, min_contact)
+    sa, sb = stances(clean_a, min_flight), stances(clean_b, min_flight)
     pairs, mismatch = [], None
     for i, (a, b) in enumerate(zip(sa, sb)):
         if a.foot != b.foot:
@@ -149,7 +177,7 @@ def timing_differences(log_a: dict, log_b: dict, settle: float = 1.0, min_flight
             break
         pairs.append(StancePair(a.foot, a.t_start, a.t_end, b.t_start, b.t_end))
     return TimingDifferences(pairs, len(sa), len(sb), mismatch, mean_forward_speed(log_a, settle),
-                             mean_forward_speed(log_b, settle), settle)
+                             mean_forward_speed(log_b, settle), settle, scuffs_a, scuffs_b)
 
 
 # -- open loop ------------------------------------------------------------------------------
@@ -404,7 +432,8 @@ def markdown_report(comp: Comparison) -> str:
         s = d.summary()
         lines += ["", f"## Differences: {b} minus {a}", ""]
         lines.append(f"{s['n_pairs']} stances paired ({a}: {d.n_stances_a}, {b}: {d.n_stances_b})"
-                     + ("" if d.first_mismatch is None else f"; the feet differ from stance {d.first_mismatch} on") + ".")
+                     + ("" if d.first_mismatch is None else f"; the feet differ from stance {d.first_mismatch} on")
+                     + f". Scuffs (contacts shorter than 10 ms) dropped: {a} {d.scuffs_a}, {b} {d.scuffs_b}.")
         lines += ["", "| quantity | max abs | mean abs |", "|---|---|---|"]
         for key, label in (("touchdown", "touchdown instant"), ("liftoff", "lift-off instant"),
                            ("stance_duration", "stance duration")):
