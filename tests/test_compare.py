@@ -6,21 +6,25 @@ PyBullet; contact flags at the 2 ms control tick, so every timing is a multiple 
 Measured on this machine when the test was written, then a margin for the controller tuning
 still under way and for the tick quantisation:
 
-=================================  ===============================  ==========
-quantity                           measured (3 s / 10 s runs)       tolerance
-=================================  ===============================  ==========
-touchdown instants, max |diff|     8 ms / 4 ms                      20 ms
-lift-off instants, max |diff|      8 ms / 4 ms                      20 ms
-stance durations, max |diff|       4 ms / 2 ms                      10 ms
-mean forward speed, t >= 1 s       0.002 m/s / 0.0015 m/s           0.02 m/s
-=================================  ===============================  ==========
+=================================  ==============================  ==========
+quantity                           measured: 3 s runs / 10 s run   tolerance
+=================================  ==============================  ==========
+touchdown instants, max |diff|     4-8 ms / 4 ms                   20 ms
+lift-off instants, max |diff|      4-8 ms / 4 ms                   20 ms
+stance durations, max |diff|       2 ms / 2 ms                     10 ms
+mean forward speed, t >= 1 s       0.001-0.002 m/s / 0.0015 m/s    0.02 m/s
+=================================  ==============================  ==========
+
+(3 s: two versions of the controller while it was being tuned; timings after dropping the
+scuffs, see :mod:`flatslip.core.compare`, without which MuJoCo's one-tick re-touch after the
+first lift-off made that lift-off differ by 16 ms.)
 
 The two simulators also agree on the number of stances and their feet. Open loop: replayed
 on the recording backend the torques reproduce the run exactly (both backends are
-deterministic); on the other backend the flight before the first touchdown agrees to 1e-9 m
-(the same rigid-body dynamics, integrated the same way) and the replays leave each other by
-1 cm within half a second of contact (measured 0.42-0.50 s) and fall within a second: the
-closed loop, not the simulators' agreement, keeps the robot running on both.
+deterministic); on the other backend the flight before the first touchdown (0.1 s) agrees to
+1e-9 m (the same rigid-body dynamics, integrated the same way: measured 1e-17 m), the base
+error passes 1 cm 0.42-0.50 s after the start and the replayed robot falls after 0.56-0.86 s
+(measured): the closed loop, not the simulators' agreement, keeps the robot running on both.
 """
 
 from __future__ import annotations
