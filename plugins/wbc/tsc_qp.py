@@ -36,7 +36,12 @@ Design choices (where the paper is silent or needs care):
   period the joint velocity toward a stop does not exceed √(2 q̈_safe · distance), i.e. the
   joint can still brake at ``joint_limit_deceleration`` before its limit; past the limit the
   joint must accelerate back at q̈_safe. This is placo's joint-limit rule, so the two plugins
-  behave alike. If these bounds make the QP infeasible (they can conflict with the torque
+  behave alike. q̈_safe defaults to 1000 rad/s²: a swing knee folds at 15-20 rad/s after
+  lift-off, and with 100 rad/s² the rule demanded braking 2 rad before the stop; the braking
+  torque on the light shank then had to be reacted by the stance leg, which the QP did with a
+  400 N ground force and saturated stance torques (the robot fell at 1 m/s). 1000 rad/s² stops
+  a 20 rad/s joint within 0.2 rad, which the 33.5 N·m actuators can do on every link
+  (tests/test_closed_loop.py runs 1.0 m/s). If these bounds make the QP infeasible (they can conflict with the torque
   limits after a hard impact), the QP is solved again without them and ``status`` says so.
 * **Failure.** If the QP still fails, the output holds the previous tick's torques (zeros on
   the first tick), zero accelerations and forces, ``ok=False`` and the solver status; never NaN.
@@ -101,7 +106,7 @@ class WBCSettings:
     mu: float = 0.6
     fz_max: float = 400.0
     joint_limits: bool = True
-    joint_limit_deceleration: float = 100.0
+    joint_limit_deceleration: float = 1000.0
     control_dt: float = 0.002
 
     def __post_init__(self):
