@@ -394,7 +394,9 @@ def test_joint_limit_rule(name, controllers):
     s = wbc.settings
     q = ROBOT.nominal_q.copy()
     qd = np.zeros(6)
-    q[3], qd[3] = ROBOT.joint_lower[3] + 0.05, -4.0  # right ab/ad toward its lower stop
+    # Right ab/ad toward its lower stop, close enough that braking at q̈_safe is binding.
+    distance = 0.5 * (4.0 - 1.0) ** 2 / s.joint_limit_deceleration
+    q[3], qd[3] = ROBOT.joint_lower[3] + distance, -4.0
     state = RobotState.make(base_pos=[0, 0, 0.8], q=q, qd=qd)
     cmd = command_for(state, (False, False))
     target = cmd.foot_pos.copy()
