@@ -768,7 +768,8 @@ def _expect_error(ctx: CheckContext, what: str, fn) -> None:
     try:
         fn()
     except FlatslipError as exc:
-        names = {ctx.subject.name, type(ctx._last).__name__ if getattr(ctx, "_last", None) is not None else ""}
+        last = getattr(ctx, "_last", None)
+        names = {ctx.subject.name, type(last).__name__ if last is not None else "", getattr(last, "name", "") or ""}
         names.discard("")
         ctx.expect(any(n in str(exc) for n in names),
                    f"{what} raised {type(exc).__name__} whose message does not name the component "
