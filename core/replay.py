@@ -149,7 +149,13 @@ class PoseModel:
             robot = load_robot()
         self.robot = robot
         try:
-            self.m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+            spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+            if not any(t.type == mujoco.mjtTexture.mjTEXTURE_SKYBOX for t in spec.textures):
+                # A sky for the video: the model's own scene has none, which renders black.
+                spec.add_texture(name="flatslip_replay_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                                 builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.62, 0.75, 0.9],
+                                 rgb2=[0.2, 0.25, 0.32], width=64, height=384)
+            self.m = spec.compile()
         except Exception as exc:  # noqa: BLE001 - MuJoCo's errors as flatslip's
             raise FlatslipError(f"replay: cannot load MJCF {robot.mjcf_path}: {exc}") from exc
         self.d = mujoco.MjData(self.m)
