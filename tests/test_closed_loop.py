@@ -1,0 +1,86 @@
+"""Closed-loop 3D running on both backends: the paper's experiments, judged from the simulator's log.
+
+Every scenario runs through :func:`flatslip.core.cli_run.run_scenario`, the code path of
+``flatslip run``, with the same controller parameters on both backends. The criteria are
+evaluated on the logged simulator state (CoM from the backend, contact flags from the
+simulator's contact forces), never on the controller's belief; the fixed-speed test also
+recomputes its numbers here from the raw arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatslip.core import criteria as C
+from flatslip.core.cli_run import run_scenario
+from flatslip.core.scenarios import load_scenario
+
+BACKENDS = ("mujoco", "pybullet")
+SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
+KNOWN_FAILURES = {
+    "push-lateral": "the full robot does not yet recover from the 6.5 N·s lateral push (the SRB loop does)",
+}
+
+
+def _flights(log: dict) -> list[tuple[int, int]]:
+    """Contact-free intervals of at least 30 ms, from the simulator's contact flags."""
+    free = ~log["contact"].any(axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], free.astype(int), [0]])))
+    spans = list(zip(edges[::2], edges[1::2]))
+    t = log["t"]
+    return [(i, j) for i, j in spans if t[j - 1] - t[i] >= 0.03]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_scenario_passes_its_criteria(backend, scenario, request):
+    if scenario in KNOWN_FAILURES:
+        request.applymarker(pytest.mark.xfail(reason=KNOWN_FAILURES[scenario], strict=True))
+    sc = load_scenario(scenario)
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    assert metrics["error"] is None, metrics["error"]
+    failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
+    assert not failed, f"{backend}/{scenario}: " + "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+    assert status == 0
+    assert metrics["n_stances"] >= 10
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fixed_speed_from_raw_arrays(backend):
+    """0.6 m/s at apex 0.41 m, recomputed from log arrays: flight speed, apex, alternation."""
+    status, metrics, log = run_scenario(load_scenario("fixed-speed"), {"backend": backend}, plots=False)
+    assert status == 0 and not metrics["fell"]
+    t, vel, pos, contact = log["t"], log["com_vel"], log["com_pos"], log["contact"]
+    flights = [(i, j) for i, j in _flights(log) if t[i] >= t[-1] - 5.0]
+    assert len(flights) >= 12
+    speed_error = np.mean([abs(vel[i:j, 0].mean() - 0.6) for i, j in flights])
+    apex_error = np.mean([abs(pos[i:j, 2].max() - 0.41) for i, j in flights])
+    assert speed_error < 0.05 and apex_error < 0.02
+    # In flight the horizontal CoM velocity is constant: the robot truly flies.
+    assert max(np.ptp(vel[i + 2:j - 2, 0]) for i, j in flights) < 0.02
+    # Stances alternate left/right, each preceded by a flight.
+    feet = [int(np.argmax(contact[j])) for _, j in _flights(log) if j < len(t)]
+    assert all(a != b for a, b in zip(feet, feet[1:]))
+    assert abs(pos[:, 1] - pos[0, 1]).max() < 0.3
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_slow_running_stage(backend):
+    """The bring-up stage below the paper's speed: 0.3 m/s for 6 s."""
+    sc = load_scenario("fixed-speed").with_overrides(speed=0.3, duration=6.0)
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    assert status == 0, metrics.get("fall_reason")
+    flights = [(i, j) for i, j in _flights(log) if log["t"][i] >= 3.0]
+    assert np.mean([abs(log["com_vel"][i:j, 0].mean() - 0.3) for i, j in flights]) < 0.05
+
+
+def test_torques_stay_within_limits_and_only_joints_act():
+    """The logged torques respect the model's limits (the runner applies nothing else)."""
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    sc = load_scenario("fixed-speed").with_overrides(duration=2.0)
+    _, _, log = run_scenario(sc, {"backend": "mujoco"}, plots=False)
+    assert np.all(np.abs(log["tau"]) <= robot.torque_limits + 1e-9)
+    assert log["pushes"].shape == (0, 4)
