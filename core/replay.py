@@ -473,30 +473,43 @@ def require_display(what: str = "the live viewer") -> None:
             f"with a display (e.g. `xvfb-run -a flatslip ...` with a virtual one)")
 
 
-def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False) -> None:
-    """Play a run in MuJoCo's passive viewer at ``speed`` until the window is closed.
+def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False, close_at_end: bool = False) -> float:
+    """Play a run in MuJoCo's passive viewer at ``speed`` (1: real time), camera tracking the base.
+
+    Args:
+        loop: Start again at the end until the window is closed.
+        close_at_end: Close the window after one playback instead of waiting for the user.
+
+    Returns:
+        Wall time of the playback, s.
 
     Raises:
         DisplayUnavailableError: no display (checked before anything opens).
     """
     require_display("the MuJoCo viewer (--viewer)")
+    if not speed > 0:
+        raise InvalidInputError(f"replay: speed must be > 0, got {speed!r}")
     import mujoco.viewer
 
     log = load_log(run_dir_or_log)
     pose = PoseModel(robot)
     t = log["t"] - log["t"][0]
     try:
-        viewer = mujoco.viewer.launch_passive(pose.m, pose.d)
+        viewer = mujoco.viewer.launch_passive(pose.m, pose.d, show_left_ui=False, show_right_ui=False)
     except Exception as exc:  # noqa: BLE001
         raise DisplayUnavailableError(f"the MuJoCo viewer could not open a window: {exc}") from exc
+    wall0 = time.perf_counter()
     with viewer:
-        viewer.cam.trackbodyid = pose.base_body
         viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        viewer.cam.trackbodyid = pose.base_body
+        viewer.cam.distance = TrackingCamera.distance
+        viewer.cam.azimuth = TrackingCamera.azimuth
+        viewer.cam.elevation = TrackingCamera.elevation
         while viewer.is_running():
             wall0 = time.perf_counter()
             for i in range(len(t)):
                 if not viewer.is_running():
-                    return
+                    return time.perf_counter() - wall0
                 lag = t[i] / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
@@ -505,7 +518,11 @@ def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False)
                 with viewer.lock():
                     pose.set_sample(log, i)
                 viewer.sync()
+            played = time.perf_counter() - wall0
+            if close_at_end:
+                return played
             if not loop:
                 while viewer.is_running():
                     time.sleep(0.05)
-                return
+                return played
+    return time.perf_counter() - wall0

@@ -290,3 +290,17 @@ def test_viewer_without_display_is_a_clear_error(tmp_path, monkeypatch, capsys):
     assert "needs a display" in err and "--video" in err
     with pytest.raises(R.DisplayUnavailableError):
         R.view_log(run)
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run is not installed (apt-get install xvfb); "
+                                                             "the live-viewer check needs a virtual display")
+def test_viewer_plays_the_log_in_real_time_on_a_virtual_display():
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "from test_replay import synthetic_log\n"
+            "from flatslip.core import replay as R\n"
+            "print('played', R.view_log(synthetic_log(1.0), speed=2.0, close_at_end=True))\n") % os.path.dirname(__file__)
+    proc = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    played = float(proc.stdout.split("played")[1])
+    # 1 s of log at twice real time: half a second of wall time, paced (not as fast as possible).
+    assert 0.45 < played < 1.5, played
