@@ -76,13 +76,18 @@ class BackendRun:
 
 @dataclass
 class StancePair:
-    """A stance seen on two backends: foot (0 left, 1 right) and its bounds on each, s."""
+    """A stance seen on two backends: foot (0 left, 1 right) and its bounds on each, s.
+
+    ``truncated``: it was still going on at the end of either run, so its lift-off and
+    duration are unknown (they are left out of those statistics).
+    """
 
     foot: int
     start_a: float
     end_a: float
     start_b: float
     end_b: float
+    truncated: bool = False
 
     @property
     def touchdown_diff(self) -> float:
@@ -121,7 +126,8 @@ class TimingDifferences:
     scuffs_b: int = 0
 
     def _abs(self, attr: str) -> np.ndarray:
-        return np.abs([getattr(p, attr) for p in self.pairs]) if self.pairs else np.zeros(0)
+        pairs = self.pairs if attr == "touchdown_diff" else [p for p in self.pairs if not p.truncated]
+        return np.abs([getattr(p, attr) for p in pairs]) if pairs else np.zeros(0)
 
     def summary(self) -> dict:
         """JSON-friendly numbers: max and mean |difference| per kind of event, s; speeds, m/s."""
@@ -175,7 +181,8 @@ def timing_differences(log_a: dict, log_b: dict, settle: float = 1.0, min_flight
         if a.foot != b.foot:
             mismatch = i
             break
-        pairs.append(StancePair(a.foot, a.t_start, a.t_end, b.t_start, b.t_end))
+        truncated = a.t_end >= float(log_a["t"][-1]) - 1e-9 or b.t_end >= float(log_b["t"][-1]) - 1e-9
+        pairs.append(StancePair(a.foot, a.t_start, a.t_end, b.t_start, b.t_end, truncated))
     return TimingDifferences(pairs, len(sa), len(sb), mismatch, mean_forward_speed(log_a, settle),
                              mean_forward_speed(log_b, settle), settle, scuffs_a, scuffs_b)
 
@@ -327,7 +334,8 @@ class Comparison:
             "metrics": {b: _table_row(r.metrics) | {"status": r.status} for b, r in self.runs.items()},
             "differences": {f"{a} vs {b}": d.summary() for (a, b), d in self.differences.items()},
             "stance_pairs": {f"{a} vs {b}": [
-                {"foot": p.foot, "touchdown_s": [p.start_a, p.start_b], "liftoff_s": [p.end_a, p.end_b]} for p in d.pairs]
+                {"foot": p.foot, "touchdown_s": [p.start_a, p.start_b], "liftoff_s": [p.end_a, p.end_b],
+                 "truncated": p.truncated} for p in d.pairs]
                 for (a, b), d in self.differences.items()},
             "open_loop": [{"source": r.source, "target": r.target, **r.errors} for r in self.replays],
         }
@@ -445,8 +453,10 @@ def markdown_report(comp: Comparison) -> str:
             lines += ["", "| # | foot | touchdown A [s] | Δ [ms] | lift-off A [s] | Δ [ms] | Δ duration [ms] |",
                       "|---|---|---|---|---|---|---|"]
             for i, p in enumerate(d.pairs):
+                lift = "(run ended)" if p.truncated else f"{1e3 * p.liftoff_diff:+.1f}"
+                dur = "(run ended)" if p.truncated else f"{1e3 * p.duration_diff:+.1f}"
                 lines.append(f"| {i} | {'LR'[p.foot]} | {p.start_a:.3f} | {1e3 * p.touchdown_diff:+.1f} | {p.end_a:.3f} | "
-                             f"{1e3 * p.liftoff_diff:+.1f} | {1e3 * p.duration_diff:+.1f} |")
+                             f"{lift} | {dur} |")
     if comp.replays:
         lines += ["", "## Open-loop sim-to-sim", "",
                   "Torques logged in the closed loop on the source backend (one per 2 ms tick, held over its physics "

@@ -164,6 +164,16 @@ def test_differences_of_known_shifts():
     assert d.summary()["mean_speed_diff_mps"] == pytest.approx(0.03)
 
 
+def test_a_stance_cut_by_the_end_of_the_run_has_no_liftoff():
+    a = hand_log([(0, 0.1, 0.3), (1, 0.5, 2.0)], duration=1.0)
+    b = hand_log([(0, 0.1, 0.31), (1, 0.52, 2.0)], duration=1.0)
+    d = C.timing_differences(a, b)
+    assert [p.truncated for p in d.pairs] == [False, True]
+    s = d.summary()
+    assert s["touchdown_max_abs_s"] == pytest.approx(0.02)
+    assert s["liftoff_max_abs_s"] == pytest.approx(0.01) and s["stance_duration_max_abs_s"] == pytest.approx(0.01)
+
+
 def test_scuffs_are_dropped_and_foot_mismatch_stops_pairing():
     # A one-tick touch 14 ms after the first lift-off, as MuJoCo's soft floor gives.
     a = hand_log([(0, 0.1, 0.3), (0, 0.314, 0.314), (1, 0.5, 0.7), (0, 0.9, 1.1)])
