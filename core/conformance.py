@@ -1082,7 +1082,7 @@ def check_stance_planner_deterministic(ctx: CheckContext) -> None:
 
 @_check("stance_planner")
 def check_stance_planner_bad_input(ctx: CheckContext) -> None:
-    """A CoM below the foot, a NaN state or a negative speed raise a flatslip error naming the planner."""
+    """A CoM below the foot, a NaN velocity or a negative apex height raise a flatslip error naming the planner."""
     planner = _new(ctx)
     sc = ctx.sc
     _expect_error(ctx, "plan() with the CoM below the foot (z = -0.1 m)",
