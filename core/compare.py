@@ -17,7 +17,8 @@ initial state (``flatslip run``'s :func:`~flatslip.core.cli_run.run_scenario`) a
   first pair whose feet differ ends the pairing (the gaits have stopped being comparable, and
   the report says from which stance on).
 * **Touchdown/lift-off differences** are ``t_B − t_A`` of each paired event, s; **stance
-  duration differences** likewise of ``t_end − t_start``.
+  duration differences** likewise of ``t_end − t_start``. A stance still going on when either
+  run ends has no lift-off: it counts for touchdowns only.
 * **Mean forward speed** is the mean CoM forward velocity over ``[settle, end]`` (default
   ``settle`` 1 s: the first strides from the flight start are transients shared by both).
 

@@ -9,9 +9,10 @@ Offscreen rendering and ``MUJOCO_GL``
 -------------------------------------
 MuJoCo picks its OpenGL platform when ``mujoco`` is *imported*, from ``MUJOCO_GL``: unset
 means GLFW, which needs a display. This module sets ``MUJOCO_GL=egl`` (``setdefault``: a value
-the user chose wins) when it is imported, so it must be imported before anything imports
-``mujoco`` (the MuJoCo backend does); the ``flatslip`` CLI modules of this feature import it
-first. When ``mujoco`` was already imported with GLFW and there is no display (measured on
+the user chose wins) when it is imported, which helps only if that happens before anything
+imports ``mujoco`` (the MuJoCo backend does). The ``flatslip`` command sets it too: its
+``compare`` and ``replay`` modules do at import, and the CLI imports every command module to
+build its parser before any command runs (checked: ``mujoco`` is not imported by then). When ``mujoco`` was already imported with GLFW and there is no display (measured on
 this machine: ``mujoco.Renderer`` then fails with "an OpenGL platform library has not been
 loaded into this process"), :func:`open_renderer` builds the renderer with MuJoCo's own EGL
 context class instead (``mujoco.egl.GLContext``), so a Python session that ran a simulation

@@ -7,15 +7,16 @@ Measured on this machine when the test was written, then a margin for the contro
 still under way and for the tick quantisation:
 
 =================================  ==============================  ==========
-quantity                           measured: 3 s runs / 10 s run   tolerance
+quantity                           measured: 3 s runs / 10 s runs  tolerance
 =================================  ==============================  ==========
-touchdown instants, max |diff|     4-8 ms / 4 ms                   20 ms
-lift-off instants, max |diff|      4-8 ms / 4 ms                   20 ms
+touchdown instants, max |diff|     4-8 ms / 4-12 ms                20 ms
+lift-off instants, max |diff|      4-8 ms / 4-12 ms                20 ms
 stance durations, max |diff|       2 ms / 2 ms                     10 ms
-mean forward speed, t >= 1 s       0.001-0.002 m/s / 0.0015 m/s    0.02 m/s
+mean forward speed, t >= 1 s       0.001-0.002 m/s / <= 0.0015 m/s 0.02 m/s
 =================================  ==============================  ==========
 
-(3 s: two versions of the controller while it was being tuned; timings after dropping the
+(Two or three versions of the controller while it was being tuned; the 10 s differences
+grow slowly with time, the reason the test runs 3 s; timings after dropping the
 scuffs, see :mod:`flatslip.core.compare`, without which MuJoCo's one-tick re-touch after the
 first lift-off made that lift-off differ by 16 ms.)
 
