@@ -226,7 +226,10 @@ def test_html_renders_the_robot_in_headless_chromium(html_file, tmp_path):
     import imageio.v2 as imageio
 
     shot = tmp_path / "shot.png"
+    # No network: every host name fails to resolve and the proxy is a closed port, so the page
+    # can only draw what the file itself holds.
     proc = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--window-size=480,360",
+                           "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
                            "--virtual-time-budget=1500", f"--screenshot={shot}", html_file.as_uri()],
                           capture_output=True, timeout=120)
     assert shot.exists(), proc.stderr.decode()[-2000:]
