@@ -92,14 +92,17 @@ class StancePair:
 
     @property
     def touchdown_diff(self) -> float:
+        """Touchdown instant on B minus on A, s."""
         return self.start_b - self.start_a
 
     @property
     def liftoff_diff(self) -> float:
+        """Lift-off instant on B minus on A, s."""
         return self.end_b - self.end_a
 
     @property
     def duration_diff(self) -> float:
+        """Stance duration on B minus on A, s."""
         return (self.end_b - self.start_b) - (self.end_a - self.start_a)
 
 
@@ -199,6 +202,8 @@ class ReplayResult:
         log: The replayed trajectory: ``t``, ``base_pos``, ``base_quat``, ``com_pos``,
             ``com_vel``, ``q`` sampled at the control ticks (same instants as the source log).
         fell_at: Time the replayed robot met the fall criterion, s (None: it did not).
+        errors: Filled by :func:`compare_backends`: :func:`divergence_summary`'s numbers and,
+            under ``"series"``, the :func:`divergence` arrays.
     """
 
     source: str
