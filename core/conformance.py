@@ -56,12 +56,11 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from flatslip.core.errors import FlatslipError, InvalidInputError, SolverError, UnknownComponentError
+from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
 from flatslip.core.interfaces import (
     KINDS,
     MPC,
     Backend,
-    Component,
     FootholdPlanner,
     StancePlanner,
     StateEstimator,

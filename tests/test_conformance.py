@@ -36,17 +36,29 @@ KNOWN_DEVIATIONS = {
     },
 }
 
-ALL_COMPONENTS = [f"{c.kind}:{c.name}" for c in get_registry().components()]
+# Everything installed, whatever FLATSLIP_DISABLE_PLUGIN_AUTOLOAD says.
+REGISTRY = Registry(autoload=True)
+ALL_COMPONENTS = [f"{c.kind}:{c.name}" for c in REGISTRY.components()]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _installed_registry():
+    """The kit (and flatslip check) look names up in the process-wide registry: make it REGISTRY."""
+    import flatslip.core.registry as R
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(R, "_default", REGISTRY)
+        yield
 
 
 @parametrize_with_checks(ALL_COMPONENTS, backends=["mujoco"], known_deviations=KNOWN_DEVIATIONS,
-                         smoke_marks=[pytest.mark.slow])
+                         smoke_marks=[pytest.mark.slow], registry=REGISTRY)
 def test_registered_component_conforms(component, check):
     check(component)
 
 
 @parametrize_with_checks(["wbc:tsc_qp"], backends=["pybullet"], select=["check_closed_loop"],
-                         smoke_marks=[pytest.mark.slow])
+                         smoke_marks=[pytest.mark.slow], registry=REGISTRY)
 def test_closed_loop_on_pybullet(component, check):
     check(component)
 
@@ -324,7 +336,7 @@ def test_cli_check_fails_and_bad_input(capsys, monkeypatch):
     from flatslip.core.cli import main
 
     registry = Registry(autoload=False)
-    for info in get_registry().components():
+    for info in REGISTRY.components():
         registry.add(info.kind, info.name, info.factory, info.distribution, info.version)
     registry.add("foothold_planner", "centre_footholds", CentreFootholds)
     monkeypatch.setattr(R, "_default", registry)
