@@ -2,7 +2,8 @@
 
 * ``flatslip slip fixed-point --speed V --apex H [--k K --l0 L] [--json]``: the passive
   periodic gait (touchdown angle from the vertical in degrees, stance and flight times,
-  step length).
+  step length). ``--speed`` is a signed forward speed with |V| ≤ 1.5 m/s: 0 gives vertical
+  bouncing (hopping in place, touchdown angle 0), a negative speed the mirrored gait.
 * ``flatslip slip plan --speed V --apex H --td-vx VX --td-angle DEG [--json]``: one stance
   planned by ``flat_slip`` from the touchdown reached at angle DEG by the ballistic flight
   from an apex at height H with horizontal speed VX, toward the command (V, H).
@@ -30,6 +31,22 @@ def _positive(name):
         if not (math.isfinite(value) and value > 0):
             raise argparse.ArgumentTypeError(f"{name} must be a positive number, got {text!r}")
         return value
+    return conv
+
+
+def _signed_speed(name):
+    def conv(text: str) -> float:
+        from flatslip.core.errors import InvalidInputError
+        from flatslip.core.slip import check_speed
+
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        try:
+            return check_speed(value, "flatslip slip", name)
+        except InvalidInputError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     return conv
 
 
@@ -96,7 +113,8 @@ def add_parser(subparsers) -> None:
     sub = p.add_subparsers(dest="slip_command", metavar="SLIP_COMMAND")
 
     def common(q):
-        q.add_argument("--speed", type=_positive("--speed"), required=True, help="commanded flight speed, m/s")
+        q.add_argument("--speed", type=_signed_speed("--speed"), required=True,
+                       help="commanded flight speed, m/s, signed (0 hops in place, |V| <= 1.5)")
         q.add_argument("--apex", type=_positive("--apex"), required=True, help="commanded apex CoM height, m")
         q.add_argument("--k", type=_positive("--k"), default=None, help="leg stiffness, N/m (default 4000)")
         q.add_argument("--l0", type=_positive("--l0"), default=None, help="leg rest length, m (default 0.40)")

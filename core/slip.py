@@ -28,6 +28,16 @@ Flight is ballistic (eq. 2). The passive stance (u1 = u2 = 0) lifts off when the
 returns to its rest length l0 while extending; flatslip calls a lift-off *valid* when the CoM
 then moves upward (ż > 0, the paper's eq. (9) condition on the vertical velocity).
 
+Signed speeds (decision). A forward speed is signed along the running direction: the SLIP is
+symmetric under the mirror x → -x, so a backward speed -v is the mirror image of v (touchdown
+angle, step length and lift-off x change sign) and 0 m/s is hopping in place, whose passive
+periodic gait is vertical bouncing with a zero touchdown angle (the foot under the CoM). The
+accepted range is |v| ≤ :data:`SPEED_LIMIT` = 1.5 m/s (the upper end of
+:data:`flatslip.core.scenarios.SPEED_RANGE`); :func:`check_speed` gives the error outside it.
+Small negative speeds are not only for running backward: the full-body controller's
+stride-level speed correction can make the planners' speed a few mm/s negative while hopping
+in place, and that must be an ordinary, mirrored command.
+
 Parameters k and l0 are not in the paper; :meth:`SlipParams.from_robot` derives them for
 the 7.95 kg, h_n = 0.365 m point-foot biped (see its docstring for the numbers and why).
 
@@ -63,6 +73,32 @@ NOMINAL_COM_HEIGHT: float = 0.365
 TOUCHDOWN_EXTENSION: float = 0.035
 #: Relative leg stiffness k l0 / (m g) used to derive k from the robot.
 RELATIVE_STIFFNESS: float = 20.5
+#: Largest accepted |forward speed| of a command, m/s (signed speeds, module docstring).
+SPEED_LIMIT: float = 1.5
+
+
+def check_speed(speed, owner: str, name: str = "speed") -> float:
+    """``speed`` as a float after checking it is a signed forward speed with |v| ≤ SPEED_LIMIT.
+
+    Raises:
+        InvalidInputError: Naming ``owner`` and ``name`` for a non-number, a non-finite value
+            or |v| > :data:`SPEED_LIMIT` m/s.
+    """
+    try:
+        v = float(speed)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{owner}: {name} must be a number in m/s, got {speed!r}") from None
+    if isinstance(speed, bool) or not math.isfinite(v) or abs(v) > SPEED_LIMIT:
+        raise InvalidInputError(
+            f"{owner}: {name} must be a signed forward speed in m/s, at most {SPEED_LIMIT:g} in magnitude "
+            f"(0 hops in place, negative runs backward), got {speed!r}"
+        )
+    return v
+
+
+def mirror(state: SagittalState) -> SagittalState:
+    """The mirror image x → -x of a sagittal state (backward running from forward running)."""
+    return SagittalState(x=-state.x, z=state.z, xd=-state.xd, zd=state.zd)
 
 
 @dataclass(frozen=True)
@@ -542,16 +578,40 @@ def passive_fixed_point(
     useful branch (foot further ahead brakes more); the smallest-angle root is taken (the
     larger-angle roots, when they exist, are bouncing-back gaits).
 
+    ``speed`` is signed (module docstring): a negative speed gives the mirror image of the
+    gait at ``-speed`` (negative touchdown angle and step length, lift-off x mirrored), and
+    0 m/s gives vertical bouncing: touchdown angle 0, the CoM straight above the foot for the
+    whole stance, step length 0. Vertical bouncing needs an apex above l0 (the leg touches
+    down at full length under the CoM); small speeds converge to it continuously.
+
     Raises:
-        InvalidInputError: For a non-positive speed or apex.
+        InvalidInputError: For |speed| > SPEED_LIMIT, a non-finite speed or a non-positive apex.
         SolverError: When no fixed point exists for these parameters (the message says why).
     """
     params = params or SlipParams()
-    if not (speed > 0 and math.isfinite(speed)):
-        raise InvalidInputError(f"passive_fixed_point: speed must be positive (m/s), got {speed!r}")
+    speed = check_speed(speed, "passive_fixed_point")
     if not (apex_height > 0 and math.isfinite(apex_height)):
         raise InvalidInputError(f"passive_fixed_point: apex_height must be positive (m), got {apex_height!r}")
+    if speed < 0.0:
+        fwd = passive_fixed_point(-speed, apex_height, params, dt=dt, max_angle=max_angle)
+        return FixedPoint(
+            speed=float(speed), apex_height=fwd.apex_height, touchdown_angle=-fwd.touchdown_angle,
+            stance_time=fwd.stance_time, flight_time=fwd.flight_time, step_length=-fwd.step_length,
+            touchdown=mirror(fwd.touchdown), liftoff=mirror(fwd.liftoff), peak_leg_force=fwd.peak_leg_force,
+            params=params,
+        )
     l0 = params.rest_length
+    if speed == 0.0:
+        if apex_height <= l0:
+            raise SolverError(
+                f"the passive SLIP (l0 = {l0:g} m) has no periodic gait at speed 0 m/s and apex {apex_height:g} m: "
+                f"hopping in place is vertical bouncing with the leg touching down at full length under the "
+                f"CoM, which needs an apex above l0"
+            )
+        # Vertical bouncing: with x = ẋ = 0 the stance force stays vertical, so angle 0 is the
+        # fixed point exactly (not a root found to a tolerance, which a sign-change search
+        # would miss: the residual touches zero at the end of the interval).
+        return _fixed_point_at(0.0, 0.0, apex_height, params, dt)
     min_angle = math.acos(min(1.0, apex_height / l0)) + 1e-9
 
     def residual(angle: float) -> float:
@@ -576,8 +636,19 @@ def passive_fixed_point(
             f"{math.degrees(min_angle):.1f}..{math.degrees(max_angle):.1f} deg"
             + (" (apex height close to or below l0 leaves too few touchdown angles)" if apex_height < l0 + 0.02 else "")
         )
+    return _fixed_point_at(speed, float(root), apex_height, params, dt)
+
+
+def _fixed_point_at(speed: float, root: float, apex_height: float, params: SlipParams, dt: float) -> FixedPoint:
+    """The :class:`FixedPoint` summary of the passive gait with touchdown angle ``root``."""
+    l0 = params.rest_length
     td = touchdown_state(speed, apex_height, root, params)
     stance = simulate_passive_stance(td, params, dt=dt)
+    if not stance.valid:
+        raise SolverError(
+            f"the passive stance from touchdown angle {math.degrees(root):.3f} deg at {speed:g} m/s, apex "
+            f"{apex_height:g} m does not lift off upward ({stance.reason})"
+        )
     lo = stance.liftoff
     t_flight = flight_time(lo, td.z, params.gravity)
     lengths = np.hypot(stance.states[:, 0], stance.states[:, 1])

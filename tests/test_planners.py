@@ -127,6 +127,46 @@ def test_the_paper_qp_without_force_constraints_leaves_the_cone(planner):
     assert np.max(np.abs(plan.force[:, 0]) - MU * plan.force[:, 1]) > 1.0
 
 
+@pytest.mark.parametrize("dv,dangle", [(0.0, 0.0), (0.05, 0.0), (-0.05, 0.0), (0.0, 2.0), (0.0, -2.0)])
+def test_hopping_in_place_plans_replay_and_reach_the_bounce(planner, dv, dangle):
+    command = GaitCommand(0.0, APEX)
+    target = planner.target(command)
+    # y_d of vertical bouncing: straight above the foot, at full leg length, no forward speed.
+    assert (target.x, target.xd) == (0.0, 0.0) and target.z == pytest.approx(L0)
+    assert target.zd == pytest.approx(math.sqrt(2 * G * (APEX - L0)))
+    td = touchdown_for(planner, 0.0, dv, dangle)
+    plan = planner.plan(td, command)
+    err, y_end = replay(plan, planner)
+    assert err < 1e-3, f"replayed CoM differs from the plan by {err:.2e} m"
+    assert abs(y_end[2]) < 1e-3 and abs(y_end[1] - target.z) < 1e-3 and abs(y_end[3] - target.zd) < 1e-3
+    assert y_end[1] + y_end[3] ** 2 / (2 * G) == pytest.approx(APEX, abs=2e-3)
+    t = np.linspace(0.0, plan.duration, 401)
+    acc = np.array([planner.evaluate(plan, ti)[2] for ti in t])
+    fx, fz = M * acc[:, 0], M * (acc[:, 1] + G)
+    assert np.all(fz >= -1e-6) and np.all(np.abs(fx) <= MU * fz + 1e-6)
+    if dv == 0.0 and dangle == 0.0:
+        # On the bounce itself the plan is the passive stance: no input.
+        assert np.max(np.abs(plan.u1)) < 1e-4 and np.max(np.abs(plan.u2)) < 1e-3
+        assert plan.duration == pytest.approx(passive_fixed_point(0.0, APEX).stance_time, abs=1e-6)
+
+
+@pytest.mark.parametrize("v", [-0.002, -0.3])
+def test_negative_command_is_accepted_and_mirrored(planner, v):
+    angle = math.radians(-1.0) + planner.nominal(GaitCommand(v, APEX)).touchdown_angle
+    td_back = touchdown_state(v - 0.03, APEX, angle, planner.params)
+    td_fwd = touchdown_state(-v + 0.03, APEX, -angle, planner.params)
+    assert td_back.x == pytest.approx(-td_fwd.x)
+    back = planner.plan(td_back, GaitCommand(v, APEX))
+    fwd = planner.plan(td_fwd, GaitCommand(-v, APEX))
+    assert back.duration == pytest.approx(fwd.duration, rel=1e-12)
+    assert np.allclose(back.x, -fwd.x, atol=1e-9) and np.allclose(back.z, fwd.z, atol=1e-9)
+    assert np.allclose(back.xd, -fwd.xd, atol=1e-8) and np.allclose(back.u2, -fwd.u2, atol=1e-6)
+    assert np.allclose(back.u1, fwd.u1, atol=1e-9)
+    assert back.value == pytest.approx(fwd.value, rel=1e-6, abs=1e-9)
+    err, y_end = replay(back, planner)
+    assert err < 1e-3 and abs(y_end[2] - v) < 1e-3 and y_end[3] > 0
+
+
 def test_value_is_the_cost_of_the_plan():
     # With the u2 penalty off, V_S equals the integral and terminal costs of the returned plan
     # measured against the passive SLIP integrated with solve_ivp (up to the reference fit).
@@ -206,7 +246,9 @@ def test_infeasible_problems_raise_and_value_is_inf(monkeypatch):
 
 def test_bad_inputs(planner):
     with pytest.raises(InvalidInputError, match="speed"):
-        planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(-1.0, APEX))
+        planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(-1.6, APEX))
+    with pytest.raises(InvalidInputError, match="signed forward speed"):
+        planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(float("nan"), APEX))
     with pytest.raises(InvalidInputError, match="rest length"):
         planner.plan(SagittalState(-0.3, 0.39, 0.6, -0.5), GaitCommand(0.6, APEX))
     with pytest.raises(InvalidInputError, match="q2"):
@@ -273,6 +315,30 @@ def test_backward_push_gives_a_negative_angle(value_planner):
     fh = value_planner.foothold(flight_state([0.0, 0.0, 0.45], [-0.3, 0.0, 0.0]), GaitCommand(0.6, APEX), 1)
     assert fh.touchdown_angle < 0.0 and math.isfinite(fh.value)
     assert fh.position[0] < -0.3 * fh.time_to_touchdown + 1e-9  # behind the CoM at touchdown
+
+
+def test_hopping_in_place_footholds(value_planner):
+    command = GaitCommand(0.0, APEX)
+    still = value_planner.foothold(flight_state([0.3, 0.0, APEX], [0.0, 0.0, 0.0]), command, 0)
+    assert abs(math.degrees(still.touchdown_angle)) < 0.2 and math.isfinite(still.value)
+    assert still.position[0] == pytest.approx(0.3 + L0 * math.sin(still.touchdown_angle), abs=1e-9)
+    # Drifting forward or backward: the foot lands on the side of the drift, and the passive
+    # stance from there takes out most of the drift (solve_ivp, independent of the planner).
+    for dv in (0.1, -0.1):
+        fh = value_planner.foothold(flight_state([0.3, 0.0, APEX], [dv, 0.0, 0.0]), command, 0)
+        assert math.copysign(1.0, fh.touchdown_angle) == math.copysign(1.0, dv) and math.isfinite(fh.value)
+        assert abs(passive_liftoff_speed(dv, fh.touchdown_angle)) < 0.5 * abs(dv)
+    # A small negative command is accepted and mirrors a small positive one.
+    for vx in (0.0, 0.05):
+        back = value_planner.foothold(flight_state([0.3, 0.0, APEX], [-vx - 0.002, 0.0, 0.0]),
+                                      GaitCommand(-0.002, APEX), 0)
+        fwd = value_planner.foothold(flight_state([0.3, 0.0, APEX], [vx + 0.002, 0.0, 0.0]),
+                                     GaitCommand(0.002, APEX), 0)
+        assert back.touchdown_angle == pytest.approx(-fwd.touchdown_angle, abs=2e-4)
+        assert back.position[0] - 0.3 == pytest.approx(-(fwd.position[0] - 0.3), abs=1e-4)
+    # The Raibert baseline places the foot under the CoM when hopping in place.
+    rb = RaibertPlanner().foothold(flight_state([0.3, 0.0, APEX], [0.0, 0.0, 0.0]), command, 0)
+    assert rb.touchdown_angle == 0.0 and rb.position[0] == pytest.approx(0.3)
 
 
 def test_low_flight_only_searches_reachable_angles(value_planner):

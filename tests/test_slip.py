@@ -155,8 +155,53 @@ def test_bad_inputs_name_the_problem():
         SlipParams(stiffness=-1.0)
     with pytest.raises(InvalidInputError, match="below the touchdown"):
         touchdown_state(0.6, 0.30, 0.0, SlipParams())
-    with pytest.raises(InvalidInputError, match="speed"):
-        passive_fixed_point(-0.5, 0.41)
+    for speed in (-1.6, 1.6, float("nan"), float("inf")):
+        with pytest.raises(InvalidInputError, match="signed forward speed"):
+            passive_fixed_point(speed, 0.41)
+    with pytest.raises(SolverError, match="apex above l0"):
+        passive_fixed_point(0.0, 0.39)
+
+
+def test_fixed_point_at_zero_speed_is_vertical_bouncing_and_periodic():
+    fp = passive_fixed_point(0.0, 0.41)
+    assert fp.touchdown_angle == 0.0 and fp.step_length == 0.0
+    # Independent integration of the apex-to-apex map from the vertical touchdown.
+    y0 = td(0.0, 0.41, 0.0)
+    ref, T = reference_stance(y0)
+    x, z, xd, zd = ref.sol(T)
+    assert abs(x) < 1e-12 and abs(xd) < 1e-12  # the CoM never leaves the vertical
+    assert zd == pytest.approx(-y0[3], abs=1e-6)  # bounces back with the touchdown speed
+    assert z + zd * zd / (2 * G) == pytest.approx(0.41, abs=1e-6)
+    assert T == pytest.approx(fp.stance_time, abs=1e-5)
+    assert fp.flight_time == pytest.approx(2 * zd / G, abs=1e-5)  # l0 back to l0
+    # Vertical bouncing is a linear oscillator about z_e = l0 - m g / k: closed-form stance time.
+    omega, d = math.sqrt(K / M), M * G / K
+    amplitude = math.hypot(d, y0[3] / omega)
+    assert fp.stance_time == pytest.approx((2 * math.pi - 2 * math.acos(d / amplitude)) / omega, abs=1e-6)
+    assert fp.peak_leg_force == pytest.approx(K * (d + amplitude), rel=1e-3)
+    # Small speeds converge to it continuously.
+    for v in (1e-3, -1e-3):
+        near = passive_fixed_point(v, 0.41)
+        assert abs(near.touchdown_angle) < math.radians(0.05)
+        assert math.copysign(1.0, near.touchdown_angle) == math.copysign(1.0, v)
+        assert near.stance_time == pytest.approx(fp.stance_time, abs=1e-5)
+
+
+@pytest.mark.parametrize("v", [-0.002, -0.6])
+def test_negative_speed_is_the_mirrored_gait_and_a_periodic_orbit(v):
+    fp = passive_fixed_point(v, 0.41)
+    fwd = passive_fixed_point(-v, 0.41)
+    assert fp.touchdown_angle == pytest.approx(-fwd.touchdown_angle, abs=1e-12)
+    assert fp.step_length == pytest.approx(-fwd.step_length, abs=1e-12)
+    assert fp.stance_time == fwd.stance_time and fp.flight_time == fwd.flight_time
+    # Periodic orbit, checked with solve_ivp from the mirrored touchdown (foot behind the CoM).
+    y0 = td(v, 0.41, math.degrees(fp.touchdown_angle))
+    assert y0[0] == pytest.approx(fp.touchdown.x) and y0[0] > 0  # foot behind the CoM
+    ref, T = reference_stance(y0)
+    x, z, xd, zd = ref.sol(T)
+    assert abs(xd - v) < 1e-5
+    assert abs(z + zd * zd / (2 * G) - 0.41) < 1e-5
+    assert abs(x - fp.liftoff.x) < 1e-4 and abs(T - fp.stance_time) < 1e-5
 
 
 def test_cli_fixed_point_json(capsys):
@@ -172,6 +217,18 @@ def test_cli_fixed_point_json(capsys):
     assert out["k"] == 4000.0 and out["l0"] == 0.40
     assert main(["slip", "fixed-point", "--speed", "0.6", "--apex", "0.41", "--l0", "0.42"]) == 3
     assert "no periodic gait" in capsys.readouterr().err
+    # Hopping in place and signed speeds.
+    assert main(["slip", "fixed-point", "--speed", "0.0", "--apex", "0.41", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["touchdown_angle_deg"] == 0.0 and out["step_length_m"] == 0.0
+    assert main(["slip", "fixed-point", "--speed", "-0.6", "--apex", "0.41", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["touchdown_angle_deg"] == pytest.approx(-math.degrees(fp.touchdown_angle))
+    for bad in ("1.6", "-1.6", "fast"):
+        with pytest.raises(SystemExit) as exc:
+            main(["slip", "fixed-point", "--speed", bad, "--apex", "0.41"])
+        assert exc.value.code == 2
+        assert "--speed" in capsys.readouterr().err
 
 
 def test_cli_plan_json(capsys):

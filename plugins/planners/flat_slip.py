@@ -47,6 +47,11 @@ The QP (the paper's eq. 5, with the changes listed after it)::
   commanded flight speed and apex (:func:`flatslip.core.slip.passive_fixed_point`) gives the
   lift-off height z_d and x_d; ẋ_d = commanded speed, ż_d = sqrt(2 g (H - z_d)) so the
   ballistic flight peaks at the commanded apex H, ẍ_d = 0, z̈_d = -g.
+* **Signed speed; hopping in place.** The commanded speed is a signed forward speed with
+  |v| ≤ :data:`flatslip.core.slip.SPEED_LIMIT` (1.5 m/s). The SLIP is mirror-symmetric, so a
+  negative command gives the mirrored y_d (x_d and ẋ_d change sign), and at 0 m/s y_d is the
+  lift-off of vertical bouncing: x_d = 0, z_d = l0, ẋ_d = 0, ż_d = sqrt(2 g (H - l0)). Nothing
+  else in the QP depends on the sign.
 * **Replanning.** ``plan`` accepts any stance state (l ≤ l0), not only touchdowns: the
   reference then runs from that state to its lift-off, so the MPC can replan mid-stance.
 * **Fallback reference.** When the passive SLIP from the touchdown state never lifts off
@@ -82,6 +87,7 @@ from flatslip.core.slip import (
     FixedPoint,
     PassiveStance,
     SlipParams,
+    check_speed,
     flat_inputs,
     ground_force,
     liftoff_vertical_speed,
@@ -345,12 +351,11 @@ class FlatSlipPlanner(StancePlanner):
         """Desired lift-off state y_d for ``command`` (relative to the stance foot).
 
         Raises:
-            InvalidInputError: For a non-positive commanded speed or apex, or an apex below
-                the lift-off height.
+            InvalidInputError: For a commanded speed outside |v| ≤ SPEED_LIMIT, a non-positive
+                apex, or an apex below the lift-off height.
         """
-        v, h = float(command.speed), float(command.apex_height)
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidInputError(f"flat_slip: command.speed must be a positive flight speed in m/s, got {v!r}")
+        v = check_speed(command.speed, "flat_slip", "command.speed")
+        h = float(command.apex_height)
         if not (math.isfinite(h) and h > 0):
             raise InvalidInputError(f"flat_slip: command.apex_height must be positive (m), got {h!r}")
         fp = self.nominal(command)
@@ -359,7 +364,7 @@ class FlatSlipPlanner(StancePlanner):
         else:
             # No passive gait: lift off at the angle whose stance sweep covers v T_s (Raibert).
             l0 = self.params.rest_length
-            angle = math.asin(min(0.5, 0.5 * v * self.nominal_stance_time(command) / l0))
+            angle = math.asin(max(-0.5, min(0.5, 0.5 * v * self.nominal_stance_time(command) / l0)))
             x_d, z_d = l0 * math.sin(angle), l0 * math.cos(angle)
         zd_d = liftoff_vertical_speed(h, z_d, self.params.gravity)
         return SagittalState(x=x_d, z=z_d, xd=v, zd=zd_d)

@@ -8,7 +8,9 @@ relative to the foot is (-l0 sin θ, l0 cos θ, v_e, v_z - g t). The planner min
 stance planner's optimal value V_S over θ with :func:`scipy.optimize.minimize_scalar`
 (bounded Brent), in a window around a guess (the nominal angle plus a speed-error term),
 re-centred when the optimum lands on a window edge. Negative angles are allowed (the foot
-behind the CoM, after a backward push). When the CoM's apex is below l0 the angles with
+behind the CoM, after a backward push). The commanded speed is signed (0 hops in place, see
+:mod:`flatslip.core.slip`); for a negative command the angle bounds are mirrored, so the
+search is the mirror image of the forward one. When the CoM's apex is below l0 the angles with
 l0 cos θ above the apex have no touchdown; the search then covers both admissible intervals.
 The foothold is the contact point on the ground (height ``ground_height``, flat ground),
 l0 sin θ ahead of the CoM at touchdown along e. (The foot sphere's centre is
@@ -262,7 +264,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         if fp is not None:
             return fp.touchdown_angle
         t_st = getattr(self.stance_planner, "nominal_stance_time", lambda c: 0.19)(command)
-        return math.asin(min(0.7, 0.5 * command.speed * t_st / self.params.rest_length))
+        return math.asin(max(-0.7, min(0.7, 0.5 * command.speed * t_st / self.params.rest_length)))
 
     def _nominal_liftoff(self, command: GaitCommand) -> SagittalState:
         target = getattr(self.stance_planner, "target", None)
@@ -289,6 +291,8 @@ class FlatSlipValuePlanner(FootholdPlanner):
         reach = apex if flight.vz > 0 else flight.height  # highest reachable touchdown height
         theta_min = math.acos(min(1.0, reach / l0)) + 1e-9 if reach < l0 else 0.0
         lo_b, hi_b = self.angle_bounds
+        if command.speed < 0.0:  # running backward is the mirror image of running forward
+            lo_b, hi_b = -hi_b, -lo_b
         guess = self._nominal_angle(command) + self.speed_gain * (flight.ve - command.speed)
         guess = min(max(guess, lo_b), hi_b)
         evaluations = 0

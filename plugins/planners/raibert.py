@@ -81,7 +81,7 @@ class RaibertPlanner(FootholdPlanner):
                 t_s, lo = fp.stance_time, fp.liftoff
             except (SolverError, InvalidInputError):
                 t_s = math.pi * math.sqrt(p.mass / p.stiffness)
-                a = math.asin(min(0.5, 0.5 * key[0] * t_s / p.rest_length))
+                a = math.asin(max(-0.5, min(0.5, 0.5 * key[0] * t_s / p.rest_length)))
                 z = p.rest_length * math.cos(a)
                 lo = SagittalState(p.rest_length * math.sin(a), z, key[0],
                                    liftoff_vertical_speed(max(key[1], z + 1e-3), z, p.gravity))
