@@ -351,3 +351,13 @@ def test_cli_check_fails_and_bad_input(capsys, monkeypatch):
 
     rows = json.loads(capsys.readouterr().out)
     assert {r["status"] for r in rows} == {"pass"} and all(r["component"] == "foothold_planner:raibert" for r in rows)
+
+
+def test_ambiguous_name_needs_a_kind():
+    registry = Registry(autoload=False)
+    registry.add("foothold_planner", "twin", RaibertPlanner)
+    registry.add("stance_planner", "twin", FlatSlipPlanner)
+    with pytest.raises(InvalidInputError, match="several kinds .*--kind"):
+        K.resolve("twin", registry=registry)
+    assert K.resolve("twin", kind="stance_planner", registry=registry).label == "stance_planner:twin"
+    assert K.resolve("foothold_planner:twin", registry=registry).factory is RaibertPlanner
