@@ -253,3 +253,14 @@ def test_benchmark_runs():
     result = run(repeats=3)
     for key in ("passive_stance", "qp_solve", "value_eval", "full_plan", "foothold_search"):
         assert result[key]["n"] == 3 and result[key]["median_ms"] > 0
+
+
+def test_planners_accept_every_speed_a_scenario_accepts():
+    from flatslip.core.scenarios import SPEED_RANGE
+    from flatslip.core.slip import SPEED_LIMIT, check_speed
+
+    assert SPEED_LIMIT >= max(abs(v) for v in SPEED_RANGE)
+    for v in (*SPEED_RANGE, -SPEED_LIMIT, -0.002):
+        assert check_speed(v, "test") == v
+    with pytest.raises(InvalidInputError, match="test: speed must be a signed forward speed"):
+        check_speed(True, "test")
