@@ -1167,10 +1167,20 @@ def check_foothold_on_ground(ctx: CheckContext) -> None:
 
 @_check("foothold_planner")
 def check_foothold_reachable(ctx: CheckContext) -> None:
-    """The foothold is within a leg's reach of the CoM at touchdown (rest length l0 + 5 cm)."""
+    """The foothold is within a leg's reach of the CoM at touchdown.
+
+    The reach is the robot's geometric one, an upper bound by the triangle inequality: CoM to
+    hip joint, plus the 2 cm from the ab/ad to the flexion axis, thigh, shank and foot radius
+    (0.47 m for the reference model). The SLIP rest length l0 is not a bound in 3D: a foot
+    placed sideways after a lateral push is farther than l0 from the CoM and still reachable.
+    """
     from flatslip.core.slip import SlipParams
 
-    l0 = SlipParams.from_robot(ctx.robot).rest_length
+    robot = ctx.robot
+    com0 = np.asarray(robot.extra.get("nominal_com", np.zeros(3)), float)
+    hip = float(np.max(np.linalg.norm(np.asarray(robot.hip_offsets, float) - com0, axis=1)))
+    reach = hip + 0.02 + sum(robot.leg_lengths) + robot.foot_radius
+    l0 = SlipParams.from_robot(robot).rest_length
     planner = _new(ctx)
     for label, state, foot in _foothold_cases(ctx):
         fh = _foothold(ctx, planner, state, foot, label=label)
@@ -1181,8 +1191,8 @@ def check_foothold_reachable(ctx: CheckContext) -> None:
                                            f"(2 l0 = {2 * l0:.2f} m)")
             continue
         d = float(np.linalg.norm(fh.position - com))
-        ctx.expect(d <= l0 + 0.05, f"at {label}: foothold {d:.3f} m from the CoM at the predicted touchdown; "
-                                   f"a leg reaches {l0:.3f} m")
+        ctx.expect(d <= reach, f"at {label}: foothold {d:.3f} m from the CoM at the predicted touchdown; "
+                               f"a leg reaches {reach:.3f} m")
 
 
 @_check("foothold_planner")

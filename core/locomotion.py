@@ -127,6 +127,10 @@ class LocomotionConfig:
         fz_max: Upper bound of a foot's normal force in the MPC, N.
         mu: Friction coefficient used by the MPC.
         rest_length: Leg length at touchdown in m; None takes the stance planner's l0.
+        waiting_foot_margin: Least lateral distance, m, by which the foot that waits for its
+            turn (it has just lifted off) keeps to its own side of the next foothold.
+        disturbance_threshold: CoM velocity change in flight beyond the ballistic one, m/s, that
+            triggers the foothold planner and the MPC at once (a push).
         lateral_reference: The MPC's constant lateral CoM reference: ``"current"`` (the CoM's
             lateral position when the MPC is solved) or ``"line"`` (the running line).
     """
@@ -143,6 +147,8 @@ class LocomotionConfig:
     mu: float = 0.6
     rest_length: float | None = None
     lateral_reference: str = "current"
+    waiting_foot_margin: float = 0.07
+    disturbance_threshold: float = 0.1
 
 
 class ModeOrganizer:
@@ -268,6 +274,7 @@ class LocomotionStack:
         self.t_foothold = -math.inf
         self._next_plan: tuple[tuple, StancePlan] | None = None
         self._t_last_tick: float | None = None
+        self._last_flight_velocity: tuple[float, np.ndarray] | None = None
 
     # -- helpers --------------------------------------------------------------------------
     @staticmethod
@@ -314,6 +321,26 @@ class LocomotionStack:
             self.planner_failures += 1  # keep the previous plan's shape
         self.timings.stance_planner.append(time.perf_counter() - t0)
         self._update_foothold(state, command)
+
+    def _flight_disturbed(self, state: CentroidalState) -> bool:
+        """True when, in flight, the CoM velocity left its ballistic course since the last tick.
+
+        In flight nothing but gravity acts on the CoM, so a velocity change of more than
+        ``disturbance_threshold`` is an external impulse (a push). The foothold planner and the
+        MPC then run at once instead of at their next 30 Hz slot: after the paper's 6.5 N·s
+        lateral push the first touchdown comes 0.1 s later, and up to 33 ms of waiting decided
+        whether the swing foot could still reach far enough.
+        """
+        previous, self._last_flight_velocity = self._last_flight_velocity, None
+        if self.organizer.phase != FLIGHT:
+            return False
+        v = np.asarray(state.com_vel, float)
+        self._last_flight_velocity = (state.t, v.copy())
+        if previous is None:
+            return False
+        t0, v0 = previous
+        expected = v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)])
+        return bool(np.linalg.norm(v - expected) > self.config.disturbance_threshold)
 
     def _touchdown_height(self) -> float:
         angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
@@ -523,6 +550,7 @@ class LocomotionStack:
         self._t_last_tick = state.t
         event = self.organizer.update(state)
         resolve = False
+        disturbed = self._flight_disturbed(state)
         if event is not None:
             kind, foot = event
             self.events.append((state.t, kind, foot))
@@ -530,6 +558,9 @@ class LocomotionStack:
                 self._touchdown(state, command, foot)
             else:
                 self._update_foothold(state, command)
+            resolve = True
+        elif disturbed:
+            self._update_foothold(state, command)
             resolve = True
         elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
             # In flight from the measured state; in stance from the predicted lift-off.
@@ -579,6 +610,16 @@ class LocomotionStack:
                     target[2] = max(gap, cfg.swing_clearance)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
+                if self.foothold is not None:
+                    # The foot waiting for its turn keeps to its own side of the next foothold,
+                    # so that a crossover step after a lateral push does not hit it (the feet
+                    # tangled and the swing foot never came down).
+                    _, nrm = self._axes(command)
+                    side = 1.0 if i == 0 else -1.0
+                    y_i = float(target @ nrm)
+                    y_next = float(np.dot(self.foothold.position, nrm))
+                    y_new = side * max(side * y_i, side * y_next + cfg.waiting_foot_margin)
+                    target = target + (y_new - y_i) * nrm
             feet[i] = target
         acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
         return WBCCommand(

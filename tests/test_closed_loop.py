@@ -18,9 +18,6 @@ from flatslip.core.scenarios import load_scenario
 
 BACKENDS = ("mujoco", "pybullet")
 SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
-KNOWN_FAILURES = {
-    "push-lateral": "the full robot does not yet recover from the 6.5 N·s lateral push (the SRB loop does)",
-}
 
 
 def _flights(log: dict) -> list[tuple[int, int]]:
@@ -34,9 +31,7 @@ def _flights(log: dict) -> list[tuple[int, int]]:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_scenario_passes_its_criteria(backend, scenario, request):
-    if scenario in KNOWN_FAILURES:
-        request.applymarker(pytest.mark.xfail(reason=KNOWN_FAILURES[scenario], strict=True))
+def test_scenario_passes_its_criteria(backend, scenario):
     sc = load_scenario(scenario)
     status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
     assert metrics["error"] is None, metrics["error"]

@@ -29,11 +29,6 @@ KNOWN_DEVIATIONS = {
             "lever arms lag the predicted lateral CoM path by up to 4 cm, so the predicted roll drifts "
             "0.57 rad (roll rate 2.6 rad/s) from the nonlinear SRB under the same forces",
     },
-    "estimator:ground_truth": {
-        "check_estimator_bad_input":
-            "ground_truth does not validate its input: update() on a non-Measurement raises "
-            "AttributeError instead of a flatslip error",
-    },
 }
 
 # Everything installed, whatever FLATSLIP_DISABLE_PLUGIN_AUTOLOAD says.

@@ -380,7 +380,7 @@ def test_lateral_rules():
     com_line = FlatSlipValuePlanner(lateral_reference=0.0)
     fh = com_line.foothold(state, command, 0)
     y_td = 0.05 + 0.2 * fh.time_to_touchdown
-    assert fh.position[1] == pytest.approx(y_td + 0.19 * 0.2 + 0.1 * y_td, abs=1e-9)
+    assert fh.position[1] == pytest.approx(y_td + 0.25 * 0.2 + 0.1 * y_td, abs=1e-9)
     hip = RaibertPlanner(lateral_rule="hip_offset")
     for foot, side in ((0, 1.0), (1, -1.0)):
         fh = hip.foothold(state, command, foot)

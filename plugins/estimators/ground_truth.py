@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
 from flatslip.core.types import EstimatedState, Measurement
@@ -23,6 +24,11 @@ class GroundTruthEstimator(StateEstimator):
         self.contact_threshold = float(contact_threshold)
 
     def update(self, measurement: Measurement) -> EstimatedState:
+        if not isinstance(measurement, Measurement):
+            raise InvalidInputError(
+                f"ground_truth: update() needs a flatslip.core.types.Measurement (from Backend.measure()), "
+                f"got {type(measurement).__name__}"
+            )
         contact = np.asarray(measurement.contact.max_normal_force) > self.contact_threshold
         return EstimatedState(t=measurement.t, state=measurement.true_state, contact=contact)
 

@@ -140,7 +140,7 @@ class LateralRule:
 
         y_foot = y + side · hip_width + k_v (v_y - v_y,cmd) + k_p (y - y_ref)
 
-    * ``"com_line"`` (default): hip_width = 0, k_v = 0.19 s, k_p = 0.1. The foot lands
+    * ``"com_line"`` (default): hip_width = 0, k_v = 0.25 s, k_p = 0.1. The foot lands
       toward the CoM line; these gains stabilised the lateral motion in the SRB MPC loop
       (a capture-point-like velocity term, k_v ≈ the stance time, plus a weak pull of the
       CoM back to its reference line y_ref).
@@ -168,7 +168,12 @@ class LateralRule:
             else:
                 hip_width = 0.0
         self.hip_width = float(hip_width)
-        self.velocity_gain = 0.19 if velocity_gain is None else float(velocity_gain)
+        # com_line: 0.19 s (≈ the capture-point gain √(z/g)) stabilised the SRB loop; the full
+        # robot needs 0.25 s to recover from the 6.5 N·s lateral push: its swing foot reaches
+        # only part of the way to the first target before touchdown, 0.1 s after the push, so
+        # the rule has to ask for more (0.22-0.28 s all recovered on both backends).
+        default_gain = 0.25 if rule == "com_line" else 0.19
+        self.velocity_gain = default_gain if velocity_gain is None else float(velocity_gain)
         self.position_gain = (0.1 if rule == "com_line" else 0.0) if position_gain is None else float(position_gain)
         self._y_ref = None if lateral_reference is None else float(lateral_reference)
         self._t_ref = None
