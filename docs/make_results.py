@@ -1,0 +1,43 @@
+"""Regenerate the README's results: every scenario on both backends with `flatslip run`.
+
+Usage: python docs/make_results.py   (writes docs/results/<backend>-<scenario>/ and prints
+the markdown table of the README). The log.npz files are not kept in the repository.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
+BACKENDS = ("mujoco", "pybullet")
+ROOT = Path(__file__).resolve().parent / "results"
+
+
+def main() -> int:
+    rows = []
+    for backend in BACKENDS:
+        for scenario in SCENARIOS:
+            out = ROOT / f"{backend}-{scenario}"
+            proc = subprocess.run(["flatslip", "run", "--backend", backend, "--scenario", scenario,
+                                   "--out", str(out), "--quiet"], capture_output=True, text=True)
+            (out / "log.npz").unlink(missing_ok=True)
+            if backend != "mujoco":
+                for png in out.glob("*.png"):
+                    png.unlink()
+            m = json.loads((out / "metrics.json").read_text())
+            crit = "; ".join(f"{c['name']}: {c['value']:.3f}" if isinstance(c["value"], float) else
+                             f"{c['name']}: {c['value']}" for c in m["criteria"][1:])
+            rows.append(f"| {backend} | {scenario} | {proc.returncode} | {'yes' if m['fell'] else 'no'} | "
+                        f"{m['n_stances']} | {m['flight_vx_error_mps']:.3f} | {m['apex_error_m']:.4f} | "
+                        f"{m['max_lateral_drift_m']:.3f} | {m['max_yaw_drift_rad']:.3f} | "
+                        f"{m['realtime_factor']:.1f} | {'pass' if m['passed'] else 'FAIL'} | {crit} |")
+    print("| backend | scenario | exit | fell | stances | flight speed error (m/s, last 5 s) | apex error (m) "
+          "| lateral drift (m) | yaw drift (rad) | real-time factor | criteria | measured |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
