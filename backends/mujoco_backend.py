@@ -45,7 +45,7 @@ import numpy as np
 from flatslip.core.conventions import quat_to_matrix
 from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationError, check_shape
 from flatslip.core.hookspecs import hookimpl
-from flatslip.core.interfaces import Backend
+from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.types import ContactReading, RobotState
 
@@ -95,9 +95,7 @@ class MujocoBackend(Backend):
         self._index_model(robot)
         self._held = False
         self._fwd_dirty = True
-        self._forces = np.zeros((2, 3))
-        self._max_fn = np.zeros(2)
-        self._other_contact = False
+        self._contacts = ContactAccumulator(self.contact_threshold)
         self._contact_buf = np.zeros(6)
         mujoco.mj_forward(self.m, self.d)
         self._fwd_dirty = False
@@ -219,9 +217,7 @@ class MujocoBackend(Backend):
         d.time = float(state.t)
         d.eq_active[self._hold_eq] = 0
         self._held = False
-        self._forces[:] = 0.0
-        self._max_fn[:] = 0.0
-        self._other_contact = False
+        self._contacts.reset()
         mujoco.mj_forward(m, d)
         self._fwd_dirty = False
 
@@ -303,7 +299,7 @@ class MujocoBackend(Backend):
                     foot = 1
                 else:
                     if other in self._robot_geoms and buf[0] > 0.0:
-                        self._other_contact = True
+                        self._contacts.other_ground_contact = True
                     continue
                 # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
                 # force acts on geom2 along the normal.
@@ -313,21 +309,10 @@ class MujocoBackend(Backend):
                 acc = forces[foot]
                 for k in range(3):
                     acc[k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
-        self._forces = np.array(forces)
-        np.maximum(self._max_fn, self._forces[:, 2], out=self._max_fn)
+        self._contacts.record(np.array(forces))
 
     def contacts(self) -> ContactReading:
-        fn = self._forces[:, 2].copy()
-        reading = ContactReading(
-            in_contact=fn > self.contact_threshold,
-            forces=self._forces.copy(),
-            max_normal_force=np.maximum(self._max_fn, fn),
-            other_ground_contact=bool(self._other_contact),
-        )
-        # The next reading's maximum starts from the force now acting.
-        self._max_fn = np.maximum(fn, 0.0)
-        self._other_contact = False
-        return reading
+        return self._contacts.reading()
 
     # -- world -----------------------------------------------------------------------------
     def set_ground_friction(self, mu: float) -> None:

@@ -53,7 +53,7 @@ import numpy as np
 from flatslip.core.conventions import quat_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationError, check_shape
 from flatslip.core.hookspecs import hookimpl
-from flatslip.core.interfaces import Backend
+from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.types import ContactReading, RobotState
 
@@ -150,9 +150,7 @@ class PyBulletBackend(Backend):
         self._index_model(robot)
         self._configure_dynamics(robot)
         self._hold = None
-        self._forces = np.zeros((2, 3))
-        self._max_fn = np.zeros(2)
-        self._other_contact = False
+        self._contacts = ContactAccumulator(self.contact_threshold)
         self._initial_world = pb.saveState(physicsClientId=cid)
         self._t = 0.0
 
@@ -222,9 +220,7 @@ class PyBulletBackend(Backend):
         for j, q, qd in zip(self._joints, state.q, state.qd):
             pb.resetJointState(body, j, float(q), float(qd), physicsClientId=cid)
         self._t = float(state.t)
-        self._forces[:] = 0.0
-        self._max_fn[:] = 0.0
-        self._other_contact = False
+        self._contacts.reset()
 
     def _base_link_pose(self):
         pos_i, orn_i = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
@@ -296,26 +292,16 @@ class PyBulletBackend(Backend):
                 foot = 1
             else:
                 if fn > 0.0:
-                    self._other_contact = True
+                    self._contacts.other_ground_contact = True
                 continue
             # Force on the robot (body A): normal along contactNormalOnB, friction along the
             # two lateral directions with the signed magnitudes PyBullet reports.
             for k in range(3):
                 forces[foot, k] += fn * n[k] + f1 * d1[k] + f2 * d2[k]
-        self._forces = forces
-        np.maximum(self._max_fn, forces[:, 2], out=self._max_fn)
+        self._contacts.record(forces)
 
     def contacts(self) -> ContactReading:
-        fn = self._forces[:, 2].copy()
-        reading = ContactReading(
-            in_contact=fn > self.contact_threshold,
-            forces=self._forces.copy(),
-            max_normal_force=np.maximum(self._max_fn, fn),
-            other_ground_contact=bool(self._other_contact),
-        )
-        self._max_fn = np.maximum(fn, 0.0)
-        self._other_contact = False
-        return reading
+        return self._contacts.reading()
 
     # -- world -----------------------------------------------------------------------------
     def set_ground_friction(self, mu: float) -> None:

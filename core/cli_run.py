@@ -64,14 +64,6 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=cmd_run)
 
 
-def timing_ms(values: list[float]) -> dict:
-    """p50, p99 and max of compute times given in s, in ms."""
-    if not values:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    a = np.asarray(values) * 1e3
-    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
-
-
 def _version(dist: str) -> str | None:
     try:
         return metadata.version(dist)
@@ -123,7 +115,7 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     """
     from flatslip.core import criteria as C
     from flatslip.core.controller import build_controller
-    from flatslip.core.metrics import compute_metrics
+    from flatslip.core.metrics import compute_metrics, timing_summary
     from flatslip.core.runner import simulate
     from flatslip.models import load_robot
 
@@ -151,7 +143,7 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
         "fall_reason": result.fall_reason,
         "realtime_factor": result.sim_time / result.wall_time if result.wall_time > 0 else None,
         "wall_time_s": result.wall_time,
-        "timing_ms": {k: timing_ms(v) for k, v in result.timings.items()},
+        "timing_ms": {k: timing_summary(v) for k, v in result.timings.items()},
         "criteria": [c.as_dict() for c in crit],
         "passed": bool(crit) and C.passed(crit) and result.error is None,
         "error": result.error,

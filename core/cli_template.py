@@ -50,13 +50,6 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run_template)
 
 
-def _timing_ms(values: list[float]) -> dict:
-    if not values:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    a = np.asarray(values) * 1e3
-    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
-
-
 def build_stack(stance_planner: str = "flat_slip", foothold_planner: str = "flat_slip_value",
                 mpc: str = "srb_convex", robot=None, registry=None):
     """A :class:`~flatslip.core.locomotion.LocomotionStack` from registered plugins.
@@ -91,7 +84,7 @@ def _load_robot():
 
 def run_template(args: argparse.Namespace) -> int:
     """Run the template loop and write its outputs; returns the exit status."""
-    from flatslip.core.metrics import compute_metrics
+    from flatslip.core.metrics import compute_metrics, timing_summary
     from flatslip.core.scenarios import load_scenario
     from flatslip.core.srb import run_reduced_order
 
@@ -124,7 +117,7 @@ def run_template(args: argparse.Namespace) -> int:
         sim_time = float(result.log["t"][-1]) if result.log["t"].size else 0.0
         metrics["realtime_factor"] = sim_time / result.wall_time if result.wall_time > 0 else None
         metrics["wall_time_s"] = result.wall_time
-        metrics["timing_ms"] = {k: _timing_ms(v) for k, v in result.timings.items()}
+        metrics["timing_ms"] = {k: timing_summary(v) for k, v in result.timings.items()}
         metrics["mpc_failures"] = result.mpc_failures
         np.savez_compressed(out / "log.npz", **result.log)
         if result.fell:

@@ -145,6 +145,46 @@ class StateEstimator(Component):
         """Estimate the state from the latest measurement."""
 
 
+class ContactAccumulator:
+    """Foot forces of the latest physics step and their maximum since the last reading.
+
+    Backends record the forces after every physics step (impacts in PyBullet last a single
+    step) and build :meth:`Backend.contacts` from :meth:`reading`.
+
+    Args:
+        threshold: Normal force in N above which a foot counts as in contact.
+    """
+
+    def __init__(self, threshold: float):
+        self.threshold = float(threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all forces (at a backend reset)."""
+        self.forces = np.zeros((2, 3))
+        self.max_normal = np.zeros(2)
+        #: Set by the backend when a body other than a foot touches the ground.
+        self.other_ground_contact = False
+
+    def record(self, forces: np.ndarray) -> None:
+        """Forces (2, 3) on the feet during the physics step just taken, world frame, N."""
+        self.forces = forces
+        np.maximum(self.max_normal, forces[:, 2], out=self.max_normal)
+
+    def reading(self) -> ContactReading:
+        """The reading since the previous one; the next maximum starts from the force now acting."""
+        fn = self.forces[:, 2].copy()
+        reading = ContactReading(
+            in_contact=fn > self.threshold,
+            forces=self.forces.copy(),
+            max_normal_force=np.maximum(self.max_normal, fn),
+            other_ground_contact=bool(self.other_ground_contact),
+        )
+        self.max_normal = np.maximum(fn, 0.0)
+        self.other_ground_contact = False
+        return reading
+
+
 class Backend(Component):
     """A physics simulator running the robot, with flatslip's conventions.
 

@@ -210,3 +210,11 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
         "max_lateral_drift_m": float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else 0.0,
         "max_yaw_drift_rad": yaw_drift,
     }
+
+
+def timing_summary(values) -> dict:
+    """p50, p99 and max in ms of compute times given in s, and their count."""
+    if not len(values):
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    a = np.asarray(values, float) * 1e3
+    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}
