@@ -85,9 +85,8 @@ def initial_state(robot, command):
                            q=robot.nominal_q)
 
 
-def build_components(names: dict, robot, registry=None) -> dict:
-    """Create the components named in ``names`` (kind -> name); unknown names raise
-    :class:`InvalidInputError` listing the available ones, before anything is built."""
+def validate_names(names: dict, registry=None) -> None:
+    """Raise :class:`InvalidInputError` listing the available names for any unknown component."""
     from flatslip.core.registry import get_registry
 
     registry = registry or get_registry()
@@ -96,6 +95,15 @@ def build_components(names: dict, robot, registry=None) -> dict:
             registry.get(kind, name)
         except UnknownComponentError as exc:
             raise InvalidInputError(str(exc)) from None
+
+
+def build_components(names: dict, robot, registry=None) -> dict:
+    """Create the components named in ``names`` (kind -> name); unknown names raise
+    :class:`InvalidInputError` listing the available ones, before anything is built."""
+    from flatslip.core.registry import get_registry
+
+    registry = registry or get_registry()
+    validate_names(names, registry)
     comps = {}
     comps["stance_planner"] = registry.create("stance_planner", names["stance_planner"], robot)
     comps["foothold_planner"] = registry.create("foothold_planner", names["foothold_planner"], robot,
@@ -210,6 +218,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
     names = {"backend": args.backend, "estimator": args.estimator, "stance_planner": args.stance_planner,
              "foothold_planner": args.foothold_planner, "mpc": args.mpc, "wbc": args.wbc}
+    validate_names(names)
     out = Path(args.out) if args.out else Path("runs") / f"{args.backend}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)
