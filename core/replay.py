@@ -41,6 +41,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import contextlib  # noqa: E402 - MUJOCO_GL must be set before anything below imports mujoco
 import io  # noqa: E402
 import json  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -494,36 +495,51 @@ def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False,
 
     log = load_log(run_dir_or_log)
     pose = PoseModel(robot)
-    t = log["t"] - log["t"][0]
+    threads_before = set(threading.enumerate())
     try:
         viewer = mujoco.viewer.launch_passive(pose.m, pose.d, show_left_ui=False, show_right_ui=False)
     except Exception as exc:  # noqa: BLE001
         raise DisplayUnavailableError(f"the MuJoCo viewer could not open a window: {exc}") from exc
-    wall0 = time.perf_counter()
-    with viewer:
-        viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-        viewer.cam.trackbodyid = pose.base_body
-        viewer.cam.distance = TrackingCamera.distance
-        viewer.cam.azimuth = TrackingCamera.azimuth
-        viewer.cam.elevation = TrackingCamera.elevation
-        while viewer.is_running():
-            wall0 = time.perf_counter()
-            for i in range(len(t)):
-                if not viewer.is_running():
-                    return time.perf_counter() - wall0
-                lag = t[i] / speed - (time.perf_counter() - wall0)
-                if lag > 0:
-                    time.sleep(lag)
-                elif i + 1 < len(t) and t[i + 1] / speed < time.perf_counter() - wall0:
-                    continue  # behind real time: skip samples rather than slow down
-                with viewer.lock():
-                    pose.set_sample(log, i)
-                viewer.sync()
-            played = time.perf_counter() - wall0
-            if close_at_end:
-                return played
-            if not loop:
-                while viewer.is_running():
-                    time.sleep(0.05)
-                return played
-    return time.perf_counter() - wall0
+    # The viewer runs in a daemon thread that is still tearing its window down when close()
+    # returns; a process that exits then crashes in GLFW (measured under Xvfb: a segmentation
+    # fault at exit in 1 of 5 runs). Waiting for the thread to end avoids it.
+    viewer_threads = set(threading.enumerate()) - threads_before
+    try:
+        return _play(viewer, pose, log, speed, loop, close_at_end)
+    finally:
+        viewer.close()
+        for thread in viewer_threads:
+            thread.join(timeout=5.0)
+
+
+def _play(viewer, pose: PoseModel, log: dict, speed: float, loop: bool, close_at_end: bool) -> float:
+    """Pace the log's samples into an open passive viewer; returns the last playback's wall time."""
+    import mujoco
+
+    t = log["t"] - log["t"][0]
+    viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    viewer.cam.trackbodyid = pose.base_body
+    viewer.cam.distance = TrackingCamera.distance
+    viewer.cam.azimuth = TrackingCamera.azimuth
+    viewer.cam.elevation = TrackingCamera.elevation
+    played = 0.0
+    while viewer.is_running():
+        wall0 = time.perf_counter()
+        for i in range(len(t)):
+            if not viewer.is_running():
+                return time.perf_counter() - wall0
+            lag = t[i] / speed - (time.perf_counter() - wall0)
+            if lag > 0:
+                time.sleep(lag)
+            elif i + 1 < len(t) and t[i + 1] / speed < time.perf_counter() - wall0:
+                continue  # behind real time: skip samples rather than slow down
+            with viewer.lock():
+                pose.set_sample(log, i)
+            viewer.sync()
+        played = time.perf_counter() - wall0
+        if close_at_end:
+            return played
+        if not loop:
+            while viewer.is_running():
+                time.sleep(0.05)
+    return played
