@@ -60,6 +60,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--estimator", default=DEFAULTS["estimator"], help="state estimator plugin")
     p.add_argument("--out", default=None, help="output folder (default: runs/<backend>-<scenario>-<time>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--video", metavar="FILE.mp4", default=None,
+                   help="also render the run to an mp4 (offscreen, no display needed)")
+    p.add_argument("--viewer", action="store_true",
+                   help="play the run in MuJoCo's viewer when it has finished (needs a display)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_run)
 
@@ -219,6 +223,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     names = {"backend": args.backend, "estimator": args.estimator, "stance_planner": args.stance_planner,
              "foothold_planner": args.foothold_planner, "mpc": args.mpc, "wbc": args.wbc}
     validate_names(names)
+    if args.viewer:
+        from flatslip.core.replay import require_display
+
+        require_display("--viewer")
     out = Path(args.out) if args.out else Path("runs") / f"{args.backend}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -238,4 +246,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(file=sys.stderr)
     print(_summary(metrics, out, status))
+    if args.video:
+        from flatslip.core.replay import render_video
+
+        print(f"  video: {render_video(out, args.video)}")
+    if args.viewer:
+        from flatslip.core.replay import view_log
+
+        view_log(out)
     return status
