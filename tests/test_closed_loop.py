@@ -79,3 +79,15 @@ def test_torques_stay_within_limits_and_only_joints_act():
     _, _, log = run_scenario(sc, {"backend": "mujoco"}, plots=False)
     assert np.all(np.abs(log["tau"]) <= robot.torque_limits + 1e-9)
     assert log["pushes"].shape == (0, 4)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("names", [{"wbc": "placo_dynamics"}, {"foothold_planner": "raibert"}],
+                         ids=["placo_dynamics", "raibert"])
+@pytest.mark.parametrize("scenario", ("fixed-speed", "push-lateral"))
+def test_alternative_plugins_run_the_robot(backend, names, scenario):
+    """The other reference plugins swapped into the stack pass the same criteria."""
+    sc = load_scenario(scenario)
+    status, metrics, log = run_scenario(sc, {"backend": backend, **names}, plots=False)
+    failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
+    assert status == 0 and not failed, [c.as_dict() for c in failed]
