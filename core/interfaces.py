@@ -11,6 +11,7 @@ The control loop calls these plain methods; hooks are never called inside it.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import ClassVar
 
 import numpy as np
 
@@ -43,11 +44,14 @@ class Component(ABC):
         name: Registered name (set by the registry when created through it).
         capabilities: Declared capabilities (e.g. ``{"deterministic"}``) used by the
             conformance kit to select checks.
+        known_deviations: Conformance checks this component is known to fail, as
+            ``{check_name: reason}``; the kit reports them as expected failures.
     """
 
     kind: str = ""
     name: str = ""
     capabilities: frozenset[str] = frozenset()
+    known_deviations: ClassVar[dict[str, str]] = {}
 
 
 class StancePlanner(Component):
