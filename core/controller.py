@@ -154,7 +154,7 @@ class RunningController:
 
     def _adapt_speed(self, state: CentroidalState) -> None:
         events = self.stack.events
-        for t, kind, _ in events[self._n_events:]:
+        for _, kind, _ in events[self._n_events:]:
             if kind != "touchdown":
                 continue
             heading = self._cmd.heading

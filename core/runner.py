@@ -170,7 +170,7 @@ def simulate(
     wall0 = time.perf_counter()
     last_progress = wall0
     tau = np.zeros(6)
-    for k in range(n_ticks):
+    for _ in range(n_ticks):
         try:
             tau = np.asarray(controller.tick(estimate), dtype=float)
             if tau.shape != (6,) or not np.all(np.isfinite(tau)):

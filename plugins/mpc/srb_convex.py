@@ -203,7 +203,7 @@ class SRBConvexMPC(MPC):
     # -- public API ------------------------------------------------------------------------------
     def solve(self, problem: MPCProblem) -> MPCSolution:
         t_start = time.perf_counter()
-        n = self._check(problem)
+        self._check(problem)
         x0 = np.asarray(problem.x0, dtype=float)
         x_ref = np.asarray(problem.x_ref, dtype=float)
         # First pass: step k linearised at the midpoint of the reference (x_0 for k = 0).
