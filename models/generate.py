@@ -228,7 +228,9 @@ def mjcf_text(spec: RobotSpec) -> str:
         f'<mujoco model="{spec.name}">',
         f"  <!-- {HEADER} -->",
         '  <compiler angle="radian" boundmass="0" boundinertia="0" inertiafromgeom="false" autolimits="true"/>',
-        f'  <option timestep="{fmt(m.timestep)}" gravity="0 0 {fmt(-GRAVITY)}"/>',
+        # Elliptic (isotropic Coulomb) cone: MuJoCo's default pyramid gives mu/sqrt(2) along a
+        # world diagonal, while PyBullet's friction is isotropic (the backend enforces it too).
+        f'  <option timestep="{fmt(m.timestep)}" gravity="0 0 {fmt(-GRAVITY)}" cone="elliptic"/>',
         f'  <statistic center="0 0 {fmt(spec.raw["targets"]["com_height"])}" extent="0.8"/>',
         "  <default>",
         f'    <default class="{spec.name}">',
