@@ -235,7 +235,10 @@ def mjcf_text(spec: RobotSpec) -> str:
         "  <default>",
         f'    <default class="{spec.name}">',
         # Zero on purpose: PyBullet has no armature and pinocchio models none.
-        '      <joint type="hinge" damping="0" frictionloss="0" armature="0"/>',
+        # Joint stops as stiff as 1 ms steps allow (time constant 2 dt): MuJoCo's default
+        # (0.02 s) let a joint overshoot its stop by 5 rad under full torque where PyBullet's
+        # hard stop allowed 1 rad, so the engines disagreed as soon as a joint hit a limit.
+        '      <joint type="hinge" damping="0" frictionloss="0" armature="0" solreflimit="0.002 1"/>',
         '      <default class="visual">',
         '        <geom contype="0" conaffinity="0" group="2"/>',
         "      </default>",

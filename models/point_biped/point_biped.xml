@@ -5,7 +5,7 @@
   <statistic center="0 0 0.365" extent="0.8"/>
   <default>
     <default class="point_biped">
-      <joint type="hinge" damping="0" frictionloss="0" armature="0"/>
+      <joint type="hinge" damping="0" frictionloss="0" armature="0" solreflimit="0.002 1"/>
       <default class="visual">
         <geom contype="0" conaffinity="0" group="2"/>
       </default>
