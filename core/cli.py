@@ -16,6 +16,7 @@ from flatslip.core.errors import FlatslipError, InvalidInputError
 #: Modules that contribute subcommands, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "flatslip.core.cli_run",
+    "flatslip.core.cli_scenarios",
     "flatslip.core.cli_check",
     "flatslip.core.cli_compare",
     "flatslip.core.cli_replay",
