@@ -55,14 +55,16 @@ class SpeedAdaptation:
     shows as a steady flight-speed error of about 0.04 m/s at 0.6 m/s. At every touchdown
     the flight's forward speed (constant in flight, so the touchdown CoM velocity) is
     compared with the command and the error integrated into a bias added to the speed the
-    planning stack is given. Metrics always compare with the user's command.
+    planning stack is given. Metrics always compare with the user's command. A gain of 0.2
+    per stride settles in about 6 strides; 0.3 overshot by 0.04 m/s and oscillated with a
+    period of about 8 strides; without it the 0.6 m/s run keeps a 0.046 m/s error.
 
     Attributes:
         gain: Fraction of each stride's speed error added to the bias (per stride).
         max_bias: Bound of the bias, m/s.
     """
 
-    gain: float = 0.3
+    gain: float = 0.2
     max_bias: float = 0.15
 
 
