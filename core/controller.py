@@ -6,7 +6,7 @@ At every control tick (500 Hz) :class:`RunningController`
    pinocchio (:class:`~flatslip.core.robot_dynamics.RobotDynamics`: CoM, feet's lowest points),
 2. runs the planning stack (:class:`~flatslip.core.locomotion.LocomotionStack`: mode organizer,
    stance and foothold planners on contact events, MPC at 30 Hz and at events),
-3. shapes the swing-foot references into smooth trajectories (:class:`~flatslip.core.swing`),
+3. shapes the swing-foot references into smooth trajectories (:func:`~flatslip.core.swing.min_jerk`),
 4. and asks the whole-body controller for joint torques.
 
 It only ever sees what the estimator gives it; the runner holds the torques between ticks.
