@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from flatslip.core import criteria as C
+from flatslip.core import metrics as M
 from flatslip.core.cli_run import run_scenario
-from flatslip.core.scenarios import load_scenario
+from flatslip.core.scenarios import load_scenario, scenario_from_dict
 
 BACKENDS = ("mujoco", "pybullet")
 SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
@@ -91,3 +92,18 @@ def test_alternative_plugins_run_the_robot(backend, names, scenario):
     status, metrics, log = run_scenario(sc, {"backend": backend, **names}, plots=False)
     failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
     assert status == 0 and not failed, [c.as_dict() for c in failed]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("time_s, impulse", [(1.5, (0.0, -6.5, 0.0)), (2.0, (0.0, 0.0, -8.0))],
+                         ids=["lateral-right-at-1.5s", "down-at-2.0s"])
+def test_push_recovery_does_not_depend_on_when_or_which_side(backend, time_s, impulse):
+    """The paper's impulses at another time and to the other side are recovered too."""
+
+    sc = scenario_from_dict({"name": "push-variant", "duration": 5.0, "speed": 0.6,
+                             "pushes": [{"time": time_s, "impulse": list(impulse)}]})
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    assert status == 0 and not metrics["fell"], metrics.get("fall_reason")
+    assert len(log["pushes"]) == 1
+    dt = M.recovery_time(M.flight_phases(log), float(log["pushes"][0, 0]), 0.41, 0.1, 0.03)
+    assert dt <= 3.0
