@@ -207,9 +207,9 @@ def resolve(component, kind: str | None = None, registry=None) -> Subject:
     ``"kind:name"``), a :class:`~flatslip.core.registry.ComponentInfo`, a class (called as
     ``cls(robot)``), a :class:`Subject`, or an instance.
 
-    An instance is rebuilt for every check with its ``clone()`` method if it has one, else
-    through the registry when it is registered under its ``name``, else as
-    ``type(instance)(robot)``.
+    An instance is rebuilt for every check with its ``clone()`` method if it has one, else as a
+    deep copy when it can be copied, else through the registry when it is registered under its
+    ``name``, else as ``type(instance)(robot)``.
 
     Raises:
         InvalidInputError: Unknown name (the message lists the available ones), ambiguous name
@@ -257,6 +257,11 @@ def resolve(component, kind: str | None = None, registry=None) -> Subject:
     if hasattr(component, "clone"):
         def factory(robot, **options):
             return component.clone()
+    elif _deep_copyable(component):
+        # Keeps the instance's own configuration (a planner built with non-default options is
+        # checked as built, not as the defaults of its class).
+        def factory(robot, **options):
+            return copy.deepcopy(component)
     elif registered:
         factory = reg.get(k, name).factory
     else:
@@ -266,6 +271,14 @@ def resolve(component, kind: str | None = None, registry=None) -> Subject:
     subject.capabilities = frozenset(getattr(component, "capabilities", frozenset()))
     subject.known_deviations = dict(getattr(component, "known_deviations", {}) or {})
     return subject
+
+
+def _deep_copyable(component) -> bool:
+    try:
+        copy.deepcopy(component)
+    except Exception:  # noqa: BLE001 - objects holding C++ handles (placo, simulators) may refuse
+        return False
+    return True
 
 
 def _registered_name(reg, kind, match) -> str | None:
