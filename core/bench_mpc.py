@@ -4,8 +4,8 @@ Problems are recorded from a 3 s run of the reduced-order loop (fixed speed, 0.6
 MPC problem the stack built, in stance and in flight, on the event-aligned 0.4 s grid
 (16-18 steps). Each is solved ``repeat`` times; the figures are over all solves:
 
-* ``update``: one full :meth:`SRBConvexMPC.solve` as used in the loop (two QPs: the
-  re-linearisation about the first solution's predicted path);
+* ``update``: one full :meth:`SRBConvexMPC.solve` as used in the loop (three QPs: two
+  re-linearisations about the previous solution's predicted path);
 * ``single_pass``: the same with ``relinearize=0`` (one QP);
 * ``condense``: the vectorised condensing alone (linearise, discretise, build S);
 * ``qp_solve``: DAQP's own solve time inside an update (from :class:`flatslip.core.qp.QPResult`).

@@ -46,7 +46,7 @@ the last 5 s).
 Horizon and rates (decision): 0.4 s covers the rest of a stance, a flight and most of the next
 stance at 0.6 m/s (stance ≈ 0.19 s, flight ≈ 0.11 s); in the SRB loop the lateral push is
 also recovered with a 0.6 s horizon, δt = 0.03 s or a 100 Hz MPC, so the choice is not on
-a knife edge. The MPC update costs ≈ 0.56 ms (``python -m flatslip.core.bench_mpc``).
+a knife edge. The MPC update costs ≈ 0.83 ms (``python -m flatslip.core.bench_mpc``).
 
 If the stance has outlasted its plan while the CoM still moves down, the stance is extended
 by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).

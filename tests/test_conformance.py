@@ -22,14 +22,7 @@ from flatslip.core.registry import Registry, get_registry
 from flatslip.models import load_robot
 
 #: Known deviations of the reference plugins, as data: {"kind:name": {check: reason}}.
-KNOWN_DEVIATIONS = {
-    "mpc:srb_convex": {
-        "check_mpc_prediction_is_physical":
-            "convex linearisation with a single re-linearisation: on the lateral-push problem the "
-            "lever arms lag the predicted lateral CoM path by up to 4 cm, so the predicted roll drifts "
-            "0.57 rad (roll rate 2.6 rad/s) from the nonlinear SRB under the same forces",
-    },
-}
+KNOWN_DEVIATIONS: dict[str, dict[str, str]] = {}
 
 # Everything installed, whatever FLATSLIP_DISABLE_PLUGIN_AUTOLOAD says.
 REGISTRY = Registry(autoload=True)

@@ -184,7 +184,7 @@ def _rollout_residual(problem, solution, lin_euler, lin_pos):
     return worst
 
 
-@pytest.mark.parametrize("relinearize", [0, 1])
+@pytest.mark.parametrize("relinearize", [0, 1, 2])
 def test_predicted_trajectory_satisfies_the_discrete_model(relinearize):
     problem = _running_problem(lateral=0.03, vy=-0.1)
     mpc = SRBConvexMPC(relinearize=relinearize)

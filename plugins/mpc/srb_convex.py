@@ -23,8 +23,12 @@ Decisions (the paper is silent or ambiguous):
   A_c² = 0 the transition products are sums (see :mod:`flatslip.core.srb`), so S_u is built by
   two ``einsum`` calls and a mask, without Python loops over step pairs.
 * **Lever arms from the predicted path.** A first solve uses lever arms about the reference
-  CoM path; the problem is then re-linearised once about the predicted CoM path and orientation
-  of that solution and solved again (``relinearize=1``, 2 QPs, ≈0.56 ms per update). With a
+  CoM path; the problem is then re-linearised about the predicted CoM path and orientation of
+  that solution and solved again, twice (``relinearize=2``, 3 QPs, ≈0.83 ms per update). One
+  re-linearisation (≈0.56 ms) left the linearisation points up to 4 cm behind the predicted
+  lateral path after the lateral push, and the prediction then rolled 0.57 rad away from the
+  nonlinear SRB under the same forces (the conformance kit's check_mpc_prediction_is_physical
+  fails with 1 and passes with 2). With a
   constant lateral reference, lever arms about the reference are wrong by the lateral CoM
   excursion (several cm after a push); the re-linearisation removes that error. (On the
   prototype, without it, the lateral-push case fell; in flatslip's loop the stack's lateral
@@ -80,7 +84,7 @@ class SRBConvexMPC(MPC):
     capabilities = frozenset({"deterministic"})
 
     def __init__(self, robot=None, state_weights=Q_TABLE_II, force_weights=R_TABLE_II,
-                 force_unit: float = 1000.0, fz_min: float = 0.0, relinearize: int = 1,
+                 force_unit: float = 1000.0, fz_min: float = 0.0, relinearize: int = 2,
                  solver: str = "daqp"):
         self.robot = robot
         self.Q = check_shape("state_weights", state_weights, (NX,), "srb_convex")
