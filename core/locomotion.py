@@ -77,10 +77,20 @@ What a tick returns
 The :class:`WBCCommand` carries: the stance flags (the stance foot until its plan is over and
 the CoM rises), the MPC's forces for the current instant (the step of the last solution that
 contains it, zero for swing feet), the MPC's predicted CoM position and velocity interpolated
-at the current instant, the feedforward CoM acceleration ΣF/m − g, the level orientation
-reference, and foot targets: the contact point for a stance foot, the foothold for a swing
-foot (at ``swing_clearance`` while the CoM rises, descending so that it meets the ground when
-the CoM reaches the touchdown height).
+at the current instant, the feedforward CoM acceleration ΣF/m − g, the MPC's predicted
+orientation and angular velocity with the SRB angular acceleration its forces produce (a level
+reference instead made the WBC correct pitch in stance with forces the MPC had not planned, and
+the pitch rate carried into the flight), and foot targets: the contact point for a stance foot,
+the foothold for a swing foot (at ``swing_clearance`` while the CoM rises, descending so that it
+meets the ground when the CoM reaches the touchdown height), and for the foot that waits for its
+turn its lift-off point, kept ``waiting_foot_margin`` to its own side of the next foothold.
+
+Disturbances
+------------
+In flight only gravity acts on the CoM: a measured velocity jump of more than
+``disturbance_threshold`` (0.1 m/s) is a push, and the foothold planner and the MPC run at once
+instead of at their next 30 Hz slot (after the 6.5 N·s lateral push the touchdown comes 0.1 s
+later, and up to 33 ms of waiting decided whether the foot could reach far enough).
 """
 
 from __future__ import annotations
