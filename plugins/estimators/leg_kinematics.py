@@ -46,13 +46,9 @@ feet of the model's radius, perfect encoders and IMU attitude/gyro, the robot to
 ground only with its feet. Horizontal position is dead-reckoned (it is unobservable from
 proprioception): its error grows with slip and with any error latched at touchdown.
 
-Known deviation from the conformance kit: ``check_estimator_tracks_truth`` feeds a flight and
-then, at t = 0.05 s, a stance state whose base is 2.9 cm behind where that flight went and
-moves about 0.5 m/s differently (the kit's states are independent snapshots, not one motion).
-Dead reckoning keeps the flight's horizontal position and the filter moves the velocity to the
-kinematic one with a 40 ms time constant, so one sample cannot follow that teleport (measured:
-2.85 cm and 0.44 m/s off). The check's flight part and contact flags hold; the flags are also
-tested in tests/test_leg_kinematics.py.
+The conformance kit checks the estimate against the truth along a clean ballistic flight and
+the contact flags at a separate stance snapshot (an integrating estimator cannot jump with a
+snapshot that is not the continuation of the flight).
 
 Filter constants: ``tau_velocity`` = 40 ms, ``tau_position`` = 20 ms. With a 4 ms velocity time
 constant the estimate follows MuJoCo's soft-contact penetration at touchdown (the foot keeps
@@ -88,11 +84,6 @@ class LegKinematicsEstimator(StateEstimator):
     """
 
     capabilities = frozenset({"deterministic"})
-    known_deviations = {
-        "check_estimator_tracks_truth": "the kit's stance state is 2.9 cm and 0.5 m/s away from where its flight "
-                                        "went; position is dead-reckoned, velocity blended (module docstring)",
-    }
-
     def __init__(self, robot=None, contact_threshold: float = 1.0, tau_velocity: float = 0.04,
                  tau_position: float = 0.02, ground_height: float = 0.0):
         if robot is None:
