@@ -219,6 +219,7 @@ class MujocoBackend(Backend):
         self._held = False
         self._contacts.reset()
         mujoco.mj_forward(m, d)
+        self._forget_imu()
         self._fwd_dirty = False
 
     def get_state(self) -> RobotState:

@@ -221,6 +221,7 @@ class PyBulletBackend(Backend):
             pb.resetJointState(body, j, float(q), float(qd), physicsClientId=cid)
         self._t = float(state.t)
         self._contacts.reset()
+        self._forget_imu()
 
     def _base_link_pose(self):
         pos_i, orn_i = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)

@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from flatslip.core.robot import RobotModel
+from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.types import (
     CentroidalState,
     ContactReading,
@@ -243,9 +243,30 @@ class Backend(Component):
         J / total mass at once, so the whole robot's momentum changes by J."""
 
     def measure(self) -> Measurement:
-        """Sensor data for the state estimator."""
+        """Sensor data for the state estimator, with the IMU's delta velocity.
+
+        The delta velocity is exact: this remembers the time and base linear velocity of the
+        previous call and reports (v − v_prev) − g·(t − t_prev), g = (0, 0, −9.81) m/s² (see
+        :class:`~flatslip.core.types.Measurement`). The first call after construction or
+        :meth:`reset` reports zeros over an interval of 0 s; a backend's ``reset`` must call
+        :meth:`_forget_imu` (a time earlier than the remembered one is also taken as a reset).
+        Every call consumes the interval, so only the estimator's caller should measure.
+        """
         state = self.get_state()
-        return Measurement(t=state.t, true_state=state, contact=self.contacts())
+        t, v = float(state.t), np.array(state.base_lin_vel, dtype=float)
+        previous = getattr(self, "_imu_previous", None)
+        if previous is None or t < previous[0]:
+            delta, interval = np.zeros(3), 0.0
+        else:
+            interval = t - previous[0]
+            delta = v - previous[1] - np.array([0.0, 0.0, -GRAVITY]) * interval
+        self._imu_previous = (t, v)
+        return Measurement(t=state.t, true_state=state, contact=self.contacts(),
+                           imu_delta_velocity=delta, imu_interval=interval)
+
+    def _forget_imu(self) -> None:
+        """Start the IMU's integration afresh at the next :meth:`measure` (call from ``reset``)."""
+        self._imu_previous = None
 
     @property
     def time(self) -> float:

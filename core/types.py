@@ -107,11 +107,23 @@ class Measurement:
         t: Time in s.
         true_state: The simulator's full state (ground truth).
         contact: Foot contact reading.
+        imu_delta_velocity: The IMU's delta-velocity output, shape (3,), m/s, world frame, or
+            None when the backend has no accelerometer: the integrated specific force of the
+            base origin over the physics steps since the previous ``measure()`` call,
+            (v(t) − v(t − Δt)) − g·Δt with v the base origin's world-frame linear velocity,
+            g = (0, 0, −9.81) m/s² and Δt = ``imu_interval``. It is zero in a free fall without
+            internal motion; a base impulse J (N·s) applied in the interval adds J / total mass
+            (the backends' impulse changes the base linear velocity, and with it every
+            link's and the CoM's, by J / total mass). Zeros with ``imu_interval`` 0 on the first
+            measurement after a reset.
+        imu_interval: Time covered by ``imu_delta_velocity``, s (0 when it covers nothing).
     """
 
     t: float
     true_state: RobotState
     contact: ContactReading
+    imu_delta_velocity: np.ndarray | None = None
+    imu_interval: float = 0.0
 
 
 @dataclass(frozen=True)

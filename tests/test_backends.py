@@ -226,6 +226,63 @@ def test_com_velocity_is_the_derivative_of_com_position(name, make_backend):
     np.testing.assert_allclose(central, velocities[1:-1], atol=0.02 * np.abs(velocities).max())
 
 
+# -- the IMU's delta velocity ----------------------------------------------------------------------
+@pytest.mark.parametrize("name", BACKENDS)
+def test_imu_delta_velocity_in_free_fall_and_after_an_impulse(name, make_backend):
+    """Free fall without motion: zero specific force; a base impulse J: J / total mass."""
+    backend = make_backend(name)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 2.0], base_quat=quat_from_euler_zyx([0.2, -0.3, 0.5]),
+                                  q=ROBOT.nominal_q))
+    first = backend.measure()
+    assert first.imu_interval == 0.0 and np.allclose(first.imu_delta_velocity, 0.0)
+    backend.step(np.zeros(6), n=5)
+    m = backend.measure()
+    assert m.imu_interval == pytest.approx(5 * DT)
+    np.testing.assert_allclose(m.imu_delta_velocity, 0.0, atol=1e-9)
+    J = np.array([1.5, 6.5, -8.0])
+    backend.apply_base_impulse(J)
+    backend.step(np.zeros(6), n=2)
+    m = backend.measure()
+    np.testing.assert_allclose(m.imu_delta_velocity, J / M_TOTAL, rtol=0.01, atol=0.01 * np.abs(J / M_TOTAL).max())
+    # A reset starts the integration afresh even at the same time.
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 2.0], q=ROBOT.nominal_q, t=m.t))
+    assert backend.measure().imu_interval == 0.0
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_imu_delta_velocity_is_the_base_share_of_a_ballistic_com(name, make_backend, pin_model):
+    """In a flight with the legs driven the base feels internal forces and the CoM none: the
+    IMU's delta velocity plus the change of pinocchio's CoM-minus-base velocity is the CoM's
+    specific force, which the backend's own CoM velocity shows to be ~0."""
+    backend = make_backend(name)
+    backend.reset(tumbling_state(height=3.0))
+    data = pin_model.createData()
+
+    def com_minus_base(m):
+        q, v = state_to_pinocchio(m.true_state)
+        pin.centerOfMass(pin_model, data, q, v)
+        return data.vcom[0] - m.true_state.base_lin_vel
+
+    m = backend.measure()
+    previous, com_vel = com_minus_base(m), backend.com()[1]
+    imu, relative, com_specific = [], [], []
+    for k in range(20):
+        # Hip torques large enough for the base to feel the legs, short enough for no joint stop.
+        backend.step(np.array([0.5, -0.5, 0.1, -0.5, 0.5, -0.1]) * (1 if k < 10 else -1), n=2)
+        m = backend.measure()
+        now, com_vel_now = com_minus_base(m), backend.com()[1]
+        imu.append(m.imu_delta_velocity)
+        relative.append(now - previous)
+        com_specific.append(com_vel_now - com_vel - np.array([0.0, 0.0, -GRAVITY]) * m.imu_interval)
+        previous, com_vel = now, com_vel_now
+    imu, relative, com_specific = np.array(imu), np.array(relative), np.array(com_specific)
+    scale = float(np.abs(imu).max())
+    assert scale > 2e-4  # the base does feel internal forces, so the checks below are not about zeros
+    np.testing.assert_allclose(imu + relative, com_specific, atol=1e-3 * scale)
+    # The CoM's specific force is not exactly zero only from the integrator (about 2 % here).
+    assert np.abs(com_specific).max() < 0.05 * scale
+
+
 # -- dynamics against pinocchio --------------------------------------------------------------------
 @pytest.mark.parametrize("name", BACKENDS)
 def test_torque_response_matches_pinocchio_aba(name, make_backend, pin_model):

@@ -18,7 +18,7 @@ from flatslip.core.criteria import evaluate, passed
 from flatslip.core.interfaces import StateEstimator
 from flatslip.core.runner import simulate
 from flatslip.core.scenarios import load_scenario
-from flatslip.core.types import Measurement
+from flatslip.core.types import Measurement, RobotState
 from flatslip.models import load_robot
 from flatslip.plugins.estimators.leg_kinematics import LegKinematicsEstimator
 
@@ -110,3 +110,50 @@ def test_contact_flags_threshold_and_bad_input():
         est.update({"t": 0.0})
     with pytest.raises(InvalidInputError, match="tau_velocity"):
         LegKinematicsEstimator(load_robot(), tau_velocity=0.0)
+
+
+@pytest.mark.parametrize("backend_name", BACKENDS)
+def test_a_push_in_flight_is_seen_through_the_imu(backend_name):
+    """A base impulse in a tumbling flight: with the IMU's delta velocity the CoM-velocity
+    estimate follows the truth; without it (imu_delta_velocity None) it misses by J / m."""
+    from flatslip.core.registry import Registry
+
+    robot = load_robot()
+    J = np.array([1.0, 6.5, -8.0])
+    errors = {}
+    for with_imu in (True, False):
+        backend = Registry().create("backend", backend_name, robot)
+        try:
+            backend.reset(RobotState.make(base_pos=[0.0, 0.0, 3.0], base_ang_vel=[0.8, -0.5, 0.6],
+                                          base_lin_vel=[0.4, -0.3, 0.5], q=robot.nominal_q,
+                                          qd=np.array([1.0, -2.0, 1.5, -0.5, 0.7, -1.2])))
+            est = LegKinematicsEstimator(robot)
+            est.reset(backend.measure())
+            for k in range(40):
+                if k == 10:
+                    backend.apply_base_impulse(J)
+                backend.step(np.zeros(6), n=2)
+                m = backend.measure()
+                if not with_imu:
+                    m = replace(m, imu_delta_velocity=None, imu_interval=0.0)
+                e = est.update(m)
+            errors[with_imu] = (e.state.base_lin_vel - m.true_state.base_lin_vel,
+                                e.state.base_pos - m.true_state.base_pos)
+        finally:
+            backend.close()
+    print(backend_name, errors)
+    np.testing.assert_allclose(errors[True][0], 0.0, atol=0.01 * np.abs(J).max() / robot.total_mass)
+    # The push came at the start of a 2 ms interval, the estimator puts it in the middle: 1 mm.
+    np.testing.assert_allclose(errors[True][1], 0.0, atol=2e-3)
+    np.testing.assert_allclose(errors[False][0], -J / robot.total_mass, rtol=0.01, atol=1e-3)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("scenario_name", ["push-lateral", "push-vertical"])
+def test_pushes_in_flight_pass_with_leg_kinematics(scenario_name, backend):
+    # 4 s instead of 6: recovery takes under 1 s after the push at 1.2 s on both backends.
+    scenario = replace(load_scenario(scenario_name), duration=4.0)
+    status, metrics, log = run_scenario(scenario, {"estimator": "leg_kinematics", "backend": backend}, plots=False)
+    crit = evaluate(scenario, log, metrics["fell"])
+    print(scenario_name, backend, [c.as_dict() for c in crit])
+    assert status == 0 and passed(crit), [c.as_dict() for c in crit]

@@ -6,7 +6,9 @@ It uses only what the real robot measures:
 * an IMU: ``true_state.base_quat`` (w, x, y, z) and ``true_state.base_ang_vel`` (world frame,
   rad/s), treated as the IMU's (perfect) attitude and gyro outputs;
 * foot force sensors: ``contact.max_normal_force`` (N, per foot) and ``contact.forces``
-  (ground reaction force per foot, world frame, N).
+  (ground reaction force per foot, world frame, N);
+* the IMU's accelerometer, when the backend gives it: ``imu_delta_velocity`` (the base origin's
+  integrated specific force since the previous measurement, world frame, m/s).
 
 It never reads ``true_state.base_pos`` or ``true_state.base_lin_vel`` after :meth:`reset`
 (which starts from the full state, as a real robot starts from a known pose). Orientation,
@@ -24,6 +26,18 @@ with zero linear velocity). Each update of period dt (the control period):
    ballistic flight of the CoM: horizontal velocity constant, vertical falling at −g).
    The force is the latest physics step's, so impacts (one physics step in PyBullet) give a
    poor prediction at touchdown; the correction below dominates there.
+   In flight (no foot in contact at either end of the interval) with an accelerometer, the
+   prediction uses it instead, so a push in flight is seen at once rather than at the next
+   touchdown: V_k = V_{k−1} + g·dt + Δv_imu + (ċ_k − ċ_{k−1}). The CoM's specific-force delta
+   is the base origin's (the IMU's Δv_imu) plus the change of the CoM velocity relative to the
+   base, which carries the internal forces the legs put on the base in flight; a base impulse
+   J gives Δv_imu = J/m, and it changes the CoM velocity by the same J/m (measured on both
+   backends: 0.818 m/s for 6.5 N·s, 1.006 m/s for 8 N·s, equal to 1e-8 for base and CoM).
+   The position takes the push in the middle of the interval (its time in it is unknown).
+   In stance the force prediction is kept: the stance kinematics correct it there, and an
+   integrated accelerometer would only add its drift. Without the pushes seen in flight,
+   the paper's 8 N·s vertical and 6.5 N·s lateral pushes made the robot fall (MuJoCo both,
+   PyBullet the lateral one): the estimate kept the pre-push velocity until touchdown.
 2. Correction, only for feet in contact, blended as a complementary filter (first-order,
    gains dt/τ) so the estimate has no jump at a contact switch:
 
@@ -42,7 +56,7 @@ ground-truth estimator, with no debounce: the maximum over the physics steps alr
 the single-step impacts of PyBullet, and a debounce would delay the stance correction.
 
 Assumptions: flat horizontal ground at a known height, no slip at the feet, rolling sphere
-feet of the model's radius, perfect encoders and IMU attitude/gyro, the robot touches the
+feet of the model's radius, perfect encoders and IMU attitude/gyro/accelerometer, the robot touches the
 ground only with its feet. Horizontal position is dead-reckoned (it is unobservable from
 proprioception): its error grows with slip and with any error latched at touchdown.
 
@@ -62,7 +76,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flatslip.core.errors import InvalidInputError
+from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
 from flatslip.core.robot import GRAVITY
@@ -155,6 +169,7 @@ class LegKinematicsEstimator(StateEstimator):
         self.t = float(measurement.t)
         self.contact = self._contact(measurement)
         self.force = np.asarray(measurement.contact.forces, float).sum(axis=0)
+        self._com_vel_rel = com_vel_rel
         #: Latched foot-sphere centres in the world, m (2, 3); meaningful while in contact.
         self.foot_centre = s.base_pos + centre
         self._ready = True
@@ -171,11 +186,22 @@ class LegKinematicsEstimator(StateEstimator):
         contact = self._contact(measurement)
         force = np.asarray(measurement.contact.forces, float).sum(axis=0)
 
-        # 1. prediction (ballistic in flight); trapezoid of the forces at both ends of the interval
-        acc = self._gravity + 0.5 * (force + self.force) / self.mass
+        # 1. prediction. In flight with an accelerometer: the CoM's specific-force delta is the
+        # base origin's (the IMU) plus the change of the CoM velocity relative to the base.
+        flight = not contact.any() and not self.contact.any()
+        if flight and measurement.imu_delta_velocity is not None and measurement.imu_interval > 0:
+            imu = check_shape("imu_delta_velocity", measurement.imu_delta_velocity, (3,), f"{_NAME}.update")
+            specific = imu + (com_vel_rel - self._com_vel_rel)
+            # When in the interval a push came is unknown: the middle is the unbiased guess.
+            self.P = self.P + self.V * dt + 0.5 * self._gravity * dt * dt + 0.5 * specific * dt
+            self.V = self.V + self._gravity * dt + specific
+        else:
+            # Ballistic in flight; trapezoid of the forces at both ends of the interval.
+            acc = self._gravity + 0.5 * (force + self.force) / self.mass
+            self.P = self.P + self.V * dt + 0.5 * acc * dt * dt
+            self.V = self.V + acc * dt
         self.force = force
-        self.P = self.P + self.V * dt + 0.5 * acc * dt * dt
-        self.V = self.V + acc * dt
+        self._com_vel_rel = com_vel_rel
         base_pos = self.P - com_rel
 
         # Touchdown: latch the sphere centre where the current estimate puts it, on the ground.
