@@ -119,11 +119,12 @@ class RunningController:
     def centroidal(self, estimate: EstimatedState) -> CentroidalState:
         """Centroidal view of the estimated state (CoM and feet from pinocchio)."""
         state = estimate.state
-        dyn = self.dynamics
-        dyn.update(state)
-        return CentroidalState(t=estimate.t, com_pos=dyn.com.copy(), com_vel=dyn.com_vel.copy(),
+        # Only the CoM and the feet: the WBC computes the full dynamics terms itself.
+        com, com_vel = self.dynamics.com_state(state)
+        _, feet = self.dynamics.foot_points(state)
+        return CentroidalState(t=estimate.t, com_pos=com, com_vel=com_vel,
                                euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
-                               foot_pos=dyn.contact_point.copy(), contact=np.asarray(estimate.contact, bool))
+                               foot_pos=feet, contact=np.asarray(estimate.contact, bool))
 
     def reset(self, estimate: EstimatedState) -> None:
         centroidal = self.centroidal(estimate)
