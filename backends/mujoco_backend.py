@@ -209,7 +209,7 @@ class MujocoBackend(Backend):
                                     f"on site {IMU_SITE!r}")
             if m.sensor_noise[k] != 0.0 or m.sensor_cutoff[k] != 0.0:
                 raise FlatslipError(f"MujocoBackend: MJCF sensor {name!r} must have no noise and no cutoff "
-                                    f"(flatslip.core.sensors models the sensors' imperfections)")
+                                    f"(flatslip.core.runtime.sensors models the sensors' imperfections)")
             adr[name] = int(m.sensor_adr[k])
         self._imu_site = site
         self._gyro_adr, self._accel_adr = adr[GYRO_SENSOR], adr[ACCEL_SENSOR]

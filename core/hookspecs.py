@@ -31,4 +31,4 @@ def flatslip_register_components(register: Callable[..., None]) -> None:
 @hookspec
 def flatslip_register_scenarios(register: Callable[..., None]) -> None:
     """Register named scenarios: ``register(scenario)`` with a
-    :class:`flatslip.core.scenarios.Scenario`. Called once when scenarios are listed."""
+    :class:`flatslip.core.runtime.scenarios.Scenario`. Called once when scenarios are listed."""

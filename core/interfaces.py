@@ -316,7 +316,7 @@ class Backend(Component):
           accelerometer as Rᵀ J / (m Δt) (:meth:`_feel_impulse`), so the reading integrates
           over the interval to the push's J / m;
         * ``joint_pos`` and ``joint_vel`` are the ideal (noise-free) encoder readings, the
-          simulator's joint positions and velocities; :mod:`flatslip.core.sensors` adds noise;
+          simulator's joint positions and velocities; :mod:`flatslip.core.runtime.sensors` adds noise;
         * the delta velocity is exact: this remembers the time and base linear velocity of the
           previous call and reports (v − v_prev) − g·(t − t_prev), g = (0, 0, −9.81) m/s² (see
           :class:`~flatslip.core.types.Measurement`). The first call after construction or
@@ -363,7 +363,7 @@ class Backend(Component):
           adds it). Before the first step after :meth:`reset`
           it is the specific force a step with zero joint torques would have.
 
-        Readings are noise-free; :class:`flatslip.core.sensors.SensorModel` adds noise, bias
+        Readings are noise-free; :class:`flatslip.core.runtime.sensors.SensorModel` adds noise, bias
         and quantization. The default returns None (a backend without an IMU); the reference
         backends implement it, and tests/test_backends.py requires it of every registered
         backend (the conformance kit, ``flatslip.core.conformance``, does not check it).

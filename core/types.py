@@ -129,7 +129,7 @@ class Measurement:
             previous tick (not a sensor: what the controller knows it commanded), or None.
 
     A sensor-only estimator reads ``imu_gyro``, ``imu_accel``, ``joint_pos``, ``joint_vel``
-    and ``expected_contact`` and nothing else (``flatslip.core.sensors`` adds noise, bias and
+    and ``expected_contact`` and nothing else (``flatslip.core.runtime.sensors`` adds noise, bias and
     quantization to exactly these readings); ``true_state`` and ``contact`` are the
     simulator's internals, and ``imu_delta_velocity`` is an ideal world-frame reading (it
     uses the true orientation and carries no noise), kept for the ``leg_kinematics`` estimator.

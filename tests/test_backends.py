@@ -402,7 +402,7 @@ def test_accelerometer_is_the_velocity_change_of_the_last_step(name, make_backen
 
 @pytest.mark.parametrize("name", BACKENDS)
 def test_sensor_model_applies_to_a_backend_measurement(name, make_backend):
-    from flatslip.core.sensors import SensorModel, SensorNoise
+    from flatslip.core.runtime.sensors import SensorModel, SensorNoise
 
     backend = make_backend(name)
     backend.reset(tumbling_state())

@@ -1,5 +1,5 @@
 """``flatslip bench``: per-layer figures of a real run, and the QP-backend comparison on QPs
-recorded from a run (:mod:`flatslip.core.cli_bench`). Nothing here asserts a speed."""
+recorded from a run (:mod:`flatslip.core.cli.bench`). Nothing here asserts a speed."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import sys
 import numpy as np
 import pytest
 
-from flatslip.core.cli_bench import bench, compare_solvers, record_qps, spread
+from flatslip.core.cli.bench import bench, compare_solvers, record_qps, spread
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.qp import DenseQP, available_solvers
-from flatslip.core.scenarios import load_scenario
-from flatslip.core.telemetry import LAYER_PERIODS
+from flatslip.core.numerics.qp import DenseQP, available_solvers
+from flatslip.core.runtime.scenarios import load_scenario
+from flatslip.core.runtime.telemetry import LAYER_PERIODS
 
 DURATION = 1.0
 #: Layers timed once per control tick (the estimator also once at reset).
@@ -139,7 +139,7 @@ def test_cli_prints_the_table_and_writes_json(tmp_path):
 
 
 def test_every_run_records_the_telemetry_in_its_metrics():
-    from flatslip.core.cli_run import run_scenario
+    from flatslip.core.cli.run import run_scenario
 
     scenario = load_scenario("fixed-speed").with_overrides(duration=0.5)
     status, metrics, log = run_scenario(scenario, {"backend": "mujoco"}, plots=False)

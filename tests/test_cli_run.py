@@ -145,7 +145,7 @@ def test_model_folder_sensor_noise_file_and_seed_are_used_and_recorded(tmp_path)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["seed"] == 7 and metrics["model"] == "point_biped"
     assert metrics["sensor_noise"]["gyro_noise_density"] == 0.001
-    from flatslip.core.sensors import SensorNoise
+    from flatslip.core.runtime.sensors import SensorNoise
 
     # A file's unset fields take the default preset.
     assert metrics["sensor_noise"]["encoder_counts_per_rev"] == SensorNoise.default().encoder_counts_per_rev
@@ -165,7 +165,7 @@ def test_help_documents_the_exit_statuses():
 def test_sigterm_outside_the_loop_still_exits_143(tmp_path, monkeypatch, capsys):
     """SIGTERM while the stack is built or the final files and figures are written (outside the
     runner's loop) is still exit status 143, not Ctrl-C's 130."""
-    from flatslip.core import cli_run
+    from flatslip.core.cli import run as cli_run
     from flatslip.core.cli import main
 
     def terminated(*args, **kwargs):
@@ -183,10 +183,10 @@ def test_sigterm_outside_the_loop_still_exits_143(tmp_path, monkeypatch, capsys)
 
 
 def test_default_sensor_noise_leaves_a_ground_truth_run_unchanged():
-    from flatslip.core.cli_run import run_scenario
-    from flatslip.core.runner import Perturbations
-    from flatslip.core.scenarios import load_scenario
-    from flatslip.core.sensors import SensorNoise
+    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.runner import Perturbations
+    from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.sensors import SensorNoise
 
     sc = load_scenario("fixed-speed").with_overrides(duration=0.6)
     logs = [run_scenario(sc, {}, plots=False, perturbations=Perturbations(sensor_noise=noise), seed=seed)[2]

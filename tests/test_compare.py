@@ -17,7 +17,7 @@ mean forward speed, t >= 1 s       0.001-0.002 m/s / <= 0.0015 m/s 0.02 m/s
 
 (Two or three versions of the controller while it was being tuned; the 10 s differences
 grow slowly with time, the reason the test runs 3 s; timings after dropping the
-scuffs, see :mod:`flatslip.core.compare`, without which MuJoCo's one-tick re-touch after the
+scuffs, see :mod:`flatslip.core.analysis.compare`, without which MuJoCo's one-tick re-touch after the
 first lift-off made that lift-off differ by 16 ms.)
 
 The two simulators also agree on the number of stances and their feet. Open loop: replayed
@@ -35,11 +35,11 @@ import json
 import numpy as np
 import pytest
 
-from flatslip.core import compare as C
+from flatslip.core.analysis import compare as C
 from flatslip.core.cli import main as cli_main
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.registry import Registry
-from flatslip.core.scenarios import load_scenario
+from flatslip.core.runtime.scenarios import load_scenario
 
 TOUCHDOWN_TOL = 0.020
 LIFTOFF_TOL = 0.020

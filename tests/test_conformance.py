@@ -65,8 +65,8 @@ def test_reference_stack_is_covered():
 # the canonical scenarios are what they claim
 # ---------------------------------------------------------------------------------------------
 def test_canonical_scenarios():
-    from flatslip.core.robot_dynamics import RobotDynamics
-    from flatslip.core.slip import SlipParams
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
+    from flatslip.core.numerics.slip import SlipParams
 
     sc = K.canonical_scenarios()
     robot = load_robot()

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from flatslip.core.bench_wbc import _states_and_commands
-from flatslip.core.robot_dynamics import RobotDynamics
+from flatslip.core.benchmark.wbc import _states_and_commands
+from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.models import load_robot
 
 
@@ -27,8 +27,8 @@ def test_com_and_feet_equals_com_state_and_foot_points():
 
 
 def test_srb_angular_acceleration_equals_the_np_cross_formula():
-    from flatslip.core.locomotion import LocomotionStack
-    from flatslip.core.srb import SRBParams, rotation_zyx
+    from flatslip.core.control.locomotion import LocomotionStack
+    from flatslip.core.numerics.srb import SRBParams, rotation_zyx
 
     class Stack:
         srb = SRBParams()
@@ -46,7 +46,7 @@ def test_srb_angular_acceleration_equals_the_np_cross_formula():
 
 
 def test_clip_row_equals_clip_norm():
-    from flatslip.core.controller import _clip_norm, _clip_row
+    from flatslip.core.control.controller import _clip_norm, _clip_row
 
     rng = np.random.default_rng(1)
     for _ in range(500):
@@ -106,7 +106,7 @@ def test_passive_stance_and_sample_match_a_plain_rk4():
     against the plain per-step RK4 and the separate position / velocity formulas."""
     import math
 
-    from flatslip.core.slip import SlipParams, _rk4_step, simulate_passive_stance
+    from flatslip.core.numerics.slip import SlipParams, _rk4_step, simulate_passive_stance
 
     p = SlipParams()
     c, l0, g = p.stiffness / p.mass, p.rest_length, p.gravity
@@ -174,8 +174,8 @@ def test_foothold_search_reused_only_for_the_same_sagittal_flight():
 def test_single_triple_rotation_equals_the_batched_srb_rotation_bit_for_bit():
     """The controller's per-tick rotation (locomotion._rotation_zyx_one) must stay the exact
     srb.rotation_zyx: closed-loop logs are compared bit for bit after speed changes."""
-    from flatslip.core.locomotion import _rotation_zyx_one
-    from flatslip.core.srb import rotation_zyx
+    from flatslip.core.control.locomotion import _rotation_zyx_one
+    from flatslip.core.numerics.srb import rotation_zyx
 
     rng = np.random.default_rng(7)
     angles = np.concatenate([rng.uniform(-np.pi, np.pi, (20000, 3)), rng.normal(0.0, 0.05, (20000, 3))])

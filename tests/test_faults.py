@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flatslip.core.cli_run import run_scenario
+from flatslip.core.cli.run import run_scenario
 from flatslip.core.errors import SimulationError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.registry import Registry
-from flatslip.core.scenarios import load_scenario
+from flatslip.core.runtime.scenarios import load_scenario
 
 PER_TICK = ("t", "com_pos", "com_vel", "base_pos", "base_quat", "base_omega", "q", "qd", "tau", "contact",
             "foot_pos", "cmd_vx", "phase", "est_base_pos", "est_base_quat", "est_base_lin_vel",
@@ -219,7 +219,7 @@ def test_declared_solver_errors_fall_back_and_the_run_goes_on(registry, layer):
 def test_forced_qp_failures_are_fallback_events(monkeypatch, layer):
     """The layer's dense QP (daqp) fails on 6 consecutive solves: the MPC shifts its previous
     solution, the WBC holds the previous torques; each failure is an event and counted."""
-    from flatslip.core.qp import DenseQP, QPResult
+    from flatslip.core.numerics.qp import DenseQP, QPResult
 
     module = "flatslip.plugins.mpc.srb_convex" if layer == "mpc" else "flatslip.plugins.wbc.tsc_qp"
     first = 15 if layer == "mpc" else 300
@@ -292,8 +292,7 @@ def test_a_diverging_simulator_stops_the_run_with_status_4(registry, tmp_path, m
 
 def test_partial_files_are_flushed_during_the_run(tmp_path, monkeypatch):
     """While the run goes on, the files on disk are complete and describe the run so far."""
-    from flatslip.core import cli_run
-
+    from flatslip.core.cli import run as cli_run
     seen = []
     original = cli_run.write_outputs
 
@@ -362,7 +361,7 @@ def test_a_killed_run_leaves_the_last_flush_readable(tmp_path):
 @pytest.mark.parametrize("perturbation, option", [({"friction": 0.4}, "friction"), ({"payload_mass": 1.0}, "payload_mass")])
 def test_a_backend_without_the_perturbation_option_is_bad_input(registry, tmp_path, perturbation, option):
     from flatslip.core.errors import InvalidInputError
-    from flatslip.core.runner import Perturbations
+    from flatslip.core.runtime.runner import Perturbations
 
     with pytest.raises(InvalidInputError, match=f"no_options.*{option}"):
         run_scenario(short(), {"backend": "no_options"}, tmp_path / "x", plots=False, registry=registry,

@@ -31,9 +31,9 @@ DURATION = 3.0
 @pytest.fixture(scope="module")
 def recording():
     """(initial state, sensor-only measurements, true states, simulator contact flags)."""
-    from flatslip.core.cli_run import DEFAULTS, build_components, initial_state
-    from flatslip.core.controller import build_controller
-    from flatslip.core.scenarios import load_scenario
+    from flatslip.core.cli.run import DEFAULTS, build_components, initial_state
+    from flatslip.core.control.controller import build_controller
+    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.models import load_robot
 
     robot = load_robot()
@@ -83,7 +83,7 @@ def _errors(estimates, truth, start: float = 0.0) -> dict:
 
 
 def _noisy(measurements, noise, seed=0):
-    from flatslip.core.sensors import SensorModel
+    from flatslip.core.runtime.sensors import SensorModel
 
     model = SensorModel(noise, seed=seed)
     return [model.apply(m) for m in measurements]
@@ -105,7 +105,7 @@ def test_noise_off_tracks_the_truth_on_recorded_motion(recording):
 
 
 def test_default_noise_stays_within_documented_bounds(recording):
-    from flatslip.core.sensors import SensorNoise
+    from flatslip.core.runtime.sensors import SensorNoise
 
     s0, sensed, truth, _ = recording
     est = _replay(KinematicKF(initial_state=s0), _noisy(sensed, SensorNoise.default(), seed=3))
@@ -236,10 +236,10 @@ def closed_loop():
     def get(backend: str, scenario: str):
         key = (backend, scenario)
         if key not in _RUNS:
-            from flatslip.core.cli_run import run_scenario
-            from flatslip.core.runner import Perturbations
-            from flatslip.core.scenarios import load_scenario
-            from flatslip.core.sensors import SensorNoise
+            from flatslip.core.cli.run import run_scenario
+            from flatslip.core.runtime.runner import Perturbations
+            from flatslip.core.runtime.scenarios import load_scenario
+            from flatslip.core.runtime.sensors import SensorNoise
 
             _RUNS[key] = run_scenario(load_scenario(scenario), {"backend": backend, "estimator": "kinematic_kf"},
                                       plots=False, perturbations=Perturbations(sensor_noise=SensorNoise.default()))
@@ -276,11 +276,11 @@ def test_the_imu_feels_a_push():
     (the backends apply it as a velocity jump between physics steps and their measure() adds
     it, Backend._feel_impulse): integrated over the tick, the reading's change is J / m in the
     world frame, on both backends."""
-    from flatslip.core.cli_run import DEFAULTS, build_components, initial_state
-    from flatslip.core.controller import build_controller
+    from flatslip.core.cli.run import DEFAULTS, build_components, initial_state
+    from flatslip.core.control.controller import build_controller
     from flatslip.core.conventions import quat_to_matrix
-    from flatslip.core.runner import Push, simulate
-    from flatslip.core.scenarios import load_scenario
+    from flatslip.core.runtime.runner import Push, simulate
+    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.models import load_robot
     from flatslip.plugins.estimators.ground_truth import GroundTruthEstimator
 
@@ -315,9 +315,9 @@ def test_the_imu_feels_a_push():
 def test_estimation_error_and_figure(recording, tmp_path):
     """metrics.estimation_error on a log whose estimate is the truth with a known error: 0.1 m/s
     on the base's forward velocity and 10 mrad of roll; and the estimation figure."""
-    from flatslip.core.metrics import compute_metrics, estimation_error
-    from flatslip.core.plots import plot_estimation
-    from flatslip.core.robot_dynamics import RobotDynamics
+    from flatslip.core.analysis.metrics import compute_metrics, estimation_error
+    from flatslip.core.analysis.plots import plot_estimation
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
     from flatslip.models import load_robot
 
     _, _, truth, contact = recording
@@ -371,9 +371,9 @@ def test_a_payload_is_not_counted_as_estimation_error():
     ground-truth run (estimate = truth) must still be zero: the true base velocity comes from
     the log's base_vel and the true CoM through the same model as the estimated one (before,
     the nominal-model reconstruction reported a 7 mm/s RMS "error")."""
-    from flatslip.core.cli_run import run_scenario
-    from flatslip.core.runner import Perturbations
-    from flatslip.core.scenarios import load_scenario
+    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.runner import Perturbations
+    from flatslip.core.runtime.scenarios import load_scenario
 
     scenario = load_scenario("fixed-speed").with_overrides(duration=1.0)
     status, metrics, log = run_scenario(scenario, {}, plots=False, perturbations=Perturbations(payload_mass=2.5))

@@ -1,4 +1,4 @@
-"""The predicted next touchdown of the MPC horizon (:mod:`flatslip.core.locomotion`).
+"""The predicted next touchdown of the MPC horizon (:mod:`flatslip.core.control.locomotion`).
 
 The stack predicts the next stance by planning it from the CoM state at the instant the
 falling CoM comes within the rest length l0 of the planned foothold (the sagittal leg the stance
@@ -15,10 +15,10 @@ import math
 import numpy as np
 import pytest
 
-from flatslip.core import locomotion
+from flatslip.core.control import locomotion
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.locomotion import LocomotionStack, time_to_leg_length
-from flatslip.core.srb import SRBParams
+from flatslip.core.control.locomotion import LocomotionStack, time_to_leg_length
+from flatslip.core.numerics.srb import SRBParams
 from flatslip.core.types import CentroidalState, GaitCommand
 from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
 from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
@@ -149,10 +149,10 @@ def test_a_normal_fixed_speed_run_records_no_stance_planner_events():
     """``flatslip run`` (fixed-speed, MuJoCo, reference stack): no stance-planner fault at all
     (it had 11), and the run still passes its criteria."""
     pytest.importorskip("mujoco")
-    from flatslip.core.cli_run import run_scenario
-    from flatslip.core.runner import Perturbations
-    from flatslip.core.scenarios import load_scenario
-    from flatslip.core.sensors import SensorNoise
+    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.runner import Perturbations
+    from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.sensors import SensorNoise
 
     status, metrics, _ = run_scenario(load_scenario("fixed-speed"), {"backend": "mujoco"}, plots=False,
                                       perturbations=Perturbations(sensor_noise=SensorNoise.default()))

@@ -1,4 +1,4 @@
-"""Tests of the SRB model (flatslip.core.srb) and the convex MPC plugin ``srb_convex``.
+"""Tests of the SRB model (flatslip.core.numerics.srb) and the convex MPC plugin ``srb_convex``.
 
 Every reference here is built independently of the code under test: finite differences of the
 nonlinear dynamics, scipy's matrix exponential, scipy's solve_ivp, and an explicit step-by-step
@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.registry import Registry
-from flatslip.core.srb import (
+from flatslip.core.numerics.srb import (
     TABLE_I_INERTIA,
     SRBParams,
     SRBSimulator,

@@ -1,4 +1,4 @@
-"""The dense QP layer (flatslip.core.qp) against an independent solver (scipy's SLSQP)."""
+"""The dense QP layer (flatslip.core.numerics.qp) against an independent solver (scipy's SLSQP)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import minimize
 
 from flatslip.core.errors import InvalidInputError, SolverError
-from flatslip.core.qp import DenseQP, available_solvers, solve_qp
+from flatslip.core.numerics.qp import DenseQP, available_solvers, solve_qp
 
 SOLVERS = available_solvers()
 

@@ -21,7 +21,7 @@ import sys
 import numpy as np
 import pytest
 
-from flatslip.core import replay as R  # first: sets MUJOCO_GL before mujoco is imported
+from flatslip.core.analysis import replay as R  # first: sets MUJOCO_GL before mujoco is imported
 from flatslip.core.cli import main as cli_main
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.types import RobotState

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.runner import (
+from flatslip.core.runtime.runner import (
     STATE_NOISE_SIGMA,
     Perturbations,
     Push,
@@ -214,7 +214,7 @@ def test_state_noise_has_the_documented_sigma_and_is_seeded():
 
 
 def test_sensor_noise_reaches_the_estimator_only():
-    from flatslip.core.sensors import SensorNoise
+    from flatslip.core.runtime.sensors import SensorNoise
 
     noise = SensorNoise.default().scaled(10.0)
     result, _, estimator, _ = run(perturbations=Perturbations(sensor_noise=noise, sensor_seed=1))
@@ -299,8 +299,7 @@ def test_events_from_the_controller_are_recorded_and_capped():
         def drain_faults(self):
             return [(self._t, "wbc", "qp_failure", "forced", False)]
 
-    from flatslip.core import runner
-
+    from flatslip.core.runtime import runner
     result, _, _, _ = run(Faulty(), duration=0.1)
     # One at the controller's reset, one per tick.
     assert len(result.events) == 51 and all(isinstance(e, RunEvent) and not e.fatal for e in result.events)

@@ -1,13 +1,13 @@
-"""Scenarios (flatslip.core.scenarios) and run metrics (flatslip.core.metrics)."""
+"""Scenarios (flatslip.core.runtime.scenarios) and run metrics (flatslip.core.analysis.metrics)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from flatslip.core import metrics
+from flatslip.core.analysis import metrics
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.scenarios import (
+from flatslip.core.runtime.scenarios import (
     BUILTIN_SCENARIOS,
     Scenario,
     SpeedSchedule,

@@ -1,4 +1,4 @@
-"""Tests of the sensor noise model (flatslip.core.sensors).
+"""Tests of the sensor noise model (flatslip.core.runtime.sensors).
 
 The statistics are checked on many samples against the configuration: the mean of a
 reading minus the truth is the drawn bias, its standard deviation the noise density over
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.sensors import SensorModel, SensorNoise
+from flatslip.core.runtime.sensors import SensorModel, SensorNoise
 from flatslip.core.types import Measurement
 
 TRUE_GYRO = np.array([0.3, -0.2, 0.1])

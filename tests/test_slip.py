@@ -1,4 +1,4 @@
-"""The shared SLIP model (flatslip.core.slip), checked against scipy's solve_ivp.
+"""The shared SLIP model (flatslip.core.numerics.slip), checked against scipy's solve_ivp.
 
 The reference dynamics here are written out independently of the module under test.
 """
@@ -12,7 +12,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from flatslip.core.errors import InvalidInputError, SolverError
-from flatslip.core.slip import (
+from flatslip.core.numerics.slip import (
     SlipParams,
     flat_inputs,
     passive_fixed_point,
@@ -248,7 +248,7 @@ def test_cli_plan_json(capsys):
 
 
 def test_benchmark_runs():
-    from flatslip.core.bench_planners import run
+    from flatslip.core.benchmark.planners import run
 
     result = run(repeats=3)
     for key in ("passive_stance", "qp_solve", "value_eval", "full_plan", "foothold_search"):
@@ -256,8 +256,8 @@ def test_benchmark_runs():
 
 
 def test_planners_accept_every_speed_a_scenario_accepts():
-    from flatslip.core.scenarios import SPEED_RANGE
-    from flatslip.core.slip import SPEED_LIMIT, check_speed
+    from flatslip.core.runtime.scenarios import SPEED_RANGE
+    from flatslip.core.numerics.slip import SPEED_LIMIT, check_speed
 
     assert SPEED_LIMIT >= max(abs(v) for v in SPEED_RANGE)
     for v in (*SPEED_RANGE, -SPEED_LIMIT, -0.002):

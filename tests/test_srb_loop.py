@@ -1,7 +1,7 @@
 """The reduced-order closed loop: stance planner + foothold planner + ``srb_convex`` on the SRB.
 
 Pass criteria are the MPC issue's, asserted from the simulated trajectory (the loop's log and
-:mod:`flatslip.core.metrics`), never from the controller's belief.
+:mod:`flatslip.core.analysis.metrics`), never from the controller's belief.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatslip.core import metrics
-from flatslip.core.locomotion import (
+from flatslip.core.analysis import metrics
+from flatslip.core.control.locomotion import (
     FLIGHT,
     LEFT_STANCE,
     RIGHT_STANCE,
@@ -18,8 +18,8 @@ from flatslip.core.locomotion import (
     LocomotionStack,
     ModeOrganizer,
 )
-from flatslip.core.scenarios import Scenario, SpeedSchedule, load_scenario
-from flatslip.core.srb import SRBParams, run_reduced_order, srb_params_from_robot
+from flatslip.core.runtime.scenarios import Scenario, SpeedSchedule, load_scenario
+from flatslip.core.numerics.srb import SRBParams, run_reduced_order, srb_params_from_robot
 from flatslip.core.types import CentroidalState, GaitCommand
 from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.scenarios import load_scenario
-from flatslip.core.sweep import (
+from flatslip.core.runtime.scenarios import load_scenario
+from flatslip.core.analysis.sweep import (
     AXES,
     DIRECTIONS,
     Range,
@@ -264,7 +264,7 @@ def test_dask_local_cluster_gives_the_pool_results(pool_sweep, tmp_path):
 @pytest.mark.parametrize("backend", ["mujoco", "pybullet"])
 def test_runs_are_deterministic_across_processes(tmp_path, backend):
     """The same run gives the same trajectory, bit for bit, in this process and in pool workers."""
-    from flatslip.core.sweep import iter_results
+    from flatslip.core.analysis.sweep import iter_results
 
     spec = SweepSpec(SCENARIO.with_overrides(duration=1.6), REF, (backend,),
                      parse_vary(["impulse=4", "direction=right", "phase=stance"]))
@@ -279,7 +279,7 @@ def test_runs_are_deterministic_across_processes(tmp_path, backend):
 
 def test_friction_and_payload_sweep_serial(tmp_path):
     """Non-impulse perturbations reach the backend: on ice (μ = 0.1) the robot slips and falls."""
-    from flatslip.core.sweep import run_sweep
+    from flatslip.core.analysis.sweep import run_sweep
 
     spec = SweepSpec(SCENARIO.with_overrides(duration=2.0), REF, ("mujoco",), parse_vary(["friction=0.1,0.8"]))
     outcome = run_sweep(spec, tmp_path, executor="serial", progress=False)
@@ -295,7 +295,7 @@ def test_friction_and_payload_sweep_serial(tmp_path):
 
 
 def test_a_perturbation_that_changes_no_log_is_reported():
-    from flatslip.core.sweep import ineffective_axes
+    from flatslip.core.analysis.sweep import ineffective_axes
 
     spec = SweepSpec(SCENARIO, REF + ({"estimator": "leg_kinematics"},), ("mujoco",),
                      parse_vary(["sensor_noise=0,1,3", "friction=0.5,0.9"]))
@@ -337,7 +337,7 @@ def test_killed_sweep_resumes_with_the_missing_runs(tmp_path):
 def test_report_of_a_random_sweep_from_known_outcomes(tmp_path):
     """Tables and figures of a random sample, from records whose outcome follows a known rule
     (survive below 3 + direction index N·s): the pooled cells find each threshold."""
-    from flatslip.core.sweep import write_report
+    from flatslip.core.analysis.sweep import write_report
 
     axes = parse_vary(["impulse=1:12", "direction=all", "phase=stance,flight", "phase_fraction=0:0.9",
                        "friction=0.3:1.0"], random=True)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from flatslip.core.swing import min_jerk
+from flatslip.core.control.swing import min_jerk
 
 
 def test_endpoints_are_at_rest():

@@ -1,4 +1,4 @@
-"""Per-layer telemetry (:mod:`flatslip.core.telemetry`): statistics, deadlines, input checks."""
+"""Per-layer telemetry (:mod:`flatslip.core.runtime.telemetry`): statistics, deadlines, input checks."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.telemetry import LAYER_PERIODS, format_table, layer_summary
+from flatslip.core.runtime.telemetry import LAYER_PERIODS, format_table, layer_summary
 
 
 def test_statistics_and_deadline_misses_from_raw_times():

@@ -1,7 +1,7 @@
 """Whole-body controllers ``tsc_qp`` and ``placo_dynamics``.
 
 Independent checks: pinocchio's RNEA and frame Jacobians (computed here, not through
-flatslip.core.robot_dynamics), finite differences along the motion, and the simulators
+flatslip.core.numerics.robot_dynamics), finite differences along the motion, and the simulators
 themselves (every registered backend).
 """
 
@@ -18,7 +18,7 @@ import pytest
 from flatslip.core.conventions import pinocchio_acc_to_world, quat_to_matrix, state_to_pinocchio
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.registry import Registry
-from flatslip.core.robot_dynamics import RobotDynamics
+from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.core.types import RobotState, WBCCommand
 from flatslip.models import load_robot
 from flatslip.plugins.wbc.placo_dynamics import PlacoDynamicsWBC

@@ -7,7 +7,7 @@ Registered as the ``estimator`` named ``kinematic_kf``. It reads, from each
   m/s², base frame): the base IMU;
 * ``joint_pos`` (rad) and ``joint_vel`` (rad/s), canonical order: the joint encoders;
 * ``expected_contact`` ((2,) bool, the controller's stance flags of the previous tick, see
-  :attr:`flatslip.core.controller.RunningController.expected_contact`) and ``t``.
+  :attr:`flatslip.core.control.controller.RunningController.expected_contact`) and ``t``.
 
 It never reads ``true_state`` or ``contact`` during a run. The start is known (decision): a
 robot starts from a known pose, and flatslip's runs start in the air at the top of a flight,
@@ -55,7 +55,7 @@ filter is three independent 4-state filters (x, y, z) and x and y share one cova
 
 Contact (the estimator's, never the simulator's flags)
 ------------------------------------------------------
-The mode organizer of :mod:`flatslip.core.locomotion` enters a stance only when the estimate
+The mode organizer of :mod:`flatslip.core.control.locomotion` enters a stance only when the estimate
 shows a foot on the ground, and the controller's ``expected_contact`` follows the organizer, so
 ``expected_contact`` can announce a lift-off but never a touchdown. Hence:
 
@@ -111,7 +111,7 @@ from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
 from flatslip.core.robot import GRAVITY
-from flatslip.core.robot_dynamics import RobotDynamics
+from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.core.types import EstimatedState, Measurement, RobotState
 
 _NAME = "kinematic_kf"

@@ -3,7 +3,7 @@
 Problem (8) over an n-step horizon of possibly unequal steps (an event-aligned grid)::
 
     min  Σ_k ‖x_{k+1} − x_{k+1}^ref‖²_Q + ‖u_k‖²_R
-    s.t. x_{k+1} = A_k x_k + B_k u_k + g_k                      (7), see flatslip.core.srb
+    s.t. x_{k+1} = A_k x_k + B_k u_k + g_k                      (7), see flatslip.core.numerics.srb
          |f_x|, |f_y| ≤ μ f_z,  f_z_min ≤ f_z ≤ f_z_max         (8c) for feet in stance
          F_i,k = 0                                              (8d) for feet in swing
 
@@ -20,7 +20,7 @@ Decisions (the paper is silent or ambiguous):
 * **(8d) by elimination.** Swing-leg forces are not decision variables at all, so they are zero
   exactly, and the QP shrinks to the stance forces only (3 per stance foot per step).
 * **Condensed, vectorised.** States are eliminated (x = S_x x_0 + S_u U + s_g); because
-  A_c² = 0 the transition products are sums (see :mod:`flatslip.core.srb`), so S_u is built by
+  A_c² = 0 the transition products are sums (see :mod:`flatslip.core.numerics.srb`), so S_u is built by
   two ``einsum`` calls and a mask, without Python loops over step pairs.
 * **Lever arms from the predicted path.** A first solve uses lever arms about the reference
   CoM path; the problem is then re-linearised about the predicted CoM path and orientation of
@@ -35,7 +35,7 @@ Decisions (the paper is silent or ambiguous):
   reference is the CoM's current lateral position, which keeps that error small, and the push
   is recovered either way: the re-linearisation is kept for exactness of (7) about the path
   actually predicted.)
-* **Horizon and grid** are the caller's (:class:`flatslip.core.locomotion.LocomotionStack`:
+* **Horizon and grid** are the caller's (:class:`flatslip.core.control.locomotion.LocomotionStack`:
   0.4 s, event-aligned steps of at most 0.025 s, solved at 30 Hz and at every contact event).
 * **Scaling.** The QP variables are forces in units of body weight (m g), so the Hessian is
   well conditioned for DAQP; this changes nothing in the solution.
@@ -44,7 +44,7 @@ Decisions (the paper is silent or ambiguous):
   pyramid and propagated through (7); ``ok=False`` and the status says why. Before any
   successful solve the fallback shares the body weight between the stance feet. Never NaN.
 
-The QP is solved through :mod:`flatslip.core.qp` (daqp native by default; any dense
+The QP is solved through :mod:`flatslip.core.numerics.qp` (daqp native by default; any dense
 qpsolvers backend by name with ``solver=``).
 """
 
@@ -57,8 +57,8 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
-from flatslip.core.qp import DenseQP, available_solvers
-from flatslip.core.srb import NX, SRBParams, discretize, linearize
+from flatslip.core.numerics.qp import DenseQP, available_solvers
+from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
 #: Table II state weights for x = [Θ, p, ω, ṗ], SI units.

@@ -25,7 +25,7 @@ The QP (the paper's eq. 5, with the changes listed after it)::
   touchdown with l = l0 that is (0, -g), the force-free contact.
 * **Lift-off condition.** The paper's (5c) prints ``ẋ(T) > 0``; the condition a flight
   phase needs is on the vertical velocity, ż(T) > 0 (the paper's own eq. 9). With the
-  gravity term restored in eq. (1b) (see :mod:`flatslip.core.slip`), z̈(T) = -g means the
+  gravity term restored in eq. (1b) (see :mod:`flatslip.core.numerics.slip`), z̈(T) = -g means the
   vertical ground force vanishes; flatslip also imposes ẍ(T) = 0, the horizontal force
   vanishing, which the friction pyramid at t = T would force anyway (f_z = 0 ⇒ f_x = 0).
 * **Ground-force constraints (not in the paper).** The paper's QP leaves the friction cone
@@ -44,11 +44,11 @@ The QP (the paper's eq. 5, with the changes listed after it)::
   in γ, so the problem stays a QP); the reported u2 is the exact flatness inversion. Speed is
   then regulated by foot placement, the foothold planner's job.
 * **Desired lift-off state y_d.** From the command: the passive periodic gait at the
-  commanded flight speed and apex (:func:`flatslip.core.slip.passive_fixed_point`) gives the
+  commanded flight speed and apex (:func:`flatslip.core.numerics.slip.passive_fixed_point`) gives the
   lift-off height z_d and x_d; ẋ_d = commanded speed, ż_d = sqrt(2 g (H - z_d)) so the
   ballistic flight peaks at the commanded apex H, ẍ_d = 0, z̈_d = -g.
 * **Signed speed; hopping in place.** The commanded speed is a signed forward speed with
-  |v| ≤ :data:`flatslip.core.slip.SPEED_LIMIT` (1.5 m/s). The SLIP is mirror-symmetric, so a
+  |v| ≤ :data:`flatslip.core.numerics.slip.SPEED_LIMIT` (1.5 m/s). The SLIP is mirror-symmetric, so a
   negative command gives the mirrored y_d (x_d and ẋ_d change sign), and at 0 m/s y_d is the
   lift-off of vertical bouncing: x_d = 0, z_d = l0, ẋ_d = 0, ż_d = sqrt(2 g (H - l0)). Nothing
   else in the QP depends on the sign.
@@ -84,7 +84,7 @@ from scipy.linalg import lapack as _lapack
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
-from flatslip.core.slip import (
+from flatslip.core.numerics.slip import (
     FixedPoint,
     PassiveStance,
     SlipParams,

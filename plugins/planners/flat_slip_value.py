@@ -9,7 +9,7 @@ stance planner's optimal value V_S over θ with :func:`scipy.optimize.minimize_s
 (bounded Brent), in a window around a guess (the nominal angle plus a speed-error term),
 re-centred when the optimum lands on a window edge. Negative angles are allowed (the foot
 behind the CoM, after a backward push). The commanded speed is signed (0 hops in place, see
-:mod:`flatslip.core.slip`); for a negative command the angle bounds are mirrored, so the
+:mod:`flatslip.core.numerics.slip`); for a negative command the angle bounds are mirrored, so the
 search is the mirror image of the forward one. When the CoM's apex is below l0 the angles with
 l0 cos θ above the apex have no touchdown; the search then covers both admissible intervals.
 The foothold is the contact point on the ground (height ``ground_height``, flat ground),
@@ -44,7 +44,7 @@ from scipy.optimize import minimize_scalar
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import FootholdPlanner, StancePlanner
-from flatslip.core.slip import SlipParams, time_to_touchdown, touchdown_from_flight
+from flatslip.core.numerics.slip import SlipParams, time_to_touchdown, touchdown_from_flight
 from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import FootholdPlanner
-from flatslip.core.slip import SlipParams, liftoff_vertical_speed, passive_fixed_point
+from flatslip.core.numerics.slip import SlipParams, liftoff_vertical_speed, passive_fixed_point
 from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
 
 

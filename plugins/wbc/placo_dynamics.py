@@ -15,7 +15,7 @@ for the other and compare them. How each piece maps onto placo:
   handed to placo, and its placement is moved every tick to foot_radius straight below the
   centre (in the world). placo constrains that material point's acceleration; its ω×(ω×d)
   term is cancelled through the task's feed-forward so the constraint is the same rolling
-  no-slip condition as in ``tsc_qp`` (see :mod:`flatslip.core.robot_dynamics`).
+  no-slip condition as in ``tsc_qp`` (see :mod:`flatslip.core.numerics.robot_dynamics`).
 * **Limits.** ``enable_torque_limits(True)`` (off by default in placo) with the model's limits;
   ``enable_joint_limits(True)`` with ``set_qdd_safe(joint, joint_limit_deceleration)`` and
   ``dt = control_dt``, the joint-limit rule ``tsc_qp`` copies. If that makes the QP infeasible,

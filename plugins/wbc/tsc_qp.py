@@ -2,7 +2,7 @@
 
 One quadratic program per tick over x = [q̈ (12), F (3 per stance foot)], with q̈ in
 pinocchio's convention (local base twist derivative, then joints in canonical order; see
-:mod:`flatslip.core.robot_dynamics`) and F the world-frame ground forces::
+:mod:`flatslip.core.numerics.robot_dynamics`) and F the world-frame ground forces::
 
     min  Σ_tasks w_t ‖J_t q̈ + J̇_t q̇ − ẍ_t^cmd‖²  +  w_F ‖F − F_mpc‖²  +  w_q̈ ‖q̈_joints‖² + w_b ‖q̈_base‖²
     s.t. H_b q̈ + C_b = J_c,bᵀ F                        floating-base rows of (15)/(18b)
@@ -28,7 +28,7 @@ Design choices (where the paper is silent or needs care):
   (centre − r ẑ), so foot references live in the same frame as footholds.
 * **Point foot = rolling sphere.** The stance constraint and the force's point of application
   are the sphere's ground contact point, foot_radius below its centre; the constraint is the
-  rolling no-slip condition (see :mod:`flatslip.core.robot_dynamics`).
+  rolling no-slip condition (see :mod:`flatslip.core.numerics.robot_dynamics`).
 * **Strict convexity.** Small regularisation toward the MPC forces (``w_force``) and on the
   accelerations (``w_joint_acc`` on joints, ``w_base_acc`` on the base) makes the Hessian
   positive definite in every contact configuration, including flight.
@@ -57,9 +57,9 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
-from flatslip.core.qp import DenseQP, available_solvers
+from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.robot import RobotModel
-from flatslip.core.robot_dynamics import RobotDynamics, as_slice
+from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.types import RobotState, WBCCommand, WBCOutput
 
 
@@ -218,7 +218,7 @@ class TaskSpaceQP(WholeBodyController):
 
     Args:
         robot: The robot model (its URDF is loaded with pinocchio).
-        solver: QP solver name (``"daqp"`` by default; see :func:`flatslip.core.qp.available_solvers`).
+        solver: QP solver name (``"daqp"`` by default; see :func:`flatslip.core.numerics.qp.available_solvers`).
         solver_settings: Options passed to the solver.
         fixed_base: Treat the base as welded to the world (test stands,
             ``Backend.hold_base(True)``): the floating-base dynamics rows become q̈_base = 0

@@ -21,7 +21,7 @@ Choosing where ξ should be, relative to the foot, at lift-off fixes the foothol
 Differences from flatslip's reference ``flat_slip_value``: no optimisation and no stance
 planner in the loop (the rule is closed-form, ~20 µs), and the lateral rule comes from the
 same DCM argument rather than a tuned gain. T_s is the passive SLIP stance time of the
-commanded gait (:func:`flatslip.core.slip.passive_fixed_point`), z0 the robot's nominal CoM
+commanded gait (:func:`flatslip.core.numerics.slip.passive_fixed_point`), z0 the robot's nominal CoM
 height.
 
 The touchdown itself is found as in any flight-phase planner: the lead d = p − x_td gives the
@@ -41,7 +41,7 @@ from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import FootholdPlanner
 from flatslip.core.robot import GRAVITY
-from flatslip.core.slip import SlipParams, passive_fixed_point, time_to_touchdown
+from flatslip.core.numerics.slip import SlipParams, passive_fixed_point, time_to_touchdown
 from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
 
 NAME = "capture_point"

@@ -1,0 +1,373 @@
+"""Running metrics computed from a run's log: the simulated trajectory, never controller belief.
+
+Shared by ``flatslip template`` (SRB loop) and ``flatslip run`` (full body). The log is a
+mapping of arrays as in ``log.npz`` (README): ``t`` (T,), ``com_pos`` (T, 3), ``com_vel`` (T, 3),
+``contact`` (T, 2) bool *as the simulator reports it*, ``cmd_vx`` (T,), optionally
+``base_quat`` (T, 4, wxyz).
+
+Definitions (issues "convex MPC" and "closed-loop running"):
+
+* A **flight phase** is a maximal interval with neither foot in contact, at least
+  ``min_flight`` long (default 30 ms: shorter gaps are touchdown bounces, not flights).
+* A **stance** is a maximal interval with a foot in contact; contact gaps shorter than
+  ``min_flight`` are bridged (bounces), so a bouncing touchdown counts as one stance.
+* ``flight_vx_error_mps``: mean over the flight phases whose midpoint lies in the last
+  ``window`` seconds (5 s) of |mean forward CoM speed over the flight − command at that flight|.
+* ``apex_error_m``: likewise with |max CoM height over the flight − commanded apex|.
+* ``fell``: CoM below 0.2 m or base tilt above 45° at any sample (or as the runner says).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flatslip.core.conventions import euler_zyx_from_quat
+from flatslip.core.errors import InvalidInputError
+
+FALL_COM_HEIGHT = 0.2
+FALL_TILT = math.radians(45.0)
+
+
+@dataclass(frozen=True)
+class FlightPhase:
+    """One flight phase of a run.
+
+    Attributes:
+        t_start, t_end: Its bounds in s.
+        mean_vx: Mean forward CoM speed over it, m/s.
+        apex: Highest CoM height in it, m.
+        cmd_vx: Mean commanded speed over it, m/s.
+    """
+
+    t_start: float
+    t_end: float
+    mean_vx: float
+    apex: float
+    cmd_vx: float
+
+    @property
+    def t_mid(self) -> float:
+        """Midpoint time in s."""
+        return 0.5 * (self.t_start + self.t_end)
+
+
+@dataclass(frozen=True)
+class Stance:
+    """One stance: which foot (0 left, 1 right) and when, s."""
+
+    foot: int
+    t_start: float
+    t_end: float
+
+
+def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j) where ``mask`` is True."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(int))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
+
+
+def _check_log(log) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        t = np.asarray(log["t"], float)
+        pos = np.asarray(log["com_pos"], float)
+        vel = np.asarray(log["com_vel"], float)
+        contact = np.asarray(log["contact"], bool)
+    except KeyError as exc:
+        raise InvalidInputError(f"run log is missing the array {exc.args[0]!r}; needs t, com_pos, com_vel, contact") from None
+    T = t.shape[0]
+    for name, arr, shape in (("com_pos", pos, (T, 3)), ("com_vel", vel, (T, 3)), ("contact", contact, (T, 2))):
+        if arr.shape != shape:
+            raise InvalidInputError(f"run log array {name!r} must have shape {shape}, got {arr.shape}")
+    return t, pos, vel, contact
+
+
+def flight_phases(log, min_flight: float = 0.03) -> list[FlightPhase]:
+    """The run's flight phases, in time order (definitions in the module docstring)."""
+    t, pos, vel, contact = _check_log(log)
+    cmd = np.asarray(log.get("cmd_vx", np.full(t.shape, np.nan)), float)
+    out = []
+    for i, j in _intervals(~contact.any(axis=1)):
+        if j - i < 2 or t[j - 1] - t[i] < min_flight:
+            continue
+        out.append(FlightPhase(float(t[i]), float(t[j - 1]), float(vel[i:j, 0].mean()), float(pos[i:j, 2].max()),
+                               float(np.mean(cmd[i:j]))))
+    return out
+
+
+def stances(log, min_flight: float = 0.03) -> list[Stance]:
+    """The run's stances per foot in order of touchdown, bounces bridged."""
+    t, _, _, contact = _check_log(log)
+    out = []
+    for foot in range(2):
+        merged: list[list[float]] = []
+        for i, j in _intervals(contact[:, foot]):
+            if merged and t[i] - merged[-1][1] < min_flight:
+                merged[-1][1] = float(t[j - 1])
+            else:
+                merged.append([float(t[i]), float(t[j - 1])])
+        out += [Stance(foot, a, b) for a, b in merged]
+    return sorted(out, key=lambda s: s.t_start)
+
+
+def alternates(stance_list: list[Stance]) -> bool:
+    """True when consecutive stances use alternating feet."""
+    return all(a.foot != b.foot for a, b in zip(stance_list, stance_list[1:]))
+
+
+def in_window(phases: list[FlightPhase], t0: float, t1: float) -> list[FlightPhase]:
+    """Flight phases whose midpoint lies in [t0, t1]."""
+    return [p for p in phases if t0 <= p.t_mid <= t1]
+
+
+def speed_error(phases: list[FlightPhase]) -> float:
+    """Mean |flight speed − command| in m/s (nan without flights)."""
+    return float(np.mean([abs(p.mean_vx - p.cmd_vx) for p in phases])) if phases else float("nan")
+
+
+def apex_error(phases: list[FlightPhase], apex: float) -> float:
+    """Mean |flight apex − commanded apex| in m (nan without flights)."""
+    return float(np.mean([abs(p.apex - apex) for p in phases])) if phases else float("nan")
+
+
+def time_to_reach(phases: list[FlightPhase], t_from: float, target: float, tol: float) -> float:
+    """Time from ``t_from`` to the end of the first flight after it with speed within ``tol``
+    of ``target`` (m/s); ``inf`` when none."""
+    for p in phases:
+        if p.t_start >= t_from and abs(p.mean_vx - target) <= tol:
+            return p.t_end - t_from
+    return float("inf")
+
+
+def recovery_time(phases: list[FlightPhase], t_from: float, apex: float, tol_vx: float, tol_apex: float) -> float:
+    """Time from ``t_from`` until the start of the flight from which on every flight is within
+    ``tol_vx`` of its command and ``tol_apex`` of ``apex``; ``inf`` if never."""
+    after = [p for p in phases if p.t_start >= t_from]
+    for k, p in enumerate(after):
+        if all(abs(q.mean_vx - q.cmd_vx) <= tol_vx and abs(q.apex - apex) <= tol_apex for q in after[k:]):
+            return p.t_end - t_from
+    return float("inf")
+
+
+def fall_time(log) -> float | None:
+    """First time the logged trajectory meets flatslip's fall criterion, s (None if never)."""
+    t, pos, _, _ = _check_log(log)
+    bad = pos[:, 2] < FALL_COM_HEIGHT
+    if "base_quat" in log:
+        q = np.asarray(log["base_quat"], float)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)  # R[2, 2]
+        bad |= cos_tilt < math.cos(FALL_TILT)
+    idx = np.nonzero(bad)[0]
+    return float(t[idx[0]]) if idx.size else None
+
+
+#: The estimated-state arrays of a log (``flatslip.core.runtime.runner``, "Log arrays").
+EST_KEYS = ("est_base_pos", "est_base_quat", "est_base_lin_vel", "est_base_ang_vel", "est_q", "est_qd")
+
+
+def has_estimates(log) -> bool:
+    """True when ``log`` holds the estimated-state arrays (``est_*``), with at least one row."""
+    return all(k in log for k in EST_KEYS) and len(log["est_base_pos"]) > 0
+
+
+def _com_rows(dyn, pos, quat, lin_vel, ang_vel, q, qd) -> tuple[np.ndarray, np.ndarray]:
+    """Whole-body CoM position and velocity (T, 3) each, from pinocchio at every row."""
+    from flatslip.core.types import RobotState
+
+    com = np.empty((len(pos), 3))
+    com_vel = np.empty((len(pos), 3))
+    for k in range(len(pos)):
+        s = RobotState(t=0.0, base_pos=pos[k], base_quat=quat[k], base_lin_vel=lin_vel[k],
+                       base_ang_vel=ang_vel[k], q=q[k], qd=qd[k])
+        com[k], com_vel[k] = dyn.com_state(s)
+    return com, com_vel
+
+
+def estimated_com(log, robot=None) -> tuple[np.ndarray, np.ndarray]:
+    """The CoM position and velocity the controller saw: pinocchio at the ``est_*`` rows.
+
+    Returns:
+        (com (T, 3) m, com_vel (T, 3) m/s), world frame.
+    """
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
+
+    if not has_estimates(log):
+        raise InvalidInputError(f"the log has no estimated-state arrays; needs {', '.join(EST_KEYS)}")
+    if robot is None:
+        from flatslip.models import load_robot
+
+        robot = load_robot()
+    a = {k: np.asarray(log[k], float) for k in EST_KEYS}
+    return _com_rows(RobotDynamics(robot), a["est_base_pos"], a["est_base_quat"], a["est_base_lin_vel"],
+                     a["est_base_ang_vel"], a["est_q"], a["est_qd"])
+
+
+def true_base_velocity(log, robot=None) -> np.ndarray:
+    """The simulator's base-origin linear velocity (T, 3), m/s, world frame, from the log.
+
+    Logs from ``flatslip run`` keep it (``base_vel``). For older logs, with only the CoM
+    velocity: with the joints, orientation and angular velocity it gives the base's exactly
+    for the nominal model: v_base = v_com − ċ, ċ the CoM velocity with the base origin's linear
+    velocity set to zero (pinocchio; the CoM velocity is linear in v_base with unit
+    coefficient, so this is exact, not a finite difference). It is not exact with a payload
+    (the simulated CoM is not the nominal model's).
+    """
+    if "base_vel" in log and len(log["base_vel"]) == len(log["t"]):
+        return np.asarray(log["base_vel"], float)
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
+
+    if robot is None:
+        from flatslip.models import load_robot
+
+        robot = load_robot()
+    T = len(log["t"])
+    zeros = np.zeros((T, 3))
+    _, rel = _com_rows(RobotDynamics(robot), zeros, np.asarray(log["base_quat"], float), zeros,
+                       np.asarray(log["base_omega"], float), np.asarray(log["q"], float), np.asarray(log["qd"], float))
+    return np.asarray(log["com_vel"], float) - rel
+
+
+def estimation_error(log, robot=None) -> dict:
+    """How far the state the controller saw (``est_*``) was from the simulator's, over the run.
+
+    Errors are estimate minus truth at the same tick, over every row of the log:
+
+    * ``base_velocity_*``: base-origin linear velocity, world frame, m/s: RMS and max of the
+      error vector's norm, and the RMS per axis (``base_velocity_rms_xyz_mps``);
+    * ``com_velocity_*``: the whole-body CoM velocity the controller computed from the
+      estimate (pinocchio) against the same computed from the simulator's state (with
+      ``base_vel`` in the log; else against the simulator's CoM), m/s (norm);
+    * ``com_height_*``: the CoM height, m (absolute error);
+    * ``roll_*``, ``pitch_*``: Z-Y-X Euler angles of the base, rad (absolute error, wrapped);
+      ``yaw_max_rad``: largest yaw error (the yaw is unobservable: it drifts);
+    * ``contact_agreement``: fraction of ticks whose estimated contact flags equal the
+      simulator's (both feet).
+
+    Args:
+        log: Run arrays with the ground truth (``com_pos``, ``com_vel``, ``base_quat``,
+            ``base_omega``, ``q``, ``qd``) and the ``est_*`` arrays.
+        robot: The :class:`~flatslip.core.robot.RobotModel` of the run (default: the built-in biped).
+
+    Raises:
+        InvalidInputError: When the log has no ``est_*`` arrays or their length differs from ``t``.
+    """
+    if not has_estimates(log):
+        raise InvalidInputError(f"the log has no estimated-state arrays; needs {', '.join(EST_KEYS)}")
+    T = len(log["t"])
+    for k in EST_KEYS:
+        if len(log[k]) != T:
+            raise InvalidInputError(f"log array {k!r} has {len(log[k])} rows, expected {T} (one per t)")
+    if robot is None:
+        from flatslip.models import load_robot
+
+        robot = load_robot()
+    com_est, com_vel_est = estimated_com(log, robot)
+    v_true = true_base_velocity(log, robot)
+    v_err = np.asarray(log["est_base_lin_vel"], float) - v_true
+    v_norm = np.linalg.norm(v_err, axis=1)
+    if "base_vel" in log and len(log["base_vel"]) == T:
+        # The true CoM through the same model as the estimated one, so that a model error (a
+        # payload the controller does not know) is not counted as an estimation error.
+        from flatslip.core.numerics.robot_dynamics import RobotDynamics
+
+        com_true, com_vel_true = _com_rows(RobotDynamics(robot), np.asarray(log["base_pos"], float),
+                                           np.asarray(log["base_quat"], float), v_true,
+                                           np.asarray(log["base_omega"], float), np.asarray(log["q"], float),
+                                           np.asarray(log["qd"], float))
+    else:
+        com_true, com_vel_true = np.asarray(log["com_pos"], float), np.asarray(log["com_vel"], float)
+    cv_norm = np.linalg.norm(com_vel_est - com_vel_true, axis=1)
+    dz = np.abs(com_est[:, 2] - com_true[:, 2])
+    e_est = np.array([euler_zyx_from_quat(q) for q in np.asarray(log["est_base_quat"], float)])
+    e_true = np.array([euler_zyx_from_quat(q) for q in np.asarray(log["base_quat"], float)])
+    de = np.abs((e_est - e_true + np.pi) % (2 * np.pi) - np.pi)
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x))))
+
+    out = {
+        "base_velocity_rms_mps": rms(v_norm),
+        "base_velocity_max_mps": float(v_norm.max()),
+        "base_velocity_rms_xyz_mps": [rms(v_err[:, i]) for i in range(3)],
+        "com_velocity_rms_mps": rms(cv_norm),
+        "com_velocity_max_mps": float(cv_norm.max()),
+        "com_height_rms_m": rms(dz),
+        "com_height_max_m": float(dz.max()),
+        "roll_rms_rad": rms(de[:, 0]),
+        "roll_max_rad": float(de[:, 0].max()),
+        "pitch_rms_rad": rms(de[:, 1]),
+        "pitch_max_rad": float(de[:, 1].max()),
+        "yaw_max_rad": float(de[:, 2].max()),
+    }
+    if "est_contact" in log and "contact" in log and len(log["est_contact"]) == T:
+        same = np.all(np.asarray(log["est_contact"], bool) == np.asarray(log["contact"], bool), axis=1)
+        out["contact_agreement"] = float(np.mean(same))
+    return out
+
+
+def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = None,
+                    fall_time_s: float | None = None, min_flight: float = 0.03, robot=None,
+                    estimation: bool = True) -> dict:
+    """The metrics of a run (see the module docstring).
+
+    Args:
+        log: The run's arrays.
+        apex: Commanded apex height, m.
+        window: Length in s of the final window of the speed and apex errors.
+        fell, fall_time_s: The runner's fall verdict; when None they are computed from the log.
+        min_flight: Shortest contact-free interval counted as a flight, s.
+        robot: The run's :class:`~flatslip.core.robot.RobotModel`, for ``estimation_error``
+            (default: the built-in biped).
+        estimation: Include ``estimation_error`` when the log has the ``est_*`` arrays (False
+            skips its pinocchio pass over the log, ~40 ms per simulated second).
+
+    Returns:
+        A JSON-friendly dict with ``fell``, ``fall_time_s``, ``n_stances``, ``n_flights``,
+        ``alternating``, ``flight_vx_error_mps``, ``apex_error_m``, ``max_lateral_drift_m``,
+        ``max_yaw_drift_rad`` (null without ``base_quat``), ``duration_s``, and, when the log
+        has the ``est_*`` arrays, ``estimation_error`` (:func:`estimation_error`).
+    """
+    t, pos, _, _ = _check_log(log)
+    if fall_time_s is None and fell is None:
+        fall_time_s = fall_time(log)
+    if fell is None:
+        fell = fall_time_s is not None
+    phases = flight_phases(log, min_flight)
+    st = stances(log, min_flight)
+    t_end = float(t[-1]) if t.size else 0.0
+    last = in_window(phases, t_end - window, t_end)
+    yaw_drift = None
+    if "base_quat" in log and len(log["base_quat"]):
+        yaw = np.unwrap([euler_zyx_from_quat(q)[2] for q in np.asarray(log["base_quat"], float)])
+        yaw_drift = float(np.max(np.abs(yaw - yaw[0])))
+
+    def clean(v):
+        return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+
+    out = {
+        "duration_s": float(t_end - t[0]) if t.size else 0.0,
+        "fell": bool(fell),
+        "fall_time_s": fall_time_s,
+        "n_stances": len(st),
+        "n_flights": len(phases),
+        "alternating": alternates(st),
+        "flight_vx_error_mps": clean(speed_error(last)),
+        "apex_error_m": clean(apex_error(last, apex)),
+        "max_lateral_drift_m": float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else 0.0,
+        "max_yaw_drift_rad": yaw_drift,
+    }
+    if estimation and has_estimates(log) and "base_omega" in log and "q" in log:
+        out["estimation_error"] = estimation_error(log, robot)
+    return out
+
+
+def timing_summary(values) -> dict:
+    """p50, p99 and max in ms of compute times given in s, and their count."""
+    if not len(values):
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    a = np.asarray(values, float) * 1e3
+    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": int(a.size)}

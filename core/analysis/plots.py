@@ -1,0 +1,131 @@
+"""The paper's figures from a run log (``log.npz`` arrays), as PNG files.
+
+Everything plotted is the simulated robot's state as the backend reports it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _flight_spans(ax, t: np.ndarray, phase: np.ndarray) -> None:
+    flight = phase == 0
+    edges = np.flatnonzero(np.diff(flight.astype(int)))
+    starts = [0] if flight[:1].any() else []
+    starts += [i + 1 for i in edges if flight[i + 1]]
+    for s in starts:
+        e = s
+        while e + 1 < len(flight) and flight[e + 1]:
+            e += 1
+        ax.axvspan(t[s], t[e], color="0.9", lw=0)
+
+
+def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
+    """Fig. 3: forward CoM velocity and CoM height against time (flight phases shaded)."""
+    plt = _pyplot()
+    t, v, z = log["t"], log["com_vel"][:, 0], log["com_pos"][:, 2]
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+    for ax in (a1, a2):
+        _flight_spans(ax, t, log["phase"])
+    a1.plot(t, v, label="CoM forward velocity")
+    a1.plot(t, log["cmd_vx"], "--", label="command")
+    a1.set_ylabel("v_x [m/s]")
+    a1.legend(loc="lower right")
+    a2.plot(t, z, label="CoM height")
+    a2.set_ylabel("z [m]")
+    a2.set_xlabel("t [s]")
+    if title:
+        a1.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_command_tracking(log: dict, path: Path, title: str = "") -> Path:
+    """Fig. 4: commanded against actual forward velocity."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(log["t"], log["com_vel"][:, 0], label="actual CoM v_x")
+    ax.plot(log["t"], log["cmd_vx"], "--", label="command")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("v_x [m/s]")
+    ax.legend()
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_push(log: dict, path: Path, lateral: bool, window: tuple[float, float] = (-1.0, 3.0), title: str = "") -> Path:
+    """Figs. 5 and 6: forward velocity and CoM sagittal (x, z) or lateral (y) position around the impulse."""
+    plt = _pyplot()
+    t = log["t"]
+    t_push = float(log["pushes"][0, 0]) if len(log["pushes"]) else float(t[len(t) // 2])
+    sel = (t >= t_push + window[0]) & (t <= t_push + window[1])
+    fig, axes = plt.subplots(3 if not lateral else 2, 1, sharex=True, figsize=(8, 6))
+    axes[0].plot(t[sel], log["com_vel"][sel, 0], label="CoM v_x")
+    axes[0].plot(t[sel], log["cmd_vx"][sel], "--", label="command")
+    axes[0].set_ylabel("v_x [m/s]")
+    axes[0].legend(loc="lower right")
+    if lateral:
+        axes[1].plot(t[sel], log["com_pos"][sel, 1])
+        axes[1].set_ylabel("CoM y [m]")
+    else:
+        axes[1].plot(t[sel], log["com_pos"][sel, 0])
+        axes[1].set_ylabel("CoM x [m]")
+        axes[2].plot(t[sel], log["com_pos"][sel, 2])
+        axes[2].set_ylabel("CoM z [m]")
+    for ax in axes:
+        ax.axvline(t_push, color="r", lw=1)
+    axes[-1].set_xlabel("t [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
+    """Estimated against true CoM velocity (x, y, z), and the CoM height error, against time.
+
+    The estimated CoM is the controller's view: pinocchio at the logged estimate (``est_*``
+    arrays, :func:`flatslip.core.analysis.metrics.estimated_com`); the truth is the simulator's.
+    Flight phases are shaded.
+    """
+    from flatslip.core.analysis.metrics import estimated_com
+
+    plt = _pyplot()
+    com_est, vel_est = estimated_com(log, robot)
+    t = log["t"]
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8))
+    for ax in axes:
+        _flight_spans(ax, t, log["phase"])
+    for i, (ax, name) in enumerate(zip(axes[:3], ("x", "y", "z"))):
+        ax.plot(t, log["com_vel"][:, i], label="true (simulator)")
+        ax.plot(t, vel_est[:, i], "--", label="estimated")
+        ax.set_ylabel(f"CoM v_{name} [m/s]")
+    axes[0].legend(loc="lower right")
+    axes[3].plot(t, 1e3 * (com_est[:, 2] - log["com_pos"][:, 2]))
+    axes[3].set_ylabel("CoM height error [mm]")
+    axes[3].set_xlabel("t [s]")
+    if title:
+        axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

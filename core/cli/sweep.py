@@ -1,0 +1,181 @@
+"""``flatslip sweep``: robustness sweeps of a scenario over perturbations (see :mod:`flatslip.core.analysis.sweep`).
+
+::
+
+    flatslip sweep --scenario fixed-speed --duration 4 --out runs/sweep \\
+        --vary impulse=2:10:5 direction=all phase=stance,flight phase_fraction=0.25,0.5,0.75
+
+    # the same runs on an existing Dask cluster
+    flatslip sweep ... --executor dask --address tcp://scheduler:8786
+
+    # a seeded random sample of 200 points, two WBCs, both backends
+    flatslip sweep --sample 200 --seed 1 --vary impulse=1:12 direction=all phase=stance,flight \\
+        phase_fraction=0:0.95 friction=0.4:1.0 --wbc tsc_qp placo_dynamics --backend mujoco pybullet
+
+Rerunning with the same ``--out`` skips the runs already stored in ``results.jsonl``. The
+perturbation names, value syntax, outputs, definitions and exit statuses are documented in
+:mod:`flatslip.core.analysis.sweep`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from pathlib import Path
+
+from flatslip.core.errors import InvalidInputError
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``sweep`` subcommand."""
+    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.analysis.sweep import AXES, EXECUTORS
+
+    names = ", ".join(f"{a.name} ({a.help}; {a.valid()})" for a in AXES.values())
+    p = subparsers.add_parser(
+        "sweep",
+        help="robustness sweep: many runs of a scenario under impulses, friction, payload, noise, delay",
+        description="Run a scenario over a grid or a seeded random sample of perturbations, per plugin stack "
+                    "and backend, in parallel and resumably; report survival rates and the largest "
+                    "recoverable impulse per direction and phase (CSV, JSON, PNG heatmaps).",
+        epilog="Example: flatslip sweep --duration 4 --vary impulse=2:10:5 direction=all phase=stance,flight "
+               "phase_fraction=0.25,0.5,0.75 --out runs/sweep",
+    )
+    p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
+    p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s")
+    p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
+    p.add_argument("--duration", type=float, default=None, help="simulated time of each run, s")
+    p.add_argument("--vary", action="append", nargs="+", default=[], metavar="NAME=VALUES",
+                   help=f"a perturbation and its values: a,b,c or LO:HI:N (N values), or LO:HI with --sample. "
+                        f"Names: {names}")
+    p.add_argument("--sample", type=int, default=None, metavar="N",
+                   help="draw N random points (seeded by --seed) instead of the full grid")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random sample and of each run's noise (default 0)")
+    p.add_argument("--backend", nargs="+", default=[DEFAULTS["backend"]], help="simulator backend(s) (default: mujoco)")
+    for kind in ("stance_planner", "foothold_planner", "mpc", "wbc", "estimator"):
+        p.add_argument("--" + kind.replace("_", "-"), nargs="+", default=[DEFAULTS[kind]], dest=kind,
+                       help=f"{kind.replace('_', ' ')} plugin(s); several give one stack per combination "
+                            f"(default: {DEFAULTS[kind]})")
+    p.add_argument("--executor", choices=EXECUTORS, default="process",
+                   help="process: a local process pool (default); dask: an existing Dask cluster at --address; "
+                        "serial: in this process")
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: os.cpu_count()); "
+                                                               "a Dask cluster uses its own workers")
+    p.add_argument("--address", default=None, help="Dask scheduler address, tcp://HOST:PORT (with --executor dask)")
+    p.add_argument("--out", default=None, help="output folder (default: runs/sweep-<scenario>-<time>); "
+                                               "reuse it to resume an interrupted sweep")
+    p.add_argument("--max-runs", type=int, default=None, help="run at most N new runs, then stop (resumable)")
+    p.add_argument("--report-only", action="store_true", help="run nothing; rewrite the report from the stored runs")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG heatmaps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+
+def spec_from_args(args: argparse.Namespace):
+    """The :class:`~flatslip.core.analysis.sweep.SweepSpec` of the command line (bad input raises
+    :class:`InvalidInputError`)."""
+    from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.analysis.sweep import STACK_KINDS, SweepSpec, parse_vary
+
+    scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
+    items = [item for group in args.vary for item in group]
+    axes = parse_vary(items, random=args.sample is not None)
+    stacks = tuple(dict(zip(STACK_KINDS, combo))
+                   for combo in itertools.product(*(_unique(getattr(args, k), k) for k in STACK_KINDS)))
+    return SweepSpec(scenario, stacks, tuple(_unique(args.backend, "backend")), axes, args.sample, args.seed)
+
+
+def _unique(values: list[str], what: str) -> list[str]:
+    if len(set(values)) != len(values):
+        raise InvalidInputError(f"--{what.replace('_', '-')}: {values} names a plugin twice")
+    return list(values)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """The ``flatslip sweep`` command; returns the exit status."""
+    from flatslip.core.analysis.sweep import (
+        ResultStore,
+        check_support,
+        connect_dask,
+        run_sweep,
+        write_report,
+    )
+
+    spec = spec_from_args(args)
+    runs = spec.runs()
+    check_support(spec)
+    if args.executor == "dask" and not args.report_only:
+        connect_dask(args.address).close()  # fail now, before anything is written, if nobody answers
+    elif args.address:
+        raise InvalidInputError("--address is only used with --executor dask")
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{spec.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.report_only:
+        stored = ResultStore(out / "results.jsonl").load()
+        records = {r["run_id"]: stored[r["run_id"]] for r in runs if r["run_id"] in stored}
+        if not records:
+            raise InvalidInputError(f"--report-only: no stored run of this sweep in {out / 'results.jsonl'}")
+        write_report(out, spec, records, plots=not args.no_plots)
+        print(_summary_text(out, spec, records, len(runs), 0, 0))
+        return 0 if len(records) == len(runs) else 1
+    print(f"flatslip sweep: {len(runs)} runs ({len(spec.stacks)} stack(s) x {len(spec.backends)} backend(s) x "
+          f"{len(runs) // (len(spec.stacks) * len(spec.backends))} points) on {args.executor}, output {out}",
+          file=sys.stderr)
+    import signal
+
+    def on_sigterm(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")  # stop like Ctrl-C: the finished runs are stored
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        outcome = run_sweep(spec, out, executor=args.executor, workers=args.workers, address=args.address,
+                            max_runs=args.max_runs, progress=not args.quiet, plots=not args.no_plots)
+    except KeyboardInterrupt:
+        stored = ResultStore(out / "results.jsonl").load()
+        done = sum(1 for r in runs if r["run_id"] in stored)
+        print(f"\nflatslip sweep: interrupted; {done}/{len(runs)} runs stored in {out}; rerun the same command "
+              "to finish", file=sys.stderr)
+        return 130
+    except InvalidInputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a broken pool or lost cluster: the stored runs are kept
+        print(f"flatslip sweep: the executor failed: {type(exc).__name__}: {exc}; the finished runs are stored in "
+              f"{out / 'results.jsonl'}; rerun to resume", file=sys.stderr)
+        return 3
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    print(_summary_text(out, spec, outcome.records, outcome.total, outcome.skipped, outcome.ran))
+    return 0 if outcome.complete else 1
+
+
+def _summary_text(out: Path, spec, records: dict, total: int, skipped: int, ran: int) -> str:
+    from flatslip.core.analysis.sweep import summarize
+
+    summary = summarize(spec, records)
+    lines = [f"flatslip sweep: {len(records)}/{total} runs stored ({skipped} were already stored, {ran} run now)"]
+    for row in summary["survival"]:
+        if row["axis"] == "all":
+            lines.append(f"  {row['backend']} / {row['stack']}: survived {row['survived']}/{row['runs']} "
+                         f"({row['survival_rate']:.0%})")
+    pooled = [r for r in summary["recoverable_impulse"]
+              if r["phase_fraction"] == "all" or not any(x["phase_fraction"] == "all" for x in summary["recoverable_impulse"]
+                                                         if x["direction"] == r["direction"] and x["phase"] == r["phase"]
+                                                         and x["backend"] == r["backend"] and x["stack"] == r["stack"])]
+    if pooled:
+        lines.append("  largest recoverable impulse [N·s] (every tested magnitude up to it survived):")
+        for r in pooled:
+            bound = "all tested survived" if r["all_survived"] else f"first failure {r['first_failure_Ns']:g}"
+            frac = "" if r["phase_fraction"] == "all" else f" {r['phase_fraction']:g}"
+            lines.append(f"    {r['backend']} / {r['stack']} {r['direction']:>8} {r['phase']}{frac}: "
+                         f"{r['recoverable_impulse_Ns']:g} ({bound}{', non-monotone' if r['non_monotone'] else ''})")
+    for note in summary["notes"]:
+        lines.append(f"  note: {note}")
+    if summary["push_phase_mismatches"]:
+        lines.append(f"  warning: {summary['push_phase_mismatches']} push(es) landed in another phase than asked")
+    if summary["pushes_not_applied"]:
+        lines.append(f"  note: {summary['pushes_not_applied']} run(s) ended before their push landed")
+    if summary["errors"]:
+        lines.append(f"  {summary['errors']} run(s) ended with an error (see runs.csv)")
+    lines.append(f"  outputs: {out}")
+    return "\n".join(lines)

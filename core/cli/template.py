@@ -1,0 +1,132 @@
+"""``flatslip template``: run the planning stack on the reduced-order SRB model.
+
+The template is the whole planning side of flatslip (stance planner, foothold planner, convex
+MPC, mode organizer) closed around the single-rigid-body simulator of
+:mod:`flatslip.core.numerics.srb` instead of the full robot: a fast test bed for planners.
+
+Writes into ``--out`` (default ``runs/template-<scenario>-<time>``):
+
+* ``metrics.json``: ``fell``, ``fall_time_s``, ``n_stances``, ``flight_vx_error_mps`` and
+  ``apex_error_m`` (over the last 5 s, :mod:`flatslip.core.analysis.metrics`), ``alternating``,
+  ``max_lateral_drift_m``, ``max_yaw_drift_rad``, ``scenario``, ``plugins``, ``duration_s``,
+  ``realtime_factor``, ``timing_ms`` (per layer: p50, p99, max), ``mpc_failures``.
+* ``log.npz``: the run's arrays at the control rate (see
+  :class:`flatslip.core.numerics.srb.SRBRunResult`): ``t``, ``com_pos``, ``com_vel``, ``base_quat``,
+  ``base_omega``, ``contact``, ``foot_pos``, ``forces``, ``cmd_vx``, ``phase``, ``pushes``.
+
+Exit status: 0 no fall, 1 the SRB fell, 2 bad input, 3 a plugin failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``template`` subcommand."""
+    p = subparsers.add_parser(
+        "template",
+        help="run the planning stack (planners + MPC) on the reduced-order SRB model",
+        description="Closed loop of stance planner, foothold planner and convex MPC on a "
+                    "single-rigid-body simulator (massless legs, point feet).",
+    )
+    p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
+    p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s (replaces the schedule)")
+    p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
+    p.add_argument("--duration", type=float, default=None, help="simulated time, s")
+    p.add_argument("--stance-planner", default="flat_slip", help="stance planner plugin (default: flat_slip)")
+    p.add_argument("--foothold-planner", default="flat_slip_value", help="foothold planner plugin (default: flat_slip_value)")
+    p.add_argument("--mpc", default="srb_convex", help="MPC plugin (default: srb_convex)")
+    p.add_argument("--out", default=None, help="output folder (default: runs/template-<scenario>-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=run_template)
+
+
+def build_stack(stance_planner: str = "flat_slip", foothold_planner: str = "flat_slip_value",
+                mpc: str = "srb_convex", robot=None, registry=None):
+    """A :class:`~flatslip.core.control.locomotion.LocomotionStack` from registered plugins.
+
+    Raises:
+        InvalidInputError: A name is not registered (the message lists the available ones).
+    """
+    from flatslip.core.control.locomotion import LocomotionStack
+    from flatslip.core.registry import get_registry
+    from flatslip.core.numerics.srb import srb_params_from_robot
+
+    registry = registry or get_registry()
+    for kind, name in (("stance_planner", stance_planner), ("foothold_planner", foothold_planner), ("mpc", mpc)):
+        try:
+            registry.get(kind, name)  # unknown names: bad input, before anything is built
+        except UnknownComponentError as exc:
+            raise InvalidInputError(str(exc)) from None
+    sp = registry.create("stance_planner", stance_planner, robot)
+    fh = registry.create("foothold_planner", foothold_planner, robot, stance_planner=sp)
+    m = registry.create("mpc", mpc, robot)
+    return LocomotionStack(sp, fh, m, srb=srb_params_from_robot(robot))
+
+
+def _load_robot():
+    try:
+        from flatslip.models import load_robot
+
+        return load_robot()
+    except Exception:  # noqa: BLE001 - the SRB loop runs on Table I without a robot model
+        return None
+
+
+def run_template(args: argparse.Namespace) -> int:
+    """Run the template loop and write its outputs; returns the exit status."""
+    from flatslip.core.analysis.metrics import compute_metrics, timing_summary
+    from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.numerics.srb import run_reduced_order
+
+    scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
+    robot = _load_robot()
+    stack = build_stack(args.stance_planner, args.foothold_planner, args.mpc, robot)
+    out = Path(args.out) if args.out else Path("runs") / f"template-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
+
+    def progress(t: float, duration: float) -> None:
+        if not args.quiet:
+            print(f"\rtemplate {scenario.name}: {t:6.2f} / {duration:.2f} s", end="", file=sys.stderr, flush=True)
+
+    status, error = 0, None
+    try:
+        result = run_reduced_order(scenario, stack, progress=progress)
+    except FlatslipError as exc:
+        status, error, result = 3, f"{type(exc).__name__}: {exc}", None
+    if not args.quiet:
+        print(file=sys.stderr)
+    metrics: dict = {"scenario": scenario.name, "scenario_definition": scenario.as_dict(),
+                     "plugins": {"stance_planner": args.stance_planner, "foothold_planner": args.foothold_planner,
+                                 "mpc": args.mpc},
+                     "error": error}
+    if result is not None:
+        metrics.update(compute_metrics(result.log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time))
+        sim_time = float(result.log["t"][-1]) if result.log["t"].size else 0.0
+        metrics["realtime_factor"] = sim_time / result.wall_time if result.wall_time > 0 else None
+        metrics["wall_time_s"] = result.wall_time
+        metrics["timing_ms"] = {k: timing_summary(v) for k, v in result.timings.items()}
+        metrics["mpc_failures"] = result.mpc_failures
+        np.savez_compressed(out / "log.npz", **result.log)
+        if result.fell:
+            status = 1
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    if result is not None:
+        print(f"{scenario.name}: {'FELL at %.2f s' % result.fall_time if result.fell else 'no fall'}, "
+              f"{metrics['n_stances']} stances, flight speed error {metrics['flight_vx_error_mps']} m/s, "
+              f"apex error {metrics['apex_error_m']} m, {metrics['realtime_factor']:.1f}x real time -> {out}")
+    else:
+        print(f"{scenario.name}: failed: {error} -> {out}", file=sys.stderr)
+    return status

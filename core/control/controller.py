@@ -1,0 +1,296 @@
+"""The full-body running controller: the paper's Fig. 2 on the 12-DoF robot.
+
+At every control tick (500 Hz) :class:`RunningController`
+
+1. turns the estimator's :class:`~flatslip.core.types.EstimatedState` into centroidal data with
+   pinocchio (:class:`~flatslip.core.numerics.robot_dynamics.RobotDynamics`: CoM, feet's lowest points),
+2. runs the planning stack (:class:`~flatslip.core.control.locomotion.LocomotionStack`: mode organizer,
+   stance and foothold planners on contact events, MPC at 30 Hz and at events),
+3. shapes the swing-foot references into smooth trajectories (:func:`~flatslip.core.control.swing.min_jerk`),
+4. and asks the whole-body controller for joint torques.
+
+It only ever sees what the estimator gives it; the runner holds the torques between ticks.
+
+Failures: a WBC returning ``ok=False`` (its own documented fallback torques are used) or raising
+:class:`~flatslip.core.errors.SolverError` (the previous tick's torques are held) is counted in
+``wbc_failures`` and recorded as a fault for the runner (:meth:`RunningController.drain_faults`);
+a WBC raising anything else, or returning torques that are not 6 finite values, raises
+:class:`~flatslip.core.errors.PluginError` (the runner stops the run). The planning stack's
+faults are described in :mod:`flatslip.core.control.locomotion` ("Failures").
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from flatslip.core.conventions import euler_zyx_from_quat
+from flatslip.core.errors import PluginError, SolverError, check_output
+from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.control.locomotion import FLIGHT, LocomotionStack
+from flatslip.core.robot import RobotModel
+from flatslip.core.numerics.robot_dynamics import RobotDynamics
+from flatslip.core.control.swing import min_jerk
+from flatslip.core.types import CentroidalState, EstimatedState, GaitCommand, WBCCommand
+
+
+@dataclass
+class SwingConfig:
+    """Swing-leg shaping (the paper's section II.C on the full robot).
+
+    Attributes:
+        blend_time: Time over which a swing foot's horizontal reference moves from its
+            lift-off point to the planned foothold, s. The target itself keeps moving as the
+            foothold planner re-plans; the blend only removes the jump at lift-off.
+        max_speed: Largest swing-foot velocity reference, m/s.
+        max_acceleration: Largest swing-foot feedforward acceleration, m/s².
+    """
+
+    blend_time: float = 0.15
+    max_speed: float = 4.0
+    max_acceleration: float = 30.0
+
+
+@dataclass
+class SpeedAdaptation:
+    """Stride-level integral correction of the forward-speed command.
+
+    The planners regulate speed on the SLIP model; the full robot loses a few cm/s per stride
+    to what the SLIP does not model (leg mass, the rolling foot, the WBC's tracking), which
+    shows as a steady flight-speed error of about 0.04 m/s at 0.6 m/s. At every touchdown
+    the flight's forward speed (constant in flight, so the touchdown CoM velocity) is
+    compared with the command and the error integrated into a bias added to the speed the
+    planning stack is given. Metrics always compare with the user's command. A gain of 0.2
+    per stride settles in about 6 strides; 0.3 overshot by 0.04 m/s and oscillated with a
+    period of about 8 strides; without it the 0.6 m/s run keeps a 0.046 m/s error.
+
+    Attributes:
+        gain: Fraction of each stride's speed error added to the bias (per stride).
+        max_bias: Bound of the bias, m/s.
+    """
+
+    gain: float = 0.2
+    max_bias: float = 0.15
+
+
+class RunningController:
+    """Planning stack + whole-body controller, driven by :func:`flatslip.core.runtime.runner.simulate`.
+
+    Args:
+        robot: The robot model (for pinocchio terms).
+        stack: The planning stack with its stance planner, foothold planner and MPC.
+        wbc: The whole-body controller.
+        command: ``command(t) -> GaitCommand``, the running command schedule.
+        swing: Swing-leg shaping parameters.
+    """
+
+    def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
+                 swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None):
+        self.robot = robot
+        self.stack = stack
+        self.wbc = wbc
+        self.command = command
+        self.swing = swing or SwingConfig()
+        self.speed_adaptation = speed_adaptation or SpeedAdaptation()
+        self.speed_bias = 0.0
+        self._n_events = 0
+        self.dynamics = RobotDynamics(robot)
+        self._wbc_times: list[float] = []
+        self._tick_times: list[float] = []
+        self._swing_start = np.zeros((2, 3))
+        self._swing_t0 = np.full(2, -math.inf)
+        self._was_stance = np.zeros(2, bool)
+        self._prev_pos: np.ndarray | None = None
+        self._prev_vel = np.zeros((2, 3))
+        self._t_prev = -math.inf
+        self._cmd: GaitCommand | None = None
+        self.last_command: WBCCommand | None = None
+        self.wbc_failures = 0
+        self._faults: list[tuple[float, str, str, str, bool]] = []
+        self._tau_last = np.zeros(6)
+
+    # -- Controller protocol (flatslip.core.runtime.runner) ---------------------------------------------
+    @property
+    def phase(self) -> int:
+        return self.stack.phase
+
+    @property
+    def expected_contact(self) -> np.ndarray:
+        """Which feet the controller holds on the ground now, (2,) bool (left, right).
+
+        The stance flags of the last tick's whole-body command: True for the stance foot from
+        the touchdown the mode organizer accepted until the controller releases it (its stance
+        plan is over and the CoM rises: the planned lift-off), False in flight. After
+        :meth:`reset` and before the first tick, the stance foot of the organizer's phase.
+        It is what the controller commanded, not a sensor reading (the runner copies it into
+        :attr:`Measurement.expected_contact <flatslip.core.types.Measurement>`). It announces
+        lift-offs, but never a touchdown: the organizer enters a stance only once the estimate
+        shows a foot on the ground, so an estimator that trusted it alone would never see one
+        and must detect touchdowns from its sensors.
+        """
+        if self.last_command is not None:
+            return np.asarray(self.last_command.stance, bool).copy()
+        out = np.zeros(2, bool)
+        foot = self.stack.organizer.stance_foot
+        if foot is not None:
+            out[foot] = True
+        return out
+
+    @property
+    def command_speed(self) -> float:
+        return float(self._cmd.speed) if self._cmd is not None else float("nan")
+
+    @property
+    def timings(self) -> dict[str, list[float]]:
+        out = dict(self.stack.timings.as_dict())
+        out["wbc"] = self._wbc_times
+        out["controller"] = self._tick_times
+        return out
+
+    def centroidal(self, estimate: EstimatedState) -> CentroidalState:
+        """Centroidal view of the estimated state (CoM and feet from pinocchio)."""
+        state = estimate.state
+        # Only the CoM and the feet (one forward kinematics): the WBC computes the full
+        # dynamics terms itself.
+        com, com_vel, _, feet = self.dynamics.com_and_feet(state)
+        return CentroidalState(t=estimate.t, com_pos=com, com_vel=com_vel,
+                               euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
+                               foot_pos=feet, contact=np.asarray(estimate.contact, bool))
+
+    def reset(self, estimate: EstimatedState) -> None:
+        centroidal = self.centroidal(estimate)
+        self._cmd = self.command(estimate.t)
+        self.speed_bias = 0.0
+        self.stack.reset(centroidal, self._cmd)
+        self.last_command = None  # expected_contact then follows the organizer's phase
+        self._n_events = len(self.stack.events)
+        self._was_stance[:] = False
+        self._swing_start[:] = centroidal.foot_pos
+        self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
+        self._prev_pos, self._t_prev = None, -math.inf
+
+    def tick(self, estimate: EstimatedState) -> np.ndarray:
+        t_tick = time.perf_counter()
+        centroidal = self.centroidal(estimate)
+        self._cmd = self.command(estimate.t)
+        command = self.stack.tick(centroidal, self._adapted(self._cmd))
+        self._adapt_speed(centroidal)
+        command = self._shape_swing(centroidal, command)
+        self.last_command = command
+        t0 = time.perf_counter()
+        try:
+            out = self.wbc.compute(estimate.state, command)
+        except SolverError as exc:
+            self._wbc_times.append(time.perf_counter() - t0)
+            self.wbc_failures += 1
+            self._faults.append((float(estimate.t), "wbc", "qp_failure",
+                                 f"SolverError: {exc}; the previous tick's torques are held", False))
+            self._tick_times.append(time.perf_counter() - t_tick)
+            return self._tau_last.copy()
+        except Exception as exc:
+            raise PluginError("wbc", "exception", f"{type(exc).__name__}: {exc}") from exc
+        self._wbc_times.append(time.perf_counter() - t0)
+        tau = check_output("wbc", "WBCOutput.tau", getattr(out, "tau", None), (6,))
+        if not out.ok:
+            self.wbc_failures += 1
+            self._faults.append((float(estimate.t), "wbc", "qp_failure",
+                                 f"{out.status} (the WBC's own fallback torques are used)", False))
+        self._tau_last = tau
+        self._tick_times.append(time.perf_counter() - t_tick)  # the whole tick, WBC included
+        return tau
+
+    def drain_faults(self) -> list[tuple[float, str, str, str, bool]]:
+        """Faults (t, layer, kind, message, fatal) worked around since the last call, in time
+        order, from the planning stack and the WBC; the runner records them as events."""
+        out = self.stack.drain_faults() + self._faults
+        self._faults = []
+        return sorted(out, key=lambda f: f[0])
+
+    # -- speed adaptation ---------------------------------------------------------------------
+    def _adapted(self, command: GaitCommand) -> GaitCommand:
+        return replace(command, speed=command.speed + self.speed_bias)
+
+    def _adapt_speed(self, state: CentroidalState) -> None:
+        events = self.stack.events
+        for _, kind, _ in events[self._n_events:]:
+            if kind != "touchdown":
+                continue
+            heading = self._cmd.heading
+            v_flight = state.com_vel[0] * math.cos(heading) + state.com_vel[1] * math.sin(heading)
+            cfg = self.speed_adaptation
+            self.speed_bias = float(np.clip(self.speed_bias + cfg.gain * (self._cmd.speed - v_flight),
+                                            -cfg.max_bias, cfg.max_bias))
+        self._n_events = len(events)
+
+    # -- swing shaping ----------------------------------------------------------------------------
+    def _shape_swing(self, state: CentroidalState, command: WBCCommand) -> WBCCommand:
+        """Smooth swing references with consistent velocities.
+
+        The stack gives each swing foot a *target* (the foothold, at a clearance height or, in
+        the falling part of the flight, at the height where a leg of rest length at the
+        touchdown angle meets the ground). That target moves, with the CoM and with
+        re-planning, but comes with zero velocity; a PD on a moving target with a zero velocity
+        reference lags by K_D·v/K_P (5 cm at 1 m/s here). The horizontal part is blended in
+        from the lift-off point over ``blend_time``, and the velocity reference is the
+        reference's own rate of change, clipped so that a re-planned target does not become an
+        impulse.
+        """
+        stance = np.asarray(command.stance, bool)
+        # The two feet's flags as Python bools: boolean masks and np.flatnonzero on two
+        # elements cost more than the arithmetic; the arithmetic itself is unchanged.
+        in_stance = stance.tolist()
+        was_stance = self._was_stance.tolist()
+        started = [was and not now for was, now in zip(was_stance, in_stance)]
+        for i in (0, 1):
+            if started[i]:
+                self._swing_start[i] = state.foot_pos[i]
+                self._swing_t0[i] = state.t
+        pos = np.array(command.foot_pos, float)
+        T = self.swing.blend_time
+        swinging = [i for i in (0, 1) if not in_stance[i]]
+        for i in swinging:
+            s = (state.t - self._swing_t0[i]) / T
+            if s < 1.0:
+                h, _, _ = min_jerk(s)
+                pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
+        vel = np.array(command.foot_vel, float)
+        acc = np.array(command.foot_acc, float)
+        dt = state.t - self._t_prev
+        if self._prev_pos is not None and dt > 0:
+            for i in (i for i in swinging if not started[i] and not was_stance[i]):
+                vel[i] = _clip_row((pos[i] - self._prev_pos[i]) / dt, self.swing.max_speed)
+                # The falling-flight target follows the CoM down at -g: without this feedforward
+                # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
+                acc[i] = _clip_row((vel[i] - self._prev_vel[i]) / dt, self.swing.max_acceleration)
+        self._prev_pos, self._prev_vel, self._t_prev = pos, vel, state.t
+        self._was_stance = stance.copy()
+        return replace(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+
+
+def _clip_row(row: np.ndarray, limit: float) -> np.ndarray:
+    """:func:`_clip_norm` of one row (3,) on floats (a quarter of its cost; same arithmetic)."""
+    x, y, z = row.tolist()
+    return row * min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
+
+
+def _clip_norm(rows: np.ndarray, limit: float) -> np.ndarray:
+    """Scale each row of ``rows`` (k, 3) down to a norm of at most ``limit``."""
+    norm = np.linalg.norm(rows, axis=1, keepdims=True)
+    return rows * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
+
+
+def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
+                     stack_config=None, swing: SwingConfig | None = None,
+                     speed_adaptation: SpeedAdaptation | None = None) -> RunningController:
+    """A :class:`RunningController` from components (as created by the registry)."""
+    from flatslip.core.numerics.srb import srb_params_from_robot
+
+    stack = LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot),
+                            config=stack_config)
+    return RunningController(robot, stack, wbc, command, swing, speed_adaptation)
+
+
+__all__ = ["FLIGHT", "RunningController", "SpeedAdaptation", "SwingConfig", "build_controller"]

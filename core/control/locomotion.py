@@ -1,0 +1,858 @@
+"""The planning stack shared by the reduced-order SRB loop and the full-body controller.
+
+:class:`LocomotionStack` runs the paper's planning layers (Fig. 2) on *estimated* centroidal
+data (:class:`~flatslip.core.types.CentroidalState`), never on simulator internals, and
+returns a :class:`~flatslip.core.types.WBCCommand` at every control tick. In the SRB loop an
+ideal force source (:class:`flatslip.core.numerics.srb.SRBSimulator`) executes that command; on the
+full robot the whole-body controller does.
+
+Scheduling
+----------
+* :class:`ModeOrganizer`: lift-off (9) when both feet are off the ground and ṗ_z > 0;
+  touchdown (10) when a swing foot is on the ground and ṗ_z < 0. Requiring a falling CoM is
+  what prevents a spurious second touchdown right after lift-off (the prototype saw one 26 ms
+  after lift-off without it). A foot counts as on the ground when its contact flag is set or
+  its contact point is within ``ground_tol`` of the ground.
+* The stance planner runs at touchdown (and for the predicted next stance of the horizon).
+  When the foot meets the ground while the sagittal leg is still longer than l0 (0.6-0.8 mm
+  at some first touchdowns after a lateral push; the stance planner rejects such a state and
+  the previous plan used to stand in), the stance is planned from where the CoM, flying on,
+  is l0 from the foot, and that instant is the plan's time origin (a SLIP leg carries no
+  force before; about 1 ms later).
+* The foothold planner runs at touchdown (nominal target for the swing leg) and at
+  ``planner_rate`` (30 Hz): in flight from the instantaneous state, in stance from the
+  predicted lift-off state (see "Lateral balance").
+* The MPC runs at ``mpc_rate`` (30 Hz) and at every touchdown and lift-off.
+
+MPC references (the paper's section II.D)
+-----------------------------------------
+The horizon (``horizon`` = 0.4 s: one stance plus one flight) is a sequence of predicted
+phases: the rest of the current stance (from its stance plan), the ballistic flight from the
+plan's lift-off state to the next touchdown, the next stance (planned from the predicted
+touchdown state at the planned foothold, so the reference is the stance planner's, not a copy
+of the last one), then ballistic flight to the end of the horizon.
+The predicted touchdown is the instant the falling CoM comes within l0 of the planned foothold
+in the sagittal plane (the stance planner's leg, :func:`time_to_leg_length`), not the instant it
+descends to the foothold planner's height l0 cos(α) (α its touchdown angle): the two agree only
+when this flight is exactly the one the foothold planner predicted. They differ by the stance
+foot's measured height (the contact point is measured up to about 1 mm above or below the
+ground, where the foothold planner starts its flight from the stance plan's lift-off) and by
+the foot's slip in stance (4 mm in the first stance on MuJoCo), and at the height the leg was
+up to 0.6 mm longer than l0: the stance planner rejected that state (11 times in a 10 s
+fixed-speed run on MuJoCo) and the current plan stood in for the predicted one; a shorter leg
+was planned as an already compressed stance. The leg-length instant differs from the height
+one by at most about 1 ms (0.2 ms typical) in the built-in scenarios. With no such instant (the
+foothold out of reach, or the leg already shorter than l0 when the CoM starts falling) the
+height is used.
+The grid is **event-aligned**: each predicted phase is split into equal steps no longer than
+``mpc_dt`` (0.025 s), so contact switches fall on step boundaries. The sagittal CoM reference
+comes from the stance plans and the ballistic flights; the lateral CoM reference and the
+orientation reference (level, yaw = commanded heading, zero angular velocity) are constant over
+the horizon, as in the paper. The contact schedule comes from the planned stance time and the
+ballistic flight time.
+
+Which constant for the lateral reference (decision): by default (``lateral_reference=
+"current"``) the CoM's lateral position when the MPC is solved, so the MPC damps lateral
+velocity but does not fight for lateral position; bringing the CoM back to the running line
+is left to foot placement (below), the only lever a point-foot runner has. With the running
+line as reference (``"line"``: the CoM's lateral position at reset, moved by the lateral speed
+command) the MPC trades roll for lateral position (Q_y = 20 > Q_roll = 5) through the stance
+force; both recover from the 6.5 N·s push in the SRB loop (speed error 0.005 vs 0.007 m/s over
+the last 5 s).
+
+Horizon and rates (decision): 0.4 s covers the rest of a stance, a flight and most of the next
+stance at 0.6 m/s (stance ≈ 0.19 s, flight ≈ 0.11 s); in the SRB loop the lateral push is
+also recovered with a 0.6 s horizon, δt = 0.03 s or a 100 Hz MPC, so the choice is not on
+a knife edge. The MPC update costs ≈ 0.83 ms (``python -m flatslip.core.benchmark.mpc``).
+
+If the stance has outlasted its plan while the CoM still moves down, the stance is extended
+by ``stance_extension`` (the lift-off criterion (9) needs ṗ_z > 0).
+
+Lateral balance (decision; the paper is silent)
+-----------------------------------------------
+With point feet the lateral dynamics is an inverted pendulum that only foot placement
+controls. Lateral placement is the foothold planner's job (both reference planners default
+to the CoM-line rule y_foot = y_td + 0.19 v_y + 0.1 (y_td − y_line), see
+:class:`flatslip.plugins.planners.flat_slip_value.LateralRule`); the stack uses the planner's
+foothold unchanged. Measured in the SRB loop: with that rule the 6.5 N·s lateral push is
+recovered (also with a 2 cm step width); with the hip-offset rule (feet at ±0.08 m) the SRB
+runs 10 s at 0.6 m/s but falls 0.17 s after the lateral push.
+
+The foothold matters to the MPC before touchdown too: the next stance in the horizon is
+planned at it. While the other leg is in stance, the nominal foothold extrapolates the
+*current* lateral velocity over the rest of the stance, which the stance itself is about to
+change (that is what the foot was placed for); an MPC planning the next stance at such a
+foothold (0.4 m off the CoM line after the lateral push) saturated the normal force and rolled
+the body by 30°. So, in stance, the stack re-evaluates the foothold at ``planner_rate`` from
+the **predicted lift-off state**: sagittal and vertical from the stance plan, lateral state and
+orientation from the last MPC prediction at the planned lift-off. At touchdown the nominal
+foothold comes from planners that accept ``stance_plan`` and ``time_to_liftoff`` with the new
+plan; in flight from the measured state.
+
+What a tick returns
+-------------------
+The :class:`WBCCommand` carries: the stance flags (the stance foot until its plan is over and
+the CoM rises), the MPC's forces for the current instant (the step of the last solution that
+contains it, zero for swing feet), the MPC's predicted CoM position and velocity interpolated
+at the current instant, the feedforward CoM acceleration ΣF/m − g, the MPC's predicted
+orientation and angular velocity with the SRB angular acceleration its forces produce (a level
+reference instead made the WBC correct pitch in stance with forces the MPC had not planned, and
+the pitch rate carried into the flight), and foot targets: the contact point for a stance foot,
+the foothold for a swing foot (at ``swing_clearance`` while the CoM rises, descending so that it
+meets the ground when the CoM reaches the touchdown height), and for the foot that waits for its
+turn its lift-off point, kept ``waiting_foot_margin`` to its own side of the next foothold.
+
+Disturbances
+------------
+In flight only gravity acts on the CoM: a measured velocity jump of more than
+``disturbance_threshold`` (0.1 m/s) is a push, and the foothold planner and the MPC run at once
+instead of at their next 30 Hz slot (after the 6.5 N·s lateral push the touchdown comes 0.1 s
+later, and up to 33 ms of waiting decided whether the foot could reach far enough).
+
+Failures
+--------
+A plugin that *declares* a failure is worked around and recorded in :attr:`LocomotionStack.faults`
+(the runner turns each into a non-fatal :class:`~flatslip.core.runtime.runner.RunEvent`): a stance or
+foothold planner raising :class:`~flatslip.core.errors.FlatslipError` (e.g. ``SolverError``)
+keeps the previous plan or foothold; an MPC returning ``ok=False`` has its own fallback used
+(``srb_convex``: the previous solution shifted), one raising ``SolverError`` keeps the previous
+solution (fatal on the very first solve, when there is none). A plugin that breaks its contract
+(any other exception, non-finite values, wrong shapes or types) raises
+:class:`~flatslip.core.errors.PluginError` naming its layer, and the runner stops the run.
+"""
+
+from __future__ import annotations
+
+import bisect
+import inspect
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from flatslip.core.conventions import quat_from_euler_zyx
+from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
+from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
+from flatslip.core.numerics.srb import NX, SRBParams
+from flatslip.core.types import (
+    CentroidalState,
+    Foothold,
+    GaitCommand,
+    MPCProblem,
+    MPCSolution,
+    SagittalState,
+    StancePlan,
+    WBCCommand,
+)
+
+FLIGHT, LEFT_STANCE, RIGHT_STANCE = 0, 1, 2
+
+
+@dataclass
+class LocomotionConfig:
+    """Parameters of the planning stack (SI units).
+
+    Attributes:
+        horizon: MPC horizon in s.
+        mpc_dt: Longest MPC step in s (phases are split into equal steps no longer than it).
+        mpc_rate: MPC re-solve rate in Hz (plus every contact event).
+        planner_rate: Foothold re-evaluation rate in flight, Hz.
+        ground_tol: Contact point height counted as touching the ground, m.
+        min_phase: Shortest stance or flight before the next event is accepted, s (debounce).
+        stance_extension: Stance added to the MPC schedule when the plan is over but the CoM
+            still descends, s.
+        swing_clearance: Swing-foot height while the CoM rises, m.
+        fz_max: Upper bound of a foot's normal force in the MPC, N.
+        mu: Friction coefficient used by the MPC.
+        rest_length: Leg length at touchdown in m; None takes the stance planner's l0.
+        waiting_foot_margin: Least lateral distance, m, by which the foot that waits for its
+            turn (it has just lifted off) keeps to its own side of the next foothold.
+        disturbance_threshold: CoM velocity change in flight beyond the ballistic one, m/s, that
+            triggers the foothold planner and the MPC at once (a push).
+        lateral_reference: The MPC's constant lateral CoM reference: ``"current"`` (the CoM's
+            lateral position when the MPC is solved) or ``"line"`` (the running line).
+    """
+
+    horizon: float = 0.4
+    mpc_dt: float = 0.025
+    mpc_rate: float = 30.0
+    planner_rate: float = 30.0
+    ground_tol: float = 0.001
+    min_phase: float = 0.03
+    stance_extension: float = 0.05
+    swing_clearance: float = 0.05
+    fz_max: float = 400.0
+    mu: float = 0.6
+    rest_length: float | None = None
+    lateral_reference: str = "current"
+    waiting_foot_margin: float = 0.07
+    disturbance_threshold: float = 0.1
+
+
+class ModeOrganizer:
+    """Phase sequencing with the paper's lift-off (9) and touchdown (10) criteria.
+
+    Attributes:
+        phase: ``FLIGHT`` (0), ``LEFT_STANCE`` (1) or ``RIGHT_STANCE`` (2).
+        t_event: Time of the last transition, s.
+    """
+
+    def __init__(self, ground_tol: float = 0.001, min_phase: float = 0.03):
+        self.ground_tol = float(ground_tol)
+        self.min_phase = float(min_phase)
+        self.phase = FLIGHT
+        self.t_event = -math.inf
+
+    @property
+    def stance_foot(self) -> int | None:
+        """The foot in stance (0 left, 1 right) or None in flight."""
+        return None if self.phase == FLIGHT else self.phase - 1
+
+    def on_ground(self, state: CentroidalState) -> np.ndarray:
+        """Which feet touch the ground, (2,) bool."""
+        return np.asarray(state.contact, bool) | (np.asarray(state.foot_pos)[:, 2] <= self.ground_tol)
+
+    def reset(self, state: CentroidalState) -> None:
+        """Initial phase from the state: stance of a foot on the ground, else flight."""
+        ground = self.on_ground(state)
+        self.phase = FLIGHT if not ground.any() else (LEFT_STANCE if ground[0] else RIGHT_STANCE)
+        self.t_event = state.t
+
+    def update(self, state: CentroidalState) -> tuple[str, int] | None:
+        """Advance the phase; returns ``("touchdown", foot)``, ``("liftoff", foot)`` or None."""
+        if state.t - self.t_event < self.min_phase:
+            return None
+        ground = self.on_ground(state)
+        vz = float(state.com_vel[2])
+        if self.phase == FLIGHT:
+            if vz < 0.0 and ground.any():
+                foot = int(np.argmax(ground))
+                self.phase, self.t_event = foot + 1, state.t
+                return ("touchdown", foot)
+        elif not ground.any() and vz > 0.0:
+            foot = self.phase - 1
+            self.phase, self.t_event = FLIGHT, state.t
+            return ("liftoff", foot)
+        return None
+
+
+@dataclass
+class _Segment:
+    """A predicted phase of the horizon: [t0, t1) in absolute time."""
+
+    t0: float
+    t1: float
+    foot: int | None  # stance foot, None in flight
+    foot_pos: np.ndarray | None = None  # world contact point of the stance foot
+    plan: StancePlan | None = None
+    t_td: float = 0.0  # touchdown time of that stance (plan time origin)
+    start: np.ndarray | None = None  # flight: world CoM state (p (3,), v (3,)) at t0
+
+
+@dataclass
+class StackTimings:
+    """Compute time per layer in s, one entry per call."""
+
+    stance_planner: list = field(default_factory=list)
+    foothold_planner: list = field(default_factory=list)
+    mpc: list = field(default_factory=list)
+    tick: list = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, list[float]]:
+        return {"stance_planner": self.stance_planner, "foothold_planner": self.foothold_planner,
+                "mpc": self.mpc, "tick": self.tick}
+
+
+class LocomotionStack:
+    """Mode organizer, stance and foothold planning, MPC references and the MPC (Fig. 2).
+
+    Args:
+        stance_planner: A :class:`StancePlanner` (``flat_slip``).
+        foothold_planner: A :class:`FootholdPlanner` (``flat_slip_value`` or ``raibert``).
+        mpc: An :class:`MPC` (``srb_convex``).
+        srb: Mass properties for the MPC problem.
+        config: Stack parameters.
+    """
+
+    def __init__(self, stance_planner: StancePlanner, foothold_planner: FootholdPlanner, mpc: MPC,
+                 srb: SRBParams | None = None, config: LocomotionConfig | None = None):
+        self.stance_planner = stance_planner
+        self.foothold_planner = foothold_planner
+        self.mpc = mpc
+        self.srb = srb or SRBParams()
+        self.config = config or LocomotionConfig()
+        try:
+            params = inspect.signature(foothold_planner.foothold).parameters
+            self._foothold_takes_plan = "stance_plan" in params and "time_to_liftoff" in params
+        except (TypeError, ValueError):
+            self._foothold_takes_plan = False
+        l0 = self.config.rest_length
+        if l0 is None:
+            params = getattr(stance_planner, "params", None)
+            l0 = float(getattr(params, "rest_length", 0.40))
+        self.rest_length = float(l0)
+        self.organizer = ModeOrganizer(self.config.ground_tol, self.config.min_phase)
+        self.timings = StackTimings()
+        self.events: list[tuple[float, str, int]] = []
+        self.mpc_failures = 0
+        self.planner_failures = 0
+        #: Declared plugin failures worked around (module docstring, "Failures"), as
+        #: (t, layer, kind, message, fatal) tuples; :meth:`drain_faults` empties it.
+        self.faults: list[tuple[float, str, str, str, bool]] = []
+        self._reset_fields()
+
+    def _reset_fields(self) -> None:
+        self.plan: StancePlan | None = None
+        self.t_touchdown = 0.0
+        self.stance_pos = np.zeros((2, 3))
+        self.foothold: Foothold | None = None
+        self.next_foot = 0
+        self.y_line = 0.0
+        self._y_ref = 0.0
+        self.solution: MPCSolution | None = None
+        self.solution_grid = np.zeros(1)
+        self.t_solution = -math.inf
+        self.t_foothold = -math.inf
+        self._next_plan: tuple[tuple, StancePlan] | None = None
+        self._next_plan_exact: tuple[tuple, StancePlan] | None = None
+        self._t_last_tick: float | None = None
+        self._last_flight_velocity: tuple[float, np.ndarray] | None = None
+
+    # -- failures ---------------------------------------------------------------------------
+    def _fault(self, t: float, layer: str, exc: BaseException | None, fallback: str,
+               kind: str = "solver_failure") -> None:
+        what = f"{type(exc).__name__}: {exc}; " if exc is not None else ""
+        self.faults.append((float(t), layer, kind, f"{what}{fallback}", False))
+
+    def drain_faults(self) -> list[tuple[float, str, str, str, bool]]:
+        """The faults recorded since the last call (and forget them)."""
+        out, self.faults = self.faults, []
+        return out
+
+    def _checked_plan(self, plan) -> StancePlan:
+        if not isinstance(plan, StancePlan):
+            raise PluginError("stance_planner", "bad_shape",
+                              f"plan() returned {type(plan).__name__}; expected a StancePlan")
+        duration = check_output("stance_planner", "StancePlan.duration", plan.duration, ())
+        if duration <= 0:
+            raise PluginError("stance_planner", "non_finite", f"plan() returned a duration of {duration} s; expected > 0")
+        lo = plan.liftoff
+        check_output("stance_planner", "StancePlan.liftoff", [lo.x, lo.z, lo.xd, lo.zd], (4,))
+        k = np.asarray(plan.t).shape
+        for name in ("t", "x", "z", "xd", "zd"):
+            check_output("stance_planner", f"StancePlan.{name}", getattr(plan, name), k)
+        return plan
+
+    # -- helpers --------------------------------------------------------------------------
+    @staticmethod
+    def _axes(command: GaitCommand) -> tuple[np.ndarray, np.ndarray]:
+        e = np.array([math.cos(command.heading), math.sin(command.heading), 0.0])
+        n = np.array([-e[1], e[0], 0.0])
+        return e, n
+
+    @property
+    def phase(self) -> int:
+        """0 flight, 1 left stance, 2 right stance."""
+        return self.organizer.phase
+
+    def reset(self, state: CentroidalState, command: GaitCommand) -> None:
+        """Start from ``state``: phase from the feet, running line through the CoM."""
+        self._reset_fields()
+        if hasattr(self.foothold_planner, "reset"):
+            self.foothold_planner.reset()
+        self.organizer.reset(state)
+        _, n = self._axes(command)
+        self.y_line = float(np.dot(state.com_pos, n))
+        foot = self.organizer.stance_foot
+        if foot is None:
+            self.next_foot = 0
+            self._update_foothold(state, command)
+        else:
+            self._touchdown(state, command, foot)
+        self._solve_mpc(state, command)
+
+    def _sagittal(self, p, v, foot_pos, command) -> SagittalState:
+        e, _ = self._axes(command)
+        d = np.asarray(p) - np.asarray(foot_pos)
+        return SagittalState(float(d @ e), float(d[2]), float(np.dot(v, e)), float(v[2]))
+
+    def _touchdown(self, state: CentroidalState, command: GaitCommand, foot: int) -> None:
+        self.t_touchdown = state.t
+        self.stance_pos[foot] = np.asarray(state.foot_pos[foot], float)
+        self.next_foot = 1 - foot
+        td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
+        if math.hypot(td.x, td.z) > self.rest_length:
+            # The foot met the ground while the sagittal leg was still longer than l0 (0.6 mm
+            # at the first touchdown after some lateral pushes): not yet a stance state for the
+            # stance planner. A SLIP leg carries no force until it is as short as l0, so the
+            # stance starts where the CoM, flying on, gets there; that state is planned and the
+            # plan's time origin is that instant (evaluate() holds the touchdown state before).
+            start = np.concatenate([state.com_pos, state.com_vel]).astype(float)
+            tau = time_to_leg_length(start, self.stance_pos[foot], self._axes(command)[0], self.rest_length,
+                                     self.srb.gravity)
+            if tau is not None:
+                g = self.srb.gravity
+                p = start[:3] + start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+                v = start[3:] + np.array([0.0, 0.0, -g * tau])
+                td = self._sagittal(p, v, self.stance_pos[foot], command)
+                self.t_touchdown = state.t + tau
+        t0 = time.perf_counter()
+        try:
+            self.plan = self._checked_plan(self.stance_planner.plan(td, command))
+        except PluginError:
+            raise
+        except (SolverError, FlatslipError) as exc:
+            self.planner_failures += 1  # keep the previous plan's shape
+            self._fault(state.t, "stance_planner", exc, "the previous stance plan is kept")
+        except Exception as exc:
+            raise _plugin_exception("stance_planner", exc) from exc
+        self.timings.stance_planner.append(time.perf_counter() - t0)
+        self._update_foothold(state, command)
+
+    def _flight_disturbed(self, state: CentroidalState) -> bool:
+        """True when, in flight, the CoM velocity left its ballistic course since the last tick.
+
+        In flight nothing but gravity acts on the CoM, so a velocity change of more than
+        ``disturbance_threshold`` is an external impulse (a push). The foothold planner and the
+        MPC then run at once instead of at their next 30 Hz slot: after the paper's 6.5 N·s
+        lateral push the first touchdown comes 0.1 s later, and up to 33 ms of waiting decided
+        whether the swing foot could still reach far enough.
+        """
+        previous, self._last_flight_velocity = self._last_flight_velocity, None
+        if self.organizer.phase != FLIGHT:
+            return False
+        v = np.asarray(state.com_vel, float)
+        self._last_flight_velocity = (state.t, v.copy())
+        if previous is None:
+            return False
+        t0, v0 = previous
+        expected = v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)])
+        return bool(np.linalg.norm(v - expected) > self.config.disturbance_threshold)
+
+    def _touchdown_height(self) -> float:
+        angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
+        return self.rest_length * math.cos(angle)
+
+    def _predicted_liftoff(self, state: CentroidalState, command: GaitCommand) -> CentroidalState | None:
+        """The CoM state at the current stance's planned lift-off, as a flight state.
+
+        Sagittal and vertical components come from the stance plan's lift-off; the lateral
+        ones (and the orientation) from the last MPC prediction at that instant, because the
+        stance changes the lateral velocity a lot (the foot is placed to do exactly that).
+        """
+        foot = self.organizer.stance_foot
+        if foot is None or self.plan is None or self.solution is None:
+            return None
+        t_lo = self.t_touchdown + self.plan.duration
+        if t_lo <= state.t:
+            return None
+        grid, X = self.solution_grid, self.solution.states
+        x = np.array([np.interp(t_lo, grid, X[:, i]) for i in range(NX)])
+        e, n = self._axes(command)
+        lo = self.plan.liftoff
+        c = self.stance_pos[foot]
+        p = c + lo.x * e + np.array([0.0, 0.0, lo.z])
+        p += (float(x[3:6] @ n) - float(p @ n)) * n
+        v = lo.xd * e + np.array([0.0, 0.0, lo.zd]) + float(x[9:12] @ n) * n
+        feet = np.asarray(state.foot_pos, float).copy()
+        feet[foot, 2] = max(feet[foot, 2], self.config.swing_clearance)
+        return CentroidalState(t=t_lo, com_pos=p, com_vel=v, euler=x[0:3], omega=x[6:9], foot_pos=feet,
+                               contact=np.zeros(2, bool))
+
+    def _update_foothold(self, state: CentroidalState, command: GaitCommand, predicted: bool = False) -> None:
+        """Foothold of the next foot: from ``state`` (flight, or nominal with the stance plan),
+        or with ``predicted`` from the predicted lift-off state of the current stance."""
+        extra = {}
+        query, t_offset = state, 0.0
+        foot = self.organizer.stance_foot
+        if predicted:
+            lo_state = self._predicted_liftoff(state, command)
+            if lo_state is not None:
+                query, t_offset = lo_state, lo_state.t - state.t
+        in_stance_query = query is state and foot is not None
+        if in_stance_query:
+            # The planners tell stance from flight by the contact flags; the organizer's phase
+            # is what counts (at the touchdown tick the sensor flag may not be set yet, and the
+            # planner would then predict a flight from a CoM that is about to land).
+            contact = np.zeros(2, bool)
+            contact[foot] = True
+            query = replace(state, contact=contact)
+        if in_stance_query and self.plan is not None and self._foothold_takes_plan:
+            extra = {"stance_plan": self.plan,
+                     "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
+        t0 = time.perf_counter()
+        try:
+            fh = _checked_foothold(self.foothold_planner.foothold(query, command, self.next_foot, **extra))
+            if t_offset:
+                fh = Foothold(fh.position, fh.touchdown_angle, fh.time_to_touchdown + t_offset, fh.value)
+        except PluginError:
+            raise
+        except (SolverError, FlatslipError) as exc:
+            self.planner_failures += 1
+            self._fault(state.t, "foothold_planner", exc, "the previous foothold is kept")
+            fh = self.foothold
+        except Exception as exc:
+            raise _plugin_exception("foothold_planner", exc) from exc
+        self.timings.foothold_planner.append(time.perf_counter() - t0)
+        if fh is None:
+            return
+        self.foothold = fh
+        self.t_foothold = state.t
+
+    @staticmethod
+    def _time_to_height(z: float, vz: float, h: float, g: float = 9.81) -> float:
+        """Time until a ballistic CoM at (z, vz) descends to height h (0 if already below)."""
+        disc = vz * vz + 2.0 * g * (z - h)
+        if disc < 0:
+            return 0.0
+        return max((vz + math.sqrt(disc)) / g, 0.0)
+
+    # -- horizon ----------------------------------------------------------------------------
+    def _predicted_plan(self, p_td, v_td, foot_pos, command) -> StancePlan | None:
+        key = (tuple(np.round(foot_pos, 4)), tuple(np.round(p_td, 4)), tuple(np.round(v_td, 4)),
+               command.speed, command.apex_height)
+        if self._next_plan is not None and self._next_plan[0] == key:
+            return self._next_plan[1]
+        sagittal = self._sagittal(p_td, v_td, foot_pos, command)
+        # The plan depends on the sagittal touchdown state and the command only. In stance
+        # the predicted touchdown moves only laterally between MPC solves (the key above
+        # changes, the sagittal state does not): the last plan from exactly that state is what
+        # planning again would return.
+        exact = (sagittal, command)
+        if self._next_plan_exact is not None and self._next_plan_exact[0] == exact:
+            self._next_plan = (key, self._next_plan_exact[1])
+            return self._next_plan[1]
+        t0 = time.perf_counter()
+        try:
+            plan = self._checked_plan(self.stance_planner.plan(sagittal, command))
+            self._next_plan_exact = (exact, plan)
+        except PluginError:
+            raise
+        except (SolverError, FlatslipError) as exc:
+            self._fault(self._t_last_tick or 0.0, "stance_planner", exc,
+                        "the current stance plan stands in for the predicted one")
+            plan = self.plan
+        except Exception as exc:
+            raise _plugin_exception("stance_planner", exc) from exc
+        self.timings.stance_planner.append(time.perf_counter() - t0)
+        self._next_plan = (key, plan)
+        return plan
+
+    def _world_liftoff(self, plan: StancePlan, foot_pos: np.ndarray, command: GaitCommand) -> np.ndarray:
+        """World CoM state (p, v) (6,) at a plan's lift-off, on the running line laterally."""
+        e, n = self._axes(command)
+        lo = plan.liftoff
+        p = foot_pos + lo.x * e + np.array([0.0, 0.0, lo.z])
+        p = p - np.dot(p, n) * n + self._y_ref * n
+        v = lo.xd * e + np.array([0.0, 0.0, lo.zd]) + command.lateral_speed * n
+        return np.concatenate([p, v])
+
+    def _segments(self, state: CentroidalState, command: GaitCommand) -> list[_Segment]:
+        """Predicted phases covering [t, t + horizon]: (rest of stance,) flight, next stance, flight."""
+        cfg = self.config
+        t_end = state.t + cfg.horizon
+        g = self.srb.gravity
+        h_td = self._touchdown_height()
+        _, n = self._axes(command)
+        segs: list[_Segment] = []
+        foot = self.organizer.stance_foot
+        if foot is not None and self.plan is not None:
+            t_lo = self.t_touchdown + self.plan.duration
+            if t_lo <= state.t + 1e-3 and state.com_vel[2] <= 0.0:
+                t_lo = state.t + cfg.stance_extension
+            t_lo = max(t_lo, state.t + 1e-3)
+            segs.append(_Segment(state.t, t_lo, foot, self.stance_pos[foot].copy(), self.plan, self.t_touchdown))
+            start = self._world_liftoff(self.plan, self.stance_pos[foot], command)
+            t_cursor = t_lo
+        else:
+            start = np.concatenate([state.com_pos, state.com_vel]).astype(float)
+            start[:3] += (self._y_ref - np.dot(start[:3], n)) * n
+            t_cursor = state.t
+        if t_cursor >= t_end:
+            return segs
+        tau = self._time_to_height(start[2], start[5], h_td, g)
+        if self.foothold is not None:
+            # The next touchdown is where the sagittal leg from the planned foothold reaches l0
+            # (module docstring, "MPC references"); the height l0 cos(α) is that instant only if
+            # this flight is exactly the foothold planner's, and the stance foot's measured
+            # height and slip make it differ (the leg there was up to 0.6 mm longer than l0).
+            tau_leg = time_to_leg_length(start, np.asarray(self.foothold.position, float),
+                                         self._axes(command)[0], self.rest_length, g)
+            if tau_leg is not None:
+                tau = tau_leg
+        t_td = t_cursor + max(tau, 1e-3)
+        segs.append(_Segment(t_cursor, max(t_td, t_end) if self.foothold is None else t_td, None, start=start))
+        if t_td >= t_end or self.foothold is None:
+            return segs
+        tau = t_td - t_cursor
+        p_td = start[:3] + start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+        v_td = start[3:] + np.array([0.0, 0.0, -g * tau])
+        c = np.asarray(self.foothold.position, float)
+        plan = self._predicted_plan(p_td, v_td, c, command)
+        if plan is None:
+            segs[-1].t1 = t_end
+            return segs
+        segs.append(_Segment(t_td, t_td + plan.duration, self.next_foot, c.copy(), plan, t_td))
+        t_cursor = t_td + plan.duration
+        if t_cursor < t_end:
+            # A stance after that one would need the foothold after next: ballistic instead.
+            segs.append(_Segment(t_cursor, t_end, None, start=self._world_liftoff(plan, c, command)))
+        return segs
+
+    def build_problem(self, state: CentroidalState, command: GaitCommand) -> MPCProblem:
+        """The MPC problem at ``state`` (event-aligned grid, references, contact schedule)."""
+        cfg = self.config
+        _, nrm = self._axes(command)
+        y_now = float(np.dot(state.com_pos, nrm))
+        self._y_ref = self.y_line if cfg.lateral_reference == "line" else y_now
+        segs = self._segments(state, command)
+        t_end = state.t + cfg.horizon
+        edges, seg_of = [], []
+        for i, s in enumerate(segs):
+            a, b = s.t0, min(s.t1, t_end)
+            if b - a <= 1e-6:
+                continue
+            k = max(1, int(math.ceil((b - a) / cfg.mpc_dt - 1e-9)))
+            edges.extend(np.linspace(a, b, k + 1)[1:])
+            seg_of.extend([i] * k)
+        t_nodes = np.asarray(edges)
+        dt = np.diff(np.concatenate([[state.t], t_nodes]))
+        n = dt.shape[0]
+        e, nrm = self._axes(command)
+        x_ref = np.zeros((n, NX))
+        contact = np.zeros((n, 2), bool)
+        foot_pos = np.zeros((n, 2, 3))
+        foot_pos[:] = np.asarray(state.foot_pos, float)
+        g = self.srb.gravity
+        for k in range(n):
+            s = segs[seg_of[k]]
+            t = t_nodes[k]
+            if s.foot is not None:
+                try:
+                    pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
+                except Exception as exc:
+                    raise _plugin_exception("stance_planner", exc) from exc
+                pos2 = check_output("stance_planner", "evaluate() position", pos2, (2,))
+                vel2 = check_output("stance_planner", "evaluate() velocity", vel2, (2,))
+                p = s.foot_pos + pos2[0] * e + np.array([0.0, 0.0, pos2[1]])
+                v = vel2[0] * e + np.array([0.0, 0.0, vel2[1]])
+                contact[k, s.foot] = True
+                foot_pos[k, s.foot] = s.foot_pos
+            else:
+                tau = t - s.t0
+                p = s.start[:3] + s.start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+                v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
+            p = p - np.dot(p, nrm) * nrm + (self._y_ref + command.lateral_speed * (t - state.t)) * nrm
+            v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
+            x_ref[k, 3:6] = p
+            x_ref[k, 9:12] = v
+            x_ref[k, 2] = command.heading
+        x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
+        return MPCProblem(x0=x0, x_ref=x_ref, dt=dt, contact=contact, foot_pos=foot_pos, mass=self.srb.mass,
+                          inertia=self.srb.inertia, mu=cfg.mu, fz_max=cfg.fz_max, t0=state.t)
+
+    def _solve_mpc(self, state: CentroidalState, command: GaitCommand) -> None:
+        problem = self.build_problem(state, command)
+        t0 = time.perf_counter()
+        try:
+            sol = self.mpc.solve(problem)
+        except SolverError as exc:
+            # A declared solver failure: the previous solution stays (its last step holds).
+            self.timings.mpc.append(time.perf_counter() - t0)
+            self.mpc_failures += 1
+            if self.solution is None:
+                raise PluginError("mpc", "exception", f"the MPC failed on its first solve ({exc}); "
+                                  "there is no previous solution to fall back on") from exc
+            self._fault(state.t, "mpc", exc, "the previous solution is kept", kind="qp_failure")
+            return
+        except Exception as exc:
+            raise _plugin_exception("mpc", exc) from exc
+        self.timings.mpc.append(time.perf_counter() - t0)
+        n = np.asarray(problem.dt).shape[0]
+        check_output("mpc", "MPCSolution.forces", getattr(sol, "forces", None), (n, 2, 3))
+        check_output("mpc", "MPCSolution.states", getattr(sol, "states", None), (n + 1, NX))
+        if not sol.ok:
+            self.mpc_failures += 1
+            self._fault(state.t, "mpc", None, f"{sol.status} (the MPC's own fallback is used)", kind="qp_failure")
+        self.solution = sol
+        self.solution_problem = problem
+        self.solution_grid = state.t + np.concatenate([[0.0], np.cumsum(problem.dt)])
+        self.t_solution = state.t
+
+    # -- the control tick ---------------------------------------------------------------------
+    def tick(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
+        """One control tick: events, planners and MPC when due, then the WBC command."""
+        t_start = time.perf_counter()
+        cfg = self.config
+        if self._t_last_tick is not None:
+            self.y_line += command.lateral_speed * (state.t - self._t_last_tick)
+        self._t_last_tick = state.t
+        event = self.organizer.update(state)
+        resolve = False
+        disturbed = self._flight_disturbed(state)
+        if event is not None:
+            kind, foot = event
+            self.events.append((state.t, kind, foot))
+            if kind == "touchdown":
+                self._touchdown(state, command, foot)
+            else:
+                self._update_foothold(state, command)
+            resolve = True
+        elif disturbed:
+            self._update_foothold(state, command)
+            resolve = True
+        elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
+            # In flight from the measured state; in stance from the predicted lift-off.
+            self._update_foothold(state, command, predicted=self.organizer.phase != FLIGHT)
+        if resolve or state.t - self.t_solution >= 1.0 / cfg.mpc_rate - 1e-9:
+            self._solve_mpc(state, command)
+        out = self._command(state, command)
+        self.timings.tick.append(time.perf_counter() - t_start)
+        return out
+
+    def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """World angular acceleration of the SRB under ``forces`` at the predicted state (6c)."""
+        R = _rotation_zyx_one(x_pred[0:3])
+        # Cross products written out on floats: np.cross costs ~15 µs per call at this size
+        # (two per tick); the arithmetic is np.cross's, so the result is bit-identical.
+        (ax, ay, az), (bx, by, bz) = (self.stance_pos - x_pred[3:6]).tolist()
+        (fx, fy, fz), (gx, gy, gz) = forces.tolist()
+        I_world = R @ self.srb.inertia @ R.T
+        wx, wy, wz = x_pred[6:9].tolist()
+        hx, hy, hz = (I_world @ x_pred[6:9]).tolist()
+        rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
+                        ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
+                        ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
+        return np.linalg.solve(I_world, rhs)
+
+    def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
+        cfg = self.config
+        sol, grid = self.solution, self.solution_grid
+        # bisect and min/max on floats: the same as np.searchsorted(side="right") and np.clip,
+        # at a tenth of their per-call cost on scalars.
+        k = min(max(bisect.bisect_right(grid, state.t) - 1, 0), len(grid) - 2)
+        forces = sol.forces[k].copy()
+        w = min(max(float((state.t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
+        x_pred = (1 - w) * sol.states[k] + w * sol.states[k + 1]
+        stance = np.zeros(2, bool)
+        foot = self.organizer.stance_foot
+        if foot is not None:
+            plan_over = self.plan is None or state.t - self.t_touchdown >= self.plan.duration
+            stance[foot] = not (plan_over and state.com_vel[2] > 0.0)
+        for i in (0, 1):  # not a boolean mask: on two rows it costs more than the loop
+            if not stance[i]:
+                forces[i] = 0.0
+        feet = np.asarray(state.foot_pos, float).copy()
+        rising = state.com_vel[2] >= 0.0
+        for i in range(2):
+            if stance[i]:
+                feet[i] = self.stance_pos[i]
+                continue
+            if i == self.next_foot and self.foothold is not None:
+                target = np.asarray(self.foothold.position, float).copy()
+                gap = state.com_pos[2] - self._touchdown_height()
+                if self.organizer.phase == FLIGHT and not rising:
+                    target[2] = gap
+                else:
+                    target[2] = max(gap, cfg.swing_clearance)
+            else:
+                target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
+                if self.foothold is not None:
+                    # The foot waiting for its turn keeps to its own side of the next foothold,
+                    # so that a crossover step after a lateral push does not hit it (the feet
+                    # tangled and the swing foot never came down).
+                    _, nrm = self._axes(command)
+                    side = 1.0 if i == 0 else -1.0
+                    y_i = float(target @ nrm)
+                    y_next = float(np.dot(self.foothold.position, nrm))
+                    y_new = side * max(side * y_i, side * y_next + cfg.waiting_foot_margin)
+                    target = target + (y_new - y_i) * nrm
+            feet[i] = target
+        acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
+        return WBCCommand(
+            stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
+            base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
+            base_ang_acc=self._angular_acc(x_pred, forces), foot_pos=feet,
+            foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
+
+
+def _rotation_zyx_one(euler: np.ndarray) -> np.ndarray:
+    """:func:`flatslip.core.numerics.srb.rotation_zyx` of one (roll, pitch, yaw) (3,), rad -> (3, 3).
+
+    The same products in the same order on Python floats, and one numpy cos and sin of the
+    three angles (element-wise equal to its scalar calls): bit-identical, at a third of the
+    cost of the batched version on a single angle triple (it runs every control tick).
+    """
+    cr, cp, cy = np.cos(euler).tolist()
+    sr, sp, sy = np.sin(euler).tolist()
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray, length: float,
+                       g: float = 9.81) -> float | None:
+    """Time until a ballistic CoM, falling, reaches the sagittal leg length ``length`` from a foot.
+
+    The sagittal leg is the one the stance planner plans (its state is the CoM relative to the
+    foot along ``forward`` and vertically; the lateral offset is not part of it). Its squared
+    length along the parabola is a quartic in time, solved exactly here.
+
+    Args:
+        start: World CoM state at τ = 0: position (3,) in m, then velocity (3,) in m/s; shape (6,).
+        foot: World contact point of the foot, m, shape (3,).
+        forward: Unit vector of the running direction (horizontal), shape (3,).
+        length: Leg length to reach (the rest length l0), m.
+        g: Gravity, m/s².
+
+    Returns:
+        The first τ > 0, in s, at which the leg shortens through ``length`` while the CoM falls
+        (a touchdown), or None when there is none: the foot is out of reach of this flight, or
+        the leg is already shorter than ``length`` when the CoM starts to fall.
+    """
+    start = np.asarray(start, float)
+    d0 = start[:3] - np.asarray(foot, float)
+    a0, a1 = float(d0 @ forward), float(start[3:] @ forward)
+    b0, b1 = float(d0[2]), float(start[5])
+    # x = a0 + a1 τ, z = b0 + b1 τ - g τ²/2; f(τ) = x² + z² - length².
+    coeffs = [0.25 * g * g, -g * b1, a1 * a1 + b1 * b1 - g * b0, 2.0 * (a0 * a1 + b0 * b1),
+              a0 * a0 + b0 * b0 - length * length]
+
+    def f_df(tau: float) -> tuple[float, float]:
+        x, z = a0 + a1 * tau, b0 + b1 * tau - 0.5 * g * tau * tau
+        return x * x + z * z - length * length, 2.0 * (x * a1 + z * (b1 - g * tau))
+
+    best = None
+    for r in np.roots(coeffs):
+        if abs(r.imag) > 1e-6 * (1.0 + abs(r.real)):
+            continue
+        tau = float(r.real)
+        for _ in range(2):  # polish the eigenvalue root to the last digits of the leg length
+            f, df = f_df(tau)
+            if df == 0.0:
+                break
+            step = tau - f / df
+            if abs(f_df(step)[0]) >= abs(f):
+                break
+            tau = step
+        _, df = f_df(tau)
+        z = b0 + b1 * tau - 0.5 * g * tau * tau
+        if tau > 0.0 and df < 0.0 and b1 - g * tau < 0.0 and z > 0.0 and (best is None or tau < best):
+            best = tau
+    return best
+
+
+def _plugin_exception(layer: str, exc: BaseException) -> PluginError:
+    """A plugin's unexpected exception as a :class:`PluginError` (fatal for the runner)."""
+    if isinstance(exc, PluginError):
+        return exc
+    return PluginError(layer, "exception", f"{type(exc).__name__}: {exc}")
+
+
+def _checked_foothold(fh) -> Foothold:
+    if not isinstance(fh, Foothold):
+        raise PluginError("foothold_planner", "bad_shape", f"foothold() returned {type(fh).__name__}; expected a Foothold")
+    check_output("foothold_planner", "Foothold.position", fh.position, (3,))
+    check_output("foothold_planner", "Foothold.touchdown_angle", fh.touchdown_angle, ())
+    return fh

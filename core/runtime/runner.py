@@ -1,0 +1,800 @@
+"""The simulation loop: physics at the backend's step, the controller at its own rate.
+
+The runner owns the boundary between simulator and controller: the controller only ever
+receives the estimator's output. Everything logged for metrics and plots is read from the
+simulator (ground truth), never from the controller's belief, except the ``est_*`` arrays,
+which record that belief so estimation errors can be computed from the log.
+
+One control tick (period ``control_period``, whole physics steps)
+----------------------------------------------------------------
+1. The measurement of the previous step gets ``expected_contact`` from the controller
+   (its gait phase of the previous tick), then the sensor noise (``Perturbations.sensor_noise``,
+   :class:`flatslip.core.runtime.sensors.SensorModel`), and goes to the estimator.
+2. The estimate is checked (finite, documented shapes) and, with ``Perturbations.state_noise``,
+   perturbed (:data:`STATE_NOISE_SIGMA`); that is what the controller sees.
+3. The controller's torques are checked (6 finite values) and queued: with
+   ``Perturbations.actuation_delay`` they reach the joints that many whole ticks later
+   (zeros before the first; a delay that is not a whole number of ticks is rounded, and a
+   non-fatal ``perturbation_rounded`` event says what was applied); ``tau`` in the log is
+   what the joints received.
+4. The tick is logged, the fall criteria are checked, due pushes are applied, the backend
+   steps and its state is checked for divergence. The measurement after a push carries the
+   push in its accelerometer reading (:meth:`Backend._feel_impulse`).
+
+Log arrays (:meth:`RunLog.arrays`, written to ``log.npz`` by ``flatslip run``), T ticks
+---------------------------------------------------------------------------------------
+=====================  ==========  ===========================================================
+key                    shape       meaning (SI units, world frame unless noted)
+=====================  ==========  ===========================================================
+``t``                  (T,)        time, s
+``com_pos, com_vel``   (T, 3)      whole-body CoM position (m) and velocity (m/s), simulator
+``base_pos``           (T, 3)      base origin position, m
+``base_quat``          (T, 4)      base orientation (w, x, y, z)
+``base_omega``         (T, 3)      base angular velocity, rad/s
+``base_vel``           (T, 3)      base origin linear velocity, m/s
+``q, qd``              (T, 6)      joint positions (rad) and velocities (rad/s), canonical order
+``tau``                (T, 6)      joint torques applied during the tick (after the delay), N·m
+``contact``            (T, 2)      bool, foot contact as the simulator reports it
+``foot_pos``           (T, 2, 3)   foot sphere centres, m
+``cmd_vx``             (T,)        commanded forward speed, m/s
+``phase``              (T,)        int, controller phase: 0 flight, 1 left stance, 2 right stance
+``est_base_pos``       (T, 3)      estimated base position the controller saw, m
+``est_base_quat``      (T, 4)      estimated base orientation (w, x, y, z)
+``est_base_lin_vel``   (T, 3)      estimated base linear velocity, m/s
+``est_base_ang_vel``   (T, 3)      estimated base angular velocity, rad/s
+``est_q, est_qd``      (T, 6)      estimated joint positions (rad), velocities (rad/s)
+``est_contact``        (T, 2)      bool, estimated contact flags
+``pushes``             (K, 4)      applied impulses: t (s), Jx, Jy, Jz (N·s)
+``push_phase``         (K, 2)      per push: controller phase when applied, and the realised
+                                   fraction of the phase (NaN for pushes not timed by phase)
+=====================  ==========  ===========================================================
+
+The estimated row of a tick is the estimate the controller used to compute that tick's
+torques, at the same time ``t`` as the ground-truth row.
+
+Failures (see :class:`RunEvent`)
+--------------------------------
+A run never raises on a plugin or simulator failure: it stops, records a fatal
+:class:`RunEvent` (time, layer, kind, message) and returns the log up to that instant.
+
+* Fatal: a plugin (estimator, stance/foothold planner, MPC, WBC) raising an exception that is
+  not a declared solver failure, or returning non-finite values or wrong shapes
+  (:class:`~flatslip.core.errors.PluginError` from the controller); torques that are not 6
+  finite values; the simulator raising or diverging (non-finite state, or the base's specific
+  mechanical energy above :data:`DIVERGENCE_SPECIFIC_ENERGY`, angular speed above
+  :data:`DIVERGENCE_ANG_VEL`, a joint speed above :data:`DIVERGENCE_JOINT_VEL`);
+  a ``KeyboardInterrupt`` (kind ``"interrupted"``, layer ``"runner"``).
+* Not fatal (the documented fallbacks of :mod:`flatslip.core.control.controller` and
+  :mod:`flatslip.core.control.locomotion`): a QP that fails in the MPC (the previous solution shifted)
+  or the WBC (the previous torques held), a planner raising
+  :class:`~flatslip.core.errors.FlatslipError` (the previous plan or foothold kept). Each is an
+  event with ``fatal=False``; at most :data:`MAX_EVENTS` are kept (``RunResult.events_dropped``
+  counts the rest).
+
+``on_flush`` is called every ``flush_interval`` s of simulated time with the partial result,
+so a caller can write the log while the run goes on (``flatslip run`` does, atomically).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from flatslip.core.conventions import tilt_angle
+from flatslip.core.errors import InvalidInputError, PluginError, SimulationError
+from flatslip.core.interfaces import Backend, StateEstimator
+from flatslip.core.types import EstimatedState, RobotState
+
+#: Fall criteria of flatslip (issue "closed-loop running").
+FALL_COM_HEIGHT = 0.2
+FALL_TILT = math.radians(45.0)
+
+#: Divergence of the simulator (decision; the robot runs at ≈ 1 m/s with its CoM at 0.4 m,
+#: a specific energy ½|v|² + g z of ≈ 4.5 J/kg, and the largest sweep impulses add a few m/s):
+#: 500 J/kg is a 31 m/s base or a base 51 m high, which no contact-driven run reaches.
+DIVERGENCE_SPECIFIC_ENERGY = 500.0
+#: Base angular speed, rad/s, beyond which the simulation is taken to have diverged.
+DIVERGENCE_ANG_VEL = 200.0
+#: Joint speed, rad/s, beyond which the simulation is taken to have diverged (the model's
+#: velocity limits are ≈ 20-30 rad/s).
+DIVERGENCE_JOINT_VEL = 500.0
+#: Events kept in a :class:`RunResult` (a WBC failing at every tick would add 500 per second).
+MAX_EVENTS = 1000
+
+#: Standard deviations of ``Perturbations.state_noise`` at scale 1 (white, independent per tick
+#: and component), in SI units: of the order of what a leg-kinematics/IMU estimator is off by
+#: on this robot (mm-level position, 0.01 rad tilt, a few cm/s velocity), and encoder-grade
+#: joint noise. The orientation noise is a rotation vector applied in the base frame.
+STATE_NOISE_SIGMA: dict[str, float] = {
+    "base_pos": 0.005,       # m
+    "base_rot": 0.01,        # rad
+    "base_lin_vel": 0.05,    # m/s
+    "base_ang_vel": 0.05,    # rad/s
+    "q": 0.002,              # rad
+    "qd": 0.05,              # rad/s
+}
+
+#: Layer names of events.
+LAYERS = ("stance_planner", "foothold_planner", "mpc", "wbc", "estimator", "backend", "controller", "runner")
+
+
+class Controller(Protocol):
+    """What the runner drives at the control rate.
+
+    Optional members the runner uses when present: ``expected_contact`` ((2,) bool, copied
+    into each Measurement before the estimator sees it) and ``drain_faults()`` (a list of
+    ``(t, layer, kind, message, fatal)`` tuples or :class:`RunEvent` s worked around since the
+    last call, recorded as events; :class:`flatslip.core.control.controller.RunningController` has both).
+    """
+
+    def reset(self, estimate: EstimatedState) -> None: ...
+
+    def tick(self, estimate: EstimatedState) -> np.ndarray:
+        """Joint torques (6,) N·m for the next control period."""
+        ...
+
+    @property
+    def phase(self) -> int:
+        """0 flight, 1 left stance, 2 right stance."""
+        ...
+
+    @property
+    def command_speed(self) -> float: ...
+
+    @property
+    def timings(self) -> dict[str, list[float]]:
+        """Compute time per layer in s, one entry per call."""
+        ...
+
+
+@dataclass
+class Push:
+    """A base impulse.
+
+    Attributes:
+        time: Earliest application time in s.
+        impulse: Impulse J in N·s in the world frame, shape (3,).
+        in_flight: If True and the robot is not in flight at ``time``, wait for the next flight
+            (ignored when ``phase`` is set).
+        phase: None, ``"stance"`` or ``"flight"``: after ``time``, wait for the next phase of
+            that kind (by the controller's phase) and apply the push ``phase_fraction`` of the
+            way through it.
+        phase_fraction: Fraction in [0, 1) of the phase at which the push lands; the phase's
+            duration is taken from the previous phase of the same kind in the run.
+
+    With ``phase`` set, the push waits for a phase of that kind that *starts* at or after
+    ``time`` and for which a previous phase of the same kind was seen (its duration D is the
+    estimate), and lands at the first tick at least ``phase_fraction`` · D after the phase's
+    start (at most one tick before D ends, so a fraction near 1 still lands in the phase when
+    it is as long as the previous one). If the phase ends first (it was shorter than the
+    previous one), the push waits for the next phase of that kind.
+    """
+
+    time: float
+    impulse: np.ndarray
+    in_flight: bool = True
+    phase: str | None = None
+    phase_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.phase not in (None, "stance", "flight"):
+            raise InvalidInputError(f"Push.phase must be None, 'stance' or 'flight', got {self.phase!r}")
+        f = self.phase_fraction
+        if isinstance(f, bool) or not isinstance(f, numbers.Real) or not 0.0 <= f < 1.0:
+            raise InvalidInputError(f"Push.phase_fraction must be a number in [0, 1), got {f!r}")
+        if isinstance(self.time, bool) or not isinstance(self.time, numbers.Real) or not math.isfinite(self.time):
+            raise InvalidInputError(f"Push.time must be a finite time in s, got {self.time!r}")
+        impulse = np.asarray(self.impulse, dtype=float)
+        if impulse.shape != (3,) or not np.all(np.isfinite(impulse)):
+            raise InvalidInputError(f"Push.impulse must be 3 finite numbers (N·s, world frame), got {self.impulse!r}")
+
+
+@dataclass
+class Perturbations:
+    """Perturbations of a run other than pushes (robustness sweeps, ``flatslip sweep``).
+
+    Attributes:
+        friction: Ground friction coefficient μ, or None for the model's (a backend option).
+        payload_mass: Mass in kg added to the base at its origin (a backend option).
+        actuation_delay: Delay in s between the controller's torques and the joints (rounded
+            to whole control ticks).
+        sensor_noise: A :class:`flatslip.core.runtime.sensors.SensorNoise` applied to every
+            measurement, or None for noise-free sensors.
+        sensor_seed: Seed of the sensor noise (and of the state noise).
+        state_noise: Scale of the Gaussian noise added to the estimated state the controller
+            sees (0: none; the per-quantity standard deviations at scale 1 are
+            :data:`STATE_NOISE_SIGMA`).
+    """
+
+    friction: float | None = None
+    payload_mass: float = 0.0
+    actuation_delay: float = 0.0
+    sensor_noise: object | None = None
+    sensor_seed: int = 0
+    state_noise: float = 0.0
+
+    def validate(self) -> Perturbations:
+        """Raise :class:`InvalidInputError` naming a field out of range; returns self."""
+        def number(name, value, lo=0.0):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value < lo:
+                raise InvalidInputError(f"perturbation {name!r} must be a finite number >= {lo}, got {value!r}")
+
+        if self.friction is not None:
+            number("friction", self.friction)
+        number("payload_mass", self.payload_mass)
+        number("actuation_delay", self.actuation_delay)
+        number("state_noise", self.state_noise)
+        if isinstance(self.sensor_seed, bool) or not isinstance(self.sensor_seed, numbers.Integral):
+            raise InvalidInputError(f"perturbation 'sensor_seed' must be an integer, got {self.sensor_seed!r}")
+        return self
+
+    def as_dict(self) -> dict:
+        """JSON-friendly description (the sensor noise as its fields, if it is a dataclass)."""
+        import dataclasses
+
+        noise = self.sensor_noise
+        if noise is not None and dataclasses.is_dataclass(noise):
+            noise = _jsonable(dataclasses.asdict(noise))
+        elif noise is not None:
+            noise = repr(noise)
+        return {"friction": self.friction, "payload_mass": float(self.payload_mass),
+                "actuation_delay": float(self.actuation_delay), "sensor_noise": noise,
+                "sensor_seed": int(self.sensor_seed), "state_noise": float(self.state_noise)}
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+@dataclass
+class RunEvent:
+    """Something that went wrong (or was worked around) during a run.
+
+    Attributes:
+        t: Simulated time in s.
+        layer: ``"stance_planner"``, ``"foothold_planner"``, ``"mpc"``, ``"wbc"``,
+            ``"estimator"``, ``"backend"``, ``"controller"`` or ``"runner"``.
+        kind: ``"exception"``, ``"non_finite"``, ``"bad_shape"``, ``"qp_failure"``,
+            ``"solver_failure"``, ``"diverged"``, ``"interrupted"``, ...
+        message: Human-readable detail.
+        fatal: True when the event stopped the run.
+    """
+
+    t: float
+    layer: str
+    kind: str
+    message: str
+    fatal: bool = False
+
+    def as_dict(self) -> dict:
+        return {"t": float(self.t), "layer": self.layer, "kind": self.kind, "message": self.message,
+                "fatal": bool(self.fatal)}
+
+
+_EST = ("est_base_pos", "est_base_quat", "est_base_lin_vel", "est_base_ang_vel", "est_q", "est_qd", "est_contact")
+_PER_TICK = ("t", "com_pos", "com_vel", "base_pos", "base_quat", "base_omega", "q", "qd", "tau", "contact",
+             "foot_pos", "cmd_vx", "phase", *_EST, "base_vel")
+_SHAPES = {"com_pos": (3,), "com_vel": (3,), "base_pos": (3,), "base_quat": (4,), "base_omega": (3,),
+           "base_vel": (3,),
+           "q": (6,), "qd": (6,), "tau": (6,), "contact": (2,), "foot_pos": (2, 3),
+           "est_base_pos": (3,), "est_base_quat": (4,), "est_base_lin_vel": (3,), "est_base_ang_vel": (3,),
+           "est_q": (6,), "est_qd": (6,), "est_contact": (2,)}
+
+
+@dataclass
+class RunLog:
+    """Arrays sampled at the control rate (module docstring, "Log arrays")."""
+
+    t: list = field(default_factory=list)
+    com_pos: list = field(default_factory=list)
+    com_vel: list = field(default_factory=list)
+    base_pos: list = field(default_factory=list)
+    base_quat: list = field(default_factory=list)
+    base_omega: list = field(default_factory=list)
+    base_vel: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    qd: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+    contact: list = field(default_factory=list)
+    foot_pos: list = field(default_factory=list)
+    cmd_vx: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    est_base_pos: list = field(default_factory=list)
+    est_base_quat: list = field(default_factory=list)
+    est_base_lin_vel: list = field(default_factory=list)
+    est_base_ang_vel: list = field(default_factory=list)
+    est_q: list = field(default_factory=list)
+    est_qd: list = field(default_factory=list)
+    est_contact: list = field(default_factory=list)
+    pushes: list = field(default_factory=list)
+    push_phase: list = field(default_factory=list)
+
+    def append(self, state: RobotState, com, tau, contact, foot_pos, cmd_vx: float, phase: int,
+               estimate: EstimatedState | None = None) -> None:
+        """One tick: ground truth ``state``, and the ``estimate`` the controller saw (NaN if None)."""
+        self.t.append(state.t)
+        self.com_pos.append(com[0])
+        self.com_vel.append(com[1])
+        self.base_pos.append(state.base_pos)
+        self.base_quat.append(state.base_quat)
+        self.base_omega.append(state.base_ang_vel)
+        self.base_vel.append(state.base_lin_vel)
+        self.q.append(state.q)
+        self.qd.append(state.qd)
+        self.tau.append(np.asarray(tau, dtype=float))
+        self.contact.append(np.asarray(contact, dtype=bool))
+        self.foot_pos.append(foot_pos)
+        self.cmd_vx.append(cmd_vx)
+        self.phase.append(phase)
+        if estimate is None:
+            for name in _EST[:-1]:
+                getattr(self, name).append(np.full(_SHAPES[name], np.nan))
+            self.est_contact.append(np.zeros(2, bool))
+            return
+        s = estimate.state
+        self.est_base_pos.append(np.asarray(s.base_pos, float))
+        self.est_base_quat.append(np.asarray(s.base_quat, float))
+        self.est_base_lin_vel.append(np.asarray(s.base_lin_vel, float))
+        self.est_base_ang_vel.append(np.asarray(s.base_ang_vel, float))
+        self.est_q.append(np.asarray(s.q, float))
+        self.est_qd.append(np.asarray(s.qd, float))
+        self.est_contact.append(np.asarray(estimate.contact, bool))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The log as numpy arrays with the documented shapes.
+
+        All per-tick arrays have the same length: a tick interrupted while being appended
+        (``KeyboardInterrupt``) is dropped.
+        """
+        out = {}
+        n = min(len(getattr(self, name)) for name in _PER_TICK)
+        for name in _PER_TICK:
+            values = getattr(self, name)[:n]
+            if values:
+                out[name] = np.asarray(values)
+            else:
+                out[name] = np.zeros((0, *_SHAPES.get(name, ())))
+        for name in ("contact", "est_contact"):
+            out[name] = out[name].astype(bool)
+        out["phase"] = out["phase"].astype(int)
+        k = min(len(self.pushes), len(self.push_phase))
+        out["pushes"] = np.asarray(self.pushes[:k], dtype=float).reshape(-1, 4)
+        out["push_phase"] = np.asarray(self.push_phase[:k], dtype=float).reshape(-1, 2)
+        return out
+
+
+@dataclass
+class RunResult:
+    """Outcome of :func:`simulate`.
+
+    Attributes:
+        log: The log up to the end of the run (or the fatal event).
+        fell, fall_time, fall_reason: The fall (criteria of :func:`detect_fall`), s.
+        error: Message of the fatal event, or None.
+        wall_time: Wall time of the loop, s.
+        sim_time: Simulated time covered by the log, s.
+        timings: Compute time per layer in s, one entry per call: the controller's layers,
+            ``"estimator"`` (per update) and ``"backend_step"`` (the physics steps of a tick).
+        events: :class:`RunEvent` s in time order (at most :data:`MAX_EVENTS`).
+        events_dropped: Events not kept beyond :data:`MAX_EVENTS`.
+        interrupted: The run was stopped by ``KeyboardInterrupt``.
+        complete: The run covered its whole duration (no fall stop, no fatal event).
+    """
+
+    log: RunLog
+    fell: bool
+    fall_time: float | None
+    fall_reason: str | None
+    error: str | None
+    wall_time: float
+    sim_time: float
+    timings: dict[str, list[float]]
+    events: list[RunEvent] = field(default_factory=list)
+    events_dropped: int = 0
+    interrupted: bool = False
+    complete: bool = False
+
+    @property
+    def fatal_event(self) -> RunEvent | None:
+        """The event that stopped the run, if any."""
+        return next((e for e in self.events if e.fatal), None)
+
+
+def detect_fall(com_z: float, base_quat: np.ndarray, other_ground_contact: bool) -> str | None:
+    """flatslip's fall: CoM below 0.2 m, base tilt above 45°, or a non-foot body on the ground."""
+    if com_z < FALL_COM_HEIGHT:
+        return f"CoM height {com_z:.3f} m below {FALL_COM_HEIGHT} m"
+    tilt = tilt_angle(base_quat)
+    if tilt > FALL_TILT:
+        return f"base tilt {math.degrees(tilt):.1f} deg above 45 deg"
+    if other_ground_contact:
+        return "a body other than the feet touched the ground"
+    return None
+
+
+def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
+    """Why the simulator state ``state`` has diverged, or None (thresholds in the module)."""
+    # Every tick: the time tested on its own rather than appended as a list (the same verdict).
+    flat = np.concatenate((state.base_pos, state.base_quat, state.base_lin_vel, state.base_ang_vel, state.q,
+                           state.qd)).astype(float, copy=False)
+    if not (np.isfinite(flat).all() and math.isfinite(state.t)):
+        return "non-finite simulator state"
+    v = np.asarray(state.base_lin_vel, float)
+    energy = 0.5 * float(v @ v) + gravity * float(state.base_pos[2])
+    if energy > DIVERGENCE_SPECIFIC_ENERGY:
+        return (f"energy blow-up: base specific energy {energy:.0f} J/kg above {DIVERGENCE_SPECIFIC_ENERGY:.0f} J/kg "
+                f"(|v| = {np.linalg.norm(v):.1f} m/s, z = {state.base_pos[2]:.2f} m)")
+    omega = np.asarray(state.base_ang_vel, float).ravel(order="K")
+    w = math.sqrt(omega.dot(omega))  # np.linalg.norm's own arithmetic, without its checks
+    if w > DIVERGENCE_ANG_VEL:
+        return f"energy blow-up: base angular speed {w:.0f} rad/s above {DIVERGENCE_ANG_VEL:.0f} rad/s"
+    qd = float(np.abs(state.qd).max())
+    if qd > DIVERGENCE_JOINT_VEL:
+        return f"energy blow-up: joint speed {qd:.0f} rad/s above {DIVERGENCE_JOINT_VEL:.0f} rad/s"
+    return None
+
+
+_STATE_SHAPES = ((3,), (4,), (3,), (3,), (6,), (6,))
+
+
+def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
+    """(kind, message) when ``estimate`` is not a valid :class:`EstimatedState`, else None."""
+    if not isinstance(estimate, EstimatedState):
+        return "bad_shape", f"update() returned {type(estimate).__name__}, expected an EstimatedState"
+    s = estimate.state
+    try:  # fast path (every tick): the documented shapes, and one finiteness test of all 28 values
+        parts = (s.base_pos, s.base_quat, s.base_lin_vel, s.base_ang_vel, s.q, s.qd)
+        # .shape rather than np.shape (a quarter of the cost); a part without one (a list) takes
+        # the diagnosis below, which accepts any valid array-like.
+        if (tuple([p.shape for p in parts]) == _STATE_SHAPES and np.shape(estimate.contact) == (2,)
+                and np.isfinite(np.concatenate(parts)).all() and math.isfinite(estimate.t)):
+            return None
+    except (TypeError, ValueError, AttributeError):
+        pass  # diagnosed below
+    if not isinstance(s, RobotState):
+        return "bad_shape", f"EstimatedState.state is {type(s).__name__}, expected a RobotState"
+    for name, shape in (("base_pos", (3,)), ("base_quat", (4,)), ("base_lin_vel", (3,)),
+                        ("base_ang_vel", (3,)), ("q", (6,)), ("qd", (6,))):
+        try:
+            arr = np.asarray(getattr(s, name), dtype=float)
+        except (TypeError, ValueError):
+            return "bad_shape", f"state.{name} is not a float array"
+        if arr.shape != shape:
+            return "bad_shape", f"state.{name} has shape {arr.shape}, expected {shape}"
+        if not np.all(np.isfinite(arr)):
+            return "non_finite", f"state.{name} is not finite: {arr}"
+    contact = np.asarray(estimate.contact)
+    if contact.shape != (2,):
+        return "bad_shape", f"contact has shape {contact.shape}, expected (2,)"
+    if not math.isfinite(float(estimate.t)):
+        return "non_finite", f"t = {estimate.t!r}"
+    return None
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def perturb_estimate(estimate: EstimatedState, scale: float, rng: np.random.Generator) -> EstimatedState:
+    """``estimate`` with white Gaussian noise of ``scale`` · :data:`STATE_NOISE_SIGMA`."""
+    sig = {k: scale * v for k, v in STATE_NOISE_SIGMA.items()}
+    s = estimate.state
+    rot = rng.normal(0.0, sig["base_rot"], 3)
+    angle = float(np.linalg.norm(rot))
+    dq = np.array([1.0, 0.0, 0.0, 0.0]) if angle < 1e-12 else np.concatenate(
+        [[math.cos(angle / 2)], math.sin(angle / 2) * rot / angle])
+    quat = _quat_mul(np.asarray(s.base_quat, float), dq)
+    noisy = replace(
+        s,
+        base_pos=np.asarray(s.base_pos, float) + rng.normal(0.0, sig["base_pos"], 3),
+        base_quat=quat / np.linalg.norm(quat),
+        base_lin_vel=np.asarray(s.base_lin_vel, float) + rng.normal(0.0, sig["base_lin_vel"], 3),
+        base_ang_vel=np.asarray(s.base_ang_vel, float) + rng.normal(0.0, sig["base_ang_vel"], 3),
+        q=np.asarray(s.q, float) + rng.normal(0.0, sig["q"], 6),
+        qd=np.asarray(s.qd, float) + rng.normal(0.0, sig["qd"], 6),
+    )
+    return replace(estimate, state=noisy)
+
+
+class _PushScheduler:
+    """Applies pushes by time, by flight (``in_flight``) or by phase fraction (:class:`Push`)."""
+
+    def __init__(self, pushes: list[Push], tick: float):
+        self.pending = sorted(pushes, key=lambda p: p.time)
+        self.tick = tick
+        self.kind: str | None = None  # "flight" / "stance" of the current phase
+        self.t_start = -math.inf  # start of the current phase
+        self.last_duration: dict[str, float] = {}  # duration of the previous phase of each kind
+
+    def observe(self, t: float, phase: int) -> None:
+        kind = "flight" if phase == 0 else "stance"
+        if kind != self.kind:
+            if self.kind is not None and math.isfinite(self.t_start):
+                self.last_duration[self.kind] = t - self.t_start
+            # The first phase of the run is entered at reset, not observed starting: its
+            # duration is not a phase duration, so it never becomes "the previous phase".
+            self.t_start = t if self.kind is not None else -math.inf
+            self.kind = kind
+
+    def _remove(self, push: Push) -> None:
+        # By identity: Push holds an array, so == between two pushes is ambiguous.
+        self.pending = [p for p in self.pending if p is not push]
+
+    def due(self, t: float, phase: int) -> list[tuple[Push, float]]:
+        """Pushes to apply now, with the realised phase fraction (NaN if not phase-timed)."""
+        out = []
+        for push in list(self.pending):
+            if t < push.time - 1e-9:
+                continue
+            if push.phase is None:
+                if push.in_flight and phase != 0:
+                    continue
+                out.append((push, math.nan))
+                self._remove(push)
+                continue
+            if self.kind != push.phase or self.t_start < push.time - 1e-9 or push.phase not in self.last_duration:
+                continue
+            duration = self.last_duration[push.phase]
+            elapsed = t - self.t_start
+            target = min(push.phase_fraction * duration, max(duration - self.tick, 0.0))
+            if elapsed >= target - 1e-9:
+                out.append((push, elapsed / duration if duration > 0 else math.nan))
+                self._remove(push)
+        return out
+
+
+def _sensor_model(perturbations: Perturbations | None):
+    if perturbations is None or perturbations.sensor_noise is None:
+        return None
+    try:
+        from flatslip.core.runtime.sensors import SensorModel
+    except ModuleNotFoundError as exc:
+        if exc.name == "flatslip.core.runtime.sensors":
+            raise InvalidInputError("sensor noise was requested but flatslip.core.runtime.sensors is not available "
+                                    "in this installation") from None
+        raise
+    return SensorModel(perturbations.sensor_noise, perturbations.sensor_seed)
+
+
+def _expected_contact(controller) -> np.ndarray | None:
+    try:
+        value = getattr(controller, "expected_contact", None)
+    except Exception:  # noqa: BLE001 - a controller without a phase yet expects nothing
+        return None
+    return None if value is None else np.asarray(value, dtype=bool).copy()
+
+
+def _exception_event(t: float, exc: BaseException, default_layer: str) -> RunEvent:
+    if isinstance(exc, PluginError):
+        return RunEvent(t, exc.layer, exc.kind, str(exc), True)
+    if isinstance(exc, SimulationError):
+        return RunEvent(t, default_layer, "diverged", str(exc), True)
+    return RunEvent(t, default_layer, "exception", f"{type(exc).__name__}: {exc}", True)
+
+
+def simulate(
+    backend: Backend,
+    estimator: StateEstimator,
+    controller: Controller,
+    initial_state: RobotState,
+    duration: float,
+    control_period: float = 0.002,
+    pushes: list[Push] | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    stop_on_fall: bool = True,
+    perturbations: Perturbations | None = None,
+    on_flush: Callable[[RunResult], None] | None = None,
+    flush_interval: float = 1.0,
+) -> RunResult:
+    """Run ``controller`` on ``backend`` for ``duration`` s of simulated time.
+
+    The controller runs every ``control_period`` s (rounded to whole physics steps) and its
+    torques are held between ticks. Pushes are applied at the first control tick at or after
+    their time (waiting for a flight phase when ``in_flight``, or for a phase fraction, see
+    :class:`Push`). ``perturbations`` adds sensor noise, state noise and actuation delay (module
+    docstring; friction and payload are backend options, see
+    :func:`flatslip.core.cli.run.run_scenario`). ``on_flush(partial_result)`` is called every
+    ``flush_interval`` s of simulated time. Plugin and simulator failures end the run with a
+    fatal :class:`RunEvent`; a ``KeyboardInterrupt`` ends it with ``interrupted`` set; neither
+    raises.
+
+    Raises:
+        InvalidInputError: Bad ``perturbations`` (nothing is run).
+    """
+    if perturbations is not None:
+        perturbations.validate()
+    sensors = _sensor_model(perturbations)
+    state_noise = float(perturbations.state_noise) if perturbations is not None else 0.0
+    state_rng = np.random.default_rng([int(perturbations.sensor_seed) if perturbations else 0, 0x57A7E])
+    tick_dt = max(1, int(round(control_period / backend.dt))) * backend.dt
+    steps_per_tick = max(1, int(round(control_period / backend.dt)))
+    n_delay = int(round((perturbations.actuation_delay if perturbations else 0.0) / tick_dt))
+    queue: deque[np.ndarray] = deque(np.zeros(6) for _ in range(n_delay))
+    scheduler = _PushScheduler(list(pushes or []), tick_dt)
+    log = RunLog()
+    events: list[RunEvent] = []
+    requested_delay = float(perturbations.actuation_delay) if perturbations else 0.0
+    if abs(n_delay * tick_dt - requested_delay) > 1e-9:
+        # Rounding to whole ticks can turn a small delay into none at all: say what was applied.
+        events.append(RunEvent(0.0, "runner", "perturbation_rounded",
+                               f"actuation_delay {requested_delay:g} s applied as {n_delay} control tick(s) of "
+                               f"{tick_dt:g} s = {n_delay * tick_dt:g} s", False))
+    dropped = 0
+    est_times: list[float] = []
+    step_times: list[float] = []
+    fell, fall_time, fall_reason = False, None, None
+    interrupted = False
+    complete = False
+    n_ticks = int(round(duration / tick_dt))
+    wall0 = time.perf_counter()
+
+    def add(event: RunEvent) -> None:
+        nonlocal dropped
+        if len(events) < MAX_EVENTS or event.fatal:
+            events.append(event)
+        else:
+            dropped += 1
+
+    def drain(t: float) -> None:
+        for item in getattr(controller, "drain_faults", list)():
+            add(RunEvent(*item) if not isinstance(item, RunEvent) else item)
+
+    def timings() -> dict[str, list[float]]:
+        out = dict(controller.timings)
+        out["estimator"] = est_times
+        out["backend_step"] = step_times
+        return out
+
+    def result() -> RunResult:
+        fatal = next((e for e in events if e.fatal), None)
+        sim_time = log.t[-1] - log.t[0] if log.t else 0.0
+        return RunResult(log, fell, fall_time, fall_reason, None if fatal is None else
+                         f"{fatal.layer} {fatal.kind}: {fatal.message}", time.perf_counter() - wall0, sim_time,
+                         timings(), list(events), dropped, interrupted, complete)
+
+    def estimate_from(raw, t: float):
+        """The estimate the controller sees for measurement ``raw``, or None after a fatal event."""
+        m = replace(raw, expected_contact=_expected_contact(controller))
+        if sensors is not None:
+            m = sensors.apply(m)
+        t0 = time.perf_counter()
+        try:
+            est = estimator.update(m)
+        except Exception as exc:  # noqa: BLE001 - a failing estimator ends the run, log kept
+            add(_exception_event(t, exc, "estimator"))
+            return None
+        finally:
+            est_times.append(time.perf_counter() - t0)
+        bad = check_estimate(est)
+        if bad is not None:
+            add(RunEvent(t, "estimator", bad[0], bad[1], True))
+            return None
+        if state_noise > 0.0:
+            est = perturb_estimate(est, state_noise, state_rng)
+        return est
+
+    try:
+        backend.reset(initial_state)
+        measurement = backend.measure()
+        try:
+            first = replace(measurement, expected_contact=_expected_contact(controller))
+            estimator.reset(first if sensors is None else sensors.apply(first))
+        except Exception as exc:  # noqa: BLE001
+            add(_exception_event(measurement.t, exc, "estimator"))
+        estimate = estimate_from(measurement, measurement.t) if not events else None
+        if estimate is not None:
+            try:
+                controller.reset(estimate)
+            except Exception as exc:  # noqa: BLE001
+                add(_exception_event(measurement.t, exc, "controller"))
+                estimate = None
+            drain(measurement.t)
+        next_flush = measurement.t + flush_interval
+        last_progress = time.perf_counter()
+        tick_index = 0
+        while estimate is not None and tick_index < n_ticks:
+            tick_index += 1
+            truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
+            contact = measurement.contact if measurement.contact is not None else backend.contacts()
+            t = truth.t
+            try:
+                tau_cmd = np.asarray(controller.tick(estimate), dtype=float)
+                if tau_cmd.shape != (6,):
+                    raise PluginError("controller", "bad_shape",
+                                      f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")
+                if not np.all(np.isfinite(tau_cmd)):
+                    raise PluginError("controller", "non_finite",
+                                      f"controller returned non-finite torques {tau_cmd}; expected 6 finite values")
+            except Exception as exc:  # noqa: BLE001 - any plugin failure ends the run with its log kept
+                drain(t)
+                add(_exception_event(t, exc, "controller"))
+                break
+            drain(t)
+            queue.append(tau_cmd)
+            tau = queue.popleft()
+            phase = int(controller.phase)
+            com = backend.com()
+            feet = backend.foot_positions()
+            log.append(truth, com, tau, contact.in_contact, feet, controller.command_speed, phase, estimate)
+            reason = detect_fall(float(com[0][2]), truth.base_quat, contact.other_ground_contact)
+            if reason is not None and not fell:
+                fell, fall_time, fall_reason = True, t, reason
+                if stop_on_fall:
+                    break
+            scheduler.observe(t, phase)
+            for push, fraction in scheduler.due(t, phase):
+                # The backend's IMU feels the push in the next measurement (Backend._feel_impulse).
+                backend.apply_base_impulse(np.asarray(push.impulse, dtype=float))
+                log.pushes.append([t, *np.asarray(push.impulse, dtype=float)])
+                log.push_phase.append([phase, fraction])
+            t0 = time.perf_counter()
+            try:
+                backend.step(tau, steps_per_tick)
+                measurement = backend.measure()
+            except Exception as exc:  # noqa: BLE001 - a simulator failure ends the run with its log kept
+                add(_exception_event(t, exc, "backend"))
+                break
+            finally:
+                step_times.append(time.perf_counter() - t0)
+            new_truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
+            diverged = check_divergence(new_truth)
+            if diverged is not None:
+                add(RunEvent(float(new_truth.t) if math.isfinite(new_truth.t) else t, "backend", "diverged",
+                             diverged, True))
+                break
+            estimate = estimate_from(measurement, measurement.t)
+            if estimate is None:
+                break
+            if on_flush is not None and measurement.t >= next_flush - 1e-9:
+                next_flush += flush_interval
+                try:
+                    on_flush(result())
+                except Exception as exc:  # noqa: BLE001 - a failed flush must not lose the run
+                    add(RunEvent(measurement.t, "runner", "flush_failed", f"{type(exc).__name__}: {exc}", False))
+            if progress is not None and time.perf_counter() - last_progress > 0.5:
+                progress(measurement.t, duration)
+                last_progress = time.perf_counter()
+        else:
+            complete = estimate is not None
+    except KeyboardInterrupt as exc:
+        interrupted = True
+        why = f"KeyboardInterrupt: {exc}" if str(exc) else "KeyboardInterrupt"
+        add(RunEvent(log.t[-1] if log.t else 0.0, "runner", "interrupted",
+                     f"the run was interrupted ({why}); the log is kept up to the last whole tick", True))
+    except Exception as exc:  # noqa: BLE001 - anything else (a backend's com(), a controller's phase, ...)
+        import traceback
+
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        layer = "backend" if "backend" in frame.filename else "runner"
+        add(RunEvent(log.t[-1] if log.t else 0.0, layer, "exception",
+                     f"{type(exc).__name__}: {exc} (in {frame.name}, {Path(frame.filename).name}:{frame.lineno})", True))
+    if complete or (fell and not stop_on_fall):
+        # A push that never landed leaves a run looking unperturbed: say so.
+        for push in scheduler.pending:
+            when = f"in a {push.phase} phase at {push.phase_fraction:g} of it" if push.phase else (
+                "in flight" if push.in_flight else "")
+            add(RunEvent(log.t[-1] if log.t else 0.0, "runner", "push_not_applied",
+                         f"the push of {np.asarray(push.impulse, float).tolist()} N·s due at {push.time:g} s "
+                         f"{when} did not land before the end of the run", False))
+    if progress is not None and log.t:
+        progress(log.t[-1], duration)
+    return result()
