@@ -27,6 +27,18 @@ class UnknownComponentError(FlatslipError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class UnknownOptionError(InvalidInputError):
+    """A component was given an option its factory does not accept (bad input)."""
+
+
+def did_you_mean(name: str, choices) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``choices`` to ``name``, or ``""``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 class DuplicateComponentError(FlatslipError):
     """Two plugins registered the same (kind, name)."""
 

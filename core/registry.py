@@ -24,6 +24,8 @@ from flatslip.core.errors import (
     FlatslipWarning,
     InvalidInputError,
     UnknownComponentError,
+    UnknownOptionError,
+    did_you_mean,
 )
 from flatslip.core.interfaces import KINDS
 
@@ -180,35 +182,82 @@ class Registry:
         try:
             return self._components[(kind, name)]
         except KeyError:
-            available = ", ".join(self.names(kind)) or "none"
+            names = self.names(kind)
             raise UnknownComponentError(
-                f"no {kind} named {name!r}; available {kind} components: {available}"
+                f"no {kind} named {name!r}{did_you_mean(name, names)}; available {kind} components: "
+                f"{', '.join(names) or 'none'}{self._filter_note()}"
             ) from None
 
-    def create(self, kind: str, name: str, robot=None, **options: Any):
-        """Build component ``name`` of ``kind`` with ``factory(robot, **options)``.
+    def _filter_note(self) -> str:
+        only = os.environ.get(LOAD_ONLY_ENV)
+        return f" ({LOAD_ONLY_ENV}={only} loads only those distributions)" if only else ""
 
-        Options the factory does not accept are dropped, so a stack can offer the same
-        context (for example the stance planner to a foothold planner) to every component.
+    def create(self, kind: str, name: str, robot=None, context: dict[str, Any] | None = None,
+               **options: Any):
+        """Build component ``name`` of ``kind`` with ``factory(robot, **context, **options)``.
+
+        Args:
+            kind: Layer kind, one of :data:`~flatslip.core.interfaces.KINDS`.
+            name: Registered component name.
+            robot: The shared :class:`~flatslip.core.robot.RobotModel` (or None).
+            context: What the stack offers every component of this kind (for example the
+                stance planner, to a foothold planner); entries the factory does not accept are
+                left out, so one stack serves plugins that need more or less of it.
+            **options: The user's settings of the component. Every one must be accepted by
+                the factory: a misspelt option is bad input, never silently ignored.
+
+        Raises:
+            UnknownComponentError: No such component.
+            UnknownOptionError: An option the factory does not accept; the message names the
+                accepted options and a near miss.
         """
         info = self.get(kind, name)
-        accepted = _accepted_options(info.factory, options)
-        component = info.factory(robot, **accepted)
+        check_options(info, options)
+        offered = {k: v for k, v in (context or {}).items() if k not in options}
+        component = info.factory(robot, **_accepted_options(info.factory, offered), **options)
         try:
             component.name = name
         except AttributeError:
             pass
         return component
 
+    def accepted_options(self, kind: str, name: str) -> list[str] | None:
+        """The option names component ``name`` of ``kind`` accepts (``None``: any, its factory
+        takes ``**kwargs``)."""
+        return accepted_option_names(self.get(kind, name).factory)
+
+
+def accepted_option_names(factory: Callable[..., Any]) -> list[str] | None:
+    """Keyword options ``factory(robot, **options)`` accepts, in signature order; ``None`` when
+    it takes ``**kwargs`` or has no inspectable signature."""
+    try:
+        params = list(inspect.signature(factory).parameters.values())
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return None
+    keyword = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return [p.name for p in params[1:] if p.kind in keyword]
+
+
+def check_options(info: ComponentInfo, options: dict[str, Any]) -> None:
+    """Raise :class:`UnknownOptionError` for any option ``info``'s factory does not accept."""
+    accepted = accepted_option_names(info.factory)
+    if accepted is None:
+        return
+    unknown = [k for k in options if k not in accepted]
+    if unknown:
+        key = unknown[0]
+        raise UnknownOptionError(
+            f"{info.kind} {info.name!r} has no option {key!r}{did_you_mean(key, accepted)}; "
+            f"accepted options: {', '.join(accepted) or 'none'}")
+
 
 def _accepted_options(factory: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:
-    try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
+    accepted = accepted_option_names(factory)
+    if accepted is None:
         return options
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return options
-    return {k: v for k, v in options.items() if k in params}
+    return {k: v for k, v in options.items() if k in accepted}
 
 
 _default: Registry | None = None

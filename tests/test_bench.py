@@ -139,7 +139,7 @@ def test_cli_prints_the_table_and_writes_json(tmp_path):
 
 
 def test_every_run_records_the_telemetry_in_its_metrics():
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
 
     scenario = load_scenario("fixed-speed").with_overrides(duration=0.5)
     status, metrics, log = run_scenario(scenario, {"backend": "mujoco"}, plots=False)

@@ -183,7 +183,7 @@ def test_sigterm_outside_the_loop_still_exits_143(tmp_path, monkeypatch, capsys)
 
 
 def test_default_sensor_noise_leaves_a_ground_truth_run_unchanged():
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.sensors import SensorNoise

@@ -1,6 +1,6 @@
 """Closed-loop 3D running on both backends: the paper's experiments, judged from the simulator's log.
 
-Every scenario runs through :func:`flatslip.core.cli.run.run_scenario`, the code path of
+Every scenario runs through :func:`flatslip.core.runtime.session.run_scenario`, the code path of
 ``flatslip run``, with the same controller parameters on both backends. The criteria are
 evaluated on the logged simulator state (CoM from the backend, contact flags from the
 simulator's contact forces), never on the controller's belief; the fixed-speed test also
@@ -14,7 +14,7 @@ import pytest
 
 from flatslip.core.analysis import criteria as C
 from flatslip.core.analysis import metrics as M
-from flatslip.core.cli.run import run_scenario
+from flatslip.core.runtime.session import run_scenario
 from flatslip.core.runtime.scenarios import load_scenario, scenario_from_dict
 
 BACKENDS = ("mujoco", "pybullet")

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flatslip.core.cli.run import run_scenario
+from flatslip.core.runtime.session import run_scenario
 from flatslip.core.errors import SimulationError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.registry import Registry
@@ -292,16 +292,16 @@ def test_a_diverging_simulator_stops_the_run_with_status_4(registry, tmp_path, m
 
 def test_partial_files_are_flushed_during_the_run(tmp_path, monkeypatch):
     """While the run goes on, the files on disk are complete and describe the run so far."""
-    from flatslip.core.cli import run as cli_run
+    from flatslip.core.runtime import session
     seen = []
-    original = cli_run.write_outputs
+    original = session.write_outputs
 
     def spy(out, metrics, log, scenario, plots=True, **kwargs):
         original(out, metrics, log, scenario, plots, **kwargs)
         m, lg = read_outputs(out)
         seen.append((m["partial"], m["status"], lg["t"][-1]))
 
-    monkeypatch.setattr(cli_run, "write_outputs", spy)
+    monkeypatch.setattr(session, "write_outputs", spy)
     status, _, _ = run_scenario(short(1.0), {}, tmp_path / "run", plots=False, flush_interval=0.25)
     assert status == 0
     assert [s[0] for s in seen] == [True, True, True, True, False]

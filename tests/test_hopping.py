@@ -1,6 +1,6 @@
 """Bring-up stage 1 of closed-loop running: hopping in place on alternating legs (0 m/s).
 
-The full robot runs the reference stack through :func:`flatslip.core.cli.run.run_scenario`
+The full robot runs the reference stack through :func:`flatslip.core.runtime.session.run_scenario`
 (the code path of ``flatslip run --speed 0``) on both backends with the same controller
 parameters. Everything is judged from the simulator's log: the CoM from the backend and the
 contact flags from the simulator's contact forces, never the controller's phase.
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from flatslip.core.analysis import metrics as M
-from flatslip.core.cli.run import run_scenario
+from flatslip.core.runtime.session import run_scenario
 from flatslip.core.runtime.scenarios import load_scenario
 
 BACKENDS = ("mujoco", "pybullet")

@@ -31,14 +31,14 @@ DURATION = 3.0
 @pytest.fixture(scope="module")
 def recording():
     """(initial state, sensor-only measurements, true states, simulator contact flags)."""
-    from flatslip.core.cli.run import DEFAULTS, build_components, initial_state
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.models import load_robot
 
     robot = load_robot()
     sc = load_scenario("fixed-speed")
-    c = build_components(dict(DEFAULTS), robot)
+    c = build_stack(dict(DEFAULTS), robot)
     ctrl = build_controller(robot, c["stance_planner"], c["foothold_planner"], c["mpc"], c["wbc"], sc.command)
     backend, truth_estimator = c["backend"], c["estimator"]
     s0 = initial_state(robot, sc.command(0.0))
@@ -236,7 +236,7 @@ def closed_loop():
     def get(backend: str, scenario: str):
         key = (backend, scenario)
         if key not in _RUNS:
-            from flatslip.core.cli.run import run_scenario
+            from flatslip.core.runtime.session import run_scenario
             from flatslip.core.runtime.runner import Perturbations
             from flatslip.core.runtime.scenarios import load_scenario
             from flatslip.core.runtime.sensors import SensorNoise
@@ -276,7 +276,7 @@ def test_the_imu_feels_a_push():
     (the backends apply it as a velocity jump between physics steps and their measure() adds
     it, Backend._feel_impulse): integrated over the tick, the reading's change is J / m in the
     world frame, on both backends."""
-    from flatslip.core.cli.run import DEFAULTS, build_components, initial_state
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.core.conventions import quat_to_matrix
     from flatslip.core.runtime.runner import Push, simulate
@@ -294,7 +294,7 @@ def test_the_imu_feels_a_push():
     J = np.array([1.0, 6.5, -2.0])
     for backend_name in BACKENDS:
         seen: list = []
-        c = build_components({**DEFAULTS, "backend": backend_name}, robot)
+        c = build_stack({**DEFAULTS, "backend": backend_name}, robot)
         ctrl = build_controller(robot, c["stance_planner"], c["foothold_planner"], c["mpc"], c["wbc"], sc.command)
         try:
             result = simulate(c["backend"], Recorder(), ctrl, initial_state(robot, sc.command(0.0)), 0.03,
@@ -371,7 +371,7 @@ def test_a_payload_is_not_counted_as_estimation_error():
     ground-truth run (estimate = truth) must still be zero: the true base velocity comes from
     the log's base_vel and the true CoM through the same model as the estimated one (before,
     the nominal-model reconstruction reported a 7 mm/s RMS "error")."""
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
 

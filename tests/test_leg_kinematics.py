@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flatslip.core.cli.run import DEFAULTS, build_components, initial_state, run_scenario
+from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state, run_scenario
 from flatslip.core.control.controller import build_controller
 from flatslip.core.analysis.criteria import evaluate, passed
 from flatslip.core.interfaces import StateEstimator
@@ -50,7 +50,7 @@ class Recorder(StateEstimator):
 def _closed_loop(backend: str, duration: float, nan_truth: bool = False):
     robot = load_robot()
     scenario = load_scenario("fixed-speed")
-    comps = build_components({**DEFAULTS, "backend": backend}, robot)
+    comps = build_stack({**DEFAULTS, "backend": backend}, robot)
     controller = build_controller(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"],
                                   comps["wbc"], scenario.command)
     rec = Recorder(LegKinematicsEstimator(robot), nan_truth)

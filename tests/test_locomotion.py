@@ -149,7 +149,7 @@ def test_a_normal_fixed_speed_run_records_no_stance_planner_events():
     """``flatslip run`` (fixed-speed, MuJoCo, reference stack): no stance-planner fault at all
     (it had 11), and the run still passes its criteria."""
     pytest.importorskip("mujoco")
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.sensors import SensorNoise

@@ -9,7 +9,13 @@ import types
 
 import pytest
 
-from flatslip.core.errors import DuplicateComponentError, FlatslipWarning, InvalidInputError, UnknownComponentError
+from flatslip.core.errors import (
+    DuplicateComponentError,
+    FlatslipWarning,
+    InvalidInputError,
+    UnknownComponentError,
+    UnknownOptionError,
+)
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.registry import DISABLE_AUTOLOAD_ENV, Registry
 
@@ -96,11 +102,24 @@ def test_misspelled_hook_is_an_error():
         reg.register_plugin(module)
 
 
-def test_create_passes_only_accepted_options():
+def test_create_offers_context_but_refuses_unknown_options():
+    """The stack's context (here a stance planner) goes only to factories that take it; a user
+    option the factory does not take is bad input naming the accepted ones, with a near miss."""
     reg = Registry(autoload=False)
     reg.add("estimator", "d", Dummy)
-    comp = reg.create("estimator", "d", robot="R", gain=2.0, stance_planner=object())
+    comp = reg.create("estimator", "d", robot="R", context={"stance_planner": object()}, gain=2.0)
     assert comp.robot == "R" and comp.gain == 2.0 and comp.name == "d"
+    with pytest.raises(UnknownOptionError, match=r"no option 'gian' \(did you mean 'gain'\?\); accepted options: gain"):
+        reg.create("estimator", "d", robot="R", gian=2.0)
+    assert reg.accepted_options("estimator", "d") == ["gain"]
+
+
+def test_unknown_option_of_a_kwargs_plugin_is_refused_by_the_plugin():
+    from flatslip.core.registry import get_registry
+    from flatslip.models import load_robot
+
+    with pytest.raises(UnknownOptionError, match=r"'com_kpp' \(did you mean 'com_kp'\?\); accepted options: .*com_kp"):
+        get_registry().create("wbc", "tsc_qp", load_robot(), com_kpp=1.0)
 
 
 def test_broken_plugin_warns_with_its_distribution_and_others_load(tmp_path, monkeypatch):

@@ -3,7 +3,7 @@
 Closed loop
 -----------
 :func:`compare_backends` runs the scenario on each backend with the same plugins and the same
-initial state (``flatslip run``'s :func:`~flatslip.core.cli.run.run_scenario`) and
+initial state (``flatslip run``'s :func:`~flatslip.core.runtime.session.run_scenario`) and
 :func:`timing_differences` pairs their contact events:
 
 * **Stances** are those of :func:`flatslip.core.analysis.metrics.stances` (bounces shorter than 30 ms
@@ -37,7 +37,7 @@ reproduce the run (deterministic backends give errors at rounding level), which 
 what the cross-backend replay measures is the simulators, not the replay.
 
 The initial state is not in ``log.npz`` (the base's linear velocity is not logged): it is
-rebuilt with :func:`flatslip.core.cli.run.initial_state` from the scenario's first command,
+rebuilt with :func:`flatslip.core.runtime.session.initial_state` from the scenario's first command,
 the state every ``flatslip run`` starts from.
 """
 
@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError, UnknownComponentError
+from flatslip.core.runtime.outputs import json_default, pyplot
 
 #: Base-position error thresholds reported for the open-loop replay, m.
 DIVERGENCE_THRESHOLDS_M: tuple[float, ...] = (0.01, 0.05, 0.10)
@@ -373,7 +374,7 @@ def compare_backends(scenario, backends: list[str], names: dict | None = None, o
         progress: Callback ``(backend, t, duration)`` during the closed-loop runs.
         settle: Start of the mean-speed window, s.
     """
-    from flatslip.core.cli.run import initial_state, run_scenario
+    from flatslip.core.runtime.session import initial_state, run_scenario
     from flatslip.core.registry import get_registry
     from flatslip.models import load_robot
 
@@ -492,18 +493,9 @@ def _ms(v):
     return None if v is None else 1e3 * v
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_traces(comp: Comparison, path: Path) -> Path:
     """Forward CoM velocity, CoM height and lateral CoM position of every run, overlaid."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 7))
     for b, r in comp.runs.items():
         t, c, v = r.log["t"], r.log["com_pos"], r.log["com_vel"]
@@ -531,7 +523,7 @@ def plot_contact_timing(comp: Comparison, path: Path) -> Path:
     """Stance intervals of each foot on each backend (one row per backend and foot)."""
     from flatslip.core.analysis.metrics import stances
 
-    plt = _pyplot()
+    plt = pyplot()
     names = list(comp.runs)
     fig, ax = plt.subplots(figsize=(9, 1.0 + 0.6 * 2 * len(names)))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -557,7 +549,7 @@ def plot_divergence(comp: Comparison, path: Path) -> Path:
     """Open-loop errors against the recorded run over time (log scale, exact zeros at 1e-9)."""
     from flatslip.core.analysis.metrics import stances
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(10, 6))
     keys = (("base_pos", "base position error [m]"), ("base_angle", "base orientation error [rad]"),
             ("com_pos", "CoM position error [m]"), ("com_vel", "CoM velocity error [m/s]"))
@@ -596,7 +588,7 @@ def write_report(comp: Comparison, out: Path) -> dict[str, Path]:
     data = comp.as_dict()
     for item in data["open_loop"]:
         item.pop("series", None)
-    paths["json"].write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    paths["json"].write_text(json.dumps(data, indent=2, default=json_default) + "\n")
     if any(len(r.log["t"]) > 1 for r in comp.runs.values()):
         paths["traces"] = plot_traces(comp, out / "traces.png")
         paths["contact_timing"] = plot_contact_timing(comp, out / "contact_timing.png")
@@ -606,11 +598,3 @@ def write_report(comp: Comparison, out: Path) -> dict[str, Path]:
         np.savez_compressed(out / "open_loop.npz", **series)
         paths["open_loop_npz"] = out / "open_loop.npz"
     return paths
-
-
-def _json_default(value):
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

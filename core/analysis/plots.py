@@ -9,14 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from flatslip.core.runtime.outputs import pyplot
 
 
 def _flight_spans(ax, t: np.ndarray, phase: np.ndarray) -> None:
@@ -33,7 +26,7 @@ def _flight_spans(ax, t: np.ndarray, phase: np.ndarray) -> None:
 
 def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
     """Fig. 3: forward CoM velocity and CoM height against time (flight phases shaded)."""
-    plt = _pyplot()
+    plt = pyplot()
     t, v, z = log["t"], log["com_vel"][:, 0], log["com_pos"][:, 2]
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     for ax in (a1, a2):
@@ -55,7 +48,7 @@ def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
 
 def plot_command_tracking(log: dict, path: Path, title: str = "") -> Path:
     """Fig. 4: commanded against actual forward velocity."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.plot(log["t"], log["com_vel"][:, 0], label="actual CoM v_x")
     ax.plot(log["t"], log["cmd_vx"], "--", label="command")
@@ -72,7 +65,7 @@ def plot_command_tracking(log: dict, path: Path, title: str = "") -> Path:
 
 def plot_push(log: dict, path: Path, lateral: bool, window: tuple[float, float] = (-1.0, 3.0), title: str = "") -> Path:
     """Figs. 5 and 6: forward velocity and CoM sagittal (x, z) or lateral (y) position around the impulse."""
-    plt = _pyplot()
+    plt = pyplot()
     t = log["t"]
     t_push = float(log["pushes"][0, 0]) if len(log["pushes"]) else float(t[len(t) // 2])
     sel = (t >= t_push + window[0]) & (t <= t_push + window[1])
@@ -109,7 +102,7 @@ def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
     """
     from flatslip.core.analysis.metrics import estimated_com
 
-    plt = _pyplot()
+    plt = pyplot()
     com_est, vel_est = estimated_com(log, robot)
     t = log["t"]
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8))

@@ -113,6 +113,7 @@ from pathlib import Path
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError
+from flatslip.core.runtime.outputs import atomic_write_text, pyplot, to_jsonable
 
 #: Version of the run definition hashed into run ids; bump when a parameter's meaning changes.
 RUN_FORMAT = 1
@@ -413,7 +414,7 @@ class SweepSpec:
 
 def stack_label(plugins: dict) -> str:
     """Short name of a plugin stack: the kinds that differ from ``flatslip run``'s defaults."""
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
 
     diff = [f"{k}={plugins[k]}" for k in STACK_KINDS if plugins.get(k, DEFAULTS[k]) != DEFAULTS[k]]
     return ",".join(diff) if diff else "reference"
@@ -425,7 +426,7 @@ def make_run(scenario, backend: str, plugins: dict, params: dict) -> dict:
     ``run_id`` hashes the scenario's definition, backend, full plugin stack and every parameter,
     so the same run has the same id in every sweep and on every machine.
     """
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
 
     plugins = {k: plugins.get(k, DEFAULTS[k]) for k in STACK_KINDS}
     params = {n: params.get(n) for n in AXES}
@@ -438,7 +439,7 @@ def make_run(scenario, backend: str, plugins: dict, params: dict) -> dict:
 def check_support(spec: SweepSpec) -> None:
     """Raise :class:`InvalidInputError` before running when this flatslip cannot apply a varied
     perturbation, or a plugin or backend name is unknown."""
-    from flatslip.core.cli.run import run_scenario, validate_names
+    from flatslip.core.runtime.session import run_scenario, validate_names
 
     for stack in spec.stacks:
         for backend in spec.backends:
@@ -541,7 +542,7 @@ def execute_run(run: dict) -> dict:
     of the phase's estimated duration, from the runner), ``log_digest`` and the volatile
     ``wall_time_s``, ``host``, ``pid``.
     """
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
 
     params = run["params"]
     scenario = run["scenario"]
@@ -577,7 +578,7 @@ def execute_run(run: dict) -> dict:
         record.update({"status": 3, "survived": False, "fell": False, "fall_time_s": None, "fall_reason": None,
                        "error": f"{type(exc).__name__}: {exc}", "log_digest": None})
     record.update({"wall_time_s": time.perf_counter() - wall0, "host": socket.gethostname(), "pid": os.getpid()})
-    return _jsonable(record)
+    return to_jsonable(record, nonfinite_as_none=True)
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -587,18 +588,6 @@ class RunInterrupted(KeyboardInterrupt):
 def comparable(record: dict) -> dict:
     """A record without its machine-dependent fields (for comparing executors and reruns)."""
     return {k: v for k, v in record.items() if k not in VOLATILE_FIELDS}
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -651,17 +640,6 @@ class ResultStore:
             os.fsync(fd)
         finally:
             os.close(fd)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    # Temporary file in the same folder (same filesystem, so os.replace is atomic), fsynced
-    # before the replace so a crash cannot leave a renamed but empty or half-written file.
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -837,7 +815,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: str = "process", workers: in
     except OSError as exc:
         raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
     ids = [r["run_id"] for r in runs]
-    _write_atomic(out / "sweep.json", json.dumps({**spec.as_dict(), "runs": len(runs), "run_ids": ids}, indent=1) + "\n")
+    atomic_write_text(out / "sweep.json", json.dumps({**spec.as_dict(), "runs": len(runs), "run_ids": ids}, indent=1) + "\n")
     store = ResultStore(out / "results.jsonl")
     stored = store.load()
     pending = [r for r in runs if r["run_id"] not in stored]
@@ -1067,26 +1045,17 @@ def write_report(out: Path, spec: SweepSpec, records: dict[str, dict], plots: bo
     """Write the tables (CSV, JSON) and heatmaps (PNG) of the stored runs into ``out``."""
     out = Path(out)
     summary = summarize(spec, records)
-    _write_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     flat = [{**{k: v for k, v in r.items() if k != "params"}, **r["params"]} for r in records.values()]
-    _write_atomic(out / "runs.csv", _csv(flat, _RUN_COLUMNS))
-    _write_atomic(out / "survival.csv", _csv(summary["survival"], ("stack", "backend", "axis", "value", "runs",
+    atomic_write_text(out / "runs.csv", _csv(flat, _RUN_COLUMNS))
+    atomic_write_text(out / "survival.csv", _csv(summary["survival"], ("stack", "backend", "axis", "value", "runs",
                                                                     "survived", "survival_rate")))
     if summary["recoverable_impulse"]:
-        _write_atomic(out / "recoverable_impulse.csv",
+        atomic_write_text(out / "recoverable_impulse.csv",
                       _csv(summary["recoverable_impulse"], list(summary["recoverable_impulse"][0])))
     if plots:
         write_plots(out, spec, records)
     return summary
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _pairs(records: list[dict]) -> list[tuple[str, str]]:
@@ -1117,7 +1086,7 @@ def _heat(ax, matrix: np.ndarray, labels: list[list[str]], xt: list[str], yt: li
 
 def write_plots(out: Path, spec: SweepSpec, records: dict[str, dict]) -> list[Path]:
     """The sweep's heatmaps (see the module docstring); returns the files written."""
-    plt = _pyplot()
+    plt = pyplot()
     recs = list(records.values())
     written = []
     pushed = [r for r in recs if r["params"].get("impulse") is not None and _impulse_test(r)]

@@ -31,7 +31,7 @@ def run(quick: bool = False) -> dict:
     from flatslip.core.benchmark import mpc as bench_mpc
     from flatslip.core.benchmark import planners as bench_planners
     from flatslip.core.benchmark import wbc as bench_wbc
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.scenarios import load_scenario
 
     out: dict = {

@@ -44,7 +44,7 @@ KINDS_WITH_QP = ("wbc", "mpc", "stance_planner", "foothold_planner", "estimator"
 
 def add_parser(subparsers) -> None:
     """Register the ``bench`` subcommand."""
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
 
     p = subparsers.add_parser(
         "bench",
@@ -226,13 +226,13 @@ def compare_solvers(problems: list[RecordedQP], solvers: list[str] | None = None
 
 # -- the bench ------------------------------------------------------------------------------------
 def _build(names: dict, scenario, registry=None):
-    from flatslip.core.cli.run import DEFAULTS, build_components, initial_state
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.models import load_robot
 
     names = {**DEFAULTS, **names}
     robot = load_robot()
-    comps = build_components(names, robot, registry)
+    comps = build_stack(names, robot, registry)
     controller = build_controller(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"],
                                   comps["wbc"], scenario.command)
     return robot, comps, controller, initial_state(robot, scenario.command(0.0))
@@ -262,7 +262,7 @@ def timed_run(scenario, names: dict, registry=None, cpu_time: dict | None = None
 def record_run_qps(scenario, names: dict, duration: float, registry=None) -> dict[str, list[RecordedQP]]:
     """Run ``scenario`` for ``duration`` s recording every DenseQP solve; returns the problems
     grouped by the plugin that solved them (``"wbc:tsc_qp"``, ``"mpc:srb_convex"``, ...)."""
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.runtime.runner import simulate
 
     names = {**DEFAULTS, **names}
@@ -291,7 +291,7 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     "solvers": compare_solvers(...)}}``),
     ``machine`` (load average and CPU affinity at the start), and ``raw_timings_s`` with ``raw``.
     """
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.runtime.telemetry import layer_summary
 
     names = {**DEFAULTS, **names}
@@ -355,7 +355,8 @@ def save_problems(path: Path, groups: dict[str, list[RecordedQP]]) -> None:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """The ``flatslip bench`` command; returns the exit status."""
-    from flatslip.core.cli.run import _json_default, validate_names
+    from flatslip.core.runtime.outputs import json_default as _json_default
+    from flatslip.core.runtime.session import validate_names
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.telemetry import format_table
 

@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 
 def add_parser(subparsers) -> None:
     """Register the ``compare`` subcommand."""
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
 
     p = subparsers.add_parser(
         "compare",

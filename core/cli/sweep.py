@@ -30,7 +30,7 @@ from flatslip.core.errors import InvalidInputError
 
 def add_parser(subparsers) -> None:
     """Register the ``sweep`` subcommand."""
-    from flatslip.core.cli.run import DEFAULTS
+    from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.analysis.sweep import AXES, EXECUTORS
 
     names = ", ".join(f"{a.name} ({a.help}; {a.valid()})" for a in AXES.values())

@@ -50,27 +50,19 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run_template)
 
 
-def build_stack(stance_planner: str = "flat_slip", foothold_planner: str = "flat_slip_value",
+def build_planning_stack(stance_planner: str = "flat_slip", foothold_planner: str = "flat_slip_value",
                 mpc: str = "srb_convex", robot=None, registry=None):
     """A :class:`~flatslip.core.control.locomotion.LocomotionStack` from registered plugins.
 
     Raises:
         InvalidInputError: A name is not registered (the message lists the available ones).
     """
-    from flatslip.core.control.locomotion import LocomotionStack
-    from flatslip.core.registry import get_registry
-    from flatslip.core.numerics.srb import srb_params_from_robot
+    from flatslip.core.control.locomotion import build_locomotion_stack
+    from flatslip.core.runtime.session import build_stack
 
-    registry = registry or get_registry()
-    for kind, name in (("stance_planner", stance_planner), ("foothold_planner", foothold_planner), ("mpc", mpc)):
-        try:
-            registry.get(kind, name)  # unknown names: bad input, before anything is built
-        except UnknownComponentError as exc:
-            raise InvalidInputError(str(exc)) from None
-    sp = registry.create("stance_planner", stance_planner, robot)
-    fh = registry.create("foothold_planner", foothold_planner, robot, stance_planner=sp)
-    m = registry.create("mpc", mpc, robot)
-    return LocomotionStack(sp, fh, m, srb=srb_params_from_robot(robot))
+    c = build_stack({"stance_planner": stance_planner, "foothold_planner": foothold_planner, "mpc": mpc}, robot,
+                    registry, kinds=("stance_planner", "foothold_planner", "mpc"))
+    return build_locomotion_stack(robot, c["stance_planner"], c["foothold_planner"], c["mpc"])
 
 
 def _load_robot():
@@ -90,7 +82,7 @@ def run_template(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
     robot = _load_robot()
-    stack = build_stack(args.stance_planner, args.foothold_planner, args.mpc, robot)
+    stack = build_planning_stack(args.stance_planner, args.foothold_planner, args.mpc, robot)
     out = Path(args.out) if args.out else Path("runs") / f"template-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -851,7 +851,7 @@ def check_declarations(ctx: CheckContext) -> None:
 
 def check_closed_loop(ctx: CheckContext) -> None:
     """The component, swapped into the reference stack, runs the robot for SMOKE_DURATION s."""
-    from flatslip.core.cli.run import run_scenario
+    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.scenarios import load_scenario
 
     backend = ctx.check.backend

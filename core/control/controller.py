@@ -30,7 +30,7 @@ import numpy as np
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import PluginError, SolverError, check_output
 from flatslip.core.interfaces import WholeBodyController
-from flatslip.core.control.locomotion import FLIGHT, LocomotionStack
+from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
 from flatslip.core.robot import RobotModel
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.core.control.swing import min_jerk
@@ -286,10 +286,7 @@ def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, w
                      stack_config=None, swing: SwingConfig | None = None,
                      speed_adaptation: SpeedAdaptation | None = None) -> RunningController:
     """A :class:`RunningController` from components (as created by the registry)."""
-    from flatslip.core.numerics.srb import srb_params_from_robot
-
-    stack = LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot),
-                            config=stack_config)
+    stack = build_locomotion_stack(robot, stance_planner, foothold_planner, mpc, stack_config)
     return RunningController(robot, stack, wbc, command, swing, speed_adaptation)
 
 

@@ -777,6 +777,17 @@ class LocomotionStack:
             foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
 
 
+def build_locomotion_stack(robot, stance_planner: StancePlanner, foothold_planner: FootholdPlanner, mpc: MPC,
+                           config: LocomotionConfig | None = None) -> LocomotionStack:
+    """The planning stack for ``robot``: the one place it is assembled (run, template, bench and the
+    conformance kit all call it), so the MPC always plans with the robot's own single rigid body
+    (:func:`~flatslip.core.numerics.srb.srb_params_from_robot`; the paper's Table I without a
+    robot model)."""
+    from flatslip.core.numerics.srb import srb_params_from_robot
+
+    return LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot), config=config)
+
+
 def _rotation_zyx_one(euler: np.ndarray) -> np.ndarray:
     """:func:`flatslip.core.numerics.srb.rotation_zyx` of one (roll, pitch, yaw) (3,), rad -> (3, 3).
 

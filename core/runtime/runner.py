@@ -92,6 +92,7 @@ from flatslip.core.conventions import tilt_angle
 from flatslip.core.errors import InvalidInputError, PluginError, SimulationError
 from flatslip.core.interfaces import Backend, StateEstimator
 from flatslip.core.types import EstimatedState, RobotState
+from flatslip.core.runtime.outputs import to_jsonable
 
 #: Fall criteria of flatslip (issue "closed-loop running").
 FALL_COM_HEIGHT = 0.2
@@ -242,24 +243,12 @@ class Perturbations:
 
         noise = self.sensor_noise
         if noise is not None and dataclasses.is_dataclass(noise):
-            noise = _jsonable(dataclasses.asdict(noise))
+            noise = to_jsonable(dataclasses.asdict(noise))
         elif noise is not None:
             noise = repr(noise)
         return {"friction": self.friction, "payload_mass": float(self.payload_mass),
                 "actuation_delay": float(self.actuation_delay), "sensor_noise": noise,
                 "sensor_seed": int(self.sensor_seed), "state_noise": float(self.state_noise)}
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    return value
 
 
 @dataclass
@@ -612,7 +601,7 @@ def simulate(
     their time (waiting for a flight phase when ``in_flight``, or for a phase fraction, see
     :class:`Push`). ``perturbations`` adds sensor noise, state noise and actuation delay (module
     docstring; friction and payload are backend options, see
-    :func:`flatslip.core.cli.run.run_scenario`). ``on_flush(partial_result)`` is called every
+    :func:`flatslip.core.runtime.session.run_scenario`). ``on_flush(partial_result)`` is called every
     ``flush_interval`` s of simulated time. Plugin and simulator failures end the run with a
     fatal :class:`RunEvent`; a ``KeyboardInterrupt`` ends it with ``interrupted`` set; neither
     raises.

@@ -54,7 +54,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from flatslip.core.errors import InvalidInputError, check_shape
+from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_shape, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.qp import DenseQP, available_solvers
@@ -234,11 +234,12 @@ class TaskSpaceQP(WholeBodyController):
             raise InvalidInputError("tsc_qp needs the robot model: factory(robot, **options)")
         if solver not in available_solvers():
             raise InvalidInputError(f"tsc_qp: unknown QP solver {solver!r}; available: {', '.join(available_solvers())}")
-        unknown = set(gains) - {f.name for f in fields(WBCSettings)}
+        valid = ["solver", "solver_settings", "fixed_base", *(f.name for f in fields(WBCSettings))]
+        unknown = sorted(set(gains) - set(valid))
         if unknown:
-            raise InvalidInputError(
-                f"tsc_qp: unknown options {sorted(unknown)}; valid: solver, solver_settings, fixed_base, "
-                f"{', '.join(f.name for f in fields(WBCSettings))}"
+            raise UnknownOptionError(
+                f"wbc 'tsc_qp' has no option {unknown[0]!r}{did_you_mean(unknown[0], valid)}; "
+                f"accepted options: {', '.join(valid)}"
             )
         self.robot = robot
         self.fixed_base = bool(fixed_base)
