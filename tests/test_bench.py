@@ -161,3 +161,36 @@ def test_bad_bench_options_exit_2_before_running(capsys, args, words):
 
     assert main(["bench", *args]) == 2
     assert words in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# python -m flatslip.core.benchmark: the layers' benchmarks build the reference components
+# through the registry (tests/test_import_rules.py: core never imports plugins/)
+# ---------------------------------------------------------------------------------------------
+def test_mpc_benchmark_plans_with_the_robots_single_rigid_body():
+    from flatslip.core.benchmark.mpc import record_problems
+    from flatslip.core.numerics.srb import srb_params_from_robot
+    from flatslip.models import load_robot
+
+    srb = srb_params_from_robot(load_robot())
+    problems = record_problems(duration=0.3)
+    assert len(problems) > 3
+    for p in problems:
+        # The robot's own body (build_locomotion_stack), not the paper's Table I (mass 7.95 kg).
+        assert p.mass == srb.mass
+        np.testing.assert_array_equal(p.inertia, srb.inertia)
+
+
+def test_layer_benchmarks_run_on_the_registered_components():
+    from flatslip.core.benchmark import mpc, planners, wbc
+
+    stance, footholds = planners.reference_planners()
+    # Registry.create names what it builds.
+    assert (stance.name, footholds.name) == ("flat_slip", "flat_slip_value")
+    assert footholds.stance_planner is stance
+    p = planners.run(repeats=3)
+    assert p["foothold_search"]["n"] == 3 and p["evaluations"]["max"] > 0
+    w = wbc.run(n_states=4, repeats=1)
+    assert set(w) == {"tsc_qp", "placo_dynamics"} and w["tsc_qp"]["daqp_solve"]["n"] == 4
+    m = mpc.run(repeat=1, duration=0.3)
+    assert m["update"]["n"] == m["single_pass"]["n"] == m["problems"] > 3

@@ -27,12 +27,11 @@ import sys
 
 def run(quick: bool = False) -> dict:
     """All benchmarks; returns a nested dict of figures (times in ms unless named *_us)."""
+    from flatslip.core.api import load_scenario, run_scenario
     from flatslip.core.benchmark import backends as bench_backends
     from flatslip.core.benchmark import mpc as bench_mpc
     from flatslip.core.benchmark import planners as bench_planners
     from flatslip.core.benchmark import wbc as bench_wbc
-    from flatslip.core.runtime.session import run_scenario
-    from flatslip.core.runtime.scenarios import load_scenario
 
     out: dict = {
         "backends": bench_backends.run(steps=1000 if quick else 5000),

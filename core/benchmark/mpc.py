@@ -19,17 +19,30 @@ import time
 
 import numpy as np
 
+#: The reference planning stack this benchmark measures, by layer kind.
+NAMES = {"stance_planner": "flat_slip", "foothold_planner": "flat_slip_value", "mpc": "srb_convex"}
 
-def _record_problems(duration: float = 3.0) -> list:
-    from flatslip.core.control.locomotion import LocomotionStack
-    from flatslip.core.runtime.scenarios import load_scenario
+
+def _reference(robot, kinds: tuple[str, ...] = tuple(NAMES), **mpc_options) -> dict:
+    """The components of :data:`NAMES` of ``kinds`` for ``robot``, built through the registry by
+    the stack builder of ``flatslip run`` (:func:`flatslip.core.api.build_stack`)."""
+    from flatslip.core import api
+
+    return api.build_stack(NAMES, robot, options={"mpc": mpc_options}, kinds=kinds)
+
+
+def record_problems(duration: float = 3.0) -> list:
+    """Every MPC problem the reference planning stack of the shipped robot builds in a
+    ``duration`` s run of the reduced-order loop (the MPC plans with the robot's own single
+    rigid body, :func:`~flatslip.core.control.locomotion.build_locomotion_stack`)."""
+    from flatslip.core import api
+    from flatslip.core.control.locomotion import build_locomotion_stack
     from flatslip.core.numerics.srb import run_reduced_order
-    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
-    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
-    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
 
     problems: list = []
-    mpc = SRBConvexMPC()
+    robot = api.load_robot()
+    comps = _reference(robot)
+    mpc = comps["mpc"]
     solve = mpc.solve
 
     def recording(problem):
@@ -37,9 +50,8 @@ def _record_problems(duration: float = 3.0) -> list:
         return solve(problem)
 
     mpc.solve = recording  # type: ignore[method-assign]
-    stance = FlatSlipPlanner()
-    stack = LocomotionStack(stance, FlatSlipValuePlanner(stance_planner=stance), mpc)
-    run_reduced_order(load_scenario("fixed-speed").with_overrides(duration=duration), stack)
+    stack = build_locomotion_stack(robot, comps["stance_planner"], comps["foothold_planner"], mpc)
+    run_reduced_order(api.load_scenario("fixed-speed").with_overrides(duration=duration), stack)
     return problems
 
 
@@ -51,11 +63,15 @@ def _stats(seconds: list[float]) -> dict:
 
 def run(repeat: int = 20, duration: float = 3.0) -> dict:
     """Time MPC updates on recorded problems; returns the statistics per measured part."""
-    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+    from flatslip.core import api
 
-    problems = _record_problems(duration)
+    problems = record_problems(duration)
     full, single, condense, solve_only = [], [], [], []
-    mpc_full, mpc_single = SRBConvexMPC(), SRBConvexMPC(relinearize=0)
+    # Beyond the MPC interface, the benchmark times srb_convex's own condense() and reads the
+    # per-contact-count DenseQP it keeps (_qps) for DAQP's solve time.
+    robot = api.load_robot()
+    mpc_full = _reference(robot, ("mpc",))["mpc"]
+    mpc_single = _reference(robot, ("mpc",), relinearize=0)["mpc"]
     # Warm-up (allocations of the per-size DenseQP buffers).
     for p in problems[:5]:
         mpc_full.solve(p)

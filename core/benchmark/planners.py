@@ -22,16 +22,28 @@ def _stats(samples: list[float]) -> dict:
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "n": int(a.size)}
 
 
+def reference_planners():
+    """``flat_slip`` and ``flat_slip_value`` for the reference robot, built through the registry by
+    the stack builder of ``flatslip run`` (:func:`flatslip.core.api.build_stack`).
+
+    The benchmark also times parts of ``flat_slip`` beyond the :class:`StancePlanner` interface
+    (its ``reference``, ``params`` and ``dt``) and reads ``flat_slip_value``'s
+    ``last_evaluations``.
+    """
+    from flatslip.core import api
+
+    stack = api.build_stack({"stance_planner": "flat_slip", "foothold_planner": "flat_slip_value"},
+                            api.load_robot(), kinds=("stance_planner", "foothold_planner"))
+    return stack["stance_planner"], stack["foothold_planner"]
+
+
 def run(repeats: int = 200, seed: int = 0) -> dict:
     """Run the benchmark; returns {name: {"median_ms", "p99_ms", "n"}} plus "evaluations"."""
     from flatslip.core.numerics.slip import simulate_passive_stance, touchdown_state
     from flatslip.core.types import CentroidalState, GaitCommand
-    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
-    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
 
     rng = np.random.default_rng(seed)
-    planner = FlatSlipPlanner()
-    footholds = FlatSlipValuePlanner(stance_planner=planner)
+    planner, footholds = reference_planners()
     command = GaitCommand(0.6, 0.41)
     nominal = planner.nominal(command)
     p = planner.params

@@ -120,15 +120,16 @@ def run(n_states: int = 200, repeats: int = 5, seed: int = 0) -> dict:
 
     Each stats dict has ``median_us``, ``p99_us`` and ``n``.
     """
-    from flatslip.models import load_robot
-    from flatslip.plugins.wbc.placo_dynamics import PlacoDynamicsWBC
-    from flatslip.plugins.wbc.tsc_qp import TaskSpaceQP
+    from flatslip.core import api
 
-    robot = load_robot()
+    robot = api.load_robot()
     cases = _states_and_commands(robot, n_states, seed)
     results: dict = {}
-    for name, cls in (("tsc_qp", TaskSpaceQP), ("placo_dynamics", PlacoDynamicsWBC)):
-        wbc = cls(robot)
+    for name in ("tsc_qp", "placo_dynamics"):
+        # Through the registry, as flatslip run builds them; the tsc_qp breakdown below reads that
+        # controller's own attributes beyond the WholeBodyController interface (dyn, last_result,
+        # nv, robot and its per-stance QP layouts).
+        wbc = api.build_stack({"wbc": name}, robot, kinds=("wbc",))["wbc"]
         all_samples, by_stance = _time_ticks(wbc, cases, repeats)
         results[name] = {
             "tick": _stats(all_samples),
