@@ -69,12 +69,17 @@ def _cmd_fixed_point(args: argparse.Namespace) -> int:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    from flatslip.core.api import build_stack
     from flatslip.core.numerics.slip import touchdown_state
     from flatslip.core.types import GaitCommand
-    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
 
-    planner = FlatSlipPlanner(None, params=_params(args), n_samples=args.samples)
-    td = touchdown_state(args.td_vx, args.apex, math.radians(args.td_angle), planner.params)
+    params = _params(args)
+    # flat_slip from the registry, by the stack builder of flatslip run (no robot: the SLIP of
+    # --k and --l0).
+    options = {"params": params, "n_samples": args.samples}
+    planner = build_stack({"stance_planner": "flat_slip"}, None, options={"stance_planner": options},
+                          kinds=("stance_planner",))["stance_planner"]
+    td = touchdown_state(args.td_vx, args.apex, math.radians(args.td_angle), params)
     command = GaitCommand(speed=args.speed, apex_height=args.apex)
     plan = planner.plan(td, command)
     lo = plan.liftoff
@@ -91,8 +96,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             "liftoff": {"x": lo.x, "z": lo.z, "xd": lo.xd, "zd": lo.zd},
             "target": {"x": plan.target.x, "z": plan.target.z, "xd": plan.target.xd, "zd": plan.target.zd},
             "value": plan.value,
-            "k": planner.params.stiffness,
-            "l0": planner.params.rest_length,
+            "k": params.stiffness,
+            "l0": params.rest_length,
         }
         print(json.dumps(out, indent=2))
         return 0
