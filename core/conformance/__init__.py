@@ -177,8 +177,6 @@ class Subject:
 
     def create(self, **options):
         """A fresh component (options the factory does not accept are dropped)."""
-        from flatslip.core.registry import _accepted_options
-
         component = self.factory(_robot(), **_accepted_options(self.factory, options))
         try:
             if not getattr(component, "name", ""):
@@ -192,6 +190,15 @@ def _registry(registry=None):
     from flatslip.core.registry import get_registry
 
     return registry if registry is not None else get_registry()
+
+
+def _accepted_options(factory: Callable[..., Any], options: dict) -> dict:
+    """The entries of ``options`` that ``factory(robot, **options)`` accepts (all of them when it
+    takes ``**kwargs``)."""
+    from flatslip.core.registry import accepted_option_names
+
+    accepted = accepted_option_names(factory)
+    return dict(options) if accepted is None else {k: v for k, v in options.items() if k in accepted}
 
 
 def _kind_of(obj) -> str | None:
@@ -545,11 +552,29 @@ def _robot() -> RobotModel:
     return load_robot()
 
 
+def _reference(kind: str, **context):
+    """The component of ``kind`` that ``flatslip run`` uses by default
+    (:data:`flatslip.core.api.DEFAULTS`: ``flat_slip``, ``flat_slip_value``), for the robot, from
+    the process-wide registry; ``context`` as the stack offers it (the stance planner, to a
+    foothold planner).
+
+    Raises:
+        InvalidInputError: It is not registered (flatslip's own plugins are not loaded).
+    """
+    from flatslip.core.api import DEFAULTS
+
+    reg = _registry()
+    name = DEFAULTS[kind]
+    if name not in reg.names(kind):
+        raise InvalidInputError(f"the conformance kit needs flatslip's reference {kind} {name!r}, which is not "
+                                f"registered; load the flatslip distribution's plugins (see "
+                                f"FLATSLIP_DISABLE_PLUGIN_AUTOLOAD and FLATSLIP_LOAD_PLUGINS)")
+    return reg.create(kind, name, _robot(), context=context)
+
+
 @lru_cache(maxsize=1)
 def _reference_stance_planner():
-    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
-
-    return FlatSlipPlanner(_robot())
+    return _reference("stance_planner")
 
 
 @dataclass(frozen=True)
@@ -851,7 +876,7 @@ def check_declarations(ctx: CheckContext) -> None:
 
 def check_closed_loop(ctx: CheckContext) -> None:
     """The component, swapped into the reference stack, runs the robot for SMOKE_DURATION s."""
-    from flatslip.core.runtime.session import run_scenario
+    from flatslip.core.api import run_scenario
     from flatslip.core.runtime.scenarios import load_scenario
 
     backend = ctx.check.backend
@@ -883,8 +908,6 @@ def _registry_with(subject: Subject):
     factory = subject.factory
 
     def build(robot, **options):
-        from flatslip.core.registry import _accepted_options
-
         return factory(robot, **_accepted_options(factory, options))
 
     reg.add(subject.kind, subject.name, build, None, None, "under conformance test")
@@ -1324,9 +1347,7 @@ class _ProblemRecorder(MPC):
 @lru_cache(maxsize=1)
 def canonical_mpc_problems() -> tuple[tuple[str, MPCProblem], ...]:
     """MPC problems the reference stack builds at the canonical flight, touchdown and push states."""
-    from flatslip.core.control.locomotion import LocomotionStack
-    from flatslip.core.numerics.srb import srb_params_from_robot
-    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
+    from flatslip.core.control.locomotion import build_locomotion_stack
 
     sc = canonical_scenarios()
     robot = _robot()
@@ -1334,8 +1355,8 @@ def canonical_mpc_problems() -> tuple[tuple[str, MPCProblem], ...]:
     for label, state in (("the flight apex", sc.flight), ("a touchdown", sc.landing), ("the lateral push", sc.push)):
         rec = _ProblemRecorder()
         planner = _reference_stance_planner()
-        stack = LocomotionStack(planner, FlatSlipValuePlanner(robot, stance_planner=planner), rec,
-                                srb=srb_params_from_robot(robot))
+        footholds = _reference("foothold_planner", stance_planner=planner)
+        stack = build_locomotion_stack(robot, planner, footholds, rec)
         stack.reset(state, sc.command)
         out.append((label, rec.problems[-1]))
     return tuple(out)
