@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -32,6 +32,9 @@ from flatslip.core.types import (
     WBCCommand,
     WBCOutput,
 )
+
+if TYPE_CHECKING:
+    from flatslip.core.numerics.slip import SlipParams
 
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
 KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator")
@@ -56,9 +59,33 @@ class Component(ABC):
 
 
 class StancePlanner(Component):
-    """Plans one stance of the actuated SLIP in the sagittal plane."""
+    """Plans one stance of the actuated SLIP in the sagittal plane.
+
+    Besides planning, a stance planner tells the rest of the stack about the template it
+    plans for: a foothold planner and the planning stack read :attr:`params` (the leg's rest
+    length decides where a touchdown can happen), :meth:`nominal_stance_time`, :meth:`target`
+    and :meth:`nominal_touchdown_angle`.
+    """
 
     kind = "stance_planner"
+
+    #: The SLIP template's parameters (mass kg, stiffness N/m, rest length m, gravity m/s²)
+    #: this planner plans for; set by every implementation (the conformance kit checks it).
+    params: SlipParams
+
+    @abstractmethod
+    def nominal_stance_time(self, command: GaitCommand) -> float:
+        """Duration of a nominal stance at ``command``, s (> 0)."""
+
+    @abstractmethod
+    def target(self, command: GaitCommand) -> SagittalState:
+        """The desired lift-off state for ``command``, relative to the stance foot (x, z in m;
+        xd, zd in m/s)."""
+
+    def nominal_touchdown_angle(self, command: GaitCommand) -> float | None:
+        """Touchdown angle of the periodic gait at ``command``, rad from vertical (positive: foot
+        ahead of the CoM), or ``None`` when the planner knows none (the default)."""
+        return None
 
     @abstractmethod
     def plan(self, touchdown: SagittalState, command: GaitCommand) -> StancePlan:
@@ -98,7 +125,8 @@ class FootholdPlanner(Component):
     kind = "foothold_planner"
 
     @abstractmethod
-    def foothold(self, state: CentroidalState, command: GaitCommand, foot: int) -> Foothold:
+    def foothold(self, state: CentroidalState, command: GaitCommand, foot: int,
+                 stance_plan: StancePlan | None = None, time_to_liftoff: float | None = None) -> Foothold:
         """Plan the touchdown of ``foot`` (0 left, 1 right).
 
         During stance of the other foot, the result is the nominal target for the swing
@@ -108,7 +136,14 @@ class FootholdPlanner(Component):
             state: Current CoM/base state (world frame).
             command: Current running command.
             foot: Index of the foot that will land.
+            stance_plan: In stance, the current stance plan (its lift-off state, relative to
+                the stance foot, starts the next flight); ``None`` in flight or before a plan.
+            time_to_liftoff: In stance, the remaining stance time, s; ``None`` in flight.
         """
+
+    def reset(self) -> None:
+        """Forget any state kept between calls (called when a run starts). The default keeps
+        none."""
 
 
 class MPC(Component):

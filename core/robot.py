@@ -52,6 +52,15 @@ class RobotModel:
         hip_offsets: Ab/ad joint positions in the base frame in m, shape (2, 3).
         leg_lengths: Thigh and shank lengths in m, (thigh, shank).
         mu: Nominal ground friction coefficient.
+        nominal_com: CoM in the base frame at ``nominal_q``, m, shape (3,).
+        nominal_com_height: CoM height above flat ground at the nominal stand (both feet
+            down, base level), m.
+        nominal_inertia: Whole-body (composite) inertia about the CoM at ``nominal_q``, in base
+            axes, kg·m², shape (3, 3): the single rigid body of the MPC. ``None``: computed from
+            the URDF with pinocchio when needed.
+        base_mass: Mass of the base link alone, kg (``None`` if unknown).
+        flexion_offsets: Hip and knee flexion offsets of the leg geometry, rad, shape (2,)
+            (``None`` if the model has none).
     """
 
     name: str
@@ -71,7 +80,11 @@ class RobotModel:
     hip_offsets: np.ndarray
     leg_lengths: tuple[float, float]
     mu: float = 0.6
-    extra: dict = field(default_factory=dict)
+    nominal_com: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    nominal_com_height: float | None = None
+    nominal_inertia: np.ndarray | None = None
+    base_mass: float | None = None
+    flexion_offsets: np.ndarray | None = None
 
     @property
     def nq_joints(self) -> int:

@@ -97,24 +97,6 @@ def _load_folder(folder: Path) -> RobotModel:
     mass, com, inertia = _spec.composite_inertia(spec, spec.nominal_q, base_inertia)
     height = _spec.nominal_base_height(spec)
     contact = spec.raw["contact"]
-    extra = {
-        # Everything a controller may know a priori beyond the core fields.
-        "flexion_offsets": _frozen(spec.flexion_offsets),
-        "nominal_com": _frozen(com),  # base frame, base level
-        "nominal_com_height": float(height + com[2]),
-        "nominal_inertia": _frozen(inertia),  # about the CoM at nominal_q, base axes (the SRB inertia)
-        "base_mass": spec.base_mass,
-        "base_inertia": _frozen(base_inertia),  # about the base origin (= base CoM)
-        "foot_sites": tuple(f"{side}_foot" for side in FEET),
-        "actuator_names": tuple(JOINT_NAMES),
-        "free_joint": "floating_base",
-        "timestep": float(spec.raw["simulation"]["timestep"]),
-        "contact": {
-            "solref": tuple(float(v) for v in contact["solref"]),
-            "solimp": tuple(float(v) for v in contact["solimp"]),
-            "condim": int(contact["condim"]),
-        },
-    }
     return RobotModel(
         name=name,
         urdf_path=urdf,
@@ -133,5 +115,9 @@ def _load_folder(folder: Path) -> RobotModel:
         hip_offsets=_frozen(spec.hip_offsets),
         leg_lengths=(spec.thigh_length, spec.shank_length),
         mu=float(contact["foot_friction"]),
-        extra=extra,
+        nominal_com=_frozen(com),  # base frame, base level
+        nominal_com_height=float(height + com[2]),
+        nominal_inertia=_frozen(inertia),  # about the CoM at nominal_q, base axes
+        base_mass=float(spec.base_mass),
+        flexion_offsets=_frozen(spec.flexion_offsets),
     )

@@ -102,8 +102,8 @@ def test_the_height_touchdown_of_the_recorded_state_is_rejected_and_reproduces_t
     state = _recorded_touchdown()
     stack.reset(state, CMD)
     faults = stack.drain_faults()
-    assert [f[1:3] for f in faults] == [("stance_planner", "solver_failure")]
-    assert "longer than the rest length" in faults[0][3]
+    assert [(f.layer, f.kind) for f in faults] == [("stance_planner", "solver_failure")]
+    assert "longer than the rest length" in faults[0].message
     # The state it rejected: the CoM at the height l0 cos α above the foothold, 0.1 mm too far.
     segs, nxt = _predicted_stance(stack, state)
     flight = segs[1]
@@ -179,8 +179,8 @@ def test_a_touchdown_with_the_leg_longer_than_l0_was_rejected(monkeypatch):
     monkeypatch.setattr(locomotion, "time_to_leg_length", lambda *a, **k: None)
     stack = _stack()
     stack.reset(_long_leg_touchdown(), CMD)
-    faults = [f for f in stack.drain_faults() if f[3].endswith("the previous stance plan is kept")]
-    assert len(faults) == 1 and "longer than the rest length" in faults[0][3]
+    faults = [f for f in stack.drain_faults() if f.message.endswith("the previous stance plan is kept")]
+    assert len(faults) == 1 and "longer than the rest length" in faults[0].message
 
 
 def test_a_touchdown_with_the_leg_longer_than_l0_plans_the_stance_from_where_it_reaches_l0():

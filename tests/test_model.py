@@ -188,9 +188,9 @@ def test_engines_agree(figures, a, b):
 
 def test_load_robot_extra_figures_match_engines(figures, robot):
     fig = figures["mujoco"]
-    np.testing.assert_allclose(robot.extra["nominal_inertia"], fig["inertia"], atol=1e-9)
-    np.testing.assert_allclose(robot.extra["nominal_com"] + [0, 0, robot.nominal_base_height], fig["com"], atol=1e-9)
-    assert robot.extra["nominal_com_height"] == pytest.approx(fig["com"][2], abs=1e-9)
+    np.testing.assert_allclose(robot.nominal_inertia, fig["inertia"], atol=1e-9)
+    np.testing.assert_allclose(robot.nominal_com + [0, 0, robot.nominal_base_height], fig["com"], atol=1e-9)
+    assert robot.nominal_com_height == pytest.approx(fig["com"][2], abs=1e-9)
 
 
 # ------------------------------------------------------------ generated files

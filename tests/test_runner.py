@@ -127,6 +127,9 @@ class ScriptedController:
     def command_speed(self):
         return 0.5
 
+    def drain_faults(self):
+        return []
+
     @property
     def timings(self):
         return {"wbc": []}
@@ -297,7 +300,7 @@ def test_divergence_and_non_finite_estimates_stop_the_run_with_an_event():
 def test_events_from_the_controller_are_recorded_and_capped():
     class Faulty(ScriptedController):
         def drain_faults(self):
-            return [(self._t, "wbc", "qp_failure", "forced", False)]
+            return [RunEvent(self._t, "wbc", "qp_failure", "forced", False)]
 
     from flatslip.core.runtime import runner
     result, _, _, _ = run(Faulty(), duration=0.1)
@@ -326,7 +329,10 @@ def test_keyboard_interrupt_keeps_whole_ticks():
     assert len(log["t"]) == 10 and all(len(v) == 10 for k, v in log.items() if k not in ("pushes", "push_phase"))
 
 
-def test_any_other_failure_in_the_loop_is_a_fatal_event_not_an_exception():
+def test_any_other_failure_in_the_loop_is_a_fatal_event_naming_the_component():
+    """The layer is the component whose call failed (here the backend's com()), whatever file
+    it lives in (this backend lives in a test module)."""
+
     class BrokenCom(FakeBackend):
         def com(self):
             if self.t >= 0.01:
@@ -336,7 +342,7 @@ def test_any_other_failure_in_the_loop_is_a_fatal_event_not_an_exception():
     backend, est, ctrl = BrokenCom(), RecordingEstimator(), ScriptedController()
     result = simulate(backend, est, ctrl, state0(), 0.1)
     event = result.fatal_event
-    assert (event.layer, event.kind) == ("runner", "exception") and "no CoM" in event.message
+    assert (event.layer, event.kind) == ("backend", "exception") and "no CoM" in event.message
     assert "com" in event.message and len(result.log.arrays()["t"]) == 5
 
 

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
+
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError
 
-FALL_COM_HEIGHT = 0.2
-FALL_TILT = math.radians(45.0)
 
 
 @dataclass(frozen=True)
@@ -153,7 +153,8 @@ def recovery_time(phases: list[FlightPhase], t_from: float, apex: float, tol_vx:
 
 
 def fall_time(log) -> float | None:
-    """First time the logged trajectory meets flatslip's fall criterion, s (None if never)."""
+    """First time the logged trajectory meets flatslip's fall criterion, s (None if never): the
+    vectorised form of :func:`flatslip.core.events.detect_fall` on the CoM height and base tilt."""
     t, pos, _, _ = _check_log(log)
     bad = pos[:, 2] < FALL_COM_HEIGHT
     if "base_quat" in log:

@@ -1213,7 +1213,7 @@ def check_foothold_reachable(ctx: CheckContext) -> None:
     from flatslip.core.numerics.slip import SlipParams
 
     robot = ctx.robot
-    com0 = np.asarray(robot.extra.get("nominal_com", np.zeros(3)), float)
+    com0 = np.asarray(robot.nominal_com, float)
     hip = float(np.max(np.linalg.norm(np.asarray(robot.hip_offsets, float) - com0, axis=1)))
     reach = hip + 0.02 + sum(robot.leg_lengths) + robot.foot_radius
     l0 = SlipParams.from_robot(robot).rest_length

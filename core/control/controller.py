@@ -30,11 +30,12 @@ import numpy as np
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import PluginError, SolverError, check_output
 from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.events import Phase, RunEvent
 from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
 from flatslip.core.robot import RobotModel
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.core.control.swing import min_jerk
-from flatslip.core.types import CentroidalState, EstimatedState, GaitCommand, WBCCommand
+from flatslip.core.types import CentroidalState, EstimatedState, GaitCommand, WBCCommand, WBCOutput
 
 
 @dataclass
@@ -109,12 +110,13 @@ class RunningController:
         self._cmd: GaitCommand | None = None
         self.last_command: WBCCommand | None = None
         self.wbc_failures = 0
-        self._faults: list[tuple[float, str, str, str, bool]] = []
+        self._faults: list[RunEvent] = []
         self._tau_last = np.zeros(6)
 
     # -- Controller protocol (flatslip.core.runtime.runner) ---------------------------------------------
     @property
-    def phase(self) -> int:
+    def phase(self) -> Phase:
+        """The gait phase of the planning stack."""
         return self.stack.phase
 
     @property
@@ -186,28 +188,30 @@ class RunningController:
         except SolverError as exc:
             self._wbc_times.append(time.perf_counter() - t0)
             self.wbc_failures += 1
-            self._faults.append((float(estimate.t), "wbc", "qp_failure",
-                                 f"SolverError: {exc}; the previous tick's torques are held", False))
+            self._faults.append(RunEvent(float(estimate.t), "wbc", "qp_failure",
+                                         f"SolverError: {exc}; the previous tick's torques are held", False))
             self._tick_times.append(time.perf_counter() - t_tick)
             return self._tau_last.copy()
         except Exception as exc:
             raise PluginError("wbc", "exception", f"{type(exc).__name__}: {exc}") from exc
         self._wbc_times.append(time.perf_counter() - t0)
-        tau = check_output("wbc", "WBCOutput.tau", getattr(out, "tau", None), (6,))
+        if not isinstance(out, WBCOutput):
+            raise PluginError("wbc", "bad_shape", f"compute() returned {type(out).__name__}; expected a WBCOutput")
+        tau = check_output("wbc", "WBCOutput.tau", out.tau, (6,))
         if not out.ok:
             self.wbc_failures += 1
-            self._faults.append((float(estimate.t), "wbc", "qp_failure",
-                                 f"{out.status} (the WBC's own fallback torques are used)", False))
+            self._faults.append(RunEvent(float(estimate.t), "wbc", "qp_failure",
+                                         f"{out.status} (the WBC's own fallback torques are used)", False))
         self._tau_last = tau
         self._tick_times.append(time.perf_counter() - t_tick)  # the whole tick, WBC included
         return tau
 
-    def drain_faults(self) -> list[tuple[float, str, str, str, bool]]:
-        """Faults (t, layer, kind, message, fatal) worked around since the last call, in time
-        order, from the planning stack and the WBC; the runner records them as events."""
+    def drain_faults(self) -> list[RunEvent]:
+        """Faults worked around since the last call, in time order, from the planning stack and
+        the WBC; the runner records them as events."""
         out = self.stack.drain_faults() + self._faults
         self._faults = []
-        return sorted(out, key=lambda f: f[0])
+        return sorted(out, key=lambda f: f.t)
 
     # -- speed adaptation ---------------------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:

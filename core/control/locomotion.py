@@ -124,7 +124,6 @@ solution (fatal on the very first solve, when there is none). A plugin that brea
 from __future__ import annotations
 
 import bisect
-import inspect
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -132,6 +131,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flatslip.core.conventions import quat_from_euler_zyx
+from flatslip.core.events import Phase, RunEvent
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.srb import NX, SRBParams
@@ -146,7 +146,7 @@ from flatslip.core.types import (
     WBCCommand,
 )
 
-FLIGHT, LEFT_STANCE, RIGHT_STANCE = 0, 1, 2
+FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT_STANCE
 
 
 @dataclass
@@ -282,24 +282,16 @@ class LocomotionStack:
         self.mpc = mpc
         self.srb = srb or SRBParams()
         self.config = config or LocomotionConfig()
-        try:
-            params = inspect.signature(foothold_planner.foothold).parameters
-            self._foothold_takes_plan = "stance_plan" in params and "time_to_liftoff" in params
-        except (TypeError, ValueError):
-            self._foothold_takes_plan = False
         l0 = self.config.rest_length
-        if l0 is None:
-            params = getattr(stance_planner, "params", None)
-            l0 = float(getattr(params, "rest_length", 0.40))
-        self.rest_length = float(l0)
+        self.rest_length = float(l0 if l0 is not None else stance_planner.params.rest_length)
         self.organizer = ModeOrganizer(self.config.ground_tol, self.config.min_phase)
         self.timings = StackTimings()
         self.events: list[tuple[float, str, int]] = []
         self.mpc_failures = 0
         self.planner_failures = 0
         #: Declared plugin failures worked around (module docstring, "Failures"), as
-        #: (t, layer, kind, message, fatal) tuples; :meth:`drain_faults` empties it.
-        self.faults: list[tuple[float, str, str, str, bool]] = []
+        #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
+        self.faults: list[RunEvent] = []
         self._reset_fields()
 
     def _reset_fields(self) -> None:
@@ -323,9 +315,9 @@ class LocomotionStack:
     def _fault(self, t: float, layer: str, exc: BaseException | None, fallback: str,
                kind: str = "solver_failure") -> None:
         what = f"{type(exc).__name__}: {exc}; " if exc is not None else ""
-        self.faults.append((float(t), layer, kind, f"{what}{fallback}", False))
+        self.faults.append(RunEvent(float(t), layer, kind, f"{what}{fallback}", False))
 
-    def drain_faults(self) -> list[tuple[float, str, str, str, bool]]:
+    def drain_faults(self) -> list[RunEvent]:
         """The faults recorded since the last call (and forget them)."""
         out, self.faults = self.faults, []
         return out
@@ -352,15 +344,14 @@ class LocomotionStack:
         return e, n
 
     @property
-    def phase(self) -> int:
-        """0 flight, 1 left stance, 2 right stance."""
+    def phase(self) -> Phase:
+        """The gait phase (flight, left or right stance)."""
         return self.organizer.phase
 
     def reset(self, state: CentroidalState, command: GaitCommand) -> None:
         """Start from ``state``: phase from the feet, running line through the CoM."""
         self._reset_fields()
-        if hasattr(self.foothold_planner, "reset"):
-            self.foothold_planner.reset()
+        self.foothold_planner.reset()
         self.organizer.reset(state)
         _, n = self._axes(command)
         self.y_line = float(np.dot(state.com_pos, n))
@@ -478,7 +469,7 @@ class LocomotionStack:
             contact = np.zeros(2, bool)
             contact[foot] = True
             query = replace(state, contact=contact)
-        if in_stance_query and self.plan is not None and self._foothold_takes_plan:
+        if in_stance_query and self.plan is not None:
             extra = {"stance_plan": self.plan,
                      "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
         t0 = time.perf_counter()

@@ -139,17 +139,17 @@ class SlipParams:
           0.6 m/s, the paper's Fig. 3 timing, and a peak leg force of ≈ 2.6 m g.
 
         Args:
-            robot: A robot model (its ``total_mass`` and ``extra["nominal_com_height"]`` are
-                used when present); ``None`` uses the reference biped's numbers.
+            robot: A robot model (its ``total_mass`` and ``nominal_com_height``, when set);
+                ``None`` uses the reference biped's numbers.
             stiffness: Override k in N/m.
             rest_length: Override l0 in m.
         """
         mass = DEFAULT_MASS
         com_height = NOMINAL_COM_HEIGHT
         if robot is not None:
-            mass = float(getattr(robot, "total_mass", mass))
-            extra = getattr(robot, "extra", None) or {}
-            com_height = float(extra.get("nominal_com_height", com_height))
+            mass = float(robot.total_mass)
+            if robot.nominal_com_height is not None:
+                com_height = float(robot.nominal_com_height)
         if robot is None:
             l0_derived, k_derived = DEFAULT_REST_LENGTH, DEFAULT_STIFFNESS
         else:

@@ -63,6 +63,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
+
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.robot import GRAVITY
 
@@ -110,10 +112,6 @@ def srb_params_from_robot(robot) -> SRBParams:
     """
     if robot is None:
         return SRBParams()
-    extra = getattr(robot, "extra", {}) or {}
-    if "srb_inertia" in extra:
-        return SRBParams(mass=float(robot.total_mass), inertia=np.asarray(extra["srb_inertia"], float),
-                         source="robot.extra['srb_inertia']")
     try:
         import pinocchio as pin
 
@@ -128,7 +126,7 @@ def srb_params_from_robot(robot) -> SRBParams:
         mass = float(data.Ig.mass)
         return SRBParams(mass=mass, inertia=0.5 * (inertia + inertia.T), source="robot URDF (pinocchio)")
     except Exception:  # noqa: BLE001 - a missing or unreadable URDF falls back to Table I
-        return SRBParams(mass=float(getattr(robot, "total_mass", TABLE_I_MASS)), source="paper Table I (URDF unavailable)")
+        return SRBParams(mass=float(robot.total_mass), source="paper Table I (URDF unavailable)")
 
 
 # -- rotations --------------------------------------------------------------------------------
@@ -418,8 +416,9 @@ class SRBSimulator:
             s.t = self._t0 + self._steps * self.dt  # no drift from summing dt
         return s
 
-    def fallen(self, min_height: float = 0.2, max_tilt: float = np.deg2rad(45.0)) -> bool:
-        """flatslip's fall criterion on the SRB: CoM below ``min_height`` or tilt above 45°."""
+    def fallen(self, min_height: float = FALL_COM_HEIGHT, max_tilt: float = FALL_TILT) -> bool:
+        """flatslip's fall criterion (:mod:`flatslip.core.events`) on the SRB: CoM below
+        ``min_height`` (m) or tilt above ``max_tilt`` (rad)."""
         s = self.state
         return bool(s.pos[2] < min_height or np.arccos(np.clip(s.R[2, 2], -1.0, 1.0)) > max_tilt)
 

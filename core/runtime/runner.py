@@ -88,15 +88,13 @@ from typing import Protocol
 
 import numpy as np
 
-from flatslip.core.conventions import tilt_angle
 from flatslip.core.errors import InvalidInputError, PluginError, SimulationError
+from flatslip.core.events import EVENT_LAYERS, FALL_COM_HEIGHT, FALL_TILT, Phase, RunEvent, detect_fall
 from flatslip.core.interfaces import Backend, StateEstimator
 from flatslip.core.types import EstimatedState, RobotState
 from flatslip.core.runtime.outputs import to_jsonable
 
 #: Fall criteria of flatslip (issue "closed-loop running").
-FALL_COM_HEIGHT = 0.2
-FALL_TILT = math.radians(45.0)
 
 #: Divergence of the simulator (decision; the robot runs at ≈ 1 m/s with its CoM at 0.4 m,
 #: a specific energy ½|v|² + g z of ≈ 4.5 J/kg, and the largest sweep impulses add a few m/s):
@@ -124,16 +122,13 @@ STATE_NOISE_SIGMA: dict[str, float] = {
 }
 
 #: Layer names of events.
-LAYERS = ("stance_planner", "foothold_planner", "mpc", "wbc", "estimator", "backend", "controller", "runner")
+LAYERS = EVENT_LAYERS
 
 
 class Controller(Protocol):
     """What the runner drives at the control rate.
 
-    Optional members the runner uses when present: ``expected_contact`` ((2,) bool, copied
-    into each Measurement before the estimator sees it) and ``drain_faults()`` (a list of
-    ``(t, layer, kind, message, fatal)`` tuples or :class:`RunEvent` s worked around since the
-    last call, recorded as events; :class:`flatslip.core.control.controller.RunningController` has both).
+    :class:`flatslip.core.control.controller.RunningController` is the reference one.
     """
 
     def reset(self, estimate: EstimatedState) -> None: ...
@@ -143,8 +138,19 @@ class Controller(Protocol):
         ...
 
     @property
-    def phase(self) -> int:
-        """0 flight, 1 left stance, 2 right stance."""
+    def phase(self) -> Phase:
+        """The gait phase (logged as its integer value)."""
+        ...
+
+    @property
+    def expected_contact(self) -> np.ndarray:
+        """Which feet the controller holds on the ground, (2,) bool (left, right); copied into
+        each Measurement before the estimator sees it."""
+        ...
+
+    def drain_faults(self) -> list[RunEvent]:
+        """The failures worked around since the last call (and forget them); recorded as
+        non-fatal events."""
         ...
 
     @property
@@ -249,31 +255,6 @@ class Perturbations:
         return {"friction": self.friction, "payload_mass": float(self.payload_mass),
                 "actuation_delay": float(self.actuation_delay), "sensor_noise": noise,
                 "sensor_seed": int(self.sensor_seed), "state_noise": float(self.state_noise)}
-
-
-@dataclass
-class RunEvent:
-    """Something that went wrong (or was worked around) during a run.
-
-    Attributes:
-        t: Simulated time in s.
-        layer: ``"stance_planner"``, ``"foothold_planner"``, ``"mpc"``, ``"wbc"``,
-            ``"estimator"``, ``"backend"``, ``"controller"`` or ``"runner"``.
-        kind: ``"exception"``, ``"non_finite"``, ``"bad_shape"``, ``"qp_failure"``,
-            ``"solver_failure"``, ``"diverged"``, ``"interrupted"``, ...
-        message: Human-readable detail.
-        fatal: True when the event stopped the run.
-    """
-
-    t: float
-    layer: str
-    kind: str
-    message: str
-    fatal: bool = False
-
-    def as_dict(self) -> dict:
-        return {"t": float(self.t), "layer": self.layer, "kind": self.kind, "message": self.message,
-                "fatal": bool(self.fatal)}
 
 
 _EST = ("est_base_pos", "est_base_quat", "est_base_lin_vel", "est_base_ang_vel", "est_q", "est_qd", "est_contact")
@@ -403,18 +384,6 @@ class RunResult:
     def fatal_event(self) -> RunEvent | None:
         """The event that stopped the run, if any."""
         return next((e for e in self.events if e.fatal), None)
-
-
-def detect_fall(com_z: float, base_quat: np.ndarray, other_ground_contact: bool) -> str | None:
-    """flatslip's fall: CoM below 0.2 m, base tilt above 45°, or a non-foot body on the ground."""
-    if com_z < FALL_COM_HEIGHT:
-        return f"CoM height {com_z:.3f} m below {FALL_COM_HEIGHT} m"
-    tilt = tilt_angle(base_quat)
-    if tilt > FALL_TILT:
-        return f"base tilt {math.degrees(tilt):.1f} deg above 45 deg"
-    if other_ground_contact:
-        return "a body other than the feet touched the ground"
-    return None
 
 
 def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
@@ -564,9 +533,9 @@ def _sensor_model(perturbations: Perturbations | None):
     return SensorModel(perturbations.sensor_noise, perturbations.sensor_seed)
 
 
-def _expected_contact(controller) -> np.ndarray | None:
+def _expected_contact(controller: Controller) -> np.ndarray | None:
     try:
-        value = getattr(controller, "expected_contact", None)
+        value = controller.expected_contact
     except Exception:  # noqa: BLE001 - a controller without a phase yet expects nothing
         return None
     return None if value is None else np.asarray(value, dtype=bool).copy()
@@ -644,8 +613,8 @@ def simulate(
             dropped += 1
 
     def drain(t: float) -> None:
-        for item in getattr(controller, "drain_faults", list)():
-            add(RunEvent(*item) if not isinstance(item, RunEvent) else item)
+        for event in controller.drain_faults():
+            add(event)
 
     def timings() -> dict[str, list[float]]:
         out = dict(controller.timings)
@@ -681,6 +650,8 @@ def simulate(
             est = perturb_estimate(est, state_noise, state_rng)
         return est
 
+    # The layer whose call is under way, so an unexpected exception names the component.
+    layer = "backend"
     try:
         backend.reset(initial_state)
         measurement = backend.measure()
@@ -702,6 +673,7 @@ def simulate(
         tick_index = 0
         while estimate is not None and tick_index < n_ticks:
             tick_index += 1
+            layer = "backend"
             truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
             contact = measurement.contact if measurement.contact is not None else backend.contacts()
             t = truth.t
@@ -720,9 +692,12 @@ def simulate(
             drain(t)
             queue.append(tau_cmd)
             tau = queue.popleft()
+            layer = "controller"
             phase = int(controller.phase)
+            layer = "backend"
             com = backend.com()
             feet = backend.foot_positions()
+            layer = "runner"
             log.append(truth, com, tau, contact.in_contact, feet, controller.command_speed, phase, estimate)
             reason = detect_fall(float(com[0][2]), truth.base_quat, contact.other_ground_contact)
             if reason is not None and not fell:
@@ -732,7 +707,9 @@ def simulate(
             scheduler.observe(t, phase)
             for push, fraction in scheduler.due(t, phase):
                 # The backend's IMU feels the push in the next measurement (Backend._feel_impulse).
+                layer = "backend"
                 backend.apply_base_impulse(np.asarray(push.impulse, dtype=float))
+                layer = "runner"
                 log.pushes.append([t, *np.asarray(push.impulse, dtype=float)])
                 log.push_phase.append([phase, fraction])
             t0 = time.perf_counter()
@@ -773,7 +750,6 @@ def simulate(
         import traceback
 
         frame = traceback.extract_tb(exc.__traceback__)[-1]
-        layer = "backend" if "backend" in frame.filename else "runner"
         add(RunEvent(log.t[-1] if log.t else 0.0, layer, "exception",
                      f"{type(exc).__name__}: {exc} (in {frame.name}, {Path(frame.filename).name}:{frame.lineno})", True))
     if complete or (fell and not stop_on_fall):

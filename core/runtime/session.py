@@ -96,7 +96,7 @@ def initial_state(robot, command):
     """
     from flatslip.core.types import RobotState
 
-    com_offset = np.asarray(robot.extra.get("nominal_com", [0.0, 0.0, 0.0]), float)
+    com_offset = np.asarray(robot.nominal_com, float)
     z = command.apex_height + 0.03 - com_offset[2]
     return RobotState.make(base_pos=[-com_offset[0], 0.0, z], base_lin_vel=[command.speed, 0.0, 0.0],
                            q=robot.nominal_q)

@@ -352,6 +352,11 @@ class FlatSlipPlanner(StancePlanner):
             self._fixed_points.popitem(last=False)
         return fp
 
+    def nominal_touchdown_angle(self, command: GaitCommand) -> float | None:
+        """Touchdown angle of the passive periodic gait at ``command``, rad (``None``: none exists)."""
+        fp = self.nominal(command)
+        return fp.touchdown_angle if fp is not None else None
+
     def nominal_stance_time(self, command: GaitCommand) -> float:
         """Stance time of the nominal gait, s (the vertical-bounce half period if none)."""
         fp = self.nominal(command)

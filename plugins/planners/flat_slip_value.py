@@ -86,7 +86,10 @@ def running_axes(heading: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([c, s, 0.0]), np.array([-s, c, 0.0])
 
 
-def _validate(state: CentroidalState, command: GaitCommand, foot: int, owner: str) -> None:
+def check_foothold_query(state: CentroidalState, command: GaitCommand, foot: int, owner: str) -> None:
+    """Raise :class:`InvalidInputError`, naming ``owner``, unless ``foothold()``'s arguments are
+    a :class:`CentroidalState`, a :class:`GaitCommand` and a foot index (shared by the foothold
+    planners of this package)."""
     if not isinstance(state, CentroidalState):
         raise InvalidInputError(f"{owner}: state must be a CentroidalState, got {type(state).__name__}")
     if not isinstance(command, GaitCommand):
@@ -241,11 +244,11 @@ class FlatSlipValuePlanner(FootholdPlanner):
             from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
 
             stance_planner = FlatSlipPlanner(robot, **(planner_options or {}))
-        if not hasattr(stance_planner, "value"):
+        if not isinstance(stance_planner, StancePlanner):
             raise InvalidInputError(f"flat_slip_value: stance_planner must be a StancePlanner, got {stance_planner!r}")
         self.robot = robot
         self.stance_planner = stance_planner
-        self.params: SlipParams = getattr(stance_planner, "params", None) or SlipParams.from_robot(robot)
+        self.params: SlipParams = stance_planner.params
         lo, hi = float(angle_bounds[0]), float(angle_bounds[1])
         if not (-math.pi / 2 < lo < hi < math.pi / 2):
             raise InvalidInputError(f"flat_slip_value: angle_bounds must satisfy -pi/2 < lo < hi < pi/2, got {angle_bounds!r}")
@@ -268,23 +271,14 @@ class FlatSlipValuePlanner(FootholdPlanner):
 
     # -- nominal gait -------------------------------------------------------------------
     def _nominal_angle(self, command: GaitCommand) -> float:
-        nominal = getattr(self.stance_planner, "nominal", None)
-        fp = nominal(command) if nominal is not None else None
-        if fp is not None:
-            return fp.touchdown_angle
-        t_st = getattr(self.stance_planner, "nominal_stance_time", lambda c: 0.19)(command)
+        angle = self.stance_planner.nominal_touchdown_angle(command)
+        if angle is not None:
+            return angle
+        t_st = self.stance_planner.nominal_stance_time(command)
         return math.asin(max(-0.7, min(0.7, 0.5 * command.speed * t_st / self.params.rest_length)))
 
     def _nominal_liftoff(self, command: GaitCommand) -> SagittalState:
-        target = getattr(self.stance_planner, "target", None)
-        if target is not None:
-            return target(command)
-        # A stance planner without y_d: the symmetric lift-off of the nominal angle.
-        a = self._nominal_angle(command)
-        l0 = self.params.rest_length
-        z = l0 * math.cos(a)
-        zd = math.sqrt(max(0.0, 2 * self.params.gravity * (command.apex_height - z)))
-        return SagittalState(l0 * math.sin(a), z, command.speed, zd)
+        return self.stance_planner.target(command)
 
     # -- search -------------------------------------------------------------------------
     def search(self, flight: Flight, command: GaitCommand) -> tuple[float, float, int]:
@@ -376,7 +370,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
             time_to_liftoff: In stance, the remaining stance time (s), added to
                 ``time_to_touchdown``; without it ``time_to_touchdown`` is nan in stance.
         """
-        _validate(state, command, foot, "flat_slip_value")
+        check_foothold_query(state, command, foot, "flat_slip_value")
         liftoff = None
         if np.any(np.asarray(state.contact, dtype=bool)):
             liftoff = stance_plan.liftoff if stance_plan is not None else self._nominal_liftoff(command)
@@ -401,8 +395,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         return self._foothold_at(flight, state, command, foot, angle, value)
 
     def _stance_time(self, command: GaitCommand) -> float:
-        f = getattr(self.stance_planner, "nominal_stance_time", None)
-        return f(command) if f is not None else 0.19
+        return self.stance_planner.nominal_stance_time(command)
 
     def _foothold_at(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int,
                      angle: float, value: float) -> Foothold:

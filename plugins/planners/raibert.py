@@ -94,9 +94,9 @@ class RaibertPlanner(FootholdPlanner):
                  stance_plan: StancePlan | None = None, time_to_liftoff: float | None = None) -> Foothold:
         """Plan the touchdown of ``foot``; ``stance_plan`` and ``time_to_liftoff`` as in
         :meth:`flatslip.plugins.planners.flat_slip_value.FlatSlipValuePlanner.foothold`."""
-        from flatslip.plugins.planners.flat_slip_value import _validate, foothold_from_angle, predict_flight
+        from flatslip.plugins.planners.flat_slip_value import check_foothold_query, foothold_from_angle, predict_flight
 
-        _validate(state, command, foot, "raibert")
+        check_foothold_query(state, command, foot, "raibert")
         t_s, lo = self._nominal_gait(command)
         if self.stance_time is not None:
             t_s = self.stance_time

@@ -82,5 +82,5 @@ def test_bad_options_are_named():
 
 def test_omega_from_the_robot():
     robot = load_robot()
-    z0 = robot.extra.get("nominal_com_height", 0.365)
+    z0 = robot.nominal_com_height
     assert CapturePointPlanner(robot).omega == pytest.approx(np.sqrt(9.81 / z0))

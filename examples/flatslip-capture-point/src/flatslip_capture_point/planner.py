@@ -71,8 +71,8 @@ class CapturePointPlanner(FootholdPlanner):
             raise InvalidInputError(f"{NAME}: max_angle must be in (0, pi/2) rad, got {max_angle!r}")
         self.robot = robot
         self.params = SlipParams.from_robot(robot)
-        extra = getattr(robot, "extra", None) or {}
-        z0 = float(extra.get("nominal_com_height", self.params.rest_length * 0.9125))
+        known = robot is not None and robot.nominal_com_height is not None
+        z0 = float(robot.nominal_com_height) if known else self.params.rest_length * 0.9125
         self.omega = math.sqrt(GRAVITY / z0)
         self.line_gain = float(line_gain)
         self.max_angle = float(max_angle)
