@@ -147,3 +147,11 @@ def world_acc_to_pinocchio(state: RobotState, base_lin_acc, base_ang_acc, qdd) -
     a_lin = R.T @ np.asarray(base_lin_acc, dtype=float) - np.cross(w_l, v_l)
     a_ang = R.T @ np.asarray(base_ang_acc, dtype=float)
     return np.concatenate([a_lin, a_ang, np.asarray(qdd, dtype=float)])
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of wxyz quaternions, shape (4,) each."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])

@@ -172,13 +172,13 @@ def test_foothold_search_reused_only_for_the_same_sagittal_flight():
 
 
 def test_single_triple_rotation_equals_the_batched_srb_rotation_bit_for_bit():
-    """The controller's per-tick rotation (locomotion._rotation_zyx_one) must stay the exact
+    """The controller's per-tick rotation (so3.rotation_zyx_one) must stay the exact
     srb.rotation_zyx: closed-loop logs are compared bit for bit after speed changes."""
-    from flatslip.core.control.locomotion import _rotation_zyx_one
+    from flatslip.core.numerics.so3 import rotation_zyx_one
     from flatslip.core.numerics.srb import rotation_zyx
 
     rng = np.random.default_rng(7)
     angles = np.concatenate([rng.uniform(-np.pi, np.pi, (20000, 3)), rng.normal(0.0, 0.05, (20000, 3))])
     batched = rotation_zyx(angles)
     for e, r in zip(angles, batched):
-        assert np.array_equal(_rotation_zyx_one(e), r)
+        assert np.array_equal(rotation_zyx_one(e), r)

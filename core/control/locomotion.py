@@ -134,6 +134,7 @@ from flatslip.core.conventions import quat_from_euler_zyx
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
+from flatslip.core.numerics.so3 import rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.types import (
     CentroidalState,
@@ -704,7 +705,7 @@ class LocomotionStack:
 
     def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """World angular acceleration of the SRB under ``forces`` at the predicted state (6c)."""
-        R = _rotation_zyx_one(x_pred[0:3])
+        R = rotation_zyx_one(x_pred[0:3])
         # Cross products written out on floats: np.cross costs ~15 µs per call at this size
         # (two per tick); the arithmetic is np.cross's, so the result is bit-identical.
         (ax, ay, az), (bx, by, bz) = (self.stance_pos - x_pred[3:6]).tolist()
@@ -777,20 +778,6 @@ def build_locomotion_stack(robot, stance_planner: StancePlanner, foothold_planne
     from flatslip.core.numerics.srb import srb_params_from_robot
 
     return LocomotionStack(stance_planner, foothold_planner, mpc, srb=srb_params_from_robot(robot), config=config)
-
-
-def _rotation_zyx_one(euler: np.ndarray) -> np.ndarray:
-    """:func:`flatslip.core.numerics.srb.rotation_zyx` of one (roll, pitch, yaw) (3,), rad -> (3, 3).
-
-    The same products in the same order on Python floats, and one numpy cos and sin of the
-    three angles (element-wise equal to its scalar calls): bit-identical, at a third of the
-    cost of the batched version on a single angle triple (it runs every control tick).
-    """
-    cr, cp, cy = np.cos(euler).tolist()
-    sr, sp, sy = np.sin(euler).tolist()
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray, length: float,

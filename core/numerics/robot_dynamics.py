@@ -42,13 +42,9 @@ import math
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError
+from flatslip.core.numerics.so3 import skew  # noqa: F401 - re-exported
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState
-
-
-def skew(w: np.ndarray) -> np.ndarray:
-    """[w]×, the (3, 3) matrix with [w]× x = w × x."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def as_slice(index: np.ndarray) -> slice | np.ndarray:

@@ -64,6 +64,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
+from flatslip.core.numerics.so3 import (  # noqa: F401 - re-exported: the SRB's rotation helpers
+    euler_rate_inverse,
+    euler_zyx_from_matrix,
+    expm_so3,
+    rotation_zyx,
+    skew,
+)
 
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.robot import GRAVITY
@@ -127,66 +134,6 @@ def srb_params_from_robot(robot) -> SRBParams:
         return SRBParams(mass=mass, inertia=0.5 * (inertia + inertia.T), source="robot URDF (pinocchio)")
     except Exception:  # noqa: BLE001 - a missing or unreadable URDF falls back to Table I
         return SRBParams(mass=float(robot.total_mass), source="paper Table I (URDF unavailable)")
-
-
-# -- rotations --------------------------------------------------------------------------------
-def rotation_zyx(euler: np.ndarray) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for Euler angles of shape (..., 3); returns (..., 3, 3)."""
-    e = np.asarray(euler, dtype=float)
-    cr, sr = np.cos(e[..., 0]), np.sin(e[..., 0])
-    cp, sp = np.cos(e[..., 1]), np.sin(e[..., 1])
-    cy, sy = np.cos(e[..., 2]), np.sin(e[..., 2])
-    R = np.empty(e.shape[:-1] + (3, 3))
-    R[..., 0, 0] = cy * cp
-    R[..., 0, 1] = cy * sp * sr - sy * cr
-    R[..., 0, 2] = cy * sp * cr + sy * sr
-    R[..., 1, 0] = sy * cp
-    R[..., 1, 1] = sy * sp * sr + cy * cr
-    R[..., 1, 2] = sy * sp * cr - cy * sr
-    R[..., 2, 0] = -sp
-    R[..., 2, 1] = cp * sr
-    R[..., 2, 2] = cp * cr
-    return R
-
-
-def euler_zyx_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Z-Y-X Euler angles (roll, pitch, yaw) of a rotation matrix (3, 3)."""
-    roll = np.arctan2(R[2, 1], R[2, 2])
-    pitch = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
-    yaw = np.arctan2(R[1, 0], R[0, 0])
-    return np.array([roll, pitch, yaw])
-
-
-def euler_rate_inverse(euler: np.ndarray) -> np.ndarray:
-    """E(Θ)⁻¹ (..., 3, 3): maps the world angular velocity to Z-Y-X Euler rates, Θ̇ = E⁻¹ ω.
-
-    Singular at pitch = ±90°, far outside running.
-    """
-    e = np.asarray(euler, dtype=float)
-    cp, sp = np.cos(e[..., 1]), np.sin(e[..., 1])
-    cy, sy = np.cos(e[..., 2]), np.sin(e[..., 2])
-    M = np.zeros(e.shape[:-1] + (3, 3))
-    M[..., 0, 0] = cy / cp
-    M[..., 0, 1] = sy / cp
-    M[..., 1, 0] = -sy
-    M[..., 1, 1] = cy
-    M[..., 2, 0] = cy * sp / cp
-    M[..., 2, 1] = sy * sp / cp
-    M[..., 2, 2] = 1.0
-    return M
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """[v]× for vectors of shape (..., 3); returns (..., 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1] = -v[..., 2]
-    S[..., 0, 2] = v[..., 1]
-    S[..., 1, 0] = v[..., 2]
-    S[..., 1, 2] = -v[..., 0]
-    S[..., 2, 0] = -v[..., 1]
-    S[..., 2, 1] = v[..., 0]
-    return S
 
 
 # -- nonlinear dynamics (6) -------------------------------------------------------------------
@@ -409,7 +356,7 @@ class SRBSimulator:
             acc = F.sum(axis=0) / m - np.array([0.0, 0.0, g])
             s.vel = s.vel + acc * self.dt
             s.pos = s.pos + s.vel * self.dt
-            s.R = s.R @ _expm_so3(w_b_new * self.dt)
+            s.R = s.R @ expm_so3(w_b_new * self.dt)
             s.omega = s.R @ w_b_new
             s.forces = F
             self._steps += 1
@@ -421,15 +368,6 @@ class SRBSimulator:
         ``min_height`` (m) or tilt above ``max_tilt`` (rad)."""
         s = self.state
         return bool(s.pos[2] < min_height or np.arccos(np.clip(s.R[2, 2], -1.0, 1.0)) > max_tilt)
-
-
-def _expm_so3(phi: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula: exp([φ]×), (3, 3)."""
-    angle = float(np.linalg.norm(phi))
-    K = skew(phi)
-    if angle < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / angle**2 * (K @ K)
 
 
 # -- the reduced-order closed loop ------------------------------------------------------------

@@ -88,10 +88,11 @@ from typing import Protocol
 
 import numpy as np
 
+from flatslip.core.conventions import quat_multiply
 from flatslip.core.errors import InvalidInputError, PluginError, SimulationError
 from flatslip.core.events import EVENT_LAYERS, FALL_COM_HEIGHT, FALL_TILT, Phase, RunEvent, detect_fall
 from flatslip.core.interfaces import Backend, StateEstimator
-from flatslip.core.types import EstimatedState, RobotState
+from flatslip.core.types import EstimatedState, Measurement, RobotState
 from flatslip.core.runtime.outputs import to_jsonable
 
 #: Fall criteria of flatslip (issue "closed-loop running").
@@ -445,13 +446,6 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
     return None
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
 def perturb_estimate(estimate: EstimatedState, scale: float, rng: np.random.Generator) -> EstimatedState:
     """``estimate`` with white Gaussian noise of ``scale`` · :data:`STATE_NOISE_SIGMA`."""
     sig = {k: scale * v for k, v in STATE_NOISE_SIGMA.items()}
@@ -460,7 +454,7 @@ def perturb_estimate(estimate: EstimatedState, scale: float, rng: np.random.Gene
     angle = float(np.linalg.norm(rot))
     dq = np.array([1.0, 0.0, 0.0, 0.0]) if angle < 1e-12 else np.concatenate(
         [[math.cos(angle / 2)], math.sin(angle / 2) * rot / angle])
-    quat = _quat_mul(np.asarray(s.base_quat, float), dq)
+    quat = quat_multiply(np.asarray(s.base_quat, float), dq)
     noisy = replace(
         s,
         base_pos=np.asarray(s.base_pos, float) + rng.normal(0.0, sig["base_pos"], 3),
@@ -578,188 +572,249 @@ def simulate(
     Raises:
         InvalidInputError: Bad ``perturbations`` (nothing is run).
     """
-    if perturbations is not None:
-        perturbations.validate()
-    sensors = _sensor_model(perturbations)
-    state_noise = float(perturbations.state_noise) if perturbations is not None else 0.0
-    state_rng = np.random.default_rng([int(perturbations.sensor_seed) if perturbations else 0, 0x57A7E])
-    tick_dt = max(1, int(round(control_period / backend.dt))) * backend.dt
-    steps_per_tick = max(1, int(round(control_period / backend.dt)))
-    n_delay = int(round((perturbations.actuation_delay if perturbations else 0.0) / tick_dt))
-    queue: deque[np.ndarray] = deque(np.zeros(6) for _ in range(n_delay))
-    scheduler = _PushScheduler(list(pushes or []), tick_dt)
-    log = RunLog()
-    events: list[RunEvent] = []
-    requested_delay = float(perturbations.actuation_delay) if perturbations else 0.0
-    if abs(n_delay * tick_dt - requested_delay) > 1e-9:
-        # Rounding to whole ticks can turn a small delay into none at all: say what was applied.
-        events.append(RunEvent(0.0, "runner", "perturbation_rounded",
-                               f"actuation_delay {requested_delay:g} s applied as {n_delay} control tick(s) of "
-                               f"{tick_dt:g} s = {n_delay * tick_dt:g} s", False))
-    dropped = 0
-    est_times: list[float] = []
-    step_times: list[float] = []
-    fell, fall_time, fall_reason = False, None, None
-    interrupted = False
-    complete = False
-    n_ticks = int(round(duration / tick_dt))
-    wall0 = time.perf_counter()
+    return _RunLoop(backend, estimator, controller, duration, control_period, pushes, progress, stop_on_fall,
+                    perturbations, on_flush, flush_interval).run(initial_state)
 
-    def add(event: RunEvent) -> None:
-        nonlocal dropped
-        if len(events) < MAX_EVENTS or event.fatal:
-            events.append(event)
+
+class _RunLoop:
+    """One closed-loop run of :func:`simulate`, in named steps: :meth:`start` (reset the backend,
+    the estimator and the controller), then per control tick :meth:`tick` (the controller's
+    torques, the log, the fall check, the pushes) and :meth:`step` (physics, measurement,
+    divergence check, the next estimate), and :meth:`finish`.
+
+    A step that ends the run records a fatal :class:`RunEvent` and returns ``None``/``False``.
+    :attr:`layer` names the component whose call is under way, so that an unexpected exception
+    is attributed to that component.
+    """
+
+    def __init__(self, backend: Backend, estimator: StateEstimator, controller: Controller, duration: float,
+                 control_period: float, pushes: list[Push] | None, progress, stop_on_fall: bool,
+                 perturbations: Perturbations | None, on_flush, flush_interval: float):
+        if perturbations is not None:
+            perturbations.validate()
+        self.backend, self.estimator, self.controller = backend, estimator, controller
+        self.duration, self.progress, self.stop_on_fall = duration, progress, stop_on_fall
+        self.on_flush, self.flush_interval = on_flush, flush_interval
+        self.sensors = _sensor_model(perturbations)
+        self.state_noise = float(perturbations.state_noise) if perturbations is not None else 0.0
+        self.state_rng = np.random.default_rng([int(perturbations.sensor_seed) if perturbations else 0, 0x57A7E])
+        tick_dt = max(1, int(round(control_period / backend.dt))) * backend.dt
+        self.steps_per_tick = max(1, int(round(control_period / backend.dt)))
+        n_delay = int(round((perturbations.actuation_delay if perturbations else 0.0) / tick_dt))
+        self.queue: deque[np.ndarray] = deque(np.zeros(6) for _ in range(n_delay))
+        self.scheduler = _PushScheduler(list(pushes or []), tick_dt)
+        self.log = RunLog()
+        self.events: list[RunEvent] = []
+        requested_delay = float(perturbations.actuation_delay) if perturbations else 0.0
+        if abs(n_delay * tick_dt - requested_delay) > 1e-9:
+            # Rounding to whole ticks can turn a small delay into none at all: say what was applied.
+            self.events.append(RunEvent(0.0, "runner", "perturbation_rounded",
+                                        f"actuation_delay {requested_delay:g} s applied as {n_delay} control tick(s) "
+                                        f"of {tick_dt:g} s = {n_delay * tick_dt:g} s", False))
+        self.dropped = 0
+        self.est_times: list[float] = []
+        self.step_times: list[float] = []
+        self.fell, self.fall_time, self.fall_reason = False, None, None
+        self.interrupted = False
+        self.complete = False
+        self.n_ticks = int(round(duration / tick_dt))
+        self.layer = "backend"
+        self.wall0 = time.perf_counter()
+
+    # -- records ------------------------------------------------------------------------------
+    def add(self, event: RunEvent) -> None:
+        """Record ``event`` (at most :data:`MAX_EVENTS` non-fatal ones; the rest are counted)."""
+        if len(self.events) < MAX_EVENTS or event.fatal:
+            self.events.append(event)
         else:
-            dropped += 1
+            self.dropped += 1
 
-    def drain(t: float) -> None:
-        for event in controller.drain_faults():
-            add(event)
+    def drain(self) -> None:
+        """Record the failures the controller worked around since the last call."""
+        for event in self.controller.drain_faults():
+            self.add(event)
 
-    def timings() -> dict[str, list[float]]:
-        out = dict(controller.timings)
-        out["estimator"] = est_times
-        out["backend_step"] = step_times
+    def timings(self) -> dict[str, list[float]]:
+        out = dict(self.controller.timings)
+        out["estimator"] = self.est_times
+        out["backend_step"] = self.step_times
         return out
 
-    def result() -> RunResult:
+    def result(self) -> RunResult:
+        """The run so far (also what each flush writes)."""
+        log, events = self.log, self.events
         fatal = next((e for e in events if e.fatal), None)
         sim_time = log.t[-1] - log.t[0] if log.t else 0.0
-        return RunResult(log, fell, fall_time, fall_reason, None if fatal is None else
-                         f"{fatal.layer} {fatal.kind}: {fatal.message}", time.perf_counter() - wall0, sim_time,
-                         timings(), list(events), dropped, interrupted, complete)
+        return RunResult(log, self.fell, self.fall_time, self.fall_reason, None if fatal is None else
+                         f"{fatal.layer} {fatal.kind}: {fatal.message}", time.perf_counter() - self.wall0, sim_time,
+                         self.timings(), list(events), self.dropped, self.interrupted, self.complete)
 
-    def estimate_from(raw, t: float):
+    # -- steps --------------------------------------------------------------------------------
+    def estimate_from(self, raw: Measurement, t: float) -> EstimatedState | None:
         """The estimate the controller sees for measurement ``raw``, or None after a fatal event."""
-        m = replace(raw, expected_contact=_expected_contact(controller))
-        if sensors is not None:
-            m = sensors.apply(m)
+        m = replace(raw, expected_contact=_expected_contact(self.controller))
+        if self.sensors is not None:
+            m = self.sensors.apply(m)
         t0 = time.perf_counter()
         try:
-            est = estimator.update(m)
+            est = self.estimator.update(m)
         except Exception as exc:  # noqa: BLE001 - a failing estimator ends the run, log kept
-            add(_exception_event(t, exc, "estimator"))
+            self.add(_exception_event(t, exc, "estimator"))
             return None
         finally:
-            est_times.append(time.perf_counter() - t0)
+            self.est_times.append(time.perf_counter() - t0)
         bad = check_estimate(est)
         if bad is not None:
-            add(RunEvent(t, "estimator", bad[0], bad[1], True))
+            self.add(RunEvent(t, "estimator", bad[0], bad[1], True))
             return None
-        if state_noise > 0.0:
-            est = perturb_estimate(est, state_noise, state_rng)
+        if self.state_noise > 0.0:
+            est = perturb_estimate(est, self.state_noise, self.state_rng)
         return est
 
-    # The layer whose call is under way, so an unexpected exception names the component.
-    layer = "backend"
-    try:
-        backend.reset(initial_state)
-        measurement = backend.measure()
+    def start(self, initial_state: RobotState) -> tuple[Measurement, EstimatedState | None]:
+        """Reset the backend to ``initial_state``, then the estimator and the controller; the first
+        measurement and estimate (None when a reset failed)."""
+        self.layer = "backend"
+        self.backend.reset(initial_state)
+        measurement = self.backend.measure()
         try:
-            first = replace(measurement, expected_contact=_expected_contact(controller))
-            estimator.reset(first if sensors is None else sensors.apply(first))
+            first = replace(measurement, expected_contact=_expected_contact(self.controller))
+            self.estimator.reset(first if self.sensors is None else self.sensors.apply(first))
         except Exception as exc:  # noqa: BLE001
-            add(_exception_event(measurement.t, exc, "estimator"))
-        estimate = estimate_from(measurement, measurement.t) if not events else None
+            self.add(_exception_event(measurement.t, exc, "estimator"))
+        estimate = self.estimate_from(measurement, measurement.t) if not self.events else None
         if estimate is not None:
             try:
-                controller.reset(estimate)
+                self.controller.reset(estimate)
             except Exception as exc:  # noqa: BLE001
-                add(_exception_event(measurement.t, exc, "controller"))
+                self.add(_exception_event(measurement.t, exc, "controller"))
                 estimate = None
-            drain(measurement.t)
-        next_flush = measurement.t + flush_interval
-        last_progress = time.perf_counter()
-        tick_index = 0
-        while estimate is not None and tick_index < n_ticks:
-            tick_index += 1
-            layer = "backend"
-            truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
-            contact = measurement.contact if measurement.contact is not None else backend.contacts()
-            t = truth.t
-            try:
-                tau_cmd = np.asarray(controller.tick(estimate), dtype=float)
-                if tau_cmd.shape != (6,):
-                    raise PluginError("controller", "bad_shape",
-                                      f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")
-                if not np.all(np.isfinite(tau_cmd)):
-                    raise PluginError("controller", "non_finite",
-                                      f"controller returned non-finite torques {tau_cmd}; expected 6 finite values")
-            except Exception as exc:  # noqa: BLE001 - any plugin failure ends the run with its log kept
-                drain(t)
-                add(_exception_event(t, exc, "controller"))
-                break
-            drain(t)
-            queue.append(tau_cmd)
-            tau = queue.popleft()
-            layer = "controller"
-            phase = int(controller.phase)
-            layer = "backend"
-            com = backend.com()
-            feet = backend.foot_positions()
-            layer = "runner"
-            log.append(truth, com, tau, contact.in_contact, feet, controller.command_speed, phase, estimate)
-            reason = detect_fall(float(com[0][2]), truth.base_quat, contact.other_ground_contact)
-            if reason is not None and not fell:
-                fell, fall_time, fall_reason = True, t, reason
-                if stop_on_fall:
-                    break
-            scheduler.observe(t, phase)
-            for push, fraction in scheduler.due(t, phase):
-                # The backend's IMU feels the push in the next measurement (Backend._feel_impulse).
-                layer = "backend"
-                backend.apply_base_impulse(np.asarray(push.impulse, dtype=float))
-                layer = "runner"
-                log.pushes.append([t, *np.asarray(push.impulse, dtype=float)])
-                log.push_phase.append([phase, fraction])
-            t0 = time.perf_counter()
-            try:
-                backend.step(tau, steps_per_tick)
-                measurement = backend.measure()
-            except Exception as exc:  # noqa: BLE001 - a simulator failure ends the run with its log kept
-                add(_exception_event(t, exc, "backend"))
-                break
-            finally:
-                step_times.append(time.perf_counter() - t0)
-            new_truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
-            diverged = check_divergence(new_truth)
-            if diverged is not None:
-                add(RunEvent(float(new_truth.t) if math.isfinite(new_truth.t) else t, "backend", "diverged",
-                             diverged, True))
-                break
-            estimate = estimate_from(measurement, measurement.t)
-            if estimate is None:
-                break
-            if on_flush is not None and measurement.t >= next_flush - 1e-9:
-                next_flush += flush_interval
-                try:
-                    on_flush(result())
-                except Exception as exc:  # noqa: BLE001 - a failed flush must not lose the run
-                    add(RunEvent(measurement.t, "runner", "flush_failed", f"{type(exc).__name__}: {exc}", False))
-            if progress is not None and time.perf_counter() - last_progress > 0.5:
-                progress(measurement.t, duration)
-                last_progress = time.perf_counter()
-        else:
-            complete = estimate is not None
-    except KeyboardInterrupt as exc:
-        interrupted = True
-        why = f"KeyboardInterrupt: {exc}" if str(exc) else "KeyboardInterrupt"
-        add(RunEvent(log.t[-1] if log.t else 0.0, "runner", "interrupted",
-                     f"the run was interrupted ({why}); the log is kept up to the last whole tick", True))
-    except Exception as exc:  # noqa: BLE001 - anything else (a backend's com(), a controller's phase, ...)
-        import traceback
+            self.drain()
+        return measurement, estimate
 
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        add(RunEvent(log.t[-1] if log.t else 0.0, layer, "exception",
-                     f"{type(exc).__name__}: {exc} (in {frame.name}, {Path(frame.filename).name}:{frame.lineno})", True))
-    if complete or (fell and not stop_on_fall):
-        # A push that never landed leaves a run looking unperturbed: say so.
-        for push in scheduler.pending:
-            when = f"in a {push.phase} phase at {push.phase_fraction:g} of it" if push.phase else (
-                "in flight" if push.in_flight else "")
-            add(RunEvent(log.t[-1] if log.t else 0.0, "runner", "push_not_applied",
-                         f"the push of {np.asarray(push.impulse, float).tolist()} N·s due at {push.time:g} s "
-                         f"{when} did not land before the end of the run", False))
-    if progress is not None and log.t:
-        progress(log.t[-1], duration)
-    return result()
+    def tick(self, measurement: Measurement, estimate: EstimatedState) -> tuple[np.ndarray, float] | None:
+        """One control tick at ``measurement``: the controller's torques, the log row, the fall
+        check and the pushes due. Returns (torques to apply now (6,) N·m, t), or None to stop."""
+        backend, controller = self.backend, self.controller
+        self.layer = "backend"
+        truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
+        contact = measurement.contact if measurement.contact is not None else backend.contacts()
+        t = truth.t
+        try:
+            tau_cmd = np.asarray(controller.tick(estimate), dtype=float)
+            if tau_cmd.shape != (6,):
+                raise PluginError("controller", "bad_shape",
+                                  f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")
+            if not np.all(np.isfinite(tau_cmd)):
+                raise PluginError("controller", "non_finite",
+                                  f"controller returned non-finite torques {tau_cmd}; expected 6 finite values")
+        except Exception as exc:  # noqa: BLE001 - any plugin failure ends the run with its log kept
+            self.drain()
+            self.add(_exception_event(t, exc, "controller"))
+            return None
+        self.drain()
+        self.queue.append(tau_cmd)
+        tau = self.queue.popleft()
+        self.layer = "controller"
+        phase = int(controller.phase)
+        self.layer = "backend"
+        com = backend.com()
+        feet = backend.foot_positions()
+        self.layer = "runner"
+        self.log.append(truth, com, tau, contact.in_contact, feet, controller.command_speed, phase, estimate)
+        reason = detect_fall(float(com[0][2]), truth.base_quat, contact.other_ground_contact)
+        if reason is not None and not self.fell:
+            self.fell, self.fall_time, self.fall_reason = True, t, reason
+            if self.stop_on_fall:
+                return None
+        self.scheduler.observe(t, phase)
+        for push, fraction in self.scheduler.due(t, phase):
+            # The backend's IMU feels the push in the next measurement (Backend._feel_impulse).
+            self.layer = "backend"
+            backend.apply_base_impulse(np.asarray(push.impulse, dtype=float))
+            self.layer = "runner"
+            self.log.pushes.append([t, *np.asarray(push.impulse, dtype=float)])
+            self.log.push_phase.append([phase, fraction])
+        return tau, t
+
+    def step(self, tau: np.ndarray, t: float) -> Measurement | None:
+        """Hold ``tau`` over one control period of physics and measure; None to stop (a simulator
+        failure or divergence)."""
+        backend = self.backend
+        t0 = time.perf_counter()
+        try:
+            backend.step(tau, self.steps_per_tick)
+            measurement = backend.measure()
+        except Exception as exc:  # noqa: BLE001 - a simulator failure ends the run with its log kept
+            self.add(_exception_event(t, exc, "backend"))
+            return None
+        finally:
+            self.step_times.append(time.perf_counter() - t0)
+        new_truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
+        diverged = check_divergence(new_truth)
+        if diverged is not None:
+            self.add(RunEvent(float(new_truth.t) if math.isfinite(new_truth.t) else t, "backend", "diverged",
+                              diverged, True))
+            return None
+        return measurement
+
+    def finish(self) -> RunResult:
+        """Report the pushes that never landed, the last progress, and the result."""
+        log = self.log
+        if self.complete or (self.fell and not self.stop_on_fall):
+            # A push that never landed leaves a run looking unperturbed: say so.
+            for push in self.scheduler.pending:
+                when = f"in a {push.phase} phase at {push.phase_fraction:g} of it" if push.phase else (
+                    "in flight" if push.in_flight else "")
+                self.add(RunEvent(log.t[-1] if log.t else 0.0, "runner", "push_not_applied",
+                                  f"the push of {np.asarray(push.impulse, float).tolist()} N·s due at {push.time:g} s "
+                                  f"{when} did not land before the end of the run", False))
+        if self.progress is not None and log.t:
+            self.progress(log.t[-1], self.duration)
+        return self.result()
+
+    def run(self, initial_state: RobotState) -> RunResult:
+        """:meth:`start`, then :meth:`tick` and :meth:`step` for every control period, then
+        :meth:`finish`; an interrupt or an unexpected exception ends the run as a fatal event."""
+        progress, on_flush = self.progress, self.on_flush
+        try:
+            measurement, estimate = self.start(initial_state)
+            next_flush = measurement.t + self.flush_interval
+            last_progress = time.perf_counter()
+            tick_index = 0
+            while estimate is not None and tick_index < self.n_ticks:
+                tick_index += 1
+                ticked = self.tick(measurement, estimate)
+                if ticked is None:
+                    break
+                measurement = self.step(*ticked)
+                if measurement is None:
+                    break
+                estimate = self.estimate_from(measurement, measurement.t)
+                if estimate is None:
+                    break
+                if on_flush is not None and measurement.t >= next_flush - 1e-9:
+                    next_flush += self.flush_interval
+                    try:
+                        on_flush(self.result())
+                    except Exception as exc:  # noqa: BLE001 - a failed flush must not lose the run
+                        self.add(RunEvent(measurement.t, "runner", "flush_failed", f"{type(exc).__name__}: {exc}",
+                                          False))
+                if progress is not None and time.perf_counter() - last_progress > 0.5:
+                    progress(measurement.t, self.duration)
+                    last_progress = time.perf_counter()
+            else:
+                self.complete = estimate is not None
+        except KeyboardInterrupt as exc:
+            self.interrupted = True
+            why = f"KeyboardInterrupt: {exc}" if str(exc) else "KeyboardInterrupt"
+            self.add(RunEvent(self.log.t[-1] if self.log.t else 0.0, "runner", "interrupted",
+                              f"the run was interrupted ({why}); the log is kept up to the last whole tick", True))
+        except Exception as exc:  # noqa: BLE001 - anything else (a backend's com(), a controller's phase, ...)
+            import traceback
+
+            frame = traceback.extract_tb(exc.__traceback__)[-1]
+            self.add(RunEvent(self.log.t[-1] if self.log.t else 0.0, self.layer, "exception",
+                              f"{type(exc).__name__}: {exc} (in {frame.name}, {Path(frame.filename).name}:"
+                              f"{frame.lineno})", True))
+        return self.finish()
