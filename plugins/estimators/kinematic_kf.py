@@ -306,20 +306,7 @@ class KinematicKF(StateEstimator):
         dt = t - self.t
         if dt < 0:
             raise InvalidInputError(f"{_NAME}: measurement time {t} s is before the previous {self.t} s")
-        pin = self._pin
-
-        # 1. orientation: gyro integration, then the velocity-aided tilt correction (module doc)
-        if dt > 0:
-            c = self.correction
-            tilt = np.array([-c[1], c[0], 0.0]) / GRAVITY  # ẑ × c / g, world
-            self.bias -= self.bias_gain * dt * (self.R.T @ tilt)
-            self.R = self.R @ pin.exp3((gyro - self.bias) * dt)
-            self.R = pin.exp3(self.tilt_gain * dt * tilt) @ self.R
-            # Re-orthonormalise now and then (the products drift off SO(3) by rounding only).
-            self._n_updates += 1
-            if self._n_updates % 100 == 0:
-                u, _, vt = np.linalg.svd(self.R)
-                self.R = u @ vt
+        self._propagate_orientation(gyro, dt)
         R = self.R
         omega_b = gyro - self.bias
         centre, point_vel, foot_omega = self._kinematics(q, qd, omega_b)
@@ -328,18 +315,49 @@ class KinematicKF(StateEstimator):
         wf = foot_omega @ R.T
         roll = self._r * np.column_stack([wf[:, 1], -wf[:, 0], np.zeros(2)])  # ω × (r ẑ), (2, 3)
         f_world = R @ accel
-
-        # 2. prediction of the state (the covariance follows once the contacts are known)
+        self._predict(f_world, roll, dt)
+        self._update_contacts(t, rel, accel, f_world, expected)
+        trust = self._stance_trust(t, accel)
+        self._propagate_covariance(trust, dt)
+        self._correct_with_legs(rel, v_legs, trust, dt)
+        self.t = t
         x = self.x
-        if dt > 0:
-            a = f_world + self._g
-            x[0] += x[1] * dt + 0.5 * a * dt * dt
-            x[1] += a * dt
-            x[2:4] += np.where(self.stance[:, None], roll, 0.0) * dt
+        state = RobotState(t=t, base_pos=x[0].copy(), base_quat=self._quat(R), base_lin_vel=x[1].copy(),
+                           base_ang_vel=R @ omega_b, q=np.array(q, float), qd=np.array(qd, float))
+        return EstimatedState(t=measurement.t, state=state, contact=self.stance.copy())
 
-        # 3. contact (module docstring): touchdowns from heights and impacts, lift-offs from the
-        # controller's release
-        height = x[0, 2] + rel[:, 2] - self._r - self.ground_height
+    def _propagate_orientation(self, gyro: np.ndarray, dt: float) -> None:
+        """1. Orientation: gyro integration, then the velocity-aided tilt correction (module doc)."""
+        if dt <= 0:
+            return
+        pin = self._pin
+        c = self.correction
+        tilt = np.array([-c[1], c[0], 0.0]) / GRAVITY  # ẑ × c / g, world
+        self.bias -= self.bias_gain * dt * (self.R.T @ tilt)
+        self.R = self.R @ pin.exp3((gyro - self.bias) * dt)
+        self.R = pin.exp3(self.tilt_gain * dt * tilt) @ self.R
+        # Re-orthonormalise now and then (the products drift off SO(3) by rounding only).
+        self._n_updates += 1
+        if self._n_updates % 100 == 0:
+            u, _, vt = np.linalg.svd(self.R)
+            self.R = u @ vt
+
+    def _predict(self, f_world: np.ndarray, roll: np.ndarray, dt: float) -> None:
+        """2. Prediction of the state from the accelerometer (the covariance follows once the
+        contacts are known); stance feet roll with their sphere."""
+        if dt <= 0:
+            return
+        x = self.x
+        a = f_world + self._g
+        x[0] += x[1] * dt + 0.5 * a * dt * dt
+        x[1] += a * dt
+        x[2:4] += np.where(self.stance[:, None], roll, 0.0) * dt
+
+    def _update_contacts(self, t: float, rel: np.ndarray, accel: np.ndarray, f_world: np.ndarray,
+                         expected: np.ndarray | None) -> None:
+        """3. Contact (module docstring): touchdowns from heights and impacts, lift-offs from the
+        controller's release."""
+        height = self.x[0, 2] + rel[:, 2] - self._r - self.ground_height
         self.armed |= height > self.arm_height
         for i in range(2):
             if self.stance[i]:
@@ -363,28 +381,40 @@ class KinematicKF(StateEstimator):
         if expected is not None:
             self._expected_prev = expected.copy()
 
-        # Trust in a stance foot (as the MIT Cheetah filter ramps it over the stance phase): it
-        # ramps up over trust_time after touchdown (the foot still sinks into MuJoCo's soft
-        # contact and decelerates for ~10 ms) and follows the load (an unloaded foot at the end
-        # of a stance can slide: friction needs a normal force).
-        load = min(1.0, float(np.linalg.norm(accel)) / self.load_accel) if self.load_accel > 0 else 1.0
-        trust = np.where(self.stance, np.clip((t - self.t_touchdown) / max(self.trust_time, 1e-9), 0.0, 1.0) * load, 0.0)
-        if dt > 0:
-            q_acc = self.accel_noise ** 2 * dt  # G Gᵀ σ²/dt with G = (dt²/2, dt)
-            q_foot = [(self.stance_foot_noise + (1.0 - trust[i])) ** 2 * dt if self.stance[i]
-                      else self.swing_foot_noise ** 2 * dt for i in range(2)]
-            for P in (self.P_xy, self.P_z):
-                # F P Fᵀ with F = I + dt e0 e1ᵀ (p += v dt), in place.
-                P[0, :] += dt * P[1, :]
-                P[:, 0] += dt * P[:, 1]
-                P[0, 0] += q_acc * dt * dt / 4.0
-                P[0, 1] += q_acc * dt / 2.0
-                P[1, 0] += q_acc * dt / 2.0
-                P[1, 1] += q_acc
-                P[2, 2] += q_foot[0]
-                P[3, 3] += q_foot[1]
+    def _stance_trust(self, t: float, accel: np.ndarray) -> np.ndarray:
+        """Trust in each stance foot, (2,) in [0, 1] (0 in swing).
 
-        # 4. correction: per axis [p, v, c_L, c_R]
+        As the MIT Cheetah filter ramps it over the stance phase: it ramps up over trust_time
+        after touchdown (the foot still sinks into MuJoCo's soft contact and decelerates for
+        ~10 ms) and follows the load (an unloaded foot at the end of a stance can slide:
+        friction needs a normal force).
+        """
+        load = min(1.0, float(np.linalg.norm(accel)) / self.load_accel) if self.load_accel > 0 else 1.0
+        ramp = np.clip((t - self.t_touchdown) / max(self.trust_time, 1e-9), 0.0, 1.0)
+        return np.where(self.stance, ramp * load, 0.0)
+
+    def _propagate_covariance(self, trust: np.ndarray, dt: float) -> None:
+        """F P Fᵀ + Q of both per-axis filters, with the feet's process noise from their trust."""
+        if dt <= 0:
+            return
+        q_acc = self.accel_noise ** 2 * dt  # G Gᵀ σ²/dt with G = (dt²/2, dt)
+        q_foot = [(self.stance_foot_noise + (1.0 - trust[i])) ** 2 * dt if self.stance[i]
+                  else self.swing_foot_noise ** 2 * dt for i in range(2)]
+        for P in (self.P_xy, self.P_z):
+            # F P Fᵀ with F = I + dt e0 e1ᵀ (p += v dt), in place.
+            P[0, :] += dt * P[1, :]
+            P[:, 0] += dt * P[:, 1]
+            P[0, 0] += q_acc * dt * dt / 4.0
+            P[0, 1] += q_acc * dt / 2.0
+            P[1, 0] += q_acc * dt / 2.0
+            P[1, 1] += q_acc
+            P[2, 2] += q_foot[0]
+            P[3, 3] += q_foot[1]
+
+    def _correct_with_legs(self, rel: np.ndarray, v_legs: np.ndarray, trust: np.ndarray, dt: float) -> None:
+        """4. Correction per axis [p, v, c_L, c_R] from leg kinematics, stance-foot velocity and
+        the stance feet on the ground; the velocity correction then drives the tilt correction."""
+        x = self.x
         v_before = x[1].copy()
         stance = np.flatnonzero(self.stance)
         H_xy, H_z = self._H[(bool(self.stance[0]), bool(self.stance[1]))]
@@ -403,12 +433,6 @@ class KinematicKF(StateEstimator):
         c = (x[1] - v_before) / dt * (trust.max() if len(stance) else 0.0) if dt > 0 else np.zeros(3)
         norm = float(np.linalg.norm(c))
         self.correction = c if norm <= self.max_tilt_correction else c * (self.max_tilt_correction / norm)
-
-        self.t = t
-        wxyz = self._quat(R)
-        state = RobotState(t=t, base_pos=x[0].copy(), base_quat=wxyz, base_lin_vel=x[1].copy(),
-                           base_ang_vel=R @ omega_b, q=np.array(q, float), qd=np.array(qd, float))
-        return EstimatedState(t=measurement.t, state=state, contact=self.stance.copy())
 
     def _correct(self, P: np.ndarray, H: np.ndarray, noise: np.ndarray, y: np.ndarray, cols: slice) -> np.ndarray:
         """Kalman update of the axes ``cols`` of the state with measurements ``y`` (m, k); returns P."""
