@@ -250,10 +250,14 @@ class Backend(Component):
     """
 
     kind = "backend"
+    # What the IMU still has to feel (Backend._feel_impulse) and the previous delta-velocity
+    # sample (measure()); per instance once set.
+    _imu_impulse: np.ndarray | None = None
+    _imu_previous: tuple[float, np.ndarray] | None = None
 
     robot: RobotModel
     dt: float
-    total_mass: float
+    total_mass: float | None = None  # None: the robot's nominal total mass
 
     @staticmethod
     def check_options(owner: str, robot, dt, friction, payload_mass) -> tuple[float, float | None, float]:
@@ -340,7 +344,7 @@ class Backend(Component):
         pushes then made the robot fall on both backends). :meth:`measure` adds it to the
         accelerometer as its mean over the measurement interval: Rᵀ J / (m Δt).
         """
-        pending = getattr(self, "_imu_impulse", None)
+        pending = self._imu_impulse
         self._imu_impulse = np.array(impulse, dtype=float) if pending is None else pending + impulse
 
     def measure(self) -> Measurement:
@@ -363,7 +367,7 @@ class Backend(Component):
         """
         state = self.get_state()
         t, v = float(state.t), np.array(state.base_lin_vel, dtype=float)
-        previous = getattr(self, "_imu_previous", None)
+        previous = self._imu_previous
         if previous is None or t < previous[0]:
             delta, interval = np.zeros(3), 0.0
         else:
@@ -372,13 +376,13 @@ class Backend(Component):
         self._imu_previous = (t, v)
         imu = self.imu_reading()
         gyro, accel = (None, None) if imu is None else imu
-        impulse = getattr(self, "_imu_impulse", None)
+        impulse = self._imu_impulse
         if impulse is not None:
             self._imu_impulse = None
             if accel is not None and interval > 0.0:
                 from flatslip.core.conventions import quat_to_matrix
 
-                mass = float(getattr(self, "total_mass", None) or self.robot.total_mass)
+                mass = float(self.total_mass or self.robot.total_mass)
                 accel = accel + quat_to_matrix(state.base_quat).T @ (impulse / (mass * interval))
         return Measurement(t=state.t, true_state=state, contact=self.contacts(),
                            imu_delta_velocity=delta, imu_interval=interval,

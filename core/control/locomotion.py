@@ -333,8 +333,8 @@ class LocomotionStack:
         lo = plan.liftoff
         check_output("stance_planner", "StancePlan.liftoff", [lo.x, lo.z, lo.xd, lo.zd], (4,))
         k = np.asarray(plan.t).shape
-        for name in ("t", "x", "z", "xd", "zd"):
-            check_output("stance_planner", f"StancePlan.{name}", getattr(plan, name), k)
+        for name, value in (("t", plan.t), ("x", plan.x), ("z", plan.z), ("xd", plan.xd), ("zd", plan.zd)):
+            check_output("stance_planner", f"StancePlan.{name}", value, k)
         return plan
 
     # -- helpers --------------------------------------------------------------------------
@@ -662,8 +662,10 @@ class LocomotionStack:
             raise _plugin_exception("mpc", exc) from exc
         self.timings.mpc.append(time.perf_counter() - t0)
         n = np.asarray(problem.dt).shape[0]
-        check_output("mpc", "MPCSolution.forces", getattr(sol, "forces", None), (n, 2, 3))
-        check_output("mpc", "MPCSolution.states", getattr(sol, "states", None), (n + 1, NX))
+        if not isinstance(sol, MPCSolution):
+            raise PluginError("mpc", "bad_shape", f"solve() returned {type(sol).__name__}; expected an MPCSolution")
+        check_output("mpc", "MPCSolution.forces", sol.forces, (n, 2, 3))
+        check_output("mpc", "MPCSolution.states", sol.states, (n + 1, NX))
         if not sol.ok:
             self.mpc_failures += 1
             self._fault(state.t, "mpc", None, f"{sol.status} (the MPC's own fallback is used)", kind="qp_failure")

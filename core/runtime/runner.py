@@ -428,10 +428,11 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
         pass  # diagnosed below
     if not isinstance(s, RobotState):
         return "bad_shape", f"EstimatedState.state is {type(s).__name__}, expected a RobotState"
-    for name, shape in (("base_pos", (3,)), ("base_quat", (4,)), ("base_lin_vel", (3,)),
-                        ("base_ang_vel", (3,)), ("q", (6,)), ("qd", (6,))):
+    for name, value, shape in (("base_pos", s.base_pos, (3,)), ("base_quat", s.base_quat, (4,)),
+                               ("base_lin_vel", s.base_lin_vel, (3,)), ("base_ang_vel", s.base_ang_vel, (3,)),
+                               ("q", s.q, (6,)), ("qd", s.qd, (6,))):
         try:
-            arr = np.asarray(getattr(s, name), dtype=float)
+            arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             return "bad_shape", f"state.{name} is not a float array"
         if arr.shape != shape:
