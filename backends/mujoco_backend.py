@@ -493,6 +493,25 @@ class MujocoBackend(Backend):
                 out.append(f"{name}: {stat.number} time(s), last info {stat.lastinfo}")
         return out
 
+    def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
+        """``steps`` raw ``mj_step`` calls from the model's ``home`` keyframe (standing, zero
+        controls) on a scratch MjData, s: the best of ``repeats``."""
+        import time
+
+        d = mujoco.MjData(self.m)
+        key = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_KEY, "home")
+        best = float("inf")
+        for _ in range(repeats):
+            if key >= 0:
+                mujoco.mj_resetDataKeyframe(self.m, d, key)
+            else:
+                mujoco.mj_resetData(self.m, d)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                mujoco.mj_step(self.m, d)
+            best = min(best, time.perf_counter() - t0)
+        return best
+
     def close(self) -> None:
         self.d = None
         self.m = None

@@ -439,6 +439,28 @@ class PyBulletBackend(Backend):
         """PyBullet has no warning counters; divergence raises in :meth:`step` instead."""
         return []
 
+    def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
+        """``steps`` raw ``stepSimulation`` calls from the backend's current state with zero joint
+        torques, s: the best of ``repeats``; the world is restored afterwards."""
+        import time
+
+        cid, body = self._cid, self._body
+        snapshot = pb.saveState(physicsClientId=cid)
+        best = float("inf")
+        try:
+            for _ in range(repeats):
+                pb.restoreState(snapshot, physicsClientId=cid)
+                pb.setJointMotorControlArray(body, self._joints, pb.TORQUE_CONTROL, forces=[0.0] * len(self._joints),
+                                             physicsClientId=cid)
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    pb.stepSimulation(physicsClientId=cid)
+                best = min(best, time.perf_counter() - t0)
+        finally:
+            pb.restoreState(snapshot, physicsClientId=cid)
+            pb.removeState(snapshot, physicsClientId=cid)
+        return best
+
     def close(self) -> None:
         if self._cid is not None and self._cid >= 0:
             try:

@@ -409,6 +409,16 @@ class Backend(Component):
         """
         return None
 
+    def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float | None:
+        """Wall time of ``steps`` raw engine steps of this backend's model, s: the best of
+        ``repeats``, on a scratch copy of the simulation (the backend's state is unchanged).
+
+        The physics-only cost against which the closed loop's cost is quoted
+        (``python -m flatslip.core.benchmark``: loop time per simulated second over the time of
+        1000 raw steps); ``None`` when the backend cannot time its engine alone (the default).
+        """
+        return None
+
     def _forget_imu(self) -> None:
         """Start the IMU's integration afresh at the next :meth:`measure` (call from ``reset``)."""
         self._imu_previous = None

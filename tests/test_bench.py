@@ -194,3 +194,36 @@ def test_layer_benchmarks_run_on_the_registered_components():
     assert set(w) == {"tsc_qp", "placo_dynamics"} and w["tsc_qp"]["daqp_solve"]["n"] == 4
     m = mpc.run(repeat=1, duration=0.3)
     assert m["update"]["n"] == m["single_pass"]["n"] == m["problems"] > 3
+
+
+@pytest.mark.parametrize("name", ["mujoco", "pybullet"])
+def test_raw_step_time_times_the_engine_and_leaves_the_backend_as_it_was(name):
+    """The physics-only cost behind the loop/physics ratio: a positive time, growing with the
+    number of steps, and the backend's own simulation untouched."""
+    from flatslip.core.api import build_stack, load_robot
+    from flatslip.core.types import RobotState
+
+    robot = load_robot()
+    backend = build_stack({"backend": name}, robot, kinds=("backend",))["backend"]
+    try:
+        backend.reset(RobotState.make(base_pos=[0.0, 0.0, 0.6], q=robot.nominal_q))
+        before = backend.get_state()
+        short, long = backend.raw_step_time(20, 2), backend.raw_step_time(400, 2)
+        after = backend.get_state()
+    finally:
+        backend.close()
+    assert 0.0 < short < long
+    assert after.t == before.t
+    np.testing.assert_array_equal(after.base_pos, before.base_pos)
+    np.testing.assert_array_equal(after.q, before.q)
+
+
+def test_loop_physics_ratio_reports_the_ratio_and_the_layers():
+    from flatslip.core.benchmark import loop_physics_ratio, ratio_summary
+
+    result = loop_physics_ratio("mujoco", duration=0.2, runs=1)
+    (row,) = result["runs"]
+    assert row["ratio"] == pytest.approx(row["loop_s_per_sim_s"] / row["raw_1000_steps_s"])
+    assert result["ratio"] == row["ratio"] > 1.0  # the loop costs more than its physics alone
+    assert {"wbc", "backend_step", "runner (outside the layers)"} <= set(row["layers_per_sim_s"])
+    assert "loop/physics ratio (mujoco" in ratio_summary(result)

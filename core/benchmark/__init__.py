@@ -24,6 +24,10 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
+from flatslip.core.errors import InvalidInputError
+
 
 def run(quick: bool = False) -> dict:
     """All benchmarks; returns a nested dict of figures (times in ms unless named *_us)."""
@@ -40,6 +44,8 @@ def run(quick: bool = False) -> dict:
         "wbc": bench_wbc.run(n_states=30 if quick else 200, repeats=2 if quick else 5),
         "closed_loop": {},
     }
+    out["loop_physics_ratio"] = {name: loop_physics_ratio(name, duration=1.5 if quick else 3.0, runs=1 if quick else 3)
+                                 for name in out["backends"]}
     scenario = load_scenario("fixed-speed").with_overrides(duration=1.5 if quick else 3.0)
     for backend in out["backends"]:
         _, metrics, _ = run_scenario(scenario, {"backend": backend}, plots=False)
@@ -49,6 +55,59 @@ def run(quick: bool = False) -> dict:
             "timing": metrics.get("timing"),  # per layer, with deadline misses (flatslip.core.runtime.telemetry)
         }
     return out
+
+
+def loop_physics_ratio(backend: str = "mujoco", duration: float = 3.0, runs: int = 3) -> dict:
+    """The closed loop's cost over the cost of its physics, measured in one process.
+
+    For each of ``runs`` runs of the reference stack (``fixed-speed``, ``duration`` s, no plots):
+    the loop's wall time per simulated second over the time of 1000 raw engine steps of the same
+    model (:meth:`~flatslip.core.interfaces.Backend.raw_step_time`: MuJoCo's ``mj_step`` from the
+    ``home`` keyframe, best of 5), timed right after the run. The ratio does not depend on how
+    fast the machine is today, which absolute real-time factors do (up to 3x between these
+    machines): 10 means the loop costs ten times its physics.
+
+    Returns:
+        ``{"ratio": median over runs, "runs": [{"loop_s_per_sim_s", "raw_1000_steps_s", "ratio",
+        "layers_per_sim_s": {layer: s of compute per simulated s}}], "backend", "duration_s"}``.
+    """
+    from flatslip.core.api import build_stack, load_robot, load_scenario, run_scenario
+
+    scenario = load_scenario("fixed-speed").with_overrides(duration=duration)
+    robot = load_robot()
+    rows = []
+    for _ in range(runs):
+        _, metrics, _ = run_scenario(scenario, {"backend": backend}, plots=False, model=robot)
+        sim = metrics["duration_s"]
+        engine = build_stack({"backend": backend}, robot, kinds=("backend",))["backend"]
+        try:
+            raw = engine.raw_step_time(1000, 5)
+        finally:
+            engine.close()
+        if raw is None:
+            raise InvalidInputError(f"backend {backend!r} cannot time its engine alone (raw_step_time)")
+        loop = metrics["wall_time_s"] / sim
+        layers = {k: v["total_s"] / sim for k, v in metrics["timing"]["layers"].items() if v.get("total_s")}
+        layers["runner (outside the layers)"] = (metrics["timing"]["loop"].get("outside_layers_s") or 0.0) / sim
+        rows.append({"loop_s_per_sim_s": loop, "raw_1000_steps_s": raw, "ratio": loop / raw,
+                     "layers_per_sim_s": layers})
+    return {"backend": backend, "duration_s": duration, "ratio": float(np.median([r["ratio"] for r in rows])),
+            "runs": rows}
+
+
+def ratio_summary(result: dict) -> str:
+    """The loop/physics ratio and each layer's share of it, as a markdown table."""
+    raw = float(np.median([r["raw_1000_steps_s"] for r in result["runs"]]))
+    best = min(result["runs"], key=lambda r: abs(r["ratio"] - result["ratio"]))
+    lines = [f"loop/physics ratio ({result['backend']}, fixed-speed, {result['duration_s']:g} s, median of "
+             f"{len(result['runs'])}): {result['ratio']:.1f}  (1000 raw steps: {1e3 * raw:.1f} ms; runs: "
+             + ", ".join(f"{r['ratio']:.1f}" for r in result["runs"]) + ")",
+             "", "The layers nest: the stack tick holds the planners and the MPC, the controller tick holds the "
+             "stack tick and the WBC.", "",
+             "| layer | s per simulated s | in units of 1000 raw steps |", "| --- | --- | --- |"]
+    for layer, v in best["layers_per_sim_s"].items():
+        lines.append(f"| {layer} | {v:.3f} | {v / best['raw_1000_steps_s']:.1f} |")
+    return "\n".join(lines)
 
 
 def summary(results: dict) -> str:
@@ -76,7 +135,8 @@ def summary(results: dict) -> str:
         ratios.append(f"PyBullet step / MuJoCo step: {b['pybullet']['step_median_us'] / b['mujoco']['step_median_us']:.2f}")
     ratios.append(f"placo_dynamics tick / tsc_qp tick: "
                   f"{w['placo_dynamics']['tick']['median_us'] / w['tsc_qp']['tick']['median_us']:.2f}")
-    return "\n".join(lines) + "\n\nSame-run ratios: " + "; ".join(ratios)
+    head = "\n\n".join(ratio_summary(r) for r in results.get("loop_physics_ratio", {}).values())
+    return (head + "\n\n" if head else "") + "\n".join(lines) + "\n\nSame-run ratios: " + "; ".join(ratios)
 
 
 def main(argv: list[str] | None = None) -> int:
