@@ -7,7 +7,7 @@ and is listed in the ``flatslip`` entry-point group of its distribution.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import pluggy
 

@@ -7,7 +7,7 @@ by ``python -m flatslip.models.generate``.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +54,7 @@ def load_robot(name: str = "point_biped") -> RobotModel:
     return _load(name)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _load(name: str) -> RobotModel:
     names = available_robots()
     if name not in names:
@@ -80,7 +80,7 @@ def load_robot_from(path: str | Path) -> RobotModel:
     return _load_folder(folder.resolve())
 
 
-@lru_cache(maxsize=None)
+@cache
 def _load_folder(folder: Path) -> RobotModel:
     from flatslip.models import spec as _spec
 

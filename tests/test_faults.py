@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flatslip.core.runtime.session import run_scenario
 from flatslip.core.errors import SimulationError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.registry import Registry
 from flatslip.core.runtime.scenarios import load_scenario
+from flatslip.core.runtime.session import run_scenario
 
 PER_TICK = ("t", "com_pos", "com_vel", "base_pos", "base_quat", "base_omega", "q", "qd", "tau", "contact",
             "foot_pos", "cmd_vx", "phase", "est_base_pos", "est_base_quat", "est_base_lin_vel",

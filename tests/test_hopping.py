@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from flatslip.core.analysis import metrics as M
-from flatslip.core.runtime.session import run_scenario
 from flatslip.core.runtime.scenarios import load_scenario
+from flatslip.core.runtime.session import run_scenario
 
 BACKENDS = ("mujoco", "pybullet")
 APEX = 0.41

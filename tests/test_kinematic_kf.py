@@ -31,9 +31,9 @@ DURATION = 3.0
 @pytest.fixture(scope="module")
 def recording():
     """(initial state, sensor-only measurements, true states, simulator contact flags)."""
-    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.models import load_robot
 
     robot = load_robot()
@@ -236,10 +236,10 @@ def closed_loop():
     def get(backend: str, scenario: str):
         key = (backend, scenario)
         if key not in _RUNS:
-            from flatslip.core.runtime.session import run_scenario
             from flatslip.core.runtime.runner import Perturbations
             from flatslip.core.runtime.scenarios import load_scenario
             from flatslip.core.runtime.sensors import SensorNoise
+            from flatslip.core.runtime.session import run_scenario
 
             _RUNS[key] = run_scenario(load_scenario(scenario), {"backend": backend, "estimator": "kinematic_kf"},
                                       plots=False, perturbations=Perturbations(sensor_noise=SensorNoise.default()))
@@ -276,11 +276,11 @@ def test_the_imu_feels_a_push():
     (the backends apply it as a velocity jump between physics steps and their measure() adds
     it, Backend._feel_impulse): integrated over the tick, the reading's change is J / m in the
     world frame, on both backends."""
-    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.core.conventions import quat_to_matrix
     from flatslip.core.runtime.runner import Push, simulate
     from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.models import load_robot
     from flatslip.plugins.estimators.ground_truth import GroundTruthEstimator
 
@@ -371,9 +371,9 @@ def test_a_payload_is_not_counted_as_estimation_error():
     ground-truth run (estimate = truth) must still be zero: the true base velocity comes from
     the log's base_vel and the true CoM through the same model as the estimated one (before,
     the nominal-model reconstruction reported a 7 mm/s RMS "error")."""
-    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.session import run_scenario
 
     scenario = load_scenario("fixed-speed").with_overrides(duration=1.0)
     status, metrics, log = run_scenario(scenario, {}, plots=False, perturbations=Perturbations(payload_mass=2.5))

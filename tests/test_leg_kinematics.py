@@ -12,12 +12,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state, run_scenario
-from flatslip.core.control.controller import build_controller
 from flatslip.core.analysis.criteria import evaluate, passed
+from flatslip.core.control.controller import build_controller
 from flatslip.core.interfaces import StateEstimator
 from flatslip.core.runtime.runner import simulate
 from flatslip.core.runtime.scenarios import load_scenario
+from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state, run_scenario
 from flatslip.core.types import Measurement, RobotState
 from flatslip.models import load_robot
 from flatslip.plugins.estimators.leg_kinematics import LegKinematicsEstimator

@@ -16,7 +16,6 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.registry import Registry
 from flatslip.core.numerics.srb import (
     TABLE_I_INERTIA,
     SRBParams,
@@ -25,6 +24,7 @@ from flatslip.core.numerics.srb import (
     linearize,
     srb_dynamics,
 )
+from flatslip.core.registry import Registry
 from flatslip.core.types import MPCProblem
 from flatslip.plugins.mpc import srb_convex
 from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
@@ -78,8 +78,8 @@ def test_linearization_matches_finite_differences_at_zero_rate_and_force():
         x = np.concatenate([euler, p, np.zeros(3), rng.normal(size=3)])
         u = np.zeros(6)
         A, B, g = linearize(euler[None], p[None], feet[None], PARAMS)
-        A_fd = _fd_jacobian(lambda xx: srb_dynamics(xx, u, feet, PARAMS), x)
-        B_fd = _fd_jacobian(lambda uu: srb_dynamics(x, uu, feet, PARAMS), u)
+        A_fd = _fd_jacobian(lambda xx, u=u, feet=feet: srb_dynamics(xx, u, feet, PARAMS), x)
+        B_fd = _fd_jacobian(lambda uu, x=x, feet=feet: srb_dynamics(x, uu, feet, PARAMS), u)
         np.testing.assert_allclose(A[0], A_fd, atol=1e-7)
         np.testing.assert_allclose(B[0], B_fd, atol=1e-7)
         np.testing.assert_allclose(A[0] @ x + g, srb_dynamics(x, u, feet, PARAMS), atol=1e-12)

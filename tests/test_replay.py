@@ -247,11 +247,11 @@ def test_render_works_when_mujoco_was_imported_first(tmp_path):
     code = ("import mujoco, os; assert 'MUJOCO_GL' not in os.environ\n"
             "from mujoco.rendering.classic import gl_context\n"
             "assert gl_context.GLContext.__module__.startswith('mujoco.glfw')\n"
-            "import sys; sys.path.insert(0, %r)\n"
+            f"import sys; sys.path.insert(0, {os.path.dirname(__file__)!r})\n"
             "from test_replay import synthetic_log\n"
-            "from flatslip.core import replay as R\n"
+            "from flatslip.core.analysis import replay as R\n"
             "img = next(R.render_frames(synthetic_log(0.1), 64, 48, max_frames=1))\n"
-            "print(img.shape, img.std())\n") % os.path.dirname(__file__)
+            "print(img.shape, img.std())\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.startswith("(48, 64, 3)")
@@ -298,10 +298,10 @@ def test_viewer_without_display_is_a_clear_error(tmp_path, monkeypatch, capsys):
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="xvfb-run is not installed (apt-get install xvfb); "
                                                              "the live-viewer check needs a virtual display")
 def test_viewer_plays_the_log_in_real_time_on_a_virtual_display():
-    code = ("import sys; sys.path.insert(0, %r)\n"
+    code = (f"import sys; sys.path.insert(0, {os.path.dirname(__file__)!r})\n"
             "from test_replay import synthetic_log\n"
-            "from flatslip.core import replay as R\n"
-            "print('played', R.view_log(synthetic_log(1.0), speed=2.0, close_at_end=True))\n") % os.path.dirname(__file__)
+            "from flatslip.core.analysis import replay as R\n"
+            "print('played', R.view_log(synthetic_log(1.0), speed=2.0, close_at_end=True))\n")
     proc = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     played = float(proc.stdout.split("played")[1])

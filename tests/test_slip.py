@@ -256,8 +256,8 @@ def test_benchmark_runs():
 
 
 def test_planners_accept_every_speed_a_scenario_accepts():
-    from flatslip.core.runtime.scenarios import SPEED_RANGE
     from flatslip.core.numerics.slip import SPEED_LIMIT, check_speed
+    from flatslip.core.runtime.scenarios import SPEED_RANGE
 
     assert SPEED_LIMIT >= max(abs(v) for v in SPEED_RANGE)
     for v in (*SPEED_RANGE, -SPEED_LIMIT, -0.002):

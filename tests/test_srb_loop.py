@@ -18,8 +18,8 @@ from flatslip.core.control.locomotion import (
     LocomotionStack,
     ModeOrganizer,
 )
-from flatslip.core.runtime.scenarios import Scenario, SpeedSchedule, load_scenario
 from flatslip.core.numerics.srb import SRBParams, run_reduced_order, srb_params_from_robot
+from flatslip.core.runtime.scenarios import Scenario, SpeedSchedule, load_scenario
 from flatslip.core.types import CentroidalState, GaitCommand
 from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
 

@@ -17,8 +17,8 @@ import pytest
 
 from flatslip.core.conventions import pinocchio_acc_to_world, quat_to_matrix, state_to_pinocchio
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.registry import Registry
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
+from flatslip.core.registry import Registry
 from flatslip.core.types import RobotState, WBCCommand
 from flatslip.models import load_robot
 from flatslip.plugins.wbc.placo_dynamics import PlacoDynamicsWBC
@@ -174,7 +174,7 @@ def test_robot_dynamics_terms_against_finite_differences():
         q, v = state_to_pinocchio(state)
         h = 1e-5
 
-        def at(t):
+        def at(t, q=q, v=v):
             return pin.integrate(REF.model, q, v * t)
 
         for i in range(2):
@@ -459,7 +459,7 @@ def test_bad_input_names_the_field(name, controllers):
         wbc.compute(state, WBCCommand(**{**cmd.__dict__, "foot_pos": np.zeros(3)}))
     with pytest.raises(InvalidInputError, match="com_pos"):
         wbc.compute(state, WBCCommand(**{**cmd.__dict__, "com_pos": np.array([0.0, np.nan, 0.3])}))
-    with pytest.raises(InvalidInputError, match="valid"):
+    with pytest.raises(InvalidInputError, match="no option 'com_gain'.*accepted options: .*com_kp"):
         PLUGINS[name](ROBOT, com_gain=3.0)
     with pytest.raises(InvalidInputError, match="mu"):
         PLUGINS[name](ROBOT, mu=0.0)

@@ -1,1 +1,2 @@
-"""Analysis of runs, judged from their logs: metrics, pass criteria, figures, cross-backend comparison, sweeps and replay."""
+"""Analysis of runs, judged from their logs: metrics, pass criteria, figures, cross-backend
+comparison, sweeps and replay."""

@@ -374,8 +374,8 @@ def compare_backends(scenario, backends: list[str], names: dict | None = None, o
         progress: Callback ``(backend, t, duration)`` during the closed-loop runs.
         settle: Start of the mean-speed window, s.
     """
-    from flatslip.core.runtime.session import initial_state, run_scenario
     from flatslip.core.registry import get_registry
+    from flatslip.core.runtime.session import initial_state, run_scenario
     from flatslip.models import load_robot
 
     if not backends:
@@ -438,7 +438,8 @@ def markdown_report(comp: Comparison) -> str:
               f"Duration {comp.scenario.duration:g} s.", "", "## Metrics", ""]
     lines.append("| metric | " + " | ".join(names) + " |")
     lines.append("|---|" + "---|" * len(names))
-    lines.append("| simulator | " + " | ".join(_fmt((r.metrics.get("versions") or {}).get("simulator")) for r in runs.values()) + " |")
+    simulators = [(r.metrics.get("versions") or {}).get("simulator") for r in runs.values()]
+    lines.append("| simulator | " + " | ".join(_fmt(s) for s in simulators) + " |")
     lines.append("| exit status | " + " | ".join(str(r.status) for r in runs.values()) + " |")
     for key, unit in TABLE_METRICS:
         label = f"{key} [{unit}]" if unit else key
@@ -476,7 +477,7 @@ def markdown_report(comp: Comparison) -> str:
             e = r.errors
             at = e["errors_at_s"]
 
-            def g(ts, key, scale=1.0):
+            def g(ts, key, scale=1.0, at=at):
                 return None if at.get(ts) is None else at[ts][key] * scale
 
             lines.append(f"| {r.source} → {r.target} | {_fmt(g('0.1', 'base_pos', 1e3), 2)} | "

@@ -24,11 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
-
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError
-
+from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
 
 
 @dataclass(frozen=True)

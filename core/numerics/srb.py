@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
 from flatslip.core.numerics.so3 import (  # noqa: F401 - re-exported: the SRB's rotation helpers
     euler_rate_inverse,
@@ -71,8 +72,6 @@ from flatslip.core.numerics.so3 import (  # noqa: F401 - re-exported: the SRB's 
     rotation_zyx,
     skew,
 )
-
-from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.robot import GRAVITY
 
 #: Slices of the SRB state x = [Θ, p, ω, ṗ].

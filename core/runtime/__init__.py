@@ -1,1 +1,2 @@
-"""The run loop and what it needs: scenarios, the simulated sensors, telemetry, the stack builder and output files."""
+"""The run loop and what it needs: scenarios, the simulated sensors, telemetry, the stack
+builder and output files."""

@@ -110,8 +110,8 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
-from flatslip.core.robot import GRAVITY
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
+from flatslip.core.robot import GRAVITY
 from flatslip.core.types import EstimatedState, Measurement, RobotState
 
 _NAME = "kinematic_kf"

@@ -41,7 +41,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from flatslip.core.errors import FlatslipError, InvalidInputError
+from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownOptionError, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.robot import RobotModel
@@ -122,11 +122,12 @@ class PlacoDynamicsWBC(WholeBodyController):
     def __init__(self, robot: RobotModel, torque_cost: float = 1e-6, fixed_base: bool = False, **gains):
         if robot is None:
             raise InvalidInputError("placo_dynamics needs the robot model: factory(robot, **options)")
-        unknown = set(gains) - {f.name for f in fields(WBCSettings)}
+        valid = ["torque_cost", "fixed_base", *(f.name for f in fields(WBCSettings))]
+        unknown = sorted(set(gains) - set(valid))
         if unknown:
-            raise InvalidInputError(
-                f"placo_dynamics: unknown options {sorted(unknown)}; valid: torque_cost, fixed_base, "
-                f"{', '.join(f.name for f in fields(WBCSettings))}"
+            raise UnknownOptionError(
+                f"wbc 'placo_dynamics' has no option {unknown[0]!r}{did_you_mean(unknown[0], valid)}; "
+                f"accepted options: {', '.join(valid)}"
             )
         if not (math.isfinite(torque_cost) and torque_cost >= 0):
             raise InvalidInputError(f"placo_dynamics: torque_cost must be finite and >= 0, got {torque_cost!r}")

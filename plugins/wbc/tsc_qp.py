@@ -58,8 +58,8 @@ from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_sh
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.qp import DenseQP, available_solvers
-from flatslip.core.robot import RobotModel
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
+from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState, WBCCommand, WBCOutput
 
 

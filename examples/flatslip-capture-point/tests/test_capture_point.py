@@ -11,14 +11,14 @@ import math
 
 import numpy as np
 import pytest
+from flatslip_capture_point import planner as planner_module
+from flatslip_capture_point.planner import CapturePointPlanner
 from scipy.integrate import solve_ivp
 
 from flatslip.core.conformance import parametrize_with_checks
 from flatslip.core.registry import Registry
 from flatslip.core.types import GaitCommand
 from flatslip.models import load_robot
-from flatslip_capture_point import planner as planner_module
-from flatslip_capture_point.planner import CapturePointPlanner
 
 
 # The whole kit, closed-loop run on MuJoCo included (`flatslip check capture_point` also runs

@@ -40,8 +40,8 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import FootholdPlanner
-from flatslip.core.robot import GRAVITY
 from flatslip.core.numerics.slip import SlipParams, passive_fixed_point, time_to_touchdown
+from flatslip.core.robot import GRAVITY
 from flatslip.core.types import CentroidalState, Foothold, GaitCommand, SagittalState, StancePlan
 
 NAME = "capture_point"
