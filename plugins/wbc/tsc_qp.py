@@ -272,11 +272,20 @@ class TaskSpaceQP(WholeBodyController):
         check_command(command, "tsc_qp")
         if not isinstance(state, RobotState):
             check_state(state, "tsc_qp")
+        self.dyn.update(state)
+        lay = self._layouts[(bool(command.stance[0]), bool(command.stance[1]))]
+        self._fill_tasks(state, command, lay)
+        Jc = self._fill_dynamics(command, lay)
+        result, limits_relaxed = self._solve(state, lay)
+        self.last_result = result
+        if not result.ok:
+            return self._fallback(result.status)
+        return self._output(result, lay, Jc, limits_relaxed)
+
+    def _fill_tasks(self, state: RobotState, command: WBCCommand, lay) -> None:
+        """The weighted task rows T q̈ − e (CoM, base orientation, swing feet) and the cost they make."""
         s = self.settings
         dyn = self.dyn
-        dyn.update(state)
-        stance = (bool(command.stance[0]), bool(command.stance[1]))
-        lay = self._layouts[stance]
         qp = lay.qp
         nv = self.nv
         T, e = lay.T, lay.e
@@ -315,7 +324,12 @@ class TaskSpaceQP(WholeBodyController):
             check_command(command, "tsc_qp", full=True)
             check_state(state, "tsc_qp")
 
-        # Contacts: floating-base rows and stance-foot rows.
+    def _fill_dynamics(self, command: WBCCommand, lay) -> np.ndarray | None:
+        """The floating-base and stance-foot equalities, the torque-limit rows and the force
+        reference; returns the stance feet's contact Jacobian (3 n_c, 12), or None in flight."""
+        dyn = self.dyn
+        qp = lay.qp
+        nv = self.nv
         M, nle = dyn.M, dyn.nle
         feet = lay.feet_select
         nc = lay.nc
@@ -332,16 +346,22 @@ class TaskSpaceQP(WholeBodyController):
         nle_j = nle[self._jsel]
         np.subtract(self._tau_max, nle_j, out=qp.h[tr])
         np.subtract(self._neg_tau_max, nle_j, out=qp.h_lower[tr])
-        if nc:
-            Jc = dyn.J_contact[feet].reshape(3 * nc, nv)  # (3 nc, 12)
-            A[0:6, nv:] = 0.0 if self.fixed_base else -Jc[:, 0:6].T
-            A[6:, :nv] = Jc
-            qp.b[6:] = -dyn.contact_drift[feet].reshape(-1)
-            G[tr, nv:] = -Jc[:, self._jsel].T
-            f_ref = np.asarray(command.forces, dtype=float)[feet].reshape(-1)
-            np.multiply(f_ref, -s.w_force, out=qp.q[nv:])
+        if not nc:
+            return None
+        Jc = dyn.J_contact[feet].reshape(3 * nc, nv)  # (3 nc, 12)
+        A[0:6, nv:] = 0.0 if self.fixed_base else -Jc[:, 0:6].T
+        A[6:, :nv] = Jc
+        qp.b[6:] = -dyn.contact_drift[feet].reshape(-1)
+        G[tr, nv:] = -Jc[:, self._jsel].T
+        f_ref = np.asarray(command.forces, dtype=float)[feet].reshape(-1)
+        np.multiply(f_ref, -self.settings.w_force, out=qp.q[nv:])
+        return Jc
 
-        limits_relaxed = False
+    def _solve(self, state: RobotState, lay):
+        """Solve with the joint-limit bounds, and without them if that is infeasible; returns
+        (the solver's result, whether the limits were relaxed)."""
+        s = self.settings
+        qp = lay.qp
         if s.joint_limits:
             qdd_min, qdd_max = joint_acceleration_bounds(
                 state.q, state.qd, self._q_lower, self._q_upper, s.joint_limit_deceleration, s.control_dt
@@ -353,19 +373,21 @@ class TaskSpaceQP(WholeBodyController):
             qp.lb[self._jsel] = -np.inf
             qp.ub[self._jsel] = np.inf
             result = qp.solve()
-            limits_relaxed = result.ok
-        self.last_result = result
-        if not result.ok:
-            return self._fallback(result.status)
+            return result, result.ok
+        return result, False
 
+    def _output(self, result, lay, Jc: np.ndarray | None, limits_relaxed: bool) -> WBCOutput:
+        """Torques (19) from the solution, clipped to the limits, with the accelerations and forces."""
+        dyn = self.dyn
+        nv = self.nv
         x = result.x
         a = x[:nv]
         forces = np.zeros((2, 3))
-        tau_full = M @ a + nle
-        if nc:
+        tau_full = dyn.M @ a + dyn.nle
+        if lay.nc:
             F = x[nv:]
             tau_full -= Jc.T @ F
-            forces[feet] = F.reshape(nc, 3)
+            forces[lay.feet_select] = F.reshape(lay.nc, 3)
         # np.clip's own definition, without its Python-level dispatch.
         tau = np.minimum(np.maximum(tau_full[self._jsel], self._neg_tau_max), self._tau_max)
         self._tau_prev = tau
