@@ -423,19 +423,34 @@ class FlatSlipPlanner(StancePlanner):
         touchdown = self._check_state(touchdown)
         target = self.target(command)
         ref, fallback = self.reference(touchdown, command)
+        T = ref.duration
+        c_ref2 = self._fit_reference(ref, T)
+        R, r = self._cost_rows(c_ref2, T, target)
+        a0 = _passive_acc(touchdown, self.params)
+        gamma_p, Rf_inv, v_star = self._reduce_equalities(touchdown, a0, T, R, r)
+        v, status = self._enforce_inequalities(touchdown, command, a0, T, gamma_p, Rf_inv, v_star)
+        gamma = gamma_p + self.basis.null @ (Rf_inv @ v)
+        res = R @ gamma - r
+        value = float(res @ res)
+        return _Solution(gamma.reshape(2, self.basis.n + 1), T, value, fallback, target, status)
+
+    def _fit_reference(self, ref, T: float) -> np.ndarray:
+        """Bernstein coefficients (n+1, 2) of the reference stance in normalised time (columns x,
+        z), fitted to its positions, T·velocities and T²·accelerations."""
+        nb = self.basis
+        samples, acc = ref.sample(nb.fit_s * T)
+        rhs = np.concatenate([samples[:, :2], T * samples[:, 2:], (T * T) * acc], axis=0)
+        return nb.fit_pinv @ rhs
+
+    def _cost_rows(self, c_ref2: np.ndarray, T: float, target: SagittalState) -> tuple[np.ndarray, np.ndarray]:
+        """The cost as a least-squares residual R γ − r: running cost, terminal cost and the
+        hip-torque penalty linearised about the reference."""
         p = self.params
         nb = self.basis
         nc = nb.n + 1
-        T = ref.duration
         g = p.gravity
         m = p.mass
-
-        # Reference fit in normalised time (positions, T·velocities, T²·accelerations).
-        samples, acc = ref.sample(nb.fit_s * T)
-        rhs = np.concatenate([samples[:, :2], T * samples[:, 2:], (T * T) * acc], axis=0)
-        c_ref2 = nb.fit_pinv @ rhs  # (nc, 2): columns x, z
         c_ref = c_ref2.T.reshape(-1)
-
         R = np.zeros((self._n_rows, 2 * nc))
         r = np.zeros(self._n_rows)
         row = 0
@@ -478,9 +493,15 @@ class FlatSlipPlanner(StancePlanner):
             R[row:row + nq, nc:] = jz
             r[row:row + nq] = jx @ c_ref[:nc] + jz @ c_ref[nc:] - (sw / m) * u2r
             row += nq
+        return R, r
 
-        # Equalities in normalised form (x, T ẋ, T² ẍ at 0 per axis; T² ẍ, T² z̈ at T).
-        a0x, a0z = _passive_acc(touchdown, p)
+    def _reduce_equalities(self, touchdown: SagittalState, a0: tuple[float, float], T: float, R: np.ndarray,
+                           r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The equalities (x, T ẋ, T² ẍ at 0 per axis; T² ẍ, T² z̈ at T) eliminated: γ = γ_p + Z w
+        with w = Rf⁻¹ v. Returns (γ_p, Rf⁻¹, the unconstrained optimum v*)."""
+        nb = self.basis
+        g = self.params.gravity
+        a0x, a0z = a0
         e_vec = np.array([
             touchdown.x, T * touchdown.xd, T * T * a0x,
             touchdown.z, T * touchdown.zd, T * T * a0z,
@@ -490,10 +511,15 @@ class FlatSlipPlanner(StancePlanner):
         RZ = R @ nb.null
         rt = r - R @ gamma_p
         Qf, Rf = _qr_reduced(RZ)
-        v_star = Qf.T @ rt
-        Rf_inv = np.linalg.inv(Rf)
+        return gamma_p, np.linalg.inv(Rf), Qf.T @ rt
 
-        # Inequalities G γ >= h, with G independent of T; in v = Rf w: (G Z Rf⁻¹) v >= h - G γ_p.
+    def _enforce_inequalities(self, touchdown: SagittalState, command: GaitCommand, a0: tuple[float, float],
+                              T: float, gamma_p: np.ndarray, Rf_inv: np.ndarray,
+                              v_star: np.ndarray) -> tuple[np.ndarray, str]:
+        """The ground-force and lift-off inequalities G γ >= h (G independent of T), in
+        v = Rf w: (G Z Rf⁻¹) v >= h - G γ_p; DAQP only when v* violates one. Returns (v, status)."""
+        m, g = self.params.mass, self.params.gravity
+        a0x, a0z = a0
         if self.friction:
             f0x, f0z = m * a0x, m * (a0z + g)
             if abs(f0x) > self.mu * f0z + 1e-9 * m * g:
@@ -505,30 +531,23 @@ class FlatSlipPlanner(StancePlanner):
         h[-1] = self.min_liftoff_speed * T
         Gv = self._ineq_GZ @ Rf_inv
         hv = h - self._ineq_G @ gamma_p
-        status = "unconstrained"
-        if np.any(Gv @ v_star < hv - 1e-12 * (1.0 + np.abs(hv))):
-            norms = np.sqrt(np.einsum("ij,ij->i", Gv, Gv))
-            norms[norms == 0] = 1.0
-            A = Gv / norms[:, None]
-            lower = hv / norms
-            upper = np.full_like(lower, 1e30)
-            v_opt, _, exitflag, _ = daqp.solve(self._eye, -v_star, A, upper, lower, self._sense)
-            if exitflag != 1:
-                reason = {-1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit",
-                          -5: "non-convex", -6: "initial working set overdetermined"}.get(exitflag, f"exit flag {exitflag}")
-                raise SolverError(
-                    f"flat_slip: the stance QP from touchdown {touchdown} toward speed {command.speed} m/s, apex "
-                    f"{command.apex_height} m is {reason} (DAQP); the ground-force constraints (mu = {self.mu}) or "
-                    f"the lift-off condition cannot be met from this state"
-                )
-            v = np.asarray(v_opt)
-            status = "optimal"
-        else:
-            v = v_star
-        gamma = gamma_p + nb.null @ (Rf_inv @ v)
-        res = R @ gamma - r
-        value = float(res @ res)
-        return _Solution(gamma.reshape(2, nc), T, value, fallback, target, status)
+        if not np.any(Gv @ v_star < hv - 1e-12 * (1.0 + np.abs(hv))):
+            return v_star, "unconstrained"
+        norms = np.sqrt(np.einsum("ij,ij->i", Gv, Gv))
+        norms[norms == 0] = 1.0
+        A = Gv / norms[:, None]
+        lower = hv / norms
+        upper = np.full_like(lower, 1e30)
+        v_opt, _, exitflag, _ = daqp.solve(self._eye, -v_star, A, upper, lower, self._sense)
+        if exitflag != 1:
+            reason = {-1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit",
+                      -5: "non-convex", -6: "initial working set overdetermined"}.get(exitflag, f"exit flag {exitflag}")
+            raise SolverError(
+                f"flat_slip: the stance QP from touchdown {touchdown} toward speed {command.speed} m/s, apex "
+                f"{command.apex_height} m is {reason} (DAQP); the ground-force constraints (mu = {self.mu}) or "
+                f"the lift-off condition cannot be met from this state"
+            )
+        return np.asarray(v_opt), "optimal"
 
     # -- public API ---------------------------------------------------------------------
     def value(self, touchdown: SagittalState, command: GaitCommand) -> float:
