@@ -162,6 +162,23 @@ class EstimatedState:
     contact: np.ndarray
 
 
+#: Forward speeds a user may command (scenarios, ``--speed``, sweeps), m/s, inclusive. The
+#: reference stack is tested from 0 to 1.5 m/s at a 0.41 m apex.
+COMMAND_SPEED_RANGE: tuple[float, float] = (0.0, 1.5)
+#: Apex heights a user may command, m, inclusive.
+COMMAND_APEX_RANGE: tuple[float, float] = (0.37, 0.55)
+#: Largest correction, m/s, that the full-body controller's speed regulation
+#: (:class:`flatslip.core.control.controller.SpeedAdaptation`) adds to a commanded speed before
+#: the planners see it. The largest correction it needed, identified on both backends, is
+#: +0.11 m/s at 0.3 m/s (docs/results/speed-feedforward); this leaves room for the per-stride
+#: residual on top.
+SPEED_CORRECTION_MAX: float = 0.2
+#: Largest |forward speed| the planners accept, m/s: every command a scenario accepts plus every
+#: correction the controller may add (one definition, so that no accepted command can lead a
+#: planner to reject its input).
+PLANNER_SPEED_LIMIT: float = max(abs(v) for v in COMMAND_SPEED_RANGE) + SPEED_CORRECTION_MAX
+
+
 @dataclass(frozen=True)
 class GaitCommand:
     """A running command, with flatslip's definitions (the paper's Fig. 3).

@@ -28,14 +28,21 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from flatslip.core.conventions import euler_zyx_from_quat
-from flatslip.core.errors import PluginError, SolverError, check_output
+from flatslip.core.errors import InvalidInputError, PluginError, SolverError, check_output
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
 from flatslip.core.robot import RobotModel
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
 from flatslip.core.control.swing import min_jerk
-from flatslip.core.types import CentroidalState, EstimatedState, GaitCommand, WBCCommand, WBCOutput
+from flatslip.core.types import (
+    SPEED_CORRECTION_MAX,
+    CentroidalState,
+    EstimatedState,
+    GaitCommand,
+    WBCCommand,
+    WBCOutput,
+)
 
 
 @dataclass
@@ -57,24 +64,90 @@ class SwingConfig:
 
 @dataclass
 class SpeedAdaptation:
-    """Stride-level integral correction of the forward-speed command.
+    """Speed regulation: a feedforward identified on the robot plus a per-stride loss observer.
 
-    The planners regulate speed on the SLIP model; the full robot loses a few cm/s per stride
-    to what the SLIP does not model (leg mass, the rolling foot, the WBC's tracking), which
-    shows as a steady flight-speed error of about 0.04 m/s at 0.6 m/s. At every touchdown
-    the flight's forward speed (constant in flight, so the touchdown CoM velocity) is
-    compared with the command and the error integrated into a bias added to the speed the
-    planning stack is given. Metrics always compare with the user's command. A gain of 0.2
-    per stride settles in about 6 strides; 0.3 overshot by 0.04 m/s and oscillated with a
-    period of about 8 strides; without it the 0.6 m/s run keeps a 0.046 m/s error.
+    The planners regulate speed on the SLIP: every stance plan lifts off at the speed they are
+    given, and the foothold planner re-plans the touchdown angle from the measured flight. The
+    full robot lifts off at a different speed than planned, by an amount that depends on the
+    speed (leg mass, the rolling foot, the WBC's tracking, the swing foot landing 0.01-0.02 rad
+    off its planned angle): 0.1 m/s slow at 0.3 m/s, 0.03 m/s slow at 0.6-1.1 m/s
+    (docs/results/speed-feedforward). The planners are given ``command.speed + bias`` with
+
+        bias = feedforward(command.speed) + residual,
+
+    * **feedforward**: a table of the bias that makes the steady flight speed equal the
+      command, against the commanded speed (linear interpolation, odd in the speed: a backward
+      command is the mirror image). It was identified from the robot's own runs on both
+      backends (one table for both): steady runs at each tabulated speed, the flight-speed error
+      measured from ``log.npz``, the table corrected by it, repeated until the errors stopped
+      shrinking; ``python docs/identify_speed_feedforward.py`` does it and prints the table.
+    * **residual**: what the table misses, observed at every flight: the flight speed (the mean
+      of the estimated forward CoM velocity over the flight so far; constant in flight) against
+      the lift-off speed the last stance plan asked for. ``plan speed - flight speed`` is the
+      bias that stride needed; the residual moves by ``gain`` times its difference from the
+      current bias (clipped to ``max_step``) while the flight goes on, so the next touchdown's
+      foothold and stance plan use it: the correction acts within the stride that showed the
+      error. It observes the robot's loss, not the speed error, so a push (a speed error the
+      planners correct by themselves) does not wind it up, and it decays by
+      ``exp(-|Δv_cmd| / command_scale)`` when the command moves (the loss changes with speed:
+      the old integrator carried a 0.1 m/s correction from 0.3 to 0.6 m/s and overshot by
+      0.126 m/s).
+
+    Metrics always compare with the user's command. The total stays within
+    ±:data:`flatslip.core.types.SPEED_CORRECTION_MAX`, so with any accepted command the
+    planners' speed stays inside :data:`flatslip.core.types.PLANNER_SPEED_LIMIT`.
 
     Attributes:
-        gain: Fraction of each stride's speed error added to the bias (per stride).
-        max_bias: Bound of the bias, m/s.
+        speeds: Commanded speeds of the feedforward table, m/s, increasing, >= 0, shape (K,).
+        feedforward: The bias at those speeds, m/s, shape (K,).
+        gain: Fraction of the observed bias error taken into the residual per flight (1 would
+            be deadbeat on a constant loss; estimator noise in the flight speed argues for less).
+        max_step: Largest change of the residual per flight, m/s (a push in stance makes one
+            lift-off far off its plan: that is not a model error).
+        max_residual: Bound of the residual, m/s.
+        max_change: Largest speed change, m/s, that a stance may plan and still be observed.
+        command_scale: Command change over which the residual decays by 1/e, m/s.
     """
 
-    gain: float = 0.2
-    max_bias: float = 0.15
+    speeds: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9, 1.1, 1.5)
+    feedforward: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    gain: float = 0.5
+    max_step: float = 0.05
+    max_residual: float = 0.08
+    max_change: float = 0.1
+    command_scale: float = 0.1
+
+    def __post_init__(self) -> None:
+        speeds = np.asarray(self.speeds, float)
+        ff = np.asarray(self.feedforward, float)
+        if speeds.ndim != 1 or speeds.shape != ff.shape or speeds.size < 1:
+            raise InvalidInputError(f"SpeedAdaptation: speeds and feedforward must be 1-D of equal length, got "
+                                    f"{speeds.shape} and {ff.shape}")
+        if not (np.all(np.isfinite(speeds)) and np.all(np.isfinite(ff)) and np.all(speeds >= 0)
+                and np.all(np.diff(speeds) > 0)):
+            raise InvalidInputError(f"SpeedAdaptation: speeds must be finite, >= 0 and increasing, feedforward "
+                                    f"finite; got speeds {list(speeds)}, feedforward {list(ff)}")
+        if np.any(np.abs(ff) > SPEED_CORRECTION_MAX):
+            raise InvalidInputError(f"SpeedAdaptation: |feedforward| must be at most SPEED_CORRECTION_MAX = "
+                                    f"{SPEED_CORRECTION_MAX} m/s, got {list(ff)}")
+        for name in ("gain", "max_step", "max_residual", "max_change", "command_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InvalidInputError(f"SpeedAdaptation: {name} must be a finite number >= 0, got {v!r}")
+        if not 0 <= self.gain <= 1:
+            raise InvalidInputError(f"SpeedAdaptation: gain must be in [0, 1] per flight, got {self.gain!r}")
+        if self.command_scale <= 0:
+            raise InvalidInputError(f"SpeedAdaptation: command_scale must be > 0 m/s, got {self.command_scale!r}")
+
+    def feedforward_at(self, speed: float) -> float:
+        """The feedforward bias at a commanded signed speed, m/s (odd in the speed)."""
+        v = abs(float(speed))
+        return math.copysign(float(np.interp(v, self.speeds, self.feedforward)), float(speed))
+
+    @classmethod
+    def off(cls) -> SpeedAdaptation:
+        """No correction at all: the planners get the user's command (for identification)."""
+        return cls(feedforward=(0.0,) * 6, gain=0.0, max_step=0.0, max_residual=0.0)
 
 
 class RunningController:
@@ -96,7 +169,13 @@ class RunningController:
         self.command = command
         self.swing = swing or SwingConfig()
         self.speed_adaptation = speed_adaptation or SpeedAdaptation()
+        #: The correction added to the commanded speed for the planners, m/s (SpeedAdaptation).
         self.speed_bias = 0.0
+        self._residual = 0.0  # committed at the last touchdown
+        self._residual_cmd = 0.0  # the commanded speed it was committed at
+        self._flight_sum, self._flight_n = 0.0, 0
+        self._flight_plan = None
+        self._flight_last: tuple[float, np.ndarray] | None = None
         self._n_events = 0
         self.dynamics = RobotDynamics(robot)
         self._wbc_times: list[float] = []
@@ -165,8 +244,10 @@ class RunningController:
     def reset(self, estimate: EstimatedState) -> None:
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
-        self.speed_bias = 0.0
-        self.stack.reset(centroidal, self._cmd)
+        self._residual, self._residual_cmd = 0.0, float(self._cmd.speed)
+        self._flight_sum, self._flight_n, self._flight_plan, self._flight_last = 0.0, 0, None, None
+        self.speed_bias = self._bias(self._cmd, self._residual)
+        self.stack.reset(centroidal, self._adapted(self._cmd))
         self.last_command = None  # expected_contact then follows the organizer's phase
         self._n_events = len(self.stack.events)
         self._was_stance[:] = False
@@ -213,21 +294,73 @@ class RunningController:
         self._faults = []
         return sorted(out, key=lambda f: f.t)
 
-    # -- speed adaptation ---------------------------------------------------------------------
+    # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
         return replace(command, speed=command.speed + self.speed_bias)
 
+    def _bias(self, command: GaitCommand, residual: float) -> float:
+        total = self.speed_adaptation.feedforward_at(command.speed) + residual
+        return float(min(max(total, -SPEED_CORRECTION_MAX), SPEED_CORRECTION_MAX))
+
+    def _decayed_residual(self, command: GaitCommand) -> float:
+        cfg = self.speed_adaptation
+        return self._residual * math.exp(-abs(command.speed - self._residual_cmd) / cfg.command_scale)
+
     def _adapt_speed(self, state: CentroidalState) -> None:
+        """Update the bias after a tick (SpeedAdaptation's docstring): observe the flight, commit
+        its observation at the touchdown that ends it."""
         events = self.stack.events
-        for _, kind, _ in events[self._n_events:]:
-            if kind != "touchdown":
-                continue
-            heading = self._cmd.heading
-            v_flight = state.com_vel[0] * math.cos(heading) + state.com_vel[1] * math.sin(heading)
-            cfg = self.speed_adaptation
-            self.speed_bias = float(np.clip(self.speed_bias + cfg.gain * (self._cmd.speed - v_flight),
-                                            -cfg.max_bias, cfg.max_bias))
+        touched = any(kind == "touchdown" for _, kind, _ in events[self._n_events:])
         self._n_events = len(events)
+        residual = self._decayed_residual(self._cmd)
+        if touched:
+            # The flight is over: its observation is final (the estimate is no longer ballistic).
+            self._residual, self._residual_cmd = self._observed(residual), float(self._cmd.speed)
+            self._flight_sum, self._flight_n, self._flight_plan, self._flight_last = 0.0, 0, None, None
+            residual = self._residual
+        elif self.stack.phase == FLIGHT and self.stack.plan is not None and not self._pushed(state):
+            heading = self._cmd.heading
+            self._flight_sum += state.com_vel[0] * math.cos(heading) + state.com_vel[1] * math.sin(heading)
+            self._flight_n += 1
+            # The plan of the stance this flight left (at the touchdown tick the stack holds the next).
+            self._flight_plan = self.stack.plan
+            residual = self._observed(residual)
+        self.speed_bias = self._bias(self._cmd, residual)
+
+    def _pushed(self, state: CentroidalState) -> bool:
+        """True once this flight's CoM velocity has left its ballistic course (a push): the
+        flight then says nothing about the robot's loss and is not observed."""
+        v = np.asarray(state.com_vel, float)
+        previous, self._flight_last = self._flight_last, (state.t, v)
+        if self._flight_n < 0:
+            return True
+        if previous is not None and self._flight_n > 0:
+            t0, v0 = previous
+            jump = v - v0 + np.array([0.0, 0.0, self.stack.srb.gravity * (state.t - t0)])
+            if float(np.linalg.norm(jump)) > self.stack.config.disturbance_threshold:
+                self._flight_sum, self._flight_n = 0.0, -1  # nothing more from this flight
+                return True
+        return False
+
+    def _observed(self, residual: float) -> float:
+        """The residual after this flight's observation so far (unchanged without one)."""
+        cfg = self.speed_adaptation
+        if self._flight_n <= 0 or self._flight_plan is None:
+            return residual
+        v_flight = self._flight_sum / self._flight_n
+        # The bias this stride needed: the robot flies at lift-off speed + loss, and the lift-off
+        # speed planned (which already includes the bias it was given) minus the flight speed is
+        # minus that loss.
+        plan = self._flight_plan
+        if abs(float(plan.liftoff.xd) - float(plan.xd[0])) > cfg.max_change:
+            # A stance that changes the speed a lot (the first after a command step) loses more
+            # than the steady gait: the hip torque it plans is not realised (0.3 -> 0.6 m/s: it
+            # planned 0.608 and the robot flew at 0.487). That is a transient, not the loss.
+            return residual
+        needed = float(plan.liftoff.xd) - v_flight
+        current = self.speed_adaptation.feedforward_at(self._cmd.speed) + residual
+        step = min(max(cfg.gain * (needed - current), -cfg.max_step), cfg.max_step)
+        return float(min(max(residual + step, -cfg.max_residual), cfg.max_residual))
 
     # -- swing shaping ----------------------------------------------------------------------------
     def _shape_swing(self, state: CentroidalState, command: WBCCommand) -> WBCCommand:

@@ -422,6 +422,20 @@ class LocomotionStack:
         expected = v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)])
         return bool(np.linalg.norm(v - expected) > self.config.disturbance_threshold)
 
+    def _touchdown_due(self, state: CentroidalState) -> bool:
+        """True in flight once the falling CoM is at or below the planned touchdown height.
+
+        The touchdown is then due (the swing foot is late, by about 1 cm in height at 0.3 m/s),
+        and a foothold re-planned from here is degenerate: the CoM is below l0 cos(θ) for the
+        planned θ, so the planner can only choose a larger angle, and at 0.3 m/s it jumped from
+        0.029 to 0.130 rad 14 ms before the touchdown; the foot followed it 4 cm forward and
+        landed 0.012 rad ahead of the plan, which cost 0.05-0.1 m/s of flight speed per stride
+        (the stance plan then needs a hip torque the robot does not realise). The foothold is
+        kept; a push (:meth:`_flight_disturbed`) still re-plans.
+        """
+        return (self.organizer.phase == FLIGHT and self.foothold is not None and state.com_vel[2] < 0.0
+                and state.com_pos[2] <= self._touchdown_height())
+
     def _touchdown_height(self) -> float:
         angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
         return self.rest_length * math.cos(angle)
@@ -696,7 +710,7 @@ class LocomotionStack:
         elif disturbed:
             self._update_foothold(state, command)
             resolve = True
-        elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9:
+        elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9 and not self._touchdown_due(state):
             # In flight from the measured state; in stance from the predicted lift-off.
             self._update_foothold(state, command, predicted=self.organizer.phase != FLIGHT)
         if resolve or state.t - self.t_solution >= 1.0 / cfg.mpc_rate - 1e-9:

@@ -32,8 +32,10 @@ Signed speeds (decision). A forward speed is signed along the running direction:
 symmetric under the mirror x → -x, so a backward speed -v is the mirror image of v (touchdown
 angle, step length and lift-off x change sign) and 0 m/s is hopping in place, whose passive
 periodic gait is vertical bouncing with a zero touchdown angle (the foot under the CoM). The
-accepted range is |v| ≤ :data:`SPEED_LIMIT` = 1.5 m/s (the upper end of
-:data:`flatslip.core.runtime.scenarios.SPEED_RANGE`); :func:`check_speed` gives the error outside it.
+accepted range is |v| ≤ :data:`SPEED_LIMIT` = 1.7 m/s,
+:data:`flatslip.core.types.PLANNER_SPEED_LIMIT`: the largest command a scenario accepts (1.5 m/s,
+:data:`flatslip.core.types.COMMAND_SPEED_RANGE`) plus the largest correction the controller's
+speed regulation adds (0.2 m/s); :func:`check_speed` gives the error outside it.
 Small negative speeds are not only for running backward: the full-body controller's
 stride-level speed correction can make the planners' speed a few mm/s negative while hopping
 in place, and that must be an ordinary, mirrored command.
@@ -59,7 +61,7 @@ from scipy.optimize import brentq
 
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.robot import GRAVITY
-from flatslip.core.types import SagittalState
+from flatslip.core.types import PLANNER_SPEED_LIMIT, SagittalState
 
 #: Default leg stiffness in N/m (see :meth:`SlipParams.from_robot`).
 DEFAULT_STIFFNESS: float = 4000.0
@@ -73,8 +75,9 @@ NOMINAL_COM_HEIGHT: float = 0.365
 TOUCHDOWN_EXTENSION: float = 0.035
 #: Relative leg stiffness k l0 / (m g) used to derive k from the robot.
 RELATIVE_STIFFNESS: float = 20.5
-#: Largest accepted |forward speed| of a command, m/s (signed speeds, module docstring).
-SPEED_LIMIT: float = 1.5
+#: Largest accepted |forward speed| of a planner's command, m/s (signed speeds, module
+#: docstring): the shared :data:`flatslip.core.types.PLANNER_SPEED_LIMIT`.
+SPEED_LIMIT: float = PLANNER_SPEED_LIMIT
 
 
 def check_speed(speed, owner: str, name: str = "speed") -> float:

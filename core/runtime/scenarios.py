@@ -60,12 +60,12 @@ import numpy as np
 
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.runner import Push
-from flatslip.core.types import GaitCommand
+from flatslip.core.types import COMMAND_APEX_RANGE, COMMAND_SPEED_RANGE, GaitCommand
 
-#: Accepted ranges of the commands (inclusive), m/s and m. The reference stack is tested from
-#: 0.3 to 1.1 m/s at 0.41 m; the ranges leave room to explore without accepting nonsense.
-SPEED_RANGE: tuple[float, float] = (0.0, 1.5)
-APEX_RANGE: tuple[float, float] = (0.37, 0.55)
+#: Accepted ranges of the commands (inclusive), m/s and m: the shared definitions in
+#: :mod:`flatslip.core.types` (the planners accept these plus the controller's corrections).
+SPEED_RANGE: tuple[float, float] = COMMAND_SPEED_RANGE
+APEX_RANGE: tuple[float, float] = COMMAND_APEX_RANGE
 DURATION_RANGE: tuple[float, float] = (0.1, 3600.0)
 INTERPOLATIONS: tuple[str, ...] = ("step", "linear")
 #: Largest accepted magnitude of a push impulse, N·s (a bound against typos, not physics).

@@ -243,7 +243,8 @@ def status_of(result) -> int:
 
 def run_scenario(scenario, names: dict | None = None, out: Path | None = None, progress=None,
                  plots: bool = True, registry=None, perturbations=None, seed: int | None = None,
-                 model=None, flush_interval: float = 1.0, options: dict | None = None) -> tuple[int, dict, dict]:
+                 model=None, flush_interval: float = 1.0, options: dict | None = None,
+                 speed_adaptation=None) -> tuple[int, dict, dict]:
     """Run ``scenario`` with the components ``names`` (kind -> name, defaults for missing kinds).
 
     Args:
@@ -264,6 +265,9 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
             recorded in metrics.json as ``plugin_options``.
         flush_interval: With ``out``, metrics.json and log.npz are rewritten (atomically) every
             this many s of simulated time while the run goes on.
+        speed_adaptation: The controller's speed regulation
+            (:class:`~flatslip.core.control.controller.SpeedAdaptation`), None for the default
+            (``SpeedAdaptation.off()`` is how its feedforward is identified).
 
     Returns:
         (exit status, metrics dict, log arrays); exit status as in :data:`EXIT_STATUS`.
@@ -303,7 +307,7 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     try:
         version = backend.version
         controller = build_controller(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"],
-                                      comps["wbc"], scenario.command)
+                                      comps["wbc"], scenario.command, speed_adaptation=speed_adaptation)
         state0 = initial_state(robot, scenario.command(0.0))
 
         def flush(partial) -> None:

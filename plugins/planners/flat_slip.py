@@ -48,7 +48,8 @@ The QP (the paper's eq. 5, with the changes listed after it)::
   lift-off height z_d and x_d; ẋ_d = commanded speed, ż_d = sqrt(2 g (H - z_d)) so the
   ballistic flight peaks at the commanded apex H, ẍ_d = 0, z̈_d = -g.
 * **Signed speed; hopping in place.** The commanded speed is a signed forward speed with
-  |v| ≤ :data:`flatslip.core.numerics.slip.SPEED_LIMIT` (1.5 m/s). The SLIP is mirror-symmetric, so a
+  |v| ≤ :data:`flatslip.core.numerics.slip.SPEED_LIMIT` (1.7 m/s, the shared
+  :data:`flatslip.core.types.PLANNER_SPEED_LIMIT`). The SLIP is mirror-symmetric, so a
   negative command gives the mirrored y_d (x_d and ẋ_d change sign), and at 0 m/s y_d is the
   lift-off of vertical bouncing: x_d = 0, z_d = l0, ẋ_d = 0, ż_d = sqrt(2 g (H - l0)). Nothing
   else in the QP depends on the sign.
