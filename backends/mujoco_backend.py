@@ -99,7 +99,8 @@ class MujocoBackend(Backend):
             ``robot.mu``; see :meth:`set_ground_friction`.
         payload_mass: kg added to the base at its origin: the base body's mass, centre of mass
             and inertia about it are rewritten in the model before it is compiled (the parallel
-            axis theorem; a payload at the base's own CoM changes only the mass).
+            axis theorem; a payload at the base's own CoM changes only the mass). Negative: that
+            point mass removed (the same formulas; limit in :meth:`Backend.check_payload`).
     """
 
     capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
@@ -136,7 +137,7 @@ class MujocoBackend(Backend):
         except Exception as exc:  # noqa: BLE001 - re-raise MuJoCo's errors as flatslip's
             raise FlatslipError(f"MujocoBackend: cannot load MJCF {robot.mjcf_path}: {exc}") from exc
         self._ensure_imu(spec, robot)
-        if self.payload_mass > 0.0:
+        if self.payload_mass != 0.0:
             self._add_payload(spec, robot)
         weld = spec.add_equality()
         weld.name = _HOLD_WELD_NAME
@@ -161,6 +162,7 @@ class MujocoBackend(Backend):
             raise FlatslipError(f"MujocoBackend: cannot compile MJCF {robot.mjcf_path}: {exc}") from exc
         b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, robot.base_link)
         m, p = float(model.body_mass[b]), self.payload_mass
+        self.check_payload("MujocoBackend", m, p)  # a negative payload: at most half the base removed
         c = model.body_ipos[b].copy()
         R = quat_to_matrix(model.body_iquat[b])
         inertia = R @ np.diag(model.body_inertia[b]) @ R.T  # about the base CoM, base axes

@@ -119,7 +119,8 @@ class PyBulletBackend(Backend):
         payload_mass: kg added to the base at its origin, through ``changeDynamics`` (mass,
             with the base's inertia tensor kept). PyBullet cannot move a link's centre of mass,
             so this needs the base CoM at the base origin (true of the shipped model), where a
-            point mass changes the mass and not the inertia about the CoM.
+            point mass changes the mass and not the inertia about the CoM. Negative: a lighter
+            base (limit in :meth:`Backend.check_payload`).
     """
 
     capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
@@ -214,12 +215,13 @@ class PyBulletBackend(Backend):
 
     def _add_payload(self) -> None:
         cid, body = self._cid, self._body
-        if self.payload_mass > 0.0:
+        if self.payload_mass != 0.0:
             if np.abs(self._local_pos).max() > 1e-9:
                 raise FlatslipError(f"PyBulletBackend: payload_mass needs the base's centre of mass at the base "
                                     f"origin (PyBullet cannot move a link's CoM); this URDF has it at "
                                     f"{self._local_pos.tolist()} m")
             info = pb.getDynamicsInfo(body, -1, physicsClientId=cid)
+            self.check_payload("PyBulletBackend", float(info[0]), self.payload_mass)
             # Passing the inertia again: changing only the mass would let PyBullet recompute the
             # inertia from the collision box.
             pb.changeDynamics(body, -1, mass=info[0] + self.payload_mass, localInertiaDiagonal=info[2],

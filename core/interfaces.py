@@ -225,6 +225,11 @@ class ContactAccumulator:
         return reading
 
 
+#: Largest fraction of the base's own mass a negative ``payload_mass`` may remove
+#: (:meth:`Backend.check_payload`).
+MAX_BASE_MASS_REMOVED: float = 0.5
+
+
 class Backend(Component):
     """A physics simulator running the robot, with flatslip's conventions.
 
@@ -241,6 +246,11 @@ class Backend(Component):
     * ``payload_mass: float = 0.0``: kg added to the base as a point mass at the base origin,
       written into the simulator's model at load (base mass, centre of mass and inertia about
       it), never applied as a force. The controller's ``robot`` keeps the nominal figures.
+      A negative value is a lighter base: that point mass removed, the exact inverse of adding
+      it (on the shipped model, whose base CoM is its origin, the base inertia about its CoM is
+      kept). At most :data:`MAX_BASE_MASS_REMOVED` of the base's own mass may be removed
+      (:meth:`check_payload`; -3.3 kg on the shipped 6.6 kg base): beyond it a point-mass removal
+      is no model of any real lighter base (the radius of gyration grows as 1/sqrt(mass)).
 
     Attributes:
         robot: The robot description the backend was built from (nominal figures).
@@ -291,7 +301,24 @@ class Backend(Component):
 
         mu = None if friction is None else number("friction", friction,
                                                   "a friction coefficient >= 0 (or None for the model's)")
-        return step, mu, number("payload_mass", payload_mass, "a mass in kg >= 0 (added to the base at its origin)")
+        if isinstance(payload_mass, bool) or not isinstance(payload_mass, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(float(payload_mass)):
+            raise InvalidInputError(f"{owner}: payload_mass must be a finite mass in kg (added to the base at its "
+                                    f"origin; negative for a lighter base), got {payload_mass!r} "
+                                    f"({type(payload_mass).__name__})")
+        return step, mu, float(payload_mass)
+
+    @staticmethod
+    def check_payload(owner: str, base_mass: float, payload_mass: float) -> None:
+        """Raise :class:`InvalidInputError` when a negative ``payload_mass`` removes more than
+        :data:`MAX_BASE_MASS_REMOVED` of the base's mass ``base_mass`` (kg)."""
+        from flatslip.core.errors import InvalidInputError
+
+        limit = -MAX_BASE_MASS_REMOVED * float(base_mass)
+        if payload_mass < limit:
+            raise InvalidInputError(f"{owner}: payload_mass = {payload_mass} kg removes more than "
+                                    f"{MAX_BASE_MASS_REMOVED:.0%} of the base's {base_mass:.3g} kg; valid: "
+                                    f">= {limit:.3g} kg (negative values make the base lighter)")
 
     @abstractmethod
     def reset(self, state: RobotState) -> None:

@@ -690,10 +690,11 @@ def test_friction_option_takes_effect(name, make_backend):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
-def test_payload_mass_option_changes_the_simulated_body(name, make_backend, pin_model):
-    """A 2.5 kg payload at the base origin: total mass, and one step's accelerations match
-    pinocchio's ABA on the URDF with that point mass added to the base (not the nominal's)."""
-    payload = 2.5
+@pytest.mark.parametrize("payload", [2.5, -1.0], ids=["heavier", "lighter"])
+def test_payload_mass_option_changes_the_simulated_body(name, payload, make_backend, pin_model):
+    """A 2.5 kg payload at the base origin, or 1 kg removed there (a lighter base): total mass,
+    and one step's accelerations match pinocchio's ABA on the URDF with that point mass added
+    to the base (not the nominal's)."""
     backend = make_backend(name, payload_mass=payload)
     assert backend.total_mass == pytest.approx(M_TOTAL + payload, abs=1e-9)
     assert make_backend(name).total_mass == pytest.approx(M_TOTAL, abs=1e-9)
@@ -717,15 +718,17 @@ def test_payload_mass_option_changes_the_simulated_body(name, make_backend, pin_
     J = np.array([1.5, -2.0, -8.0])
     backend.apply_base_impulse(J)
     np.testing.assert_allclose(backend.com()[1] - v0, J / (M_TOTAL + payload), rtol=1e-6)
-    # Standing on its feet, the ground carries the loaded robot's weight.
+    # Standing on its feet, the ground carries the loaded robot's weight: averaged over 0.4 s,
+    # the posture hold's bounce (period about 0.25 s) left out of the mean (2 % off at most on
+    # both backends; a 50 ms window read it 18 % low).
     backend.reset(standing_drop_state(0.0))
-    for _ in range(150):
+    for _ in range(100):
         backend.step(posture_torque(backend.get_state()))
     weights = []
-    for _ in range(50):
+    for _ in range(400):
         backend.step(posture_torque(backend.get_state()))
         weights.append(backend.contacts().forces[:, 2].sum())
-    assert np.mean(weights) == pytest.approx((M_TOTAL + payload) * GRAVITY, rel=0.1)
+    assert np.mean(weights) == pytest.approx((M_TOTAL + payload) * GRAVITY, rel=0.05)
 
 
 @pytest.mark.parametrize("name", BACKENDS)
@@ -736,8 +739,8 @@ def test_payload_mass_option_changes_the_simulated_body(name, make_backend, pin_
         ({"friction": "0.5"}, r"friction must be .*got '0.5' \(str\)"),
         ({"friction": float("nan")}, r"friction must be"),
         ({"friction": True}, r"friction must be"),
-        ({"payload_mass": -1.0}, r"payload_mass must be a mass in kg >= 0"),
-        ({"payload_mass": None}, r"payload_mass must be a mass in kg >= 0.*NoneType"),
+        ({"payload_mass": -3.5}, r"payload_mass = -3.5 kg removes more than 50% of the base's 6.6 kg; valid: >= -3.3"),
+        ({"payload_mass": None}, r"payload_mass must be a finite mass in kg.*NoneType"),
         ({"payload_mass": float("inf")}, r"payload_mass must be"),
     ],
 )

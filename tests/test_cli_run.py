@@ -94,7 +94,7 @@ def test_scenarios_lists_the_paper_experiments():
     (["--model", "no/such/model"], "does not load"),
     (["--sensor-noise", "loud"], "--sensor-noise"),
     (["--friction", "nan"], "friction"),
-    (["--payload", "-1"], "payload_mass"),
+    (["--payload", "-5"], "payload_mass"),
     (["--actuation-delay", "-0.1"], "actuation_delay"),
     (["--state-noise", "inf"], "state_noise"),
     (["--seed", "-1"], "--seed"),

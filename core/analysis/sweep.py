@@ -36,7 +36,7 @@ name                meaning                                                     
                     ``phase=any``)
 ``push_time``       earliest time of the impulse, s (default 1.2)                [0, duration)
 ``friction``        ground friction coefficient μ (default: the model's)          (0, 5]
-``payload``         mass added to the base at its origin, kg (default 0)          [0, 40]
+``payload``         mass added to the base at its origin, kg (default 0)          [-40, 40]
 ``sensor_noise``    scale of :meth:`flatslip.core.runtime.sensors.SensorNoise.default`    [0, 100]
                     (default 1, as ``flatslip run``; 0: noise-free sensors)
 ``state_noise``     scale of the noise added to the estimated state (0: none)     [0, 100]
@@ -204,7 +204,8 @@ AXES: dict[str, Axis] = {a.name: a for a in (
          help="fraction of the phase at which the impulse lands"),
     Axis("push_time", "float", "s", 0.0, 3600.0, default=1.2, push=True, help="earliest impulse time"),
     Axis("friction", "float", "", 0.0, 5.0, low_open=True, default=None, help="ground friction coefficient"),
-    Axis("payload", "float", "kg", 0.0, 40.0, default=0.0, help="mass added to the base"),
+    Axis("payload", "float", "kg", -40.0, 40.0, default=0.0,
+         help="mass added to the base (negative: a lighter base; the backend bounds it)"),
     Axis("sensor_noise", "float", "", 0.0, 100.0, default=1.0, help="scale of SensorNoise.default() (1: the noise flatslip run applies)"),
     Axis("state_noise", "float", "", 0.0, 100.0, default=0.0, help="scale of the estimated-state noise"),
     Axis("delay", "float", "s", 0.0, 0.1, default=0.0, help="actuation delay"),

@@ -98,7 +98,7 @@ def add_parser(subparsers) -> None:
                         "sensors), 'off', or a TOML file (its [sensor_noise] table or top level)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor and state noise (default: 0)")
     p.add_argument("--friction", type=float, default=None, help="ground friction coefficient (default: the model's)")
-    p.add_argument("--payload", type=float, default=0.0, help="mass added to the base, kg (default: 0)")
+    p.add_argument("--payload", type=float, default=0.0, help="mass added to the base, kg; negative for a lighter base, down to half the base's mass (default: 0)")
     p.add_argument("--actuation-delay", type=float, default=0.0, metavar="S",
                    help="delay of the joint torques, s, rounded to whole control ticks (default: 0)")
     p.add_argument("--state-noise", type=float, default=0.0, metavar="SCALE",
@@ -163,6 +163,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                                   sensor_seed=args.seed, state_noise=args.state_noise).validate()
     if args.seed < 0:
         raise InvalidInputError(f"--seed must be an integer >= 0, got {args.seed}")
+    if perturbations.payload_mass < 0:
+        # A lighter base has a limit the backend checks when it is built; check it here too so
+        # that bad input runs nothing and creates no output folder (the URDF's base mass).
+        import pinocchio as pin
+
+        from flatslip.core.interfaces import Backend
+
+        base = pin.buildModelFromUrdf(str(robot.urdf_path), pin.JointModelFreeFlyer()).inertias[1].mass
+        Backend.check_payload("--payload", float(base), perturbations.payload_mass)
     if not (math.isfinite(args.flush_interval) and args.flush_interval > 0):
         raise InvalidInputError(f"--flush-interval must be a positive number of seconds, got {args.flush_interval}")
     if args.viewer:

@@ -211,7 +211,8 @@ class Perturbations:
 
     Attributes:
         friction: Ground friction coefficient μ, or None for the model's (a backend option).
-        payload_mass: Mass in kg added to the base at its origin (a backend option).
+        payload_mass: Mass in kg added to the base at its origin (a backend option); negative
+            for a lighter base (:meth:`flatslip.core.interfaces.Backend.check_payload`).
         actuation_delay: Delay in s between the controller's torques and the joints (rounded
             to whole control ticks).
         sensor_noise: A :class:`flatslip.core.runtime.sensors.SensorNoise` applied to every
@@ -237,7 +238,8 @@ class Perturbations:
 
         if self.friction is not None:
             number("friction", self.friction)
-        number("payload_mass", self.payload_mass)
+        # A negative payload is a lighter base; the backend checks how much may be removed.
+        number("payload_mass", self.payload_mass, -math.inf)
         number("actuation_delay", self.actuation_delay)
         number("state_noise", self.state_noise)
         if isinstance(self.sensor_seed, bool) or not isinstance(self.sensor_seed, numbers.Integral):

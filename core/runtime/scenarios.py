@@ -13,6 +13,13 @@ name               command                                                      
 ``push-lateral``   0.6 m/s, 6.5 N·s sideways (+y) base impulse at t = 1.2 s (Fig. 6)       6
 =================  ===================================================================  =====
 
+Two more cover the envelope beyond the paper (issue 13):
+
+====================  ================================================================  =====
+``speed-ramp-1.5``    0.6 m/s, from t = 2 s a 0.15 m/s² ramp to 1.5 m/s, then held 4 s     12
+``push-vertical-1.1`` 1.1 m/s, 8 N·s downward base impulse at t = 1.2 s in flight           6
+====================  ================================================================  =====
+
 A push marked ``in_flight`` waits for the next flight phase when the robot is in stance at its
 time (the paper applies its impulses in flight). Commands follow flatslip's definitions
 (:class:`~flatslip.core.types.GaitCommand`): speed is the CoM's horizontal speed in flight,
@@ -208,6 +215,10 @@ def _builtins() -> dict[str, Scenario]:
                  description="0.6 m/s, 8 N.s downward base impulse at 1.2 s in flight (paper Fig. 5)"),
         Scenario("push-lateral", 6.0, SpeedSchedule.constant(0.6), 0.41, pushes_l,
                  description="0.6 m/s, 6.5 N.s sideways base impulse at 1.2 s in flight (paper Fig. 6)"),
+        Scenario("speed-ramp-1.5", 12.0, _ramp_schedule(0.6, 1.5, 0.15, 2.0), 0.41,
+                 description="0.6 m/s, then a 0.15 m/s^2 ramp to 1.5 m/s from t = 2 s, held 4 s"),
+        Scenario("push-vertical-1.1", 6.0, SpeedSchedule.constant(1.1), 0.41, pushes_v,
+                 description="1.1 m/s, 8 N.s downward base impulse at 1.2 s in flight"),
     ]
     return {s.name: s for s in items}
 
