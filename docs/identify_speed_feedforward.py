@@ -6,7 +6,8 @@ Usage::
 
 What it does (from the robot's own runs, judged from each run's log only):
 
-1. For every tabulated speed and both backends, a fixed-speed run with the residual observer off
+1. For every tabulated speed and both backends, a fixed-speed run (above 0.6 m/s: ramped up from
+   0.6 m/s at 0.3 m/s², then held for ``--duration``) with the residual observer off
    (``gain = 0``) and the current table as feedforward (all zeros at the first iteration, i.e.
    the planners get the user's command).
 2. The steady flight-speed error at that speed: the mean of (mean forward CoM speed over a flight
@@ -40,7 +41,13 @@ def steady_error(job: tuple[str, float, tuple[float, ...], tuple[float, ...], fl
     from flatslip.core.runtime.scenarios import SpeedSchedule, load_scenario
 
     backend, speed, speeds, table, duration, window = job
-    scenario = replace(load_scenario("fixed-speed"), speed=SpeedSchedule.constant(speed), duration=duration)
+    schedule = SpeedSchedule.constant(speed)
+    if speed > 0.6:
+        # Started at 0.6 m/s and ramped (0.3 m/s^2 from 0.5 s): a start at 1.5 m/s from the
+        # standing initial state falls on both backends; the last `window` s are held.
+        schedule = SpeedSchedule((0.0, 0.5, 0.5 + (speed - 0.6) / 0.3), (0.6, 0.6, speed), "linear")
+        duration += schedule.times[-1]
+    scenario = replace(load_scenario("fixed-speed"), speed=schedule, duration=duration)
     adaptation = SpeedAdaptation(speeds=speeds, feedforward=table, gain=0.0, max_step=0.0, max_residual=0.0)
     status, metrics, log = run_scenario(scenario, {"backend": backend}, None, None, plots=False,
                                         speed_adaptation=adaptation)

@@ -110,7 +110,13 @@ class SpeedAdaptation:
     """
 
     speeds: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9, 1.1, 1.5)
-    feedforward: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # Identified (class docstring; docs/results/speed-feedforward): minus the mean of the two
+    # backends' steady flight-speed errors with no correction, 6 s runs, the last 3 s
+    # (MuJoCo / PyBullet: -0.016/-0.016 at 0.3, -0.021/-0.022 at 0.6, -0.031/-0.036 at 0.9,
+    # -0.033/-0.041 at 1.1 m/s). 0 at 0 m/s (odd in the speed; measured -0.004/-0.003). At
+    # 1.5 m/s the uncorrected run fell on both backends, so that entry is the 0.9-1.1 m/s
+    # slope extrapolated; the residual observer covers what it misses.
+    feedforward: tuple[float, ...] = (0.0, 0.016, 0.0215, 0.034, 0.037, 0.043)
     gain: float = 0.5
     max_step: float = 0.05
     max_residual: float = 0.08

@@ -1,0 +1,169 @@
+"""The reference controller across its envelope (issue 13): speed regulation, the shared
+command ranges, the criteria and a lighter base.
+
+The closed-loop cases are judged from the simulator's log only (:mod:`flatslip.core.analysis`),
+with the same controller parameters on both backends; the rest are unit tests of the pieces.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flatslip.core.analysis import criteria as C
+from flatslip.core.analysis import metrics as M
+from flatslip.core.control.controller import SpeedAdaptation
+from flatslip.core.errors import InvalidInputError
+from flatslip.core.runtime.scenarios import SPEED_RANGE, load_scenario, scenario_from_dict
+from flatslip.core.types import COMMAND_SPEED_RANGE, PLANNER_SPEED_LIMIT, SPEED_CORRECTION_MAX, GaitCommand
+
+BACKENDS = ("mujoco", "pybullet")
+
+
+# -- one definition of the accepted ranges -------------------------------------------------------
+def test_planners_accept_every_command_plus_every_correction():
+    """The scenario range, the planners' limit and the correction bound are one definition, and
+    the stance planner really plans at the top of it (1.5 m/s + 0.2 m/s)."""
+    from flatslip.core.numerics import slip
+    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
+
+    assert SPEED_RANGE == COMMAND_SPEED_RANGE
+    assert slip.SPEED_LIMIT == PLANNER_SPEED_LIMIT == max(map(abs, COMMAND_SPEED_RANGE)) + SPEED_CORRECTION_MAX
+    planner = FlatSlipPlanner()
+    top = GaitCommand(PLANNER_SPEED_LIMIT, 0.41)
+    assert planner.target(top).xd == pytest.approx(PLANNER_SPEED_LIMIT)
+    with pytest.raises(InvalidInputError, match="at most 1.7"):
+        planner.target(GaitCommand(PLANNER_SPEED_LIMIT + 0.01, 0.41))
+
+
+def test_speed_correction_stays_inside_the_planners_range():
+    """Whatever the feedforward table and the residual do, the planners' speed stays within
+    PLANNER_SPEED_LIMIT for every accepted command."""
+    from flatslip.core.control.controller import RunningController
+
+    class Probe(RunningController):
+        def __init__(self, adaptation):  # only what _bias needs
+            self.speed_adaptation = adaptation
+
+    worst = SpeedAdaptation(feedforward=(0.0,) + (SPEED_CORRECTION_MAX,) * 5, max_residual=1.0)
+    probe = Probe(worst)
+    for v in np.linspace(*COMMAND_SPEED_RANGE, 31):
+        for residual in (-1.0, 0.0, 1.0):
+            speed = v + probe._bias(GaitCommand(float(v), 0.41), residual)
+            assert abs(speed) <= PLANNER_SPEED_LIMIT + 1e-12
+    with pytest.raises(InvalidInputError, match="SPEED_CORRECTION_MAX"):
+        SpeedAdaptation(feedforward=(0.0, 0.3, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_feedforward_is_odd_and_interpolated():
+    sa = SpeedAdaptation()
+    assert sa.feedforward_at(0.0) == 0.0
+    assert sa.feedforward_at(-0.6) == -sa.feedforward_at(0.6)
+    mid = 0.5 * (sa.feedforward_at(0.3) + sa.feedforward_at(0.6))
+    assert sa.feedforward_at(0.45) == pytest.approx(mid)
+    assert sa.feedforward_at(1.5) > sa.feedforward_at(0.6) > 0  # the robot loses more, faster
+    with pytest.raises(InvalidInputError, match="increasing"):
+        SpeedAdaptation(speeds=(0.0, 0.6, 0.3, 0.9, 1.1, 1.5))
+    with pytest.raises(InvalidInputError, match="gain"):
+        SpeedAdaptation(gain=1.5)
+
+
+# -- criteria ---------------------------------------------------------------------------------
+def _log(t, vx, contact_period=0.3, stance=0.2, cmd=None, pushes=()):
+    """A synthetic log: stances of ``stance`` s alternating feet, flights between, forward speed
+    ``vx(t)`` and an apex of 0.41 m in flight."""
+    t = np.asarray(t, float)
+    phase = np.mod(t, contact_period)
+    foot = (np.floor(t / contact_period).astype(int)) % 2
+    in_stance = phase < stance
+    contact = np.zeros((t.size, 2), bool)
+    contact[in_stance, 0] = foot[in_stance] == 0
+    contact[in_stance, 1] = foot[in_stance] == 1
+    pos = np.zeros((t.size, 3))
+    pos[:, 2] = np.where(in_stance, 0.37, 0.41)
+    vel = np.zeros((t.size, 3))
+    vel[:, 0] = vx(t)
+    return {"t": t, "com_pos": pos, "com_vel": vel, "contact": contact,
+            "cmd_vx": np.asarray(cmd(t) if cmd else vx(t), float),
+            "pushes": np.asarray(pushes, float).reshape(-1, 4)}
+
+
+def test_speed_steps_fail_on_a_single_crossing_and_pass_when_settled():
+    """The old criterion passed a run that crossed the new command once; the new one asks every
+    flight from 1.0 s after each step to be within 0.05 m/s."""
+    sc = load_scenario("speed-steps")
+    t = np.arange(0.0, 12.0, 0.002)
+    settled = _log(t, lambda t: np.vectorize(sc.speed)(t), cmd=np.vectorize(sc.speed))
+    assert C.passed(C.evaluate(sc, settled, fell=False))
+    # 0.3 m/s commanded, flown at 0.2 m/s from 7 s on (the issue's symptom).
+    slow = _log(t, lambda t: np.where((t > 7.0) & (t < 9.0), 0.2, np.vectorize(sc.speed)(t)),
+                cmd=np.vectorize(sc.speed))
+    crit = C.evaluate(sc, slow, fell=False)
+    bad = [c for c in crit if not c.passed]
+    assert len(bad) == 1 and "0.30 m/s" in bad[0].name and bad[0].value == pytest.approx(0.1)
+
+
+def test_a_push_that_never_happened_fails():
+    sc = load_scenario("push-vertical")
+    t = np.arange(0.0, 6.0, 0.002)
+    log = _log(t, lambda t: np.full(t.shape, 0.6))
+    crit = C.evaluate(sc, log, fell=False)
+    applied = next(c for c in crit if c.name == "impulses applied")
+    assert not applied.passed and applied.value == 0 and not C.passed(crit)
+    log = _log(t, lambda t: np.full(t.shape, 0.6), pushes=[[1.25, 0.0, 0.0, -8.0]])
+    assert C.passed(C.evaluate(sc, log, fell=False))
+
+
+def test_a_user_scenario_is_judged_on_tracking_and_recovery_not_only_on_no_fall():
+    sc = scenario_from_dict({"name": "mine", "duration": 8.0,
+                             "speed": {"times": [0.0, 4.0], "values": [0.6, 0.9]},
+                             "pushes": [{"time": 2.0, "impulse": [0.0, 5.0, 0.0]}]})
+    t = np.arange(0.0, 8.0, 0.002)
+    good = _log(t, lambda t: np.where(t < 4.0, 0.6, 0.9), pushes=[[2.0, 0.0, 5.0, 0.0]])
+    crit = C.evaluate(sc, good, fell=False)
+    names = [c.name for c in crit]
+    assert C.passed(crit) and any("0.90 m/s" in n for n in names) and any("recovered" in n for n in names)
+    # Never reaches 0.9 m/s: no fall, but not a pass.
+    lagging = _log(t, lambda t: np.full(t.shape, 0.6), cmd=lambda t: np.where(t < 4.0, 0.6, 0.9),
+                   pushes=[[2.0, 0.0, 5.0, 0.0]])
+    assert not C.passed(C.evaluate(sc, lagging, fell=False))
+    # Never recovers from the push.
+    hurt = _log(t, lambda t: np.where(t < 2.0, 0.6, np.where(t < 4.0, 0.35, 0.9)),
+                cmd=lambda t: np.where(t < 4.0, 0.6, 0.9), pushes=[[2.0, 0.0, 5.0, 0.0]])
+    crit = C.evaluate(sc, hurt, fell=False)
+    assert [c.name for c in crit if not c.passed] == [next(n for n in names if "recovered" in n)]
+
+
+def test_holds_of_step_and_linear_schedules():
+    steps = load_scenario("speed-steps")
+    assert C.holds(steps.speed, 12.0) == [(0.0, 3.0, 0.3), (3.0, 6.0, 0.6), (6.0, 9.0, 0.3), (9.0, 12.0, 0.6)]
+    ramp = load_scenario("speed-ramp-1.5")
+    assert C.holds(ramp.speed, 12.0) == [(0.0, 2.0, 0.6), (pytest.approx(8.0), 12.0, 1.5)]
+
+
+# -- closed loop ----------------------------------------------------------------------------
+def _settled_errors(sc, log) -> list[float]:
+    """|flight speed - command| of every settled flight, recomputed from the raw arrays."""
+    out = []
+    for a, b, v in C.holds(sc.speed, sc.duration):
+        for p in M.flight_phases(log):
+            if p.t_start >= a + 1.0 and p.t_end <= b:
+                out.append(abs(p.mean_vx - v))
+    return out
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_speed_step_through_0_3_settles_within_a_second(backend):
+    """0.6 -> 0.3 -> 0.6 m/s: every flight from 1.0 s after each step within 0.05 m/s (the old
+    integrator flew 0.17-0.20 m/s for 1.5-2.5 s at 0.3 m/s and overshot to 0.726 m/s)."""
+    from flatslip.core.cli.run import run_scenario
+
+    sc = scenario_from_dict({"name": "step-through-0.3", "duration": 5.5,
+                             "speed": {"times": [0.0, 1.5, 3.5], "values": [0.6, 0.3, 0.6]}})
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    crit = C.evaluate(sc, log, metrics["fell"])
+    assert status == 0 and C.passed(crit), [c.as_dict() for c in crit if not c.passed]
+    errors = _settled_errors(sc, log)
+    assert len(errors) >= 7 and max(errors) <= 0.05, errors
