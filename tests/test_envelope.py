@@ -167,3 +167,19 @@ def test_speed_step_through_0_3_settles_within_a_second(backend):
     assert status == 0 and C.passed(crit), [c.as_dict() for c in crit if not c.passed]
     errors = _settled_errors(sc, log)
     assert len(errors) >= 7 and max(errors) <= 0.05, errors
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_downward_push_in_flight_at_1_1_is_recovered(backend):
+    """8 N·s downward in flight at 1.1 m/s (it fell on MuJoCo with the old integrator: the
+    flight speed dropped to 0.54-0.76 m/s, then overshot to 1.5 m/s)."""
+    from flatslip.core.cli.run import run_scenario
+
+    sc = load_scenario("push-vertical-1.1")
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    crit = C.evaluate(sc, log, metrics["fell"])
+    assert status == 0 and C.passed(crit), [c.as_dict() for c in crit if not c.passed]
+    assert len(log["pushes"]) == 1 and log["pushes"][0, 3] == pytest.approx(-8.0)
+    t_push = float(log["pushes"][0, 0])
+    late = [p for p in M.flight_phases(log) if p.t_start >= t_push + 3.0]
+    assert late and max(abs(p.mean_vx - 1.1) for p in late) < 0.1
