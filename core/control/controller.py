@@ -70,8 +70,9 @@ class SpeedAdaptation:
     given, and the foothold planner re-plans the touchdown angle from the measured flight. The
     full robot lifts off at a different speed than planned, by an amount that depends on the
     speed (leg mass, the rolling foot, the WBC's tracking, the swing foot landing 0.01-0.02 rad
-    off its planned angle): 0.1 m/s slow at 0.3 m/s, 0.03 m/s slow at 0.6-1.1 m/s
-    (docs/results/speed-feedforward). The planners are given ``command.speed + bias`` with
+    behind its planned angle): 0.016 m/s slow at 0.3 m/s, 0.02-0.04 m/s slow at 0.6-1.1 m/s
+    (README, "Speed regulation across the envelope"). The planners are given
+    ``command.speed + bias`` with
 
         bias = feedforward(command.speed) + residual,
 
@@ -79,8 +80,9 @@ class SpeedAdaptation:
       command, against the commanded speed (linear interpolation, odd in the speed: a backward
       command is the mirror image). It was identified from the robot's own runs on both
       backends (one table for both): steady runs at each tabulated speed, the flight-speed error
-      measured from ``log.npz``, the table corrected by it, repeated until the errors stopped
-      shrinking; ``python docs/identify_speed_feedforward.py`` does it and prints the table.
+      measured from ``log.npz``, the table set to minus it (one iteration from a zero table; the
+      residual covers the rest); ``python docs/identify_speed_feedforward.py`` does it (and can
+      iterate) and prints the table.
     * **residual**: what the table misses, observed at every flight: the flight speed (the mean
       of the estimated forward CoM velocity over the flight so far; constant in flight) against
       the lift-off speed the last stance plan asked for. ``plan speed - flight speed`` is the
@@ -133,6 +135,9 @@ class SpeedAdaptation:
                 and np.all(np.diff(speeds) > 0)):
             raise InvalidInputError(f"SpeedAdaptation: speeds must be finite, >= 0 and increasing, feedforward "
                                     f"finite; got speeds {list(speeds)}, feedforward {list(ff)}")
+        if speeds[0] == 0.0 and ff[0] != 0.0:
+            raise InvalidInputError(f"SpeedAdaptation: the feedforward is odd in the speed, so it must be 0 at "
+                                    f"0 m/s, got {ff[0]}")
         if np.any(np.abs(ff) > SPEED_CORRECTION_MAX):
             raise InvalidInputError(f"SpeedAdaptation: |feedforward| must be at most SPEED_CORRECTION_MAX = "
                                     f"{SPEED_CORRECTION_MAX} m/s, got {list(ff)}")
@@ -153,7 +158,7 @@ class SpeedAdaptation:
     @classmethod
     def off(cls) -> SpeedAdaptation:
         """No correction at all: the planners get the user's command (for identification)."""
-        return cls(feedforward=(0.0,) * 6, gain=0.0, max_step=0.0, max_residual=0.0)
+        return cls(feedforward=(0.0,) * len(cls.speeds), gain=0.0, max_step=0.0, max_residual=0.0)
 
 
 class RunningController:
