@@ -129,11 +129,11 @@ def test_a_user_scenario_is_judged_on_tracking_and_recovery_not_only_on_no_fall(
     lagging = _log(t, lambda t: np.full(t.shape, 0.6), cmd=lambda t: np.where(t < 4.0, 0.6, 0.9),
                    pushes=[[2.0, 0.0, 5.0, 0.0]])
     assert not C.passed(C.evaluate(sc, lagging, fell=False))
-    # Never recovers from the push.
-    hurt = _log(t, lambda t: np.where(t < 2.0, 0.6, np.where(t < 4.0, 0.35, 0.9)),
+    # Not recovered within 3 s of the push (back on the command only from 5.5 s).
+    hurt = _log(t, lambda t: np.where(t < 2.0, 0.6, np.where(t < 5.5, 0.35, 0.9)),
                 cmd=lambda t: np.where(t < 4.0, 0.6, 0.9), pushes=[[2.0, 0.0, 5.0, 0.0]])
-    crit = C.evaluate(sc, hurt, fell=False)
-    assert [c.name for c in crit if not c.passed] == [next(n for n in names if "recovered" in n)]
+    failed = [c.name for c in C.evaluate(sc, hurt, fell=False) if not c.passed]
+    assert next(n for n in names if "recovered" in n) in failed
 
 
 def test_holds_of_step_and_linear_schedules():
@@ -183,3 +183,39 @@ def test_downward_push_in_flight_at_1_1_is_recovered(backend):
     t_push = float(log["pushes"][0, 0])
     late = [p for p in M.flight_phases(log) if p.t_start >= t_push + 3.0]
     assert late and max(abs(p.mean_vx - 1.1) for p in late) < 0.1
+
+
+def test_the_foothold_is_not_replanned_once_the_touchdown_is_due():
+    """Late in a flight (the falling CoM below l0 cos θ of the planned angle: the swing foot is
+    late), the planner could only choose a larger angle (at 0.3 m/s it jumped 0.029 -> 0.130
+    rad 14 ms before touchdown and cost 0.05-0.1 m/s per stride); the stack keeps the foothold,
+    and before that point it does re-plan."""
+    from flatslip.core.control.locomotion import FLIGHT, LocomotionStack
+    from flatslip.core.numerics.srb import SRBParams
+    from flatslip.core.types import CentroidalState
+    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
+    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
+
+    stance = FlatSlipPlanner()
+    stack = LocomotionStack(stance, FlatSlipValuePlanner(stance_planner=stance), SRBConvexMPC(), SRBParams())
+    cmd = GaitCommand(0.3, 0.41)
+
+    def flight(t, z, vz):
+        return CentroidalState(t=t, com_pos=np.array([0.3 * t, 0.0, z]), com_vel=np.array([0.3, 0.0, vz]),
+                               euler=np.zeros(3), omega=np.zeros(3),
+                               foot_pos=np.array([[0.3 * t - 0.1, 0.08, 0.05], [0.3 * t - 0.05, -0.08, 0.05]]),
+                               contact=np.zeros(2, bool))
+
+    stack.reset(flight(0.0, 0.41, 0.0), cmd)
+    assert stack.phase == FLIGHT
+    planned = stack.foothold
+    h_td = stack._touchdown_height()
+    assert not stack._touchdown_due(flight(0.05, h_td + 0.005, -0.4))
+    late = flight(0.1, h_td - 0.003, -0.6)
+    assert stack._touchdown_due(late)
+    stack.tick(late, cmd)
+    assert stack.foothold is planned  # kept: no re-plan from a CoM already below the touchdown height
+    # The planner itself, asked from that state, would have moved the foot forward.
+    moved = stack.foothold_planner.foothold(late, cmd, stack.next_foot)
+    assert moved.touchdown_angle > planned.touchdown_angle + 0.02
