@@ -155,7 +155,7 @@ def test_bad_inputs_name_the_problem():
         SlipParams(stiffness=-1.0)
     with pytest.raises(InvalidInputError, match="below the touchdown"):
         touchdown_state(0.6, 0.30, 0.0, SlipParams())
-    for speed in (-1.6, 1.6, float("nan"), float("inf")):
+    for speed in (-1.8, 1.8, float("nan"), float("inf")):  # the planners accept |v| <= 1.7 m/s
         with pytest.raises(InvalidInputError, match="signed forward speed"):
             passive_fixed_point(speed, 0.41)
     with pytest.raises(SolverError, match="apex above l0"):
@@ -224,7 +224,7 @@ def test_cli_fixed_point_json(capsys):
     assert main(["slip", "fixed-point", "--speed", "-0.6", "--apex", "0.41", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["touchdown_angle_deg"] == pytest.approx(-math.degrees(fp.touchdown_angle))
-    for bad in ("1.6", "-1.6", "fast"):
+    for bad in ("1.8", "-1.8", "fast"):
         with pytest.raises(SystemExit) as exc:
             main(["slip", "fixed-point", "--speed", bad, "--apex", "0.41"])
         assert exc.value.code == 2

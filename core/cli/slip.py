@@ -2,7 +2,8 @@
 
 * ``flatslip slip fixed-point --speed V --apex H [--k K --l0 L] [--json]``: the passive
   periodic gait (touchdown angle from the vertical in degrees, stance and flight times,
-  step length). ``--speed`` is a signed forward speed with |V| ≤ 1.5 m/s: 0 gives vertical
+  step length). ``--speed`` is a signed forward speed with |V| ≤ 1.7 m/s (the planners' limit,
+  :data:`flatslip.core.types.PLANNER_SPEED_LIMIT`): 0 gives vertical
   bouncing (hopping in place, touchdown angle 0), a negative speed the mirrored gait.
 * ``flatslip slip plan --speed V --apex H --td-vx VX --td-angle DEG [--json]``: one stance
   planned by ``flat_slip`` from the touchdown reached at angle DEG by the ballistic flight
