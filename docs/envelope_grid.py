@@ -23,8 +23,6 @@ import json
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 OUT = Path(__file__).resolve().parent / "results" / "envelope"
 
 

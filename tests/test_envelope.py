@@ -7,8 +7,6 @@ with the same controller parameters on both backends; the rest are unit tests of
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 

@@ -246,7 +246,8 @@ def test_infeasible_problems_raise_and_value_is_inf(monkeypatch):
 
 def test_bad_inputs(planner):
     with pytest.raises(InvalidInputError, match="speed"):
-        planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(-1.8, APEX))  # |v| <= PLANNER_SPEED_LIMIT = 1.7 m/s
+        # |v| <= PLANNER_SPEED_LIMIT = 1.7 m/s
+        planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(-1.8, APEX))
     with pytest.raises(InvalidInputError, match="signed forward speed"):
         planner.plan(SagittalState(-0.05, 0.39, 0.6, -0.5), GaitCommand(float("nan"), APEX))
     with pytest.raises(InvalidInputError, match="rest length"):

@@ -98,7 +98,9 @@ def add_parser(subparsers) -> None:
                         "sensors), 'off', or a TOML file (its [sensor_noise] table or top level)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor and state noise (default: 0)")
     p.add_argument("--friction", type=float, default=None, help="ground friction coefficient (default: the model's)")
-    p.add_argument("--payload", type=float, default=0.0, help="mass added to the base, kg; negative for a lighter base, down to half the base's mass (default: 0)")
+    p.add_argument("--payload", type=float, default=0.0,
+                   help="mass added to the base, kg; negative for a lighter base, down to half the base's mass "
+                        "(default: 0)")
     p.add_argument("--actuation-delay", type=float, default=0.0, metavar="S",
                    help="delay of the joint torques, s, rounded to whole control ticks (default: 0)")
     p.add_argument("--state-noise", type=float, default=0.0, metavar="SCALE",

@@ -95,6 +95,12 @@ class SpeedAdaptation:
       the old integrator carried a 0.1 m/s correction from 0.3 to 0.6 m/s and overshot by
       0.126 m/s).
 
+    * **command steps in stages**: from one touchdown to the next the commanded speed the
+      planners see moves by at most ``max_command_step`` (0.6 m/s); ramps (0.05 m/s per stride
+      at 0.15 m/s²) and steps up to 0.6 m/s are unchanged. From hopping in place a step to
+      1.1 m/s in one stance put the foot 0.26 rad behind the CoM, pitched the body by 0.25 rad
+      at the next touchdown and fell in one of two runs per backend.
+
     Metrics always compare with the user's command. The total stays within
     ±:data:`flatslip.core.types.SPEED_CORRECTION_MAX`, so with any accepted command the
     planners' speed stays inside :data:`flatslip.core.types.PLANNER_SPEED_LIMIT`.
@@ -109,6 +115,8 @@ class SpeedAdaptation:
         max_residual: Bound of the residual, m/s.
         max_change: Largest speed change, m/s, that a stance may plan and still be observed.
         command_scale: Command change over which the residual decays by 1/e, m/s.
+        max_command_step: Largest change, m/s, of the commanded speed the planners see from one
+            touchdown to the next (a command step larger than that is taken in stages).
     """
 
     speeds: tuple[float, ...] = (0.0, 0.3, 0.6, 0.9, 1.1, 1.5)
@@ -124,6 +132,7 @@ class SpeedAdaptation:
     max_residual: float = 0.08
     max_change: float = 0.1
     command_scale: float = 0.1
+    max_command_step: float = 0.6
 
     def __post_init__(self) -> None:
         speeds = np.asarray(self.speeds, float)
@@ -141,12 +150,14 @@ class SpeedAdaptation:
         if np.any(np.abs(ff) > SPEED_CORRECTION_MAX):
             raise InvalidInputError(f"SpeedAdaptation: |feedforward| must be at most SPEED_CORRECTION_MAX = "
                                     f"{SPEED_CORRECTION_MAX} m/s, got {list(ff)}")
-        for name in ("gain", "max_step", "max_residual", "max_change", "command_scale"):
+        for name in ("gain", "max_step", "max_residual", "max_change", "command_scale", "max_command_step"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"SpeedAdaptation: {name} must be a finite number >= 0, got {v!r}")
         if not 0 <= self.gain <= 1:
             raise InvalidInputError(f"SpeedAdaptation: gain must be in [0, 1] per flight, got {self.gain!r}")
+        if self.max_command_step <= 0:
+            raise InvalidInputError(f"SpeedAdaptation: max_command_step must be > 0 m/s, got {self.max_command_step!r}")
         if self.command_scale <= 0:
             raise InvalidInputError(f"SpeedAdaptation: command_scale must be > 0 m/s, got {self.command_scale!r}")
 
@@ -184,6 +195,7 @@ class RunningController:
         self.speed_bias = 0.0
         self._residual = 0.0  # committed at the last touchdown
         self._residual_cmd = 0.0  # the commanded speed it was committed at
+        self._governor_anchor = 0.0  # the governed commanded speed at the last touchdown, m/s
         self._flight_sum, self._flight_n = 0.0, 0
         self._flight_plan = None
         self._flight_last: tuple[float, np.ndarray] | None = None
@@ -256,6 +268,7 @@ class RunningController:
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
         self._residual, self._residual_cmd = 0.0, float(self._cmd.speed)
+        self._governor_anchor = float(self._cmd.speed)
         self._flight_sum, self._flight_n, self._flight_plan, self._flight_last = 0.0, 0, None, None
         self.speed_bias = self._bias(self._cmd, self._residual)
         self.stack.reset(centroidal, self._adapted(self._cmd))
@@ -270,8 +283,9 @@ class RunningController:
         t_tick = time.perf_counter()
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
-        command = self.stack.tick(centroidal, self._adapted(self._cmd))
-        self._adapt_speed(centroidal)
+        governed = self._governed(self._cmd)
+        command = self.stack.tick(centroidal, self._adapted(governed))
+        self._adapt_speed(centroidal, governed)
         command = self._shape_swing(centroidal, command)
         self.last_command = command
         t0 = time.perf_counter()
@@ -317,16 +331,24 @@ class RunningController:
         cfg = self.speed_adaptation
         return self._residual * math.exp(-abs(command.speed - self._residual_cmd) / cfg.command_scale)
 
-    def _adapt_speed(self, state: CentroidalState) -> None:
+    def _governed(self, command: GaitCommand) -> GaitCommand:
+        """The command with its speed within ``max_command_step`` of the speed governed at the
+        last touchdown (SpeedAdaptation's docstring)."""
+        step = self.speed_adaptation.max_command_step
+        v = min(max(float(command.speed), self._governor_anchor - step), self._governor_anchor + step)
+        return command if v == command.speed else replace(command, speed=v)
+
+    def _adapt_speed(self, state: CentroidalState, command: GaitCommand) -> None:
         """Update the bias after a tick (SpeedAdaptation's docstring): observe the flight, commit
-        its observation at the touchdown that ends it."""
+        its observation at the touchdown that ends it. ``command`` is the governed command."""
         events = self.stack.events
         touched = any(kind == "touchdown" for _, kind, _ in events[self._n_events:])
         self._n_events = len(events)
-        residual = self._decayed_residual(self._cmd)
+        residual = self._decayed_residual(command)
         if touched:
+            self._governor_anchor = float(command.speed)
             # The flight is over: its observation is final (the estimate is no longer ballistic).
-            self._residual, self._residual_cmd = self._observed(residual), float(self._cmd.speed)
+            self._residual, self._residual_cmd = self._observed(residual, command), float(command.speed)
             self._flight_sum, self._flight_n, self._flight_plan, self._flight_last = 0.0, 0, None, None
             residual = self._residual
         elif self.stack.phase == FLIGHT and self.stack.plan is not None and not self._pushed(state):
@@ -335,8 +357,8 @@ class RunningController:
             self._flight_n += 1
             # The plan of the stance this flight left (at the touchdown tick the stack holds the next).
             self._flight_plan = self.stack.plan
-            residual = self._observed(residual)
-        self.speed_bias = self._bias(self._cmd, residual)
+            residual = self._observed(residual, command)
+        self.speed_bias = self._bias(command, residual)
 
     def _pushed(self, state: CentroidalState) -> bool:
         """True once this flight's CoM velocity has left its ballistic course (a push): the
@@ -353,7 +375,7 @@ class RunningController:
                 return True
         return False
 
-    def _observed(self, residual: float) -> float:
+    def _observed(self, residual: float, command: GaitCommand) -> float:
         """The residual after this flight's observation so far (unchanged without one)."""
         cfg = self.speed_adaptation
         if self._flight_n <= 0 or self._flight_plan is None:
@@ -369,7 +391,7 @@ class RunningController:
             # planned 0.608 and the robot flew at 0.487). That is a transient, not the loss.
             return residual
         needed = float(plan.liftoff.xd) - v_flight
-        current = self.speed_adaptation.feedforward_at(self._cmd.speed) + residual
+        current = self.speed_adaptation.feedforward_at(command.speed) + residual
         step = min(max(cfg.gain * (needed - current), -cfg.max_step), cfg.max_step)
         return float(min(max(residual + step, -cfg.max_residual), cfg.max_residual))
 
