@@ -55,6 +55,26 @@ def test_speed_correction_stays_inside_the_planners_range():
         SpeedAdaptation(feedforward=(0.0, 0.3, 0.0, 0.0, 0.0, 0.0))
 
 
+def test_command_steps_reach_the_planners_in_stages():
+    """A step above max_command_step (0.6 m/s) reaches the planners in stages, one per
+    touchdown; ramps and smaller steps pass unchanged (the same object)."""
+    from flatslip.core.control.controller import RunningController
+
+    class Probe(RunningController):
+        def __init__(self):  # only what _governed needs
+            self.speed_adaptation = SpeedAdaptation()
+            self._governor_anchor = 0.0
+
+    probe = Probe()
+    step = GaitCommand(1.1, 0.41)
+    assert probe._governed(step).speed == pytest.approx(0.6)
+    probe._governor_anchor = 0.6  # the next touchdown
+    assert probe._governed(step) is step
+    small = GaitCommand(0.5, 0.41)
+    probe._governor_anchor = 0.0
+    assert probe._governed(small) is small
+
+
 def test_feedforward_is_odd_and_interpolated():
     sa = SpeedAdaptation()
     assert sa.feedforward_at(0.0) == 0.0
