@@ -33,11 +33,20 @@ with warnings.catch_warnings():
     # Plugins of other layers that do not import yet must not hide the backends.
     warnings.simplefilter("ignore")
     REGISTRY = Registry()
-# The reference backends are checked even when entry-point autoloading is switched off.
-for _name in ("mujoco", "pybullet"):
+# The reference backends are checked even when entry-point autoloading is switched off (Drake
+# when its optional package is installed: `pip install 'flatslip[drake]'`).
+try:
+    import pydrake  # noqa: F401
+
+    _REFERENCE = ("mujoco", "pybullet", "drake")
+except ImportError:
+    _REFERENCE = ("mujoco", "pybullet")
+for _name in _REFERENCE:
     if _name not in REGISTRY.names("backend"):
         REGISTRY.register_plugin(f"flatslip.backends.{_name}_backend")
 BACKENDS = REGISTRY.names("backend")
+#: The engines of the cross-engine tests, each compared with MuJoCo.
+ENGINES = tuple(name for name in _REFERENCE if name in BACKENDS)
 
 ROBOT = load_robot()
 M_TOTAL = float(ROBOT.total_mass)
@@ -415,15 +424,23 @@ def test_sensor_model_applies_to_a_backend_measurement(name, make_backend):
         assert 0.0 < np.abs(err).max() < 0.5, field
 
 
-@pytest.mark.skipif(not {"mujoco", "pybullet"} <= set(BACKENDS), reason="needs both reference backends")
-def test_mujoco_and_pybullet_imu_agree_in_a_driven_flight_with_an_impulse(make_backend):
-    """Same state, same torques, an impulse midway: identical IMU readings over 0.3 s.
+#: Driven-flight IMU agreement with MuJoCo (gyro, accelerometer), and of the CoM after 0.3 s.
+#: MuJoCo and PyBullet both integrate with explicit Euler and an exact quaternion update: they
+#: agree to round-off (measured 6e-14 m/s², 4e-15 rad/s). Drake integrates the quaternion to
+#: first order, q + dt·N(q)·ω (normalised when read), which moves its states by 1e-8 over the
+#: flight; the accelerometer is a velocity difference over one 1 ms step, so that becomes
+#: 2e-6 m/s² (measured; gyro 3e-15 rad/s and CoM 4e-10 m stay at round-off).
+FLIGHT_TOLERANCE = {"pybullet": (1e-9, 1e-9, 1e-9), "drake": (1e-9, 1e-5, 1e-9)}
 
-    Without contacts or joint stops both engines integrate the same rigid-body dynamics with
-    explicit Euler, so they agree to round-off (measured 6e-14 m/s² and 4e-15 rad/s); 1e-9 is
-    the documented tolerance. Torques are small so no joint reaches a stop."""
+
+@pytest.mark.skipif(len(ENGINES) < 2 or ENGINES[0] != "mujoco", reason="needs MuJoCo and another reference backend")
+def test_engines_imu_agree_in_a_driven_flight_with_an_impulse(make_backend):
+    """Same state, same torques, an impulse midway: the same IMU readings over 0.3 s on every
+    engine (tolerances in FLIGHT_TOLERANCE, from the integrators). Without contacts or joint
+    stops the engines integrate the same rigid-body dynamics. Torques are small so no joint
+    reaches a stop."""
     readings = {}
-    for name in ("mujoco", "pybullet"):
+    for name in ENGINES:
         backend = make_backend(name)
         backend.reset(tumbling_state(height=3.0))
         gyro, accel = [backend.measure().imu_gyro], [backend.measure().imu_accel]
@@ -435,22 +452,26 @@ def test_mujoco_and_pybullet_imu_agree_in_a_driven_flight_with_an_impulse(make_b
             gyro.append(m.imu_gyro)
             accel.append(m.imu_accel)
             assert np.all(m.true_state.q > ROBOT.joint_lower) and np.all(m.true_state.q < ROBOT.joint_upper)
-        readings[name] = np.array(gyro), np.array(accel)
-    (g_m, a_m), (g_p, a_p) = readings["mujoco"], readings["pybullet"]
+        readings[name] = np.array(gyro), np.array(accel), backend.com()[0]
+    g_m, a_m, c_m = readings["mujoco"]
     assert np.abs(a_m).max() > 0.1 and np.abs(g_m).max() > 0.5  # the legs do shake the base
-    np.testing.assert_allclose(g_m, g_p, atol=1e-9)
-    np.testing.assert_allclose(a_m, a_p, atol=1e-9)
+    for name in ENGINES[1:]:
+        g, a, c = readings[name]
+        tol_gyro, tol_accel, tol_com = FLIGHT_TOLERANCE[name]
+        np.testing.assert_allclose(g, g_m, atol=tol_gyro, err_msg=name)
+        np.testing.assert_allclose(a, a_m, atol=tol_accel, err_msg=name)
+        np.testing.assert_allclose(c, c_m, atol=tol_com, err_msg=name)
 
 
-@pytest.mark.skipif(not {"mujoco", "pybullet"} <= set(BACKENDS), reason="needs both reference backends")
-def test_mujoco_and_pybullet_accelerometers_agree_on_a_landing(make_backend):
-    """Through a 5 cm drop onto the feet the engines' contact models differ (soft vs rigid), so
-    the impact's shape differs; its integral, the base's specific-force impulse over the
-    landing (base frame), agrees within 2 % (measured 0.03 % vertical, 1.4 % forward). After
-    0.4 s the base still moves (about 12.5 m/s² vertical on both), so no standing reading is
-    checked here."""
+@pytest.mark.skipif(len(ENGINES) < 2 or ENGINES[0] != "mujoco", reason="needs MuJoCo and another reference backend")
+def test_engines_accelerometers_agree_on_a_landing(make_backend):
+    """Through a 5 cm drop onto the feet the engines' contact models differ (MuJoCo soft,
+    PyBullet rigid, Drake compliant point contact), so the impact's shape differs; its integral,
+    the base's specific-force impulse over the landing (base frame), agrees within 2 % (measured
+    against MuJoCo: PyBullet 0.03 % vertical, 1.4 % forward; Drake 0.06 % and 0.2 %). After
+    0.4 s the base still moves (about 12.5 m/s² vertical), so no standing reading is checked."""
     integrals = {}
-    for name in ("mujoco", "pybullet"):
+    for name in ENGINES:
         backend = make_backend(name)
         backend.reset(standing_drop_state(0.05))
         accel = []
@@ -458,8 +479,9 @@ def test_mujoco_and_pybullet_accelerometers_agree_on_a_landing(make_backend):
             backend.step(posture_torque(backend.get_state()))
             accel.append(backend.measure().imu_accel)
         integrals[name] = np.sum(accel, axis=0) * DT
-    np.testing.assert_allclose(integrals["mujoco"], integrals["pybullet"], rtol=0.02,
-                               atol=0.02 * np.abs(integrals["mujoco"]).max())
+    for name in ENGINES[1:]:
+        np.testing.assert_allclose(integrals[name], integrals["mujoco"], rtol=0.02,
+                                   atol=0.02 * np.abs(integrals["mujoco"]).max(), err_msg=name)
 
 
 # -- dynamics against pinocchio --------------------------------------------------------------------
@@ -861,23 +883,27 @@ def test_no_simulator_warnings(name, make_backend):
 
 
 # -- cross-backend agreement ---------------------------------------------------------------------------
-@pytest.mark.skipif(not {"mujoco", "pybullet"} <= set(BACKENDS), reason="needs both reference backends")
-def test_mujoco_and_pybullet_agree_on_a_landing(make_backend):
-    """Same drop, same posture hold: touchdown within 2 ms, peak normal force within 5 %."""
+@pytest.mark.skipif(len(ENGINES) < 2 or ENGINES[0] != "mujoco", reason="needs MuJoCo and another reference backend")
+def test_engines_agree_on_a_landing(make_backend):
+    """Same drop, same posture hold: touchdown within 2 ms, lift-off of the bounce within 5 ms and
+    peak normal force within 5 % of MuJoCo's on every engine (measured: MuJoCo 102 / 240 ms,
+    118.1 N; PyBullet 101 / 237 ms, 116.8 N; Drake 102 / 241 ms, 116.8 N)."""
     results = {}
-    for name in ("mujoco", "pybullet"):
+    for name in ENGINES:
         readings, _ = run_drop(make_backend(name), 0.05, steps=300)
         fn = np.array([r.max_normal_force for r in readings])
         on = fn.min(axis=1) > 1.0
         touchdown = (np.argmax(on) + 1) * DT
         liftoff = (np.argmax(~on[np.argmax(on):]) + np.argmax(on) + 1) * DT
         results[name] = (touchdown, liftoff, fn.max(axis=0))
-    (td_m, lo_m, peak_m), (td_p, lo_p, peak_p) = results["mujoco"], results["pybullet"]
-    print(f"\ntouchdown mujoco {td_m:.3f} s pybullet {td_p:.3f} s; lift-off {lo_m:.3f} / {lo_p:.3f} s; "
-          f"peak normal force {peak_m.round(1)} / {peak_p.round(1)} N")
-    assert abs(td_m - td_p) <= 2 * DT + 1e-9
-    assert abs(lo_m - lo_p) <= 5 * DT + 1e-9
-    np.testing.assert_allclose(peak_m, peak_p, rtol=0.05)
+    print("\n" + "; ".join(f"{name}: touchdown {td:.3f} s, lift-off {lo:.3f} s, peak normal force {peak.round(1)} N"
+                           for name, (td, lo, peak) in results.items()))
+    td_m, lo_m, peak_m = results["mujoco"]
+    for name in ENGINES[1:]:
+        td, lo, peak = results[name]
+        assert abs(td - td_m) <= 2 * DT + 1e-9, name
+        assert abs(lo - lo_m) <= 5 * DT + 1e-9, name
+        np.testing.assert_allclose(peak, peak_m, rtol=0.05, err_msg=name)
 
 
 @pytest.mark.parametrize("name", BACKENDS)
