@@ -1,4 +1,4 @@
-"""Closed-loop 3D running on both backends: the paper's experiments, judged from the simulator's log.
+"""Closed-loop 3D running on the backends: the paper's experiments, judged from the simulator's log.
 
 Every scenario runs through :func:`flatslip.core.runtime.session.run_scenario`, the code path of
 ``flatslip run``, with the same controller parameters on both backends. The criteria are
@@ -19,6 +19,12 @@ from flatslip.core.runtime.scenarios import load_scenario, scenario_from_dict
 
 BACKENDS = ("mujoco", "pybullet")
 SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
+try:
+    import pydrake  # noqa: F401
+
+    HAVE_DRAKE = True
+except ImportError:  # the optional engine: pip install 'flatslip[drake]'
+    HAVE_DRAKE = False
 
 
 def _flights(log: dict) -> list[tuple[int, int]]:
@@ -40,6 +46,24 @@ def test_scenario_passes_its_criteria(backend, scenario):
     assert not failed, f"{backend}/{scenario}: " + "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
     assert status == 0
     assert metrics["n_stances"] >= 10
+
+
+@pytest.mark.skipif(not HAVE_DRAKE, reason="needs the drake extra (pip install 'flatslip[drake]')")
+@pytest.mark.parametrize("scenario", ("fixed-speed", "push-lateral"))
+def test_scenario_passes_its_criteria_on_drake(scenario):
+    """The third engine, same controller parameters: the paper's fixed speed and lateral push,
+    4 s each (a Drake physics step costs several MuJoCo steps; the full-length runs of all five
+    scenarios are in the README's results table)."""
+    sc = load_scenario(scenario).with_overrides(duration=4.0)
+    status, metrics, log = run_scenario(sc, {"backend": "drake"}, plots=False)
+    assert metrics["error"] is None, metrics["error"]
+    assert metrics["backend"] == "drake"
+    failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
+    assert not failed, f"drake/{scenario}: " + "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+    assert status == 0
+    assert metrics["n_stances"] >= 10
+    if scenario == "push-lateral":
+        assert len(log["pushes"]) == 1
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
