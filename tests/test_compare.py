@@ -46,11 +46,20 @@ LIFTOFF_TOL = 0.020
 DURATION_TOL = 0.010
 SPEED_TOL = 0.02
 BACKENDS = ["mujoco", "pybullet"]
+try:
+    import pydrake  # noqa: F401
+
+    HAVE_DRAKE = True
+except ImportError:  # the optional third engine: pip install 'flatslip[drake]'
+    HAVE_DRAKE = False
 
 
 def registry() -> Registry:
     reg = Registry()
-    for name in ("flatslip.backends.mujoco_backend", "flatslip.backends.pybullet_backend"):
+    modules = ["flatslip.backends.mujoco_backend", "flatslip.backends.pybullet_backend"]
+    if HAVE_DRAKE:
+        modules.append("flatslip.backends.drake_backend")
+    for name in modules:
         if name.rsplit(".", 1)[1].split("_")[0] not in reg.names("backend"):
             reg.register_plugin(name)
     return reg
@@ -219,3 +228,41 @@ def test_cli_compare_writes_the_report(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "open loop mujoco -> pybullet" in text
     assert (out / "report.md").exists() and (out / "open_loop_divergence.png").exists()
+
+
+@pytest.mark.skipif(not HAVE_DRAKE, reason="needs the drake extra (pip install 'flatslip[drake]')")
+def test_compare_three_backends_writes_every_pair(tmp_path):
+    """``flatslip compare --backends mujoco,pybullet,drake``: one report with the three runs side by
+    side, the timing differences of the three pairs and the six cross-backend open-loop replays
+    plus each engine's baseline (0.6 s: the report's machinery, not the gait; the gaits are
+    compared over 3 s above and in the README)."""
+    backends = ["mujoco", "pybullet", "drake"]
+    scenario = load_scenario("fixed-speed").with_overrides(duration=0.6)
+    comp = C.compare_backends(scenario, backends, out=tmp_path, registry=registry())
+    paths = C.write_report(comp, tmp_path)
+    assert all(comp.runs[b].status == 0 for b in backends)
+    assert set(comp.differences) == {("mujoco", "pybullet"), ("mujoco", "drake"), ("pybullet", "drake")}
+    pairs = {(r.source, r.target) for r in comp.replays}
+    assert pairs == {(a, b) for a in backends for b in backends}
+    for r in comp.replays:
+        err = r.errors["series"]
+        if r.source == r.target:  # every engine is deterministic: the baseline is the run
+            assert max(err[k].max() for k in ("base_pos", "base_angle", "com_pos", "com_vel")) < 1e-9, r.source
+            continue
+        log = comp.runs[r.source].log
+        first_touchdown = log["t"][np.argmax(log["contact"].any(axis=1))] - log["t"][0]
+        flight = err["t"] < first_touchdown - 0.01
+        # The same rigid-body dynamics before any contact (measured with Drake: 2e-14 m and
+        # 2e-12 m/s; between MuJoCo and PyBullet 1e-17 m).
+        assert flight.sum() > 10, (r.source, r.target)
+        assert err["base_pos"][flight].max() < 1e-9 and err["com_vel"][flight].max() < 1e-8, (r.source, r.target)
+    md = paths["report"].read_text()
+    assert "| metric | mujoco | pybullet | drake |" in md
+    for a, b in comp.differences:
+        assert f"## Differences: {b} minus {a}" in md
+    for a in backends:
+        for b in backends:
+            assert f"| {a} → {b} |" in md
+    with np.load(paths["open_loop_npz"]) as npz:
+        assert {"mujoco_to_drake__base_pos", "drake_to_pybullet__base_pos"} <= set(npz.files)
+    assert paths["open_loop"].stat().st_size > 0
