@@ -1,7 +1,8 @@
-"""Regenerate the README's results: every scenario on both backends with `flatslip run`.
+"""Regenerate the README's results: every scenario on every reference backend with `flatslip run`.
 
-Usage: python docs/make_results.py   (writes docs/results/<backend>-<scenario>/ and prints
-the markdown table of the README). The log.npz files are not kept in the repository.
+Usage: python docs/make_results.py [--backends mujoco,pybullet,drake]   (writes
+docs/results/<backend>-<scenario>/ and prints the markdown table of the README; Drake only when
+its extra is installed). The log.npz files are not kept in the repository.
 
 ``python docs/make_results.py --estimator kinematic_kf`` does the same with the controller on
 estimated states (default sensor noise) into docs/results/<estimator>/, and adds the
@@ -15,18 +16,26 @@ import sys
 from pathlib import Path
 
 SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")
-BACKENDS = ("mujoco", "pybullet")
+try:
+    import pydrake  # noqa: F401
+
+    BACKENDS: tuple[str, ...] = ("mujoco", "pybullet", "drake")
+except ImportError:  # pip install 'flatslip[drake]' for the third engine
+    BACKENDS = ("mujoco", "pybullet")
 ROOT = Path(__file__).resolve().parent / "results"
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--estimator", default=None, help="estimator plugin (default: ground truth)")
+    parser.add_argument("--backends", default=",".join(BACKENDS),
+                        help=f"comma-separated backends (default: {','.join(BACKENDS)})")
     args = parser.parse_args()
+    backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     root = ROOT if args.estimator is None else ROOT / args.estimator
     extra = [] if args.estimator is None else ["--estimator", args.estimator]
     rows = []
-    for backend in BACKENDS:
+    for backend in backends:
         for scenario in SCENARIOS:
             out = root / f"{backend}-{scenario}"
             proc = subprocess.run(["flatslip", "run", "--backend", backend, "--scenario", scenario,
