@@ -19,13 +19,18 @@ Boundary conversions (see :mod:`flatslip.core.conventions`):
   without effort limits: they are clamped to ``robot.torque_limits`` here, as in the other
   backends.
 
-Stepping (measured on this machine, one core, ``tests/test_backends.py``'s states): the
-backend evaluates the plant's discrete update directly (``EvalUniquePeriodicDiscreteUpdate``
-then ``SetDiscreteState``) instead of ``Simulator.AdvanceTo``, which adds about 50 µs per step
-of event bookkeeping to a step that costs 55-150 µs in flight (approximation-dependent) and
-120-400 µs with contacts. ``use_sampled_output_ports`` is off, so the contact results at a
-state are those of the step taken from it: they are evaluated first (one cached contact solve
-shared with the update) and recorded as the forces of that step.
+Stepping: the backend evaluates the plant's discrete update directly
+(``EvalUniquePeriodicDiscreteUpdate`` then ``SetDiscreteState``) instead of running a
+``Simulator``, which would add event bookkeeping and one more copy of the context per step for
+nothing here. ``use_sampled_output_ports`` is off, so the contact results at a state are those
+of the step taken from it: they are evaluated first (one contact solve, cached and shared with
+the update) and recorded as the forces of that step. Measured (CPU time per 1 ms step with a
+posture hold and the contact reading, 200-step blocks interleaved six times, on the shared
+2-core machine at load average 6-9, so absolute figures are inflated): in flight 350 µs direct
+against 331 µs through ``Simulator.AdvanceTo`` (no difference within the noise), standing 722
+against 919 µs; the SAP solve itself dominates (``tamsi``, ``similar`` and point-only links
+cost the same within the noise). The same run of ``flatslip bench --duration 3`` gave a
+simulator step (two physics steps) of 1.66 ms median on Drake against 0.40 ms on MuJoCo.
 
 Contact (the paper is silent; chosen from the physics, and the same for every foot):
 
