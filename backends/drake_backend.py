@@ -211,6 +211,10 @@ class DrakeBackend(Backend):
             contact_model="hydroelastic_with_fallback",
             discrete_contact_approximation=self.approximation,
             use_sampled_output_ports=False,
+            # SAP's near-rigid regime (default threshold 1) would soften any contact it deems
+            # too stiff for the step, measured here: the feet's k = 3.2e5 N/m became 1.5e5 N/m.
+            # The compliance is a physical choice (module docstring), so SAP must keep it.
+            sap_near_rigid_threshold=0.0,
         )
         plant, scene_graph = AddMultibodyPlant(config, builder)
         try:

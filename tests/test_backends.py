@@ -468,7 +468,7 @@ def test_engines_accelerometers_agree_on_a_landing(make_backend):
     """Through a 5 cm drop onto the feet the engines' contact models differ (MuJoCo soft,
     PyBullet rigid, Drake compliant point contact), so the impact's shape differs; its integral,
     the base's specific-force impulse over the landing (base frame), agrees within 2 % (measured
-    against MuJoCo: PyBullet 0.03 % vertical, 1.4 % forward; Drake 0.06 % and 0.2 %). After
+    against MuJoCo: PyBullet 0.03 % vertical, 1.4 % forward; Drake 0.01 % and 0.8 %). After
     0.4 s the base still moves (about 12.5 m/s² vertical), so no standing reading is checked."""
     integrals = {}
     for name in ENGINES:
@@ -887,7 +887,7 @@ def test_no_simulator_warnings(name, make_backend):
 def test_engines_agree_on_a_landing(make_backend):
     """Same drop, same posture hold: touchdown within 2 ms, lift-off of the bounce within 5 ms and
     peak normal force within 5 % of MuJoCo's on every engine (measured: MuJoCo 102 / 240 ms,
-    118.1 N; PyBullet 101 / 237 ms, 116.8 N; Drake 102 / 241 ms, 116.8 N)."""
+    118.1 N; PyBullet 101 / 237 ms, 116.8 N; Drake 102 / 238 ms, 117.4 N)."""
     results = {}
     for name in ENGINES:
         readings, _ = run_drop(make_backend(name), 0.05, steps=300)
