@@ -44,8 +44,11 @@ Contact (the paper is silent; chosen from the physics, and the same for every fo
   2 / ω = 10 ms; TAMSI, Similar and Lagged use Hunt–Crossley, f = k x (1 + d ẋ), whose
   damping k d x equals c at the robot's static penetration m g / k for d = c / (m g) = 41 s/m,
   which also makes a landing plastic (no bounce), as in the other engines. Drake combines two
-  geometries' stiffnesses in series and dissipations by a stiffness-weighted mean, so the
-  floor and the robot both get 2 k and the same dissipation: the pair has exactly k and c.
+  geometries' stiffnesses in series, adds their relaxation times and averages Hunt–Crossley
+  dissipations weighted by stiffness, so the floor and the robot both get 2 k, τ_d / 2 and d:
+  the pair has exactly k and c (the standing sink is F / k, tests/test_drake_backend.py).
+  SAP's near-rigid regime is switched off (``sap_near_rigid_threshold = 0``): it softened
+  this contact to 1.5e5 N/m (measured), overriding the physical choice.
 * **Hydroelastic contact** (``contact_model="hydroelastic"``): the foot spheres are compliant
   hydroelastic bodies on a rigid hydroelastic floor (other links keep point contact, Drake's
   ``hydroelastic_with_fallback``). A sphere of radius R and modulus E pressed δ into a rigid
@@ -191,10 +194,12 @@ class DrakeBackend(Backend):
         k = m * CONTACT_OMEGA**2
         c = 2.0 * CONTACT_DAMPING_RATIO * m * CONTACT_OMEGA
         props = ProximityProperties()
-        # Each side gets 2k: Drake puts the two geometries' stiffnesses in series.
+        # Each side gets 2k and half the relaxation time: Drake puts the two geometries'
+        # stiffnesses in series and adds their relaxation times (Hunt–Crossley dissipations
+        # are averaged, weighted by stiffness).
         AddContactMaterial(dissipation=c / (m * GRAVITY), point_stiffness=2.0 * k,
                            friction=CoulombFriction(mu, mu), properties=props)
-        props.AddProperty("material", "relaxation_time", c / k)
+        props.AddProperty("material", "relaxation_time", 0.5 * c / k)
         if role == "floor":
             AddRigidHydroelasticProperties(props)
         elif role == "link" or self.contact_model == "hydroelastic":
