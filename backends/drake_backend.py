@@ -102,7 +102,6 @@ try:
         CollisionFilterDeclaration,
         HalfSpace,
         ProximityProperties,
-        Role,
         RoleAssign,
     )
     from pydrake.math import RigidTransform
@@ -169,9 +168,11 @@ class DrakeBackend(Backend):
                  approximation: str = "sap"):
         dt, friction, payload_mass = self.check_options("DrakeBackend", robot, dt, friction, payload_mass)
         if contact_model not in CONTACT_MODELS:
-            raise InvalidInputError(f"DrakeBackend: contact_model must be one of {CONTACT_MODELS}, got {contact_model!r}")
+            raise InvalidInputError(f"DrakeBackend: contact_model must be one of {CONTACT_MODELS}, "
+                                    f"got {contact_model!r}")
         if approximation not in APPROXIMATIONS:
-            raise InvalidInputError(f"DrakeBackend: approximation must be one of {APPROXIMATIONS}, got {approximation!r}")
+            raise InvalidInputError(f"DrakeBackend: approximation must be one of {APPROXIMATIONS}, "
+                                    f"got {approximation!r}")
         self.robot = robot
         self.dt = dt
         self.contact_threshold = float(contact_threshold)
