@@ -184,7 +184,6 @@ class DrakeBackend(Backend):
         self._build(robot, mu)
         self.ground_friction = mu
         self._contacts = ContactAccumulator(self.contact_threshold)
-        self._held = False
         self._accel_world = np.zeros(3)
         self.reset(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height], q=robot.nominal_q))
 
@@ -309,7 +308,6 @@ class DrakeBackend(Backend):
         plant, pc = self._plant, self._pc
         if self._base.is_locked(pc):
             self._base.Unlock(pc)
-        self._held = False
         quat = np.asarray(state.base_quat, dtype=float)
         quat = quat / np.linalg.norm(quat)
         x = np.zeros(self._nq + self._nv)
@@ -468,7 +466,6 @@ class DrakeBackend(Backend):
             self._base.Lock(self._pc)
         elif not fixed and self._base.is_locked(self._pc):
             self._base.Unlock(self._pc)
-        self._held = bool(fixed)
 
     def apply_base_impulse(self, impulse: np.ndarray) -> None:
         J = check_shape("impulse", impulse, (3,), "DrakeBackend.apply_base_impulse")
