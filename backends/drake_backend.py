@@ -21,16 +21,18 @@ Boundary conversions (see :mod:`flatslip.core.conventions`):
 
 Stepping: the backend evaluates the plant's discrete update directly
 (``EvalUniquePeriodicDiscreteUpdate`` then ``SetDiscreteState``) instead of running a
-``Simulator``, which would add event bookkeeping and one more copy of the context per step for
-nothing here. ``use_sampled_output_ports`` is off, so the contact results at a state are those
-of the step taken from it: they are evaluated first (one contact solve, cached and shared with
-the update) and recorded as the forces of that step. Measured (CPU time per 1 ms step with a
-posture hold and the contact reading, 200-step blocks interleaved six times, on the shared
-2-core machine at load average 6-9, so absolute figures are inflated): in flight 350 µs direct
-against 331 µs through ``Simulator.AdvanceTo`` (no difference within the noise), standing 722
-against 919 µs; the SAP solve itself dominates (``tamsi``, ``similar`` and point-only links
-cost the same within the noise). The same run of ``flatslip bench --duration 3`` gave a
-simulator step (two physics steps) of 1.66 ms median on Drake against 0.40 ms on MuJoCo.
+``Simulator``, so that one ``step`` is exactly one update from the current state at the
+current torques (``Simulator.AdvanceTo`` from a fresh context also processes the update due
+at the start time: N calls of one period took N + 1 updates, measured). ``use_sampled_output_ports``
+is off, so the contact results at a state are those of the step taken from it: they are
+evaluated first (one contact solve, cached and shared with the update) and recorded as the
+forces of that step. Cost (CPU time per 1 ms step with a posture hold and the contact reading,
+200-step blocks interleaved six times, the shared 2-core machine at load average 5-8, so
+absolute figures are inflated): in flight 314 µs direct against 269 µs through
+``AdvanceTo``, standing 703 against 832 µs: the direct update saves nothing that matters; the
+step is SAP's solve and the plant's evaluation (``tamsi``, ``similar`` and point-only links
+cost the same within the noise). ``flatslip bench --duration 3``, Drake then MuJoCo, twice:
+simulator step (two physics steps) 1.50-1.56 ms median on Drake against 0.23-0.37 ms.
 
 Contact (the paper is silent; chosen from the physics, and the same for every foot):
 
