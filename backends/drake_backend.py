@@ -493,6 +493,32 @@ class DrakeBackend(Backend):
         """Drake has no warning counters; a failed contact solve raises in :meth:`step`."""
         return []
 
+    def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
+        """``steps`` raw discrete updates of the plant (``EvalUniquePeriodicDiscreteUpdate`` and
+        ``SetDiscreteState``, no contact reading) from standing at the nominal posture with zero
+        torques, on a scratch copy of the context, s: the best of ``repeats``; the backend's
+        own state is untouched."""
+        import time
+
+        plant = self._plant
+        scratch = self._ctx.Clone()
+        pc = plant.GetMyMutableContextFromRoot(scratch)
+        if self._base.is_locked(pc):
+            self._base.Unlock(pc)
+        plant.get_actuation_input_port().FixValue(pc, np.zeros(6))
+        x0 = np.zeros(self._nq + self._nv)
+        x0[self._bq] = 1.0
+        x0[self._bq + 6] = self.robot.nominal_base_height
+        x0[self._jq] = self.robot.nominal_q
+        best = float("inf")
+        for _ in range(repeats):
+            plant.SetPositionsAndVelocities(pc, x0)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                pc.SetDiscreteState(plant.EvalUniquePeriodicDiscreteUpdate(pc))
+            best = min(best, time.perf_counter() - t0)
+        return best
+
     def close(self) -> None:
         self._diagram = None
         self._ctx = self._pc = self._sgc = None

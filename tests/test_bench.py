@@ -196,7 +196,15 @@ def test_layer_benchmarks_run_on_the_registered_components():
     assert m["update"]["n"] == m["single_pass"]["n"] == m["problems"] > 3
 
 
-@pytest.mark.parametrize("name", ["mujoco", "pybullet"])
+def _reference_backends() -> list[str]:
+    try:
+        import pydrake  # noqa: F401
+    except ImportError:  # the optional third engine: pip install 'flatslip[drake]'
+        return ["mujoco", "pybullet"]
+    return ["mujoco", "pybullet", "drake"]
+
+
+@pytest.mark.parametrize("name", _reference_backends())
 def test_raw_step_time_times_the_engine_and_leaves_the_backend_as_it_was(name):
     """The physics-only cost behind the loop/physics ratio: a positive time, growing with the
     number of steps, and the backend's own simulation untouched."""
