@@ -56,6 +56,8 @@ Contact (the paper is silent; chosen from the physics, and the same for every fo
   ``hydroelastic_with_fallback``). A sphere of radius R and modulus E pressed δ into a rigid
   plane carries F = π E δ² (the pressure field E·depth/R integrated over the patch), so
   E = 1.4e8 Pa gives the point model's 0.7 mm at the 3 g running peak; dissipation as above.
+  Measured: 0.50 mm at 49 N per foot where πEδ² gives 0.33 mm (the sphere's 5 mm tessellation
+  lies inside the sphere), and about 1 ms of CPU per step standing (3x the point contact).
 * Friction: Coulomb, μ for the feet and the floor alike (Drake combines 2 μ₁μ₂ / (μ₁ + μ₂),
   so the pair has μ); Drake's discrete solvers use the dynamic coefficient only, set equal to
   the static one. The cone is isotropic.

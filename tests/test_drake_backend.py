@@ -91,3 +91,24 @@ def test_reported_quaternion_is_unit_while_drakes_drifts():
 def test_bad_options_name_what_is_valid(options, pattern):
     with pytest.raises(InvalidInputError, match=pattern):
         D.DrakeBackend(ROBOT, **options)
+
+
+def test_a_held_base_does_not_move_at_all():
+    """hold_base locks the floating joint: with the legs slammed into their stops by full
+    alternating torques for 0.3 s the base pose stays bit for bit, and it falls once released."""
+    backend = D.DrakeBackend(ROBOT)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 1.0], base_quat=quat_from_euler_zyx([0.4, -0.3, 1.1]),
+                                  base_lin_vel=[0.3, 0.0, 0.0], q=ROBOT.nominal_q))
+    backend.hold_base(True)
+    held = backend.get_state()
+    assert np.all(held.base_lin_vel == 0.0) and np.all(held.base_ang_vel == 0.0)
+    limits = np.asarray(ROBOT.torque_limits) * np.array([1, -1, 1, -1, 1, -1])
+    for k in range(300):
+        backend.step(limits * np.sign(np.sin(0.03 * k + 0.1)))
+    s = backend.get_state()
+    np.testing.assert_array_equal(s.base_pos, held.base_pos)
+    np.testing.assert_array_equal(s.base_quat, held.base_quat)
+    assert np.abs(s.q - held.q).max() > 0.5  # the legs did move
+    backend.hold_base(False)
+    backend.step(np.zeros(6), n=10)
+    assert backend.get_state().base_lin_vel[2] == pytest.approx(-GRAVITY * 10 * backend.dt, abs=0.02)
