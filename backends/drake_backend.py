@@ -51,9 +51,14 @@ Contact (the paper is silent; chosen from the physics, and the same for every fo
   the pair has exactly k and c (the standing sink is F / k, tests/test_drake_backend.py).
   SAP's near-rigid regime is switched off (``sap_near_rigid_threshold = 0``): it softened
   this contact to 1.5e5 N/m (measured), overriding the physical choice.
-* **Hydroelastic contact** (``contact_model="hydroelastic"``): the foot spheres are compliant
-  hydroelastic bodies on a rigid hydroelastic floor (other links keep point contact, Drake's
-  ``hydroelastic_with_fallback``). A sphere of radius R and modulus E pressed δ into a rigid
+* **The base box and the leg links** are compliant hydroelastic bodies (E below) whatever the
+  feet are, on a rigid hydroelastic floor (Drake's ``hydroelastic_with_fallback``: a pair
+  without hydroelastic properties on both sides, e.g. a point foot and the floor, stays point
+  contact). Drake's point contact between a box and a half space is its one deepest corner:
+  a robot lying on its base box rocked from corner to corner (its accelerometer still read
+  0.17 m/s² off gravity after 0.7 s, measured) instead of resting on the face.
+* **Hydroelastic feet** (``contact_model="hydroelastic"``): the foot spheres are compliant
+  hydroelastic bodies too. A sphere of radius R and modulus E pressed δ into a rigid
   plane carries F = π E δ² (the pressure field E·depth/R integrated over the patch), so
   E = 1.4e8 Pa gives the point model's 0.7 mm at the 3 g running peak; dissipation as above.
   Measured: 0.50 mm at 49 N per foot where πEδ² gives 0.33 mm (the sphere's 5 mm tessellation
@@ -63,7 +68,10 @@ Contact (the paper is silent; chosen from the physics, and the same for every fo
   the static one. The cone is isotropic.
 * Discrete approximation (``approximation``): ``"sap"`` (default), Drake's convex SAP solver,
   which also treats the joint limits as constraints; ``"tamsi"``, ``"lagged"`` and
-  ``"similar"`` are Drake's others.
+  ``"similar"`` are Drake's others. Measured against tests/test_backends.py: TAMSI's Newton
+  iteration failed to converge when a held robot's legs slam into their stops, and Lagged
+  bounds friction by the previous step's normal force, so a sliding foot's |f_t| / f_n missed
+  μ by more than 1 %; Similar passes like SAP.
 * Collision filtering as in the MJCF: the legs collide with each other and with the floor,
   but no link collides with the base or with its own leg.
 
