@@ -167,7 +167,8 @@ class DrakeBackend(Backend):
         contact_threshold: Normal force in N above which a foot counts as in contact.
         friction: Foot-ground friction coefficient, or None for the model's ``robot.mu``;
             see :meth:`set_ground_friction`.
-        payload_mass: kg added to the base as a point mass at its origin (spatial inertia).
+        payload_mass: kg added to the base as a point mass at its origin (spatial inertia);
+            negative removes that point mass (a lighter base, at most half the base's mass).
         contact_model: ``"point"`` (default) or ``"hydroelastic"`` (the feet).
         approximation: Drake's discrete contact approximation: ``"sap"`` (default),
             ``"tamsi"``, ``"lagged"`` or ``"similar"``.
@@ -306,12 +307,19 @@ class DrakeBackend(Backend):
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
 
     def _add_payload(self, plant) -> None:
-        if self.payload_mass <= 0.0:
+        """A point mass ``payload_mass`` at the base origin, added (or, negative, removed)."""
+        if self.payload_mass == 0.0:
             return
         M = self._base.CalcSpatialInertiaInBodyFrame(self._pc)
-        # About the base origin a point mass there adds mass only (and moves the CoM).
-        M += SpatialInertia(self.payload_mass, np.zeros(3), UnitInertia(0.0, 0.0, 0.0))
-        self._base.SetSpatialInertiaInBodyFrame(self._pc, M)
+        m = M.get_mass()
+        self.check_payload("DrakeBackend", m, self.payload_mass)  # a negative payload: at most half the base
+        # About the base origin a point mass there changes the mass and the CoM only: the first
+        # moment m·c and the rotational inertia about the origin stay. Built directly because a
+        # negative point mass is no valid SpatialInertia to add.
+        total = m + self.payload_mass
+        I = M.CalcRotationalInertia().CopyToFullMatrix3() / total  # unit inertia about the origin
+        G = UnitInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
+        self._base.SetSpatialInertiaInBodyFrame(self._pc, SpatialInertia(total, m * M.get_com() / total, G))
 
     # -- state -----------------------------------------------------------------------------
     def reset(self, state: RobotState) -> None:
