@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator")
 
 
-class Component(ABC):
+class Component(ABC):  # noqa: B024 - the common base of the layer ABCs; each layer declares its own methods
     """Common base: a named component of one layer kind.
 
     Attributes:

@@ -50,7 +50,7 @@ class RobotState:
         q=None,
         qd=None,
         t: float = 0.0,
-    ) -> "RobotState":
+    ) -> RobotState:
         """Build a validated state; ``q`` and ``qd`` default to zeros.
 
         The quaternion is normalised; a zero quaternion raises

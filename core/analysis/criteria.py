@@ -41,6 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flatslip.core.analysis import metrics as M
+
+
 @dataclass(frozen=True)
 class Criterion:
     """One checked property: its name, whether it held, and the measured value."""

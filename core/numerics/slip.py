@@ -127,7 +127,7 @@ class SlipParams:
                 raise InvalidInputError(f"SlipParams: {name} must be a finite positive number, got {value!r}")
 
     @classmethod
-    def from_robot(cls, robot=None, stiffness: float | None = None, rest_length: float | None = None) -> "SlipParams":
+    def from_robot(cls, robot=None, stiffness: float | None = None, rest_length: float | None = None) -> SlipParams:
         """SLIP parameters derived from a :class:`~flatslip.core.robot.RobotModel`.
 
         The derivation (numbers for the reference biped: m = 7.95 kg, h_n = 0.365 m):

@@ -90,10 +90,10 @@ import numpy as np
 
 from flatslip.core.conventions import quat_multiply
 from flatslip.core.errors import InvalidInputError, PluginError, SimulationError
-from flatslip.core.events import EVENT_LAYERS, FALL_COM_HEIGHT, FALL_TILT, Phase, RunEvent, detect_fall
+from flatslip.core.events import EVENT_LAYERS, Phase, RunEvent, detect_fall
 from flatslip.core.interfaces import Backend, StateEstimator
-from flatslip.core.types import EstimatedState, Measurement, RobotState
 from flatslip.core.runtime.outputs import to_jsonable
+from flatslip.core.types import EstimatedState, Measurement, RobotState
 
 #: Fall criteria of flatslip (issue "closed-loop running").
 
