@@ -242,7 +242,9 @@ def accepted_option_names(factory: Callable[..., Any]) -> list[str] | None:
 
 
 def check_options(info: ComponentInfo, options: dict[str, Any]) -> None:
-    """Raise :class:`UnknownOptionError` for any option ``info``'s factory does not accept."""
+    """Raise :class:`UnknownOptionError` for any option ``info``'s factory does not accept, or
+    :class:`InvalidInputError` for a value whose type does not match the option's default
+    (:func:`check_option_values`)."""
     accepted = accepted_option_names(info.factory)
     if accepted is None:
         return
@@ -252,6 +254,45 @@ def check_options(info: ComponentInfo, options: dict[str, Any]) -> None:
         raise UnknownOptionError(
             f"{info.kind} {info.name!r} has no option {key!r}{did_you_mean(key, accepted)}; "
             f"accepted options: {', '.join(accepted) or 'none'}")
+    try:
+        params = inspect.signature(info.factory).parameters
+    except (TypeError, ValueError):
+        return
+    defaults = {k: p.default for k, p in params.items() if p.default is not inspect.Parameter.empty}
+    check_option_values(f"{info.kind} {info.name!r}", options, defaults)
+
+
+def check_option_values(owner: str, options: dict[str, Any], defaults: dict[str, Any]) -> None:
+    """Raise :class:`InvalidInputError` when an option's value has another type than its default.
+
+    Only defaults of a plain type are checked (bool, int, float, str; an int is a valid float,
+    a bool is no number); options without a default or with a None default take anything. A
+    component whose factory takes ``**options`` calls this itself with its own defaults.
+
+    Args:
+        owner: ``"wbc 'tsc_qp'"``, for the message.
+        options: The user's options.
+        defaults: Option name -> default value.
+    """
+    def kind_of(v):
+        if isinstance(v, bool):
+            return bool
+        if isinstance(v, (int, float)):
+            return float if isinstance(v, float) else int
+        return type(v) if isinstance(v, str) else None
+
+    for key, value in options.items():
+        want = kind_of(defaults.get(key))
+        if want is None:
+            continue
+        got = kind_of(value)
+        ok = got is want or (want is float and got is int)
+        if not ok:
+            shown = ", ".join(f"{k} ({type(v).__name__}, default {v!r})" for k, v in defaults.items()
+                              if kind_of(v) is not None)
+            raise InvalidInputError(
+                f"{owner}: option {key!r} must be a {want.__name__}, got {value!r} ({type(value).__name__}); "
+                f"accepted options: {shown}")
 
 
 def _accepted_options(factory: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:

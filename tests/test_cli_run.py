@@ -35,7 +35,7 @@ def test_run_writes_metrics_log_and_figures(tmp_path, backend):
     proc = flatslip("run", "--backend", backend, "--scenario", "push-vertical", "--duration", "2.5",
                     "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "exit status 0" in proc.stdout and "fell: False" in proc.stdout
+    assert "exit status 0" in proc.stdout and "did not fall" in proc.stdout
     assert "real time" in proc.stderr  # progress
     metrics = json.loads((out / "metrics.json").read_text())
     assert METRIC_KEYS <= set(metrics)

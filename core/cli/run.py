@@ -36,6 +36,10 @@ Exit status (:data:`EXIT_STATUS`):
   failure, the event in ``metrics.json``; or a plugin could not be created (nothing run); or
   the runner itself failed unexpectedly (an event of layer ``runner``);
 * 4: the simulator failed or diverged (non-finite state, energy blow-up);
+* 5: with ``--strict`` only: the run completed without a fall but a pass criterion of the
+  scenario failed (``criteria`` in ``metrics.json``; a push that was never applied is a failed
+  criterion). Without ``--strict`` such a run exits 0 and its summary marks the failed
+  criterion ``[FAIL]``; ``passed`` in ``metrics.json`` is false either way.
 * 130: interrupted by SIGINT (Ctrl-C); 143: terminated by SIGTERM.
 
 Declared plugin failures that have a documented fallback (a failed QP in the MPC or the WBC,
@@ -50,12 +54,12 @@ import sys
 import time
 from pathlib import Path
 
+from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, stack_from_args
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.session import (
-    DEFAULTS,
     EXIT_STATUS,
+    STRICT_STATUS,
     load_model,
-    parse_set_options,
     run_scenario,
     sensor_noise_from,
     validate_names,
@@ -79,7 +83,6 @@ def add_parser(subparsers) -> None:
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backend", default=DEFAULTS["backend"], help="simulator backend (default: mujoco)")
     p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
     p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s (replaces the schedule)")
     p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
@@ -87,11 +90,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--model", default=None, metavar="NAME|PATH",
                    help="robot model: a shipped model name, a robot.toml or a folder holding one "
                         "(default: point_biped)")
-    p.add_argument("--stance-planner", default=DEFAULTS["stance_planner"], help="stance planner plugin")
-    p.add_argument("--foothold-planner", default=DEFAULTS["foothold_planner"], help="foothold planner plugin")
-    p.add_argument("--mpc", default=DEFAULTS["mpc"], help="MPC plugin")
-    p.add_argument("--wbc", default=DEFAULTS["wbc"], help="whole-body controller plugin")
-    p.add_argument("--estimator", default=DEFAULTS["estimator"], help="state estimator plugin")
+    add_name_arguments(p)
     p.add_argument("--sensor-noise", default="default", metavar="{default,off,PATH.toml}",
                    help="noise of the IMU and encoders the estimator reads (flatslip.core.runtime.sensors): "
                         "'default' (SensorNoise.default(); the ground_truth estimator ignores the "
@@ -114,9 +113,10 @@ def add_parser(subparsers) -> None:
                    help="also render the run to an mp4 (offscreen, no display needed)")
     p.add_argument("--viewer", action="store_true",
                    help="play the run in MuJoCo's viewer when it has finished (needs a display)")
-    p.add_argument("--set", dest="set_options", action="append", default=[], metavar="KIND.OPTION=VALUE",
-                   help="a component option, e.g. --set wbc.com_kp=80 (repeatable; VALUE is a TOML value; "
-                        "unknown options are refused with the accepted ones)")
+    add_option_arguments(p)
+    p.add_argument("--strict", action="store_true",
+                   help=f"a failed pass criterion of the scenario is exit status {STRICT_STATUS} (for CI); without it "
+                        f"the criteria are reported and the exit status says only whether the run fell or failed")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_run)
 
@@ -125,17 +125,25 @@ def _summary(metrics: dict, out: Path, status: int) -> str:
     def fmt(v, unit="", digits=3):
         return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}{unit}"
 
+    duration = metrics.get("duration_s") or 0.0
+    window = min(5.0, duration)  # flatslip.core.analysis.metrics: the last 5 s, or the whole run if shorter
+    fell = (f"fell at {metrics['fall_time_s']:.2f} s ({metrics.get('fall_reason')})" if metrics["fell"]
+            else "did not fall")
     lines = [
-        f"flatslip run: {metrics['backend']} / {metrics['scenario']} ({metrics.get('duration_s', 0):.1f} s simulated, "
+        f"flatslip run: {metrics['backend']} / {metrics['scenario']} ({duration:.1f} s simulated, "
         f"{fmt(metrics.get('realtime_factor'), 'x real time', 1)})",
-        f"  fell: {metrics['fell']}" + (f" at {metrics['fall_time_s']:.2f} s ({metrics.get('fall_reason')})" if metrics["fell"] else ""),
-        f"  stances: {metrics.get('n_stances')}, flight speed error (last 5 s): {fmt(metrics.get('flight_vx_error_mps'), ' m/s')}, "
+        f"  {fell}; {metrics.get('n_stances')} stances",
+        f"  flight speed error over the last {window:.1f} s: {fmt(metrics.get('flight_vx_error_mps'), ' m/s')}, "
         f"apex error: {fmt(metrics.get('apex_error_m'), ' m')}",
     ]
     for c in metrics.get("criteria", []):
         value = c["value"]
-        shown = f"{value:.3f}" if isinstance(value, float) else str(value)
-        lines.append(f"  [{'pass' if c['passed'] else 'FAIL'}] {c['name']}: {shown} ({c['limit']})")
+        mark = "pass" if c["passed"] else "FAIL"
+        if isinstance(value, bool):  # the name says it all ("no fall")
+            lines.append(f"  [{mark}] {c['name']}")
+        else:
+            shown = f"{value:.3g}" if isinstance(value, float) else str(value)
+            lines.append(f"  [{mark}] {c['name']}: {shown} (needs {c['limit']})")
     if metrics.get("error"):
         lines.append(f"  error: {metrics['error']}")
     others = [e for e in metrics.get("events", []) if not e["fatal"]]
@@ -155,10 +163,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from flatslip.core.runtime.scenarios import load_scenario
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
-    names = {"backend": args.backend, "estimator": args.estimator, "stance_planner": args.stance_planner,
-             "foothold_planner": args.foothold_planner, "mpc": args.mpc, "wbc": args.wbc}
+    names, options = stack_from_args(args)
     validate_names(names)
-    options = parse_set_options(args.set_options)
     robot = load_model(args.model)
     perturbations = Perturbations(friction=args.friction, payload_mass=args.payload,
                                   actuation_delay=args.actuation_delay, sensor_noise=sensor_noise_from(args.sensor_noise),
@@ -180,7 +186,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from flatslip.core.analysis.replay import require_display
 
         require_display("--viewer")
-    out = Path(args.out) if args.out else Path("runs") / f"{args.backend}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out) if args.out else Path("runs") / f"{names['backend']}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -192,7 +198,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             return
         elapsed = time.perf_counter() - wall0
         bar = int(30 * min(t / duration, 1.0))
-        print(f"\r{args.backend} {scenario.name} [{'#' * bar}{'.' * (30 - bar)}] {t:5.2f}/{duration:.2f} s "
+        print(f"\r{names['backend']} {scenario.name} [{'#' * bar}{'.' * (30 - bar)}] {t:5.2f}/{duration:.2f} s "
               f"({t / elapsed if elapsed > 0 else 0:.1f}x real time)", end="", file=sys.stderr, flush=True)
 
     def on_sigterm(signum, frame):
@@ -203,7 +209,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         status, metrics, _ = run_scenario(scenario, names, out, progress, plots=not args.no_plots,
                                           perturbations=perturbations, model=robot, options=options,
-                                          flush_interval=args.flush_interval)
+                                          flush_interval=args.flush_interval, strict=args.strict)
     except KeyboardInterrupt as exc:
         if exc.args != ("SIGTERM",):
             raise  # Ctrl-C outside the loop: flatslip.core.cli reports it, exit status 130

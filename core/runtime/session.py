@@ -41,6 +41,7 @@ Exit status (:data:`EXIT_STATUS`):
   failure, the event in ``metrics.json``; or a plugin could not be created (nothing run); or
   the runner itself failed unexpectedly (an event of layer ``runner``);
 * 4: the simulator failed or diverged (non-finite state, energy blow-up);
+* 5: strict runs only (:data:`STRICT_STATUS`): no fall, but a pass criterion failed;
 * 130: interrupted by SIGINT (Ctrl-C); 143: terminated by SIGTERM.
 
 Declared plugin failures that have a documented fallback (a failed QP in the MPC or the WBC,
@@ -70,6 +71,12 @@ DEFAULTS = {
 }
 
 
+#: Exit status of a run that completed without a fall but failed a pass criterion, when it is
+#: run strictly (``flatslip run --strict``, ``run_scenario(strict=True)``). Not the default: an
+#: exploratory run reports its criteria and exits on what happened (fall, failure); CI asks
+#: for ``--strict``.
+STRICT_STATUS = 5
+
 #: Exit statuses of ``flatslip run`` (module docstring).
 EXIT_STATUS: dict[int, str] = {
     0: "completed without a fall",
@@ -77,6 +84,7 @@ EXIT_STATUS: dict[int, str] = {
     2: "bad input, nothing run",
     3: "a plugin failed",
     4: "the simulator failed or diverged",
+    5: "a pass criterion failed (--strict)",
     130: "interrupted (SIGINT)",
     143: "terminated (SIGTERM)",
 }
@@ -244,7 +252,7 @@ def status_of(result) -> int:
 def run_scenario(scenario, names: dict | None = None, out: Path | None = None, progress=None,
                  plots: bool = True, registry=None, perturbations=None, seed: int | None = None,
                  model=None, flush_interval: float = 1.0, options: dict | None = None,
-                 speed_adaptation=None) -> tuple[int, dict, dict]:
+                 speed_adaptation=None, strict: bool = False) -> tuple[int, dict, dict]:
     """Run ``scenario`` with the components ``names`` (kind -> name, defaults for missing kinds).
 
     Args:
@@ -268,6 +276,8 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
         speed_adaptation: The controller's speed regulation
             (:class:`~flatslip.core.control.controller.SpeedAdaptation`), None for the default
             (``SpeedAdaptation.off()`` is how its feedforward is identified).
+        strict: A run that would exit 0 but failed one of the scenario's criteria gets
+            :data:`STRICT_STATUS` (recorded as ``strict`` and ``status`` in metrics.json).
 
     Returns:
         (exit status, metrics dict, log arrays); exit status as in :data:`EXIT_STATUS`.
@@ -302,7 +312,7 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     comps = build_stack(names, robot, registry, options=options, backend_options=backend_options)
     backend = comps["backend"]
     info = {"names": names, "scenario": scenario, "perturbations": perturbations, "robot": robot,
-            "options": {k: dict(v) for k, v in (options or {}).items() if v}}
+            "options": {k: dict(v) for k, v in (options or {}).items() if v}, "strict": bool(strict)}
     version = None
     try:
         version = backend.version
@@ -348,6 +358,8 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
         metrics.update({"duration_s": 0.0, "fell": result.fell, "fall_time_s": result.fall_time, "n_stances": 0})
     crit = C.evaluate(scenario, log, result.fell) if len(log["t"]) > 1 and not partial else []
     status = status_of(result)
+    if info.get("strict") and status == 0 and any(not c.passed for c in crit):
+        status = STRICT_STATUS
     timing = None
     if not partial:  # the statistics of every call: at the end only
         from flatslip.core.runtime.telemetry import layer_summary
@@ -368,6 +380,7 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
         "wbc_failures": controller.wbc_failures,
         "mpc_failures": controller.stack.mpc_failures,
         "status": status if not partial else None,
+        "strict": info.get("strict", False),
         "status_meaning": EXIT_STATUS[status] if not partial else "running",
         "complete": bool(result.complete),
         "partial": partial,

@@ -44,6 +44,7 @@ import numpy as np
 from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownOptionError, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState, WBCCommand, WBCOutput
 from flatslip.plugins.wbc.tsc_qp import WBCSettings, check_command, check_state
@@ -129,6 +130,8 @@ class PlacoDynamicsWBC(WholeBodyController):
                 f"wbc 'placo_dynamics' has no option {unknown[0]!r}{did_you_mean(unknown[0], valid)}; "
                 f"accepted options: {', '.join(valid)}"
             )
+        check_option_values("wbc 'placo_dynamics'", {"fixed_base": fixed_base, "torque_cost": torque_cost, **gains},
+                            {"fixed_base": False, "torque_cost": 0.0, **{f.name: f.default for f in fields(WBCSettings)}})
         if not (math.isfinite(torque_cost) and torque_cost >= 0):
             raise InvalidInputError(f"placo_dynamics: torque_cost must be finite and >= 0, got {torque_cost!r}")
         import pinocchio as pin

@@ -57,6 +57,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_shape, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.registry import check_option_values
 from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.robot import RobotModel
@@ -241,6 +242,9 @@ class TaskSpaceQP(WholeBodyController):
                 f"wbc 'tsc_qp' has no option {unknown[0]!r}{did_you_mean(unknown[0], valid)}; "
                 f"accepted options: {', '.join(valid)}"
             )
+        # A gain given as text or a list would only fail deep inside the QP at the first tick.
+        check_option_values("wbc 'tsc_qp'", {"fixed_base": fixed_base, **gains},
+                            {"solver": "daqp", "fixed_base": False, **{f.name: f.default for f in fields(WBCSettings)}})
         self.robot = robot
         self.fixed_base = bool(fixed_base)
         self.settings = WBCSettings(**gains)
