@@ -288,8 +288,8 @@ def check_option_values(owner: str, options: dict[str, Any], defaults: dict[str,
         got = kind_of(value)
         ok = got is want or (want is float and got is int)
         if not ok:
-            shown = ", ".join(f"{k} ({type(v).__name__}, default {v!r})" for k, v in defaults.items()
-                              if kind_of(v) is not None)
+            shown = ", ".join(f"{k} ({type(v).__name__}, default {v!r})" if kind_of(v) is not None else k
+                              for k, v in defaults.items())
             raise InvalidInputError(
                 f"{owner}: option {key!r} must be a {want.__name__}, got {value!r} ({type(value).__name__}); "
                 f"accepted options: {shown}")

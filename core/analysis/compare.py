@@ -361,7 +361,8 @@ def _table_row(metrics: dict) -> dict:
 
 
 def compare_backends(scenario, backends: list[str], names: dict | None = None, out: Path | None = None,
-                     open_loop: bool = True, progress=None, registry=None, settle: float = 1.0) -> Comparison:
+                     open_loop: bool = True, progress=None, registry=None, settle: float = 1.0,
+                     options: dict | None = None) -> Comparison:
     """Run ``scenario`` on each of ``backends`` (closed loop, same plugins), then the open-loop
     torque replays between every ordered pair and on each recording backend itself.
 
@@ -373,6 +374,7 @@ def compare_backends(scenario, backends: list[str], names: dict | None = None, o
         open_loop: Run the open-loop replays.
         progress: Callback ``(backend, t, duration)`` during the closed-loop runs.
         settle: Start of the mean-speed window, s.
+        options: Component options by kind (``{kind: {option: value}}``), the same on every backend.
     """
     from flatslip.core.registry import get_registry
     from flatslip.core.runtime.session import initial_state, run_scenario
@@ -392,7 +394,7 @@ def compare_backends(scenario, backends: list[str], names: dict | None = None, o
     for b in backends:
         cb = None if progress is None else (lambda t, d, b=b: progress(b, t, d))
         status, metrics, log = run_scenario(scenario, {**names, "backend": b}, None if out is None else Path(out) / b,
-                                            cb, plots=out is not None, registry=registry)
+                                            cb, plots=out is not None, registry=registry, options=options)
         runs[b] = BackendRun(b, status, metrics, log)
     diffs = {}
     for i, a in enumerate(backends):

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
 
 KINDS_WITH_QP = ("wbc", "mpc", "stance_planner", "foothold_planner", "estimator")
@@ -44,8 +45,6 @@ KINDS_WITH_QP = ("wbc", "mpc", "stance_planner", "foothold_planner", "estimator"
 
 def add_parser(subparsers) -> None:
     """Register the ``bench`` subcommand."""
-    from flatslip.core.runtime.session import DEFAULTS
-
     p = subparsers.add_parser(
         "bench",
         help="per-layer compute time and real-time factor of a plugin stack; QP-backend comparison",
@@ -53,14 +52,10 @@ def add_parser(subparsers) -> None:
                     "(median, p99, max), deadline misses and the real-time factor; then solves the "
                     "QPs recorded from a run with every installed dense QP backend.",
     )
-    p.add_argument("--backend", default=DEFAULTS["backend"], help="simulator backend (default: mujoco)")
     p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file")
     p.add_argument("--duration", type=float, default=None, help="simulated time of the timed run, s (default: the scenario's)")
-    p.add_argument("--stance-planner", default=DEFAULTS["stance_planner"], help="stance planner plugin")
-    p.add_argument("--foothold-planner", default=DEFAULTS["foothold_planner"], help="foothold planner plugin")
-    p.add_argument("--mpc", default=DEFAULTS["mpc"], help="MPC plugin")
-    p.add_argument("--wbc", default=DEFAULTS["wbc"], help="whole-body controller plugin")
-    p.add_argument("--estimator", default=DEFAULTS["estimator"], help="state estimator plugin")
+    add_name_arguments(p)
+    add_option_arguments(p)
     p.add_argument("--json", metavar="PATH", default=None, help="write all figures as JSON to PATH")
     p.add_argument("--out", default=None, help="folder for bench.json and qp_problems.npz")
     p.add_argument("--qp-duration", type=float, default=2.0,
@@ -225,20 +220,20 @@ def compare_solvers(problems: list[RecordedQP], solvers: list[str] | None = None
 
 
 # -- the bench ------------------------------------------------------------------------------------
-def _build(names: dict, scenario, registry=None):
+def _build(names: dict, scenario, registry=None, options: dict | None = None):
     from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
     from flatslip.models import load_robot
 
     names = {**DEFAULTS, **names}
     robot = load_robot()
-    comps = build_stack(names, robot, registry)
+    comps = build_stack(names, robot, registry, options=options)
     controller = build_controller(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"],
                                   comps["wbc"], scenario.command)
     return robot, comps, controller, initial_state(robot, scenario.command(0.0))
 
 
-def timed_run(scenario, names: dict, registry=None, cpu_time: dict | None = None):
+def timed_run(scenario, names: dict, registry=None, cpu_time: dict | None = None, options: dict | None = None):
     """Run ``scenario`` closed loop as ``flatslip run`` does; returns the
     :class:`~flatslip.core.runtime.runner.RunResult` (raw per-call timings in ``.timings``).
 
@@ -247,7 +242,7 @@ def timed_run(scenario, names: dict, registry=None, cpu_time: dict | None = None
     """
     from flatslip.core.runtime.runner import simulate
 
-    _, comps, controller, state0 = _build(names, scenario, registry)
+    _, comps, controller, state0 = _build(names, scenario, registry, options)
     try:
         c0 = time.process_time()
         result = simulate(comps["backend"], comps["estimator"], controller, state0, scenario.duration,
@@ -259,14 +254,15 @@ def timed_run(scenario, names: dict, registry=None, cpu_time: dict | None = None
         comps["backend"].close()
 
 
-def record_run_qps(scenario, names: dict, duration: float, registry=None) -> dict[str, list[RecordedQP]]:
+def record_run_qps(scenario, names: dict, duration: float, registry=None,
+                   options: dict | None = None) -> dict[str, list[RecordedQP]]:
     """Run ``scenario`` for ``duration`` s recording every DenseQP solve; returns the problems
     grouped by the plugin that solved them (``"wbc:tsc_qp"``, ``"mpc:srb_convex"``, ...)."""
     from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.runtime.runner import simulate
 
     names = {**DEFAULTS, **names}
-    _, comps, controller, state0 = _build(names, scenario, registry)
+    _, comps, controller, state0 = _build(names, scenario, registry, options)
     owners = {type(comps[k]).__module__: f"{k}:{names[k]}" for k in KINDS_WITH_QP}
     store: list[RecordedQP] = []
     try:
@@ -281,11 +277,11 @@ def record_run_qps(scenario, names: dict, duration: float, registry=None) -> dic
 
 
 def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 300, raw: bool = False,
-          registry=None) -> tuple[dict, dict[str, list[RecordedQP]]]:
+          registry=None, options: dict | None = None) -> tuple[dict, dict[str, list[RecordedQP]]]:
     """The full bench; returns (JSON-able figures, recorded problems per QP plugin).
 
     Figures: ``backend``, ``scenario``, ``plugins``, ``duration_s``, ``control_ticks``,
-    ``fell``, ``error``, ``timing`` (:func:`~flatslip.core.runtime.telemetry.layer_summary`),
+    ``fell``, ``error``, ``plugin_options`` (``options``: ``{kind: {option: value}}``), ``timing`` (:func:`~flatslip.core.runtime.telemetry.layer_summary`),
     ``cpu`` (the loop's process CPU time and sim time / CPU time: the real-time factor the
     loop would have on an otherwise idle core), ``qp`` (``{plugin: {"problems", "n_vars",
     "solvers": compare_solvers(...)}}``),
@@ -297,10 +293,11 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     names = {**DEFAULTS, **names}
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     cpu: dict = {}
-    result = timed_run(scenario, names, registry, cpu_time=cpu)
+    result = timed_run(scenario, names, registry, cpu_time=cpu, options=options)
     figures: dict = {
         "backend": names["backend"], "scenario": scenario.name,
         "plugins": {k: names[k] for k in DEFAULTS if k != "backend"},
+        "plugin_options": {k: dict(v) for k, v in (options or {}).items() if v},
         "duration_s": result.sim_time, "control_ticks": len(result.log.t),
         "fell": result.fell, "error": result.error,
         "timing": layer_summary(result.timings, result.sim_time, result.wall_time),
@@ -316,7 +313,7 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     groups: dict[str, list[RecordedQP]] = {}
     if qp_duration > 0:
         short = scenario.with_overrides(duration=min(qp_duration, scenario.duration))
-        groups = {k: spread(v, qp_problems) for k, v in record_run_qps(short, names, short.duration, registry).items()}
+        groups = {k: spread(v, qp_problems) for k, v in record_run_qps(short, names, short.duration, registry, options).items()}
         for plugin, problems in groups.items():
             figures["qp"][plugin] = {"problems": len(problems),
                                      "n_vars": sorted({p.n for p in problems}),
@@ -356,7 +353,6 @@ def save_problems(path: Path, groups: dict[str, list[RecordedQP]]) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     """The ``flatslip bench`` command; returns the exit status."""
     from flatslip.core.runtime.outputs import json_default as _json_default
-    from flatslip.core.runtime.session import validate_names
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.telemetry import format_table
 
@@ -366,9 +362,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.qp_problems <= 0:
         raise InvalidInputError(f"--qp-problems must be a positive integer, got {args.qp_problems}")
     scenario = load_scenario(args.scenario).with_overrides(duration=args.duration)
-    names = {"backend": args.backend, "estimator": args.estimator, "stance_planner": args.stance_planner,
-             "foothold_planner": args.foothold_planner, "mpc": args.mpc, "wbc": args.wbc}
-    validate_names(names)
+    names, options = stack_from_args(args)
+    check_stack(names, options)
     if args.cpu is not None:
         try:
             os.sched_setaffinity(0, {args.cpu})
@@ -382,8 +377,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
     t0 = time.perf_counter()
-    figures, groups = bench(scenario, names, args.qp_duration, args.qp_problems, raw=args.raw)
+    figures, groups = bench(scenario, names, args.qp_duration, args.qp_problems, raw=args.raw, options=options)
     plugins = ", ".join(f"{k}={v}" for k, v in figures["plugins"].items())
+    if figures["plugin_options"]:
+        plugins += "; options " + ", ".join(f"{k}.{o}={v!r}" for k, opts in figures["plugin_options"].items()
+                                            for o, v in opts.items())
     print(f"flatslip bench: {figures['backend']} / {figures['scenario']}, {figures['duration_s']:.2f} s simulated "
           f"({figures['control_ticks']} control ticks); {plugins}")
     if figures["fell"] or figures["error"]:

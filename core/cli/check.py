@@ -6,7 +6,12 @@ smoke runs use every installed backend unless ``--backends`` says otherwise.
 
 Exit status: 0 when every required check passes (declared known deviations may fail as
 declared, ``xfail``); 1 when a check fails (or a declared deviation passes, ``xpass``);
-2 for bad input (unknown name, ambiguous name without ``--kind``, unknown backend).
+2 for bad input (unknown name, ambiguous name without ``--kind``, unknown backend, an option
+the component does not accept or a value of the wrong type).
+
+``--set KIND.OPTION=VALUE`` (KIND the checked component's) and ``--stack FILE.toml`` (its
+kind's ``options``) check the component as built with those options, closed-loop runs
+included.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import argparse
 import json
 import sys
 
+from flatslip.core.cli._stack import add_option_arguments, load_stack_file
 from flatslip.core.errors import InvalidInputError
 
 _MARK = {"pass": "pass", "fail": "FAIL", "xfail": "xfail", "xpass": "XPASS"}
@@ -34,6 +40,7 @@ def add_parser(subparsers) -> None:
                    help="comma-separated backends for the closed-loop runs (default: every installed one)")
     p.add_argument("--no-smoke", action="store_true", help="skip the closed-loop smoke runs")
     p.add_argument("--json", action="store_true", help="print the results as a JSON list")
+    add_option_arguments(p)
     p.set_defaults(func=cmd_check)
 
 
@@ -42,6 +49,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     from flatslip.core.conformance import check_component, installed_backends, resolve
 
     subject = resolve(args.name, args.kind)
+    options = _options_for(args, subject)
+    if options:
+        subject = resolve(args.name, args.kind, options=options)
     backends = None
     if args.backends:
         backends = [b.strip() for b in args.backends.split(",") if b.strip()]
@@ -59,7 +69,9 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     if not args.json:
         caps = ", ".join(sorted(subject.capabilities)) or "none"
-        print(f"flatslip check: {subject.label} (capabilities: {caps})", flush=True)
+        shown = ", ".join(f"{k}={v!r}" for k, v in subject.options.items())
+        print(f"flatslip check: {subject.label} (capabilities: {caps})" + (f"; options {shown}" if shown else ""),
+              flush=True)
     results = check_component(subject, backends=backends, smoke=not args.no_smoke, on_result=show)
     failed = [r for r in results if not r.ok]
     if args.json:
@@ -72,3 +84,23 @@ def cmd_check(args: argparse.Namespace) -> int:
         print("conforms" if not failed else "DOES NOT CONFORM: " + ", ".join(r.check for r in failed),
               file=sys.stdout)
     return 0 if not failed else 1
+
+
+def _options_for(args: argparse.Namespace, subject) -> dict:
+    """The checked component's options: its kind's ``options`` in ``--stack`` (when the file names
+    no other component of that kind), then ``--set``. Options for another kind are refused: the
+    kit checks one component, with the reference stack around it."""
+    from flatslip.core.runtime.session import parse_set_options
+
+    options: dict = {}
+    if args.stack:
+        names, file_options = load_stack_file(args.stack)
+        if names.get(subject.kind, subject.name) == subject.name:
+            options.update(file_options.get(subject.kind, {}))
+    given = parse_set_options(args.set_options)
+    other = sorted(set(given) - {subject.kind})
+    if other:
+        raise InvalidInputError(f"--set {other[0]}.…: flatslip check {args.name} checks a {subject.kind}; "
+                                f"give options of that component as --set {subject.kind}.OPTION=VALUE")
+    options.update(given.get(subject.kind, {}))
+    return options

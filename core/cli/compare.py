@@ -23,10 +23,15 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+#: The layers compare takes names and options for; the backends come from --backends (a stack
+#: file's backend entry is ignored, and --set backend.… is refused: one option set rarely fits
+#: two simulators).
+COMPARE_KINDS = ("estimator", "stance_planner", "foothold_planner", "mpc", "wbc")
+
 
 def add_parser(subparsers) -> None:
     """Register the ``compare`` subcommand."""
-    from flatslip.core.runtime.session import DEFAULTS
+    from flatslip.core.cli._stack import add_name_arguments, add_option_arguments
 
     p = subparsers.add_parser(
         "compare",
@@ -39,8 +44,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s")
     p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
-    for kind in ("stance_planner", "foothold_planner", "mpc", "wbc", "estimator"):
-        p.add_argument(f"--{kind.replace('_', '-')}", default=DEFAULTS[kind], help=f"{kind.replace('_', ' ')} plugin")
+    add_name_arguments(p, COMPARE_KINDS)
+    add_option_arguments(p)
     p.add_argument("--no-open-loop", action="store_true", help="skip the open-loop torque replays")
     p.add_argument("--settle", type=float, default=1.0, help="start of the mean-speed window, s (default 1)")
     p.add_argument("--out", default=None, help="report folder (default: runs/compare-<scenario>-<time>)")
@@ -60,8 +65,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.settle >= 0:
         raise InvalidInputError(f"--settle must be >= 0 s, got {args.settle}")
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
-    names = {"estimator": args.estimator, "stance_planner": args.stance_planner,
-             "foothold_planner": args.foothold_planner, "mpc": args.mpc, "wbc": args.wbc}
+    from flatslip.core.cli._stack import check_stack, stack_from_args
+
+    names, options = stack_from_args(args, COMPARE_KINDS)
+    check_stack(names, options)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -73,7 +80,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             print(f"\r{backend:>10} {scenario.name} {t:5.2f}/{duration:.2f} s", end="", file=sys.stderr, flush=True)
 
     comp = C.compare_backends(scenario, backends, names, out=out, open_loop=not args.no_open_loop,
-                              progress=progress, settle=args.settle)
+                              progress=progress, settle=args.settle, options=options)
     if not args.quiet:
         print(file=sys.stderr)
     paths = C.write_report(comp, out)

@@ -8,7 +8,8 @@ Writes into ``--out`` (default ``runs/template-<scenario>-<time>``):
 
 * ``metrics.json``: ``fell``, ``fall_time_s``, ``n_stances``, ``flight_vx_error_mps`` and
   ``apex_error_m`` (over the last 5 s, :mod:`flatslip.core.analysis.metrics`), ``alternating``,
-  ``max_lateral_drift_m``, ``max_yaw_drift_rad``, ``scenario``, ``plugins``, ``duration_s``,
+  ``max_lateral_drift_m``, ``max_yaw_drift_rad``, ``scenario``, ``plugins``, ``plugin_options``
+  (``--set`` and ``--stack``), ``duration_s``,
   ``realtime_factor``, ``timing_ms`` (per layer: p50, p99, max), ``mpc_failures``.
 * ``log.npz``: the run's arrays at the control rate (see
   :class:`flatslip.core.numerics.srb.SRBRunResult`): ``t``, ``com_pos``, ``com_vel``, ``base_quat``,
@@ -27,7 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
+
+#: The layers the template runs (no WBC, estimator or simulator backend: the SRB model is the plant).
+PLANNING_KINDS = ("stance_planner", "foothold_planner", "mpc")
 
 
 def add_parser(subparsers) -> None:
@@ -42,17 +47,17 @@ def add_parser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s (replaces the schedule)")
     p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
-    p.add_argument("--stance-planner", default="flat_slip", help="stance planner plugin (default: flat_slip)")
-    p.add_argument("--foothold-planner", default="flat_slip_value", help="foothold planner plugin (default: flat_slip_value)")
-    p.add_argument("--mpc", default="srb_convex", help="MPC plugin (default: srb_convex)")
+    add_name_arguments(p, PLANNING_KINDS)
+    add_option_arguments(p)
     p.add_argument("--out", default=None, help="output folder (default: runs/template-<scenario>-<time>)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run_template)
 
 
 def build_planning_stack(stance_planner: str = "flat_slip", foothold_planner: str = "flat_slip_value",
-                mpc: str = "srb_convex", robot=None, registry=None):
-    """A :class:`~flatslip.core.control.locomotion.LocomotionStack` from registered plugins.
+                mpc: str = "srb_convex", robot=None, registry=None, options: dict | None = None):
+    """A :class:`~flatslip.core.control.locomotion.LocomotionStack` from registered plugins
+    (``options``: ``{kind: {option: value}}``, as ``flatslip template --set``).
 
     Raises:
         InvalidInputError: A name is not registered (the message lists the available ones).
@@ -61,7 +66,7 @@ def build_planning_stack(stance_planner: str = "flat_slip", foothold_planner: st
     from flatslip.core.runtime.session import build_stack
 
     c = build_stack({"stance_planner": stance_planner, "foothold_planner": foothold_planner, "mpc": mpc}, robot,
-                    registry, kinds=("stance_planner", "foothold_planner", "mpc"))
+                    registry, options=options, kinds=PLANNING_KINDS)
     return build_locomotion_stack(robot, c["stance_planner"], c["foothold_planner"], c["mpc"])
 
 
@@ -81,8 +86,11 @@ def run_template(args: argparse.Namespace) -> int:
     from flatslip.core.numerics.srb import run_reduced_order
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
+    names, options = stack_from_args(args, PLANNING_KINDS)
+    check_stack(names, options)
     robot = _load_robot()
-    stack = build_planning_stack(args.stance_planner, args.foothold_planner, args.mpc, robot)
+    stack = build_planning_stack(names["stance_planner"], names["foothold_planner"], names["mpc"], robot,
+                                 options=options)
     out = Path(args.out) if args.out else Path("runs") / f"template-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -101,8 +109,7 @@ def run_template(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(file=sys.stderr)
     metrics: dict = {"scenario": scenario.name, "scenario_definition": scenario.as_dict(),
-                     "plugins": {"stance_planner": args.stance_planner, "foothold_planner": args.foothold_planner,
-                                 "mpc": args.mpc},
+                     "plugins": dict(names), "plugin_options": options,
                      "error": error}
     if result is not None:
         metrics.update(compute_metrics(result.log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time))
@@ -116,9 +123,12 @@ def run_template(args: argparse.Namespace) -> int:
             status = 1
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     if result is not None:
-        print(f"{scenario.name}: {'FELL at %.2f s' % result.fall_time if result.fell else 'no fall'}, "
-              f"{metrics['n_stances']} stances, flight speed error {metrics['flight_vx_error_mps']} m/s, "
-              f"apex error {metrics['apex_error_m']} m, {metrics['realtime_factor']:.1f}x real time -> {out}")
+        def fmt(v, unit):
+            return "n/a" if v is None or v != v else f"{v:.3f} {unit}"
+
+        print(f"{scenario.name}: {'fell at %.2f s' % result.fall_time if result.fell else 'did not fall'}, "
+              f"{metrics['n_stances']} stances, flight speed error {fmt(metrics['flight_vx_error_mps'], 'm/s')}, "
+              f"apex error {fmt(metrics['apex_error_m'], 'm')}, {metrics['realtime_factor']:.1f}x real time -> {out}")
     else:
         print(f"{scenario.name}: failed: {error} -> {out}", file=sys.stderr)
     return status

@@ -161,6 +161,10 @@ class Subject:
         capabilities: Declared capabilities.
         known_deviations: ``{check_name: reason}`` declared by the component (plus any given
             to the kit).
+        options: The user's options, passed to the factory every time (``flatslip check NAME
+            --set KIND.OPTION=VALUE``); the closed-loop runs use them too.
+        from_instance: Built from an instance (its ``clone()`` or a deep copy): the closed-loop
+            runs use that instance's copies, never the registry's defaults.
     """
 
     kind: str
@@ -170,14 +174,22 @@ class Subject:
     capabilities: frozenset = frozenset()
     known_deviations: dict = field(default_factory=dict)
     registry: Any = None
+    options: dict = field(default_factory=dict)
+    from_instance: bool = False
 
     @property
     def label(self) -> str:
         return f"{self.kind}:{self.name}"
 
-    def create(self, **options):
-        """A fresh component (options the factory does not accept are dropped)."""
-        component = self.factory(_robot(), **_accepted_options(self.factory, options))
+    def create(self, **context):
+        """A fresh component: ``factory(robot, **context, **self.options)``.
+
+        ``context`` is what the stack offers (the stance planner, to a foothold planner); entries
+        the factory does not accept are left out. The user's :attr:`options` are always passed:
+        a factory that does not accept one fails, never silently ignores it.
+        """
+        offered = {k: v for k, v in context.items() if k not in self.options}
+        component = self.factory(_robot(), **_accepted_options(self.factory, offered), **self.options)
         try:
             if not getattr(component, "name", ""):
                 component.name = self.name
@@ -209,22 +221,31 @@ def _kind_of(obj) -> str | None:
     return k if k in KINDS else None
 
 
-def resolve(component, kind: str | None = None, registry=None) -> Subject:
+def resolve(component, kind: str | None = None, registry=None, options: dict | None = None) -> Subject:
     """The :class:`Subject` for a component given as a registered name (``"name"`` or
     ``"kind:name"``), a :class:`~flatslip.core.registry.ComponentInfo`, a class (called as
     ``cls(robot)``), a :class:`Subject`, or an instance.
 
     An instance is rebuilt for every check with its ``clone()`` method if it has one, else as a
-    deep copy when it can be copied, else through the registry when it is registered under its
-    ``name``, else as ``type(instance)(robot)``.
+    deep copy. Either keeps the instance's own settings; an instance that offers neither is
+    refused (never rebuilt with default options, which would check another component).
+
+    ``options`` (``{option: value}``) are given to the factory of a name or a class on every
+    build; they are checked against the factory's accepted options and their defaults' types.
 
     Raises:
         InvalidInputError: Unknown name (the message lists the available ones), ambiguous name
-            without ``kind``, or an object that is not a flatslip component.
+            without ``kind``, an object that is not a flatslip component, an instance that
+            can be neither cloned nor deep-copied, options for an instance, an unknown option
+            or a value of the wrong type.
     """
     from flatslip.core.registry import ComponentInfo
 
+    options = dict(options or {})
     if isinstance(component, Subject):
+        if options:
+            raise InvalidInputError("options cannot be added to a Subject; give them to resolve() with the "
+                                    "name or class")
         return component
     reg = _registry(registry)
     if isinstance(component, str):
@@ -243,8 +264,11 @@ def resolve(component, kind: str | None = None, registry=None) -> Subject:
                                     f"choose one with --kind (or 'kind:{name}')")
         component = reg.get(kinds[0], name)
     if isinstance(component, ComponentInfo):
+        from flatslip.core.registry import check_options
+
         info = component
-        subject = Subject(info.kind, info.name, info.factory, True, registry=reg)
+        check_options(info, options)
+        subject = Subject(info.kind, info.name, info.factory, True, registry=reg, options=options)
         return _with_declarations(subject, info.factory)
     if inspect.isclass(component):
         k = kind or _kind_of(component)
@@ -252,40 +276,53 @@ def resolve(component, kind: str | None = None, registry=None) -> Subject:
             raise InvalidInputError(f"{component.__name__} is not a flatslip component: subclass one of "
                                     f"{', '.join(c.__name__ for c in _ABC.values())}")
         name = _registered_name(reg, k, lambda f: f is component) or getattr(component, "name", "") or component.__name__
-        subject = Subject(k, name, component, _is_registered(reg, k, name, component), registry=reg)
+        from flatslip.core.registry import ComponentInfo as _Info, check_options
+
+        check_options(_Info(k, name, component, None, None), options)
+        subject = Subject(k, name, component, _is_registered(reg, k, name, component) and not options,
+                          registry=reg, options=options)
         return _with_declarations(subject, component)
     k = kind or _kind_of(component)
     if k is None:
         raise InvalidInputError(f"{component!r} is not a flatslip component (expected a name, a class or an "
                                 f"instance of one of {', '.join(c.__name__ for c in _ABC.values())})")
+    if options:
+        raise InvalidInputError(f"options {sorted(options)} cannot be given to an instance (it was built with "
+                                f"its own); check the registered name or the class with these options instead")
     cls = type(component)
     name = getattr(component, "name", "") or _registered_name(reg, k, lambda f: f is cls) or cls.__name__
-    registered = _is_registered(reg, k, name, cls)
     if hasattr(component, "clone"):
-        def factory(robot, **options):
+        def factory(robot, **context):
             return component.clone()
-    elif _deep_copyable(component):
+    else:
+        problem = _deep_copy_problem(component)
+        if problem is not None:
+            raise InvalidInputError(
+                f"{k} {name!r} ({cls.__module__}.{cls.__qualname__}) cannot be checked as an instance: it "
+                f"has no clone() method and cannot be deep-copied ({problem}), and rebuilding it with "
+                f"default options would check another component. Give the class a clone() that returns "
+                f"an equivalent fresh instance (same options), or check it by its registered name or "
+                f"class with options (check_component(name, options={{...}}), "
+                f"flatslip check NAME --set KIND.OPTION=VALUE)")
+
         # Keeps the instance's own configuration (a planner built with non-default options is
         # checked as built, not as the defaults of its class).
-        def factory(robot, **options):
+        def factory(robot, **context):
             return copy.deepcopy(component)
-    elif registered:
-        factory = reg.get(k, name).factory
-    else:
-        def factory(robot, **options):
-            return cls(robot)
-    subject = Subject(k, name, factory, registered, registry=reg)
+    subject = Subject(k, name, factory, _is_registered(reg, k, name, cls), registry=reg, from_instance=True)
     subject.capabilities = frozenset(getattr(component, "capabilities", frozenset()))
     subject.known_deviations = dict(getattr(component, "known_deviations", {}) or {})
     return subject
 
 
-def _deep_copyable(component) -> bool:
+def _deep_copy_problem(component) -> str | None:
+    """Why ``component`` cannot be deep-copied (``"TypeError: cannot pickle 'module' object"``),
+    or None when it can."""
     try:
         copy.deepcopy(component)
-    except Exception:  # noqa: BLE001 - objects holding C++ handles (placo, simulators) may refuse
-        return False
-    return True
+    except Exception as exc:  # noqa: BLE001 - objects holding C++ handles (placo, simulators) may refuse
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 def _registered_name(reg, kind, match) -> str | None:
@@ -430,7 +467,7 @@ def installed_backends(registry=None) -> list[str]:
 
 def generate_checks(component, kind: str | None = None, backends: Iterable[str] | None = None,
                     smoke: bool = True, select: Iterable[str] | None = None,
-                    registry=None) -> Iterator[tuple[Any, Check]]:
+                    registry=None, options: dict | None = None) -> Iterator[tuple[Any, Check]]:
     """Yield ``(component, check)`` pairs: the checks of the component's kind that its
     capabilities select, then one closed-loop smoke check per backend.
 
@@ -441,8 +478,9 @@ def generate_checks(component, kind: str | None = None, backends: Iterable[str] 
             own closed-loop run uses itself.
         smoke: Include the closed-loop runs.
         select: Only checks whose name (or base name) is listed.
+        options: Options of the component (a name or a class), see :func:`resolve`.
     """
-    subject = resolve(component, kind, registry)
+    subject = resolve(component, kind, registry, options)
     chosen = set(select) if select is not None else None
     checks = [c for c in checks_for(subject.kind) if c.requires <= subject.capabilities]
     if smoke:
@@ -492,7 +530,8 @@ def run_check(subject: Subject, chk: Check, known_deviations: dict | None = None
 def check_component(component, kind: str | None = None, *, backends: Iterable[str] | None = None,
                     smoke: bool = True, select: Iterable[str] | None = None,
                     known_deviations: dict | None = None, registry=None,
-                    on_result: Callable[[CheckResult], None] | None = None) -> list[CheckResult]:
+                    on_result: Callable[[CheckResult], None] | None = None,
+                    options: dict | None = None) -> list[CheckResult]:
     """Run every check of a component without pytest.
 
     Args:
@@ -503,12 +542,15 @@ def check_component(component, kind: str | None = None, *, backends: Iterable[st
         select: Only these check names.
         known_deviations: Extra ``{check_name: reason}``, merged with the component's own.
         on_result: Called with each result as soon as it is known (for progress output).
+        options: ``{option: value}`` for a registered name or a class, given to its factory on
+            every build (closed-loop runs included). An instance keeps its own options (its
+            ``clone()`` or a deep copy; one that has neither is refused, :func:`resolve`).
 
     Returns:
         One :class:`CheckResult` per check; the component conforms when every ``ok`` is True.
     """
     results = []
-    for subject, chk in generate_checks(component, kind, backends, smoke, select, registry):
+    for subject, chk in generate_checks(component, kind, backends, smoke, select, registry, options):
         res = run_check(subject, chk, known_deviations)
         results.append(res)
         if on_result is not None:
@@ -883,8 +925,12 @@ def check_closed_loop(ctx: CheckContext) -> None:
     subject = ctx.subject
     scenario = load_scenario(SMOKE_SCENARIO).with_overrides(duration=SMOKE_DURATION)
     names = {"backend": backend} if subject.kind == "backend" else {subject.kind: subject.name, "backend": backend}
-    registry = subject.registry if subject.registered else _registry_with(subject)
-    status, metrics, _ = run_scenario(scenario, names, None, None, plots=False, registry=registry)
+    # The registry's own entry only when it builds exactly this subject (a name, or a class with
+    # no options); an instance's copies and the user's options go through a private registry.
+    by_name = subject.registered and not subject.from_instance
+    registry = subject.registry if by_name else _registry_with(subject)
+    options = {subject.kind: dict(subject.options)} if by_name and subject.options else None
+    status, metrics, _ = run_scenario(scenario, names, None, None, plots=False, registry=registry, options=options)
     if metrics.get("error"):
         ctx.fail(f"closed loop on {backend} failed: {metrics['error']}")
     if metrics.get("fell"):
@@ -905,10 +951,8 @@ def _registry_with(subject: Subject):
     for info in base.components():
         if (info.kind, info.name) != (subject.kind, subject.name):
             reg.add(info.kind, info.name, info.factory, info.distribution, info.version, info.description)
-    factory = subject.factory
-
-    def build(robot, **options):
-        return factory(robot, **_accepted_options(factory, options))
+    def build(robot, **context):
+        return subject.create(**context)
 
     reg.add(subject.kind, subject.name, build, None, None, "under conformance test")
     return reg
