@@ -349,3 +349,92 @@ def test_ambiguous_name_needs_a_kind():
         K.resolve("twin", registry=registry)
     assert K.resolve("twin", kind="stance_planner", registry=registry).label == "stance_planner:twin"
     assert K.resolve("foothold_planner:twin", registry=registry).factory is RaibertPlanner
+
+
+# ---------------------------------------------------------------------------------------------
+# a WBC that breaks the dynamics only under load; instances keep their options
+# ---------------------------------------------------------------------------------------------
+from flatslip.core.interfaces import WholeBodyController  # noqa: E402
+
+
+class ClippedTscQP(WholeBodyController):
+    """A wrapper around the reference tsc_qp (built through the registry, the supported way) that
+    clips its torques to ±limit N·m after the solve: within the limits, but the accelerations and
+    forces it reports no longer match its torques once a stance needs more than ``limit``."""
+
+    capabilities = frozenset({"deterministic"})
+
+    def __init__(self, robot, limit: float = 20.0, **options):
+        self.inner = get_registry().create("wbc", "tsc_qp", robot, **options)
+        self.limit = float(limit)
+        self._np = np  # a module reference, as wrappers often hold: "cannot pickle 'module' object"
+
+    def compute(self, state, command):
+        try:
+            out = self.inner.compute(state, command)
+        except InvalidInputError as exc:  # name the wrapper, not only what it wraps
+            raise InvalidInputError(f"{type(self).__name__}: {exc}") from None
+        return replace(out, tau=np.clip(out.tau, -self.limit, self.limit))
+
+
+class ClonableClippedTscQP(ClippedTscQP):
+    """The same, with a clone() that keeps the instance's limit."""
+
+    def clone(self):
+        return type(self)(load_robot(), limit=self.limit)
+
+
+def test_loaded_stance_ticks_come_from_a_real_stance_near_the_limits():
+    robot = load_robot()
+    lim = np.asarray(robot.torque_limits)
+    cases = K.loaded_stance_cases()
+    assert len(cases) == K.LOADED_STANCE_TICKS
+    wbc = get_registry().create("wbc", "tsc_qp", robot)
+    for label, state, cmd in cases:
+        assert cmd.stance.sum() == 1 and "loaded stance" in label
+        tau = wbc.compute(state, cmd).tau
+        # The reference controller needs well over the ~10 N·m of the canonical states here.
+        assert np.abs(tau).max() > 0.7 * lim.max(), (label, tau)
+
+
+def test_clipping_after_the_solve_fails_only_under_load():
+    by = {r.check: r for r in check_component(ClippedTscQP, smoke=False)}
+    failed = {n for n, r in by.items() if r.status == "fail"}
+    assert failed == {"check_wbc_dynamics_residual"}, {n: r.message for n, r in by.items() if r.status == "fail"}
+    assert "loaded stance" in by["check_wbc_dynamics_residual"].message
+    # The same wrapper clipping above what the stance needs conforms: the check is about the load.
+    assert all(r.ok for r in check_component(ClippedTscQP, smoke=False, options={"limit": 33.5}))
+
+
+def test_flatslip_check_fails_the_clipping_wrapper(capsys):
+    from flatslip.core import cli
+    import flatslip.core.registry as R
+
+    reg = Registry(autoload=False)
+    for info in REGISTRY.components():
+        reg.add(info.kind, info.name, info.factory, info.distribution, info.version, info.description)
+    reg.add("wbc", "clipped_tsc_qp", ClippedTscQP, "test-wrapper", "0", "tsc_qp clipped after the solve")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(R, "_default", reg)
+        status = cli.main(["check", "clipped_tsc_qp", "--no-smoke"])
+        out = capsys.readouterr().out
+        assert status == 1 and "DOES NOT CONFORM: check_wbc_dynamics_residual" in out, out
+        # --set reaches the checked component: clipping at the actuator limit conforms.
+        assert cli.main(["check", "clipped_tsc_qp", "--no-smoke", "--set", "wbc.limit=33.5"]) == 0
+        assert cli.main(["check", "clipped_tsc_qp", "--no-smoke", "--set", "wbc.limt=33.5"]) == 2
+        assert "no option 'limt'" in capsys.readouterr().err
+
+
+def test_an_instance_is_checked_with_its_own_options_or_refused():
+    robot = load_robot()
+    # No clone() and no deep copy: refused with the reason, never rebuilt with default options.
+    with pytest.raises(InvalidInputError, match=r"no clone\(\) method and cannot be deep-copied.*module"):
+        check_component(ClippedTscQP(robot, limit=33.5), smoke=False)
+    # clone() keeps the options: the class default (20 N·m) fails, this instance conforms ...
+    assert all(r.ok for r in check_component(ClonableClippedTscQP(robot, limit=33.5), smoke=False))
+    # ... and an instance built broken fails, although its class's defaults would not matter.
+    by = {r.check: r.status for r in check_component(ClonableClippedTscQP(robot, limit=20.0), smoke=False)}
+    assert by["check_wbc_dynamics_residual"] == "fail"
+    # Options cannot be added to an instance (they would silently not apply).
+    with pytest.raises(InvalidInputError, match="cannot be given to an instance"):
+        check_component(ClonableClippedTscQP(robot), smoke=False, options={"limit": 1.0})

@@ -50,9 +50,10 @@ import copy
 import inspect
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from typing import Any, Callable, Iterable, Iterator
+from pathlib import Path
 
 import numpy as np
 
@@ -269,6 +270,8 @@ def resolve(component, kind: str | None = None, registry=None, options: dict | N
         info = component
         check_options(info, options)
         subject = Subject(info.kind, info.name, info.factory, True, registry=reg, options=options)
+        if options:
+            _probe_options(subject)
         return _with_declarations(subject, info.factory)
     if inspect.isclass(component):
         k = kind or _kind_of(component)
@@ -281,6 +284,8 @@ def resolve(component, kind: str | None = None, registry=None, options: dict | N
         check_options(_Info(k, name, component, None, None), options)
         subject = Subject(k, name, component, _is_registered(reg, k, name, component) and not options,
                           registry=reg, options=options)
+        if options:
+            _probe_options(subject)
         return _with_declarations(subject, component)
     k = kind or _kind_of(component)
     if k is None:
@@ -313,6 +318,20 @@ def resolve(component, kind: str | None = None, registry=None, options: dict | N
     subject.capabilities = frozenset(getattr(component, "capabilities", frozenset()))
     subject.known_deviations = dict(getattr(component, "known_deviations", {}) or {})
     return subject
+
+
+def _probe_options(subject: Subject) -> None:
+    """Build the subject once so that an option its factory refuses (a factory taking
+    ``**options`` checks them itself) is bad input before any check runs, not a failure of each."""
+    try:
+        probe = subject.create()
+    except FlatslipError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{subject.label} cannot be built with options {subject.options}: "
+                                f"{type(exc).__name__}: {exc}") from None
+    if isinstance(probe, Backend):
+        probe.close()
 
 
 def _deep_copy_problem(component) -> str | None:
@@ -1573,16 +1592,112 @@ def _wbc_command(state: RobotState, stance, com_offset=(0.0, 0.0, 0.0), foot_off
                       foot_pos=feet, foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
 
 
+#: Package data: the loaded stance ticks of :func:`loaded_stance_cases`, recorded once by
+#: :func:`record_loaded_stance` (``python -m flatslip.core.conformance.record``).
+LOADED_STANCE_FILE = Path(__file__).with_name("loaded_stance.json")
+#: How many loaded ticks the WBC checks use.
+LOADED_STANCE_TICKS: int = 3
+
+
+def record_loaded_stance(duration: float = 2.0, n: int = LOADED_STANCE_TICKS, backend: str = "mujoco") -> dict:
+    """Record the ``n`` single-stance ticks of a closed-loop run of the reference stack
+    (:data:`SMOKE_SCENARIO`) where the reference WBC's torques come closest to the limits.
+
+    Each tick is the state the WBC saw and the command it got (the MPC's forces, the planned
+    CoM and feet), ticks at least 50 ms apart. The canonical states of the other WBC checks need
+    about 10 N·m; a real stance needs 25-30 N·m at the knee, so a controller that breaks the
+    dynamics under load (clipping its torques after the solve) passes those and fails these.
+
+    Returns:
+        ``{"model", "backend", "scenario", "ticks": [{"t", "state": {...}, "command": {...},
+        "max_torque_ratio"}]}``, JSON-able (lists of floats, SI units as in the types).
+    """
+    from flatslip.core.api import get_registry, load_scenario, run_scenario
+    from flatslip.core.registry import Registry
+
+    base = get_registry()
+    robot = _robot()
+    lim = np.asarray(robot.torque_limits, float)
+    seen: list = []
+
+    class Recorder(WholeBodyController):
+        capabilities = frozenset()
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def compute(self, state, command):
+            out = self.inner.compute(state, command)
+            seen.append((copy.deepcopy(state), copy.deepcopy(command), np.asarray(out.tau, float).copy()))
+            return out
+
+    reg = Registry(autoload=False)
+    for info in base.components():
+        if (info.kind, info.name) != ("wbc", "tsc_qp"):
+            reg.add(info.kind, info.name, info.factory, info.distribution, info.version, info.description)
+    reg.add("wbc", "tsc_qp", lambda r, **o: Recorder(base.create("wbc", "tsc_qp", r, **o)), None, None, "recorder")
+    scenario = load_scenario(SMOKE_SCENARIO).with_overrides(duration=duration)
+    status, metrics, _ = run_scenario(scenario, {"backend": backend}, None, None, plots=False, registry=reg)
+    if status != 0:
+        raise ConformanceError(f"the reference stack did not run {SMOKE_SCENARIO} for {duration} s on {backend} "
+                               f"(exit status {status}); no loaded stance to record")
+    single = [(st, cmd, float(np.max(np.abs(tau) / lim))) for st, cmd, tau in seen
+              if int(np.sum(np.asarray(cmd.stance, bool))) == 1 and st.t > 0.2]
+    single.sort(key=lambda x: -x[2])
+    chosen: list = []
+    for st, cmd, ratio in single:
+        if all(abs(st.t - c[0].t) >= 0.05 for c in chosen):
+            chosen.append((st, cmd, ratio))
+        if len(chosen) == n:
+            break
+
+    def arrays(obj) -> dict:
+        return {f.name: (np.asarray(getattr(obj, f.name)).tolist() if f.name != "t" else float(obj.t))
+                for f in fields(obj)}
+
+    return {"model": str(robot.name), "backend": backend, "scenario": SMOKE_SCENARIO,
+            "ticks": [{"t": float(st.t), "max_torque_ratio": ratio, "state": arrays(st), "command": arrays(cmd)}
+                      for st, cmd, ratio in sorted(chosen, key=lambda c: c[0].t)]}
+
+
+@lru_cache(maxsize=1)
+def loaded_stance_cases() -> tuple[tuple[str, RobotState, WBCCommand], ...]:
+    """``(label, state, command)`` of the loaded stance ticks (:func:`record_loaded_stance`): from
+    the package data for the shipped model, recorded on first use (once per process) otherwise."""
+    import json
+
+    robot = _robot()
+    data = None
+    if LOADED_STANCE_FILE.is_file():
+        data = json.loads(LOADED_STANCE_FILE.read_text(encoding="utf-8"))
+        if data.get("model") != str(robot.name):
+            data = None
+    if data is None:
+        data = record_loaded_stance()
+    cases = []
+    for tick in data["ticks"]:
+        st = {k: (np.asarray(v, float) if k != "t" else float(v)) for k, v in tick["state"].items()}
+        cm = {k: np.asarray(v, bool if k == "stance" else float) for k, v in tick["command"].items()}
+        label = f"loaded stance t={tick['t']:.3f} s ({100 * tick['max_torque_ratio']:.0f} % of a torque limit)"
+        cases.append((label, RobotState(**st), WBCCommand(**cm)))
+    return tuple(cases)
+
+
 def _wbc_cases():
     sc = canonical_scenarios()
     return (("flight", sc.robot_flight, (False, False)), ("left stance", sc.robot_stance, (True, False)),
             ("double stance", sc.robot_standing, (True, True)))
 
 
+def _wbc_all_cases():
+    """The canonical states with their holding commands, then the loaded stance ticks."""
+    return tuple((label, state, _wbc_command(state, stance)) for label, state, stance in _wbc_cases()) + \
+        loaded_stance_cases()
+
+
 def _wbc_outputs(ctx: CheckContext, wbc):
     out = []
-    for label, state, stance in _wbc_cases():
-        cmd = _wbc_command(state, stance)
+    for label, state, cmd in _wbc_all_cases():
         res = ctx.call(f"compute({label})", wbc.compute, state, cmd)
         ctx.expect(isinstance(res, WBCOutput), f"compute() must return a WBCOutput, got {type(res).__name__}")
         out.append((label, state, cmd, res))
@@ -1695,8 +1810,7 @@ def check_wbc_feedback_signs(ctx: CheckContext) -> None:
 def check_wbc_inputs_not_mutated(ctx: CheckContext) -> None:
     """compute() leaves the state and the command unchanged."""
     wbc = _new(ctx)
-    for label, state, stance in _wbc_cases():
-        cmd = _wbc_command(state, stance)
+    for label, state, cmd in _wbc_all_cases():
         s0, c0 = _snapshot(state), _snapshot(cmd)
         wbc.compute(state, cmd)
         ctx.expect(_same(state, s0) and _same(cmd, c0), f"compute() changed its inputs in {label}")
@@ -1705,8 +1819,7 @@ def check_wbc_inputs_not_mutated(ctx: CheckContext) -> None:
 @_check("wbc", requires=("deterministic",))
 def check_wbc_deterministic(ctx: CheckContext) -> None:
     """Declared deterministic: fresh controllers give bit-identical outputs on the same tick."""
-    for label, state, stance in _wbc_cases():
-        cmd = _wbc_command(state, stance)
+    for label, state, cmd in _wbc_all_cases():
         a, b = _new(ctx).compute(state, cmd), _new(ctx).compute(state, cmd)
         ctx.expect(_same(a, b), f"two fresh controllers differ in {label}")
 
