@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "flatslip.core.cli.template",
     "flatslip.core.cli.sweep",
     "flatslip.core.cli.bench",
+    "flatslip.core.cli.new_plugin",
 )
 
 
