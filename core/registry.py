@@ -258,7 +258,9 @@ def check_options(info: ComponentInfo, options: dict[str, Any]) -> None:
         params = inspect.signature(info.factory).parameters
     except (TypeError, ValueError):
         return
-    defaults = {k: p.default for k, p in params.items() if p.default is not inspect.Parameter.empty}
+    accepted_set = set(accepted)  # not the robot (the first parameter)
+    defaults = {k: p.default for k, p in params.items()
+                if k in accepted_set and p.default is not inspect.Parameter.empty}
     check_option_values(f"{info.kind} {info.name!r}", options, defaults)
 
 

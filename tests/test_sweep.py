@@ -364,3 +364,49 @@ def test_report_of_a_random_sweep_from_known_outcomes(tmp_path):
     for png in ("recoverable_impulse.png", "survival_impulse.png", "survival_axes.png"):
         assert (tmp_path / png).stat().st_size > 10_000
     assert not (tmp_path / "recoverable_impulse_by_fraction.png").exists()  # fractions are continuous
+
+
+# ---------------------------------------------------------------------------- plugin-option axes
+
+
+def test_plugin_option_axis_syntax_and_run_ids():
+    from flatslip.core.analysis.sweep import make_run, stack_label
+    from flatslip.core.cli.sweep import option_sets
+
+    sets = option_sets(["wbc.com_kp=60,80", "mpc.fz_min=0:10:3"], fixed={"wbc": {"com_kd": 18.0}})
+    assert len(sets) == 6 and sets[0] == {"wbc": {"com_kd": 18.0, "com_kp": 60}, "mpc": {"fz_min": 0.0}}
+    assert option_sets(['wbc.solver="daqp","quadprog"'])[1] == {"wbc": {"solver": "quadprog"}}
+    assert option_sets([]) == ({},)
+    for items, words in [(["wbc.com_kp="], "no values"), (["wbc.com_kp=1,1"], "repeated"),
+                         (["wbc.com_kp=1,2", "wbc.com_kp=3,4"], "given twice"), (["wbc.com_kp=1:2:x"], "LO:HI:N"),
+                         (["wcb.com_kp=1,2"], "did you mean 'wbc'")]:
+        with pytest.raises(InvalidInputError, match=words):
+            option_sets(items)
+    # Runs without options keep their ids (stored sweeps resume); options change the id and label.
+    point = SweepSpec(SCENARIO, REF, ("mujoco",), parse_vary(["impulse=3"])).points()[0]
+    plain = make_run(SCENARIO, "mujoco", REF[0], point)
+    assert make_run(SCENARIO, "mujoco", REF[0], point, {})["run_id"] == plain["run_id"]
+    tuned = make_run(SCENARIO, "mujoco", REF[0], point, {"wbc": {"com_kp": 80}})
+    assert tuned["run_id"] != plain["run_id"]
+    assert stack_label(REF[0], {"wbc": {"com_kp": 80.0}}) == "wbc.com_kp=80"
+
+
+def test_sweep_over_a_plugin_option_changes_the_runs(tmp_path):
+    from flatslip.core.analysis.sweep import run_sweep
+
+    spec = SweepSpec(SCENARIO.with_overrides(duration=0.3), REF, ("mujoco",), {},
+                     options=({"wbc": {"com_kp": 40}}, {"wbc": {"com_kp": 100}}))
+    outcome = run_sweep(spec, tmp_path, executor="serial", progress=False, plots=False)
+    assert outcome.complete and outcome.ran == 2
+    by = {r["stack"]: r for r in outcome.records.values()}
+    assert set(by) == {"wbc.com_kp=40", "wbc.com_kp=100"}
+    assert by["wbc.com_kp=40"]["log_digest"] != by["wbc.com_kp=100"]["log_digest"]  # the option reached the WBC
+    assert by["wbc.com_kp=40"]["options"] == {"wbc": {"com_kp": 40}}
+    assert json.loads((tmp_path / "sweep.json").read_text())["options"][1] == {"wbc": {"com_kp": 100}}
+
+
+def test_cli_bad_plugin_option_in_a_sweep_exits_2(tmp_path):
+    out = tmp_path / "s"
+    proc = flatslip("sweep", "--out", str(out), "--vary", "wbc.com_kpp=60,80")
+    assert proc.returncode == 2 and "no option 'com_kpp'" in proc.stderr and "com_kd" in proc.stderr, proc.stderr
+    assert not out.exists()

@@ -301,6 +301,9 @@ class SweepSpec:
         axes: Axis name -> list of values (grid, or random choice) or :class:`Range` (random).
         samples: None for the full grid, else the number of random points.
         seed: Seed of the random sample, and of every run's noise unless ``seed`` is varied.
+        options: Plugin option sets, ``({kind: {option: value}}, ...)``: every run of every
+            stack once per set (the plugin-option axes, ``--vary KIND.OPTION=VALUES``, always a
+            grid; ``({},)``: the components' defaults). Part of each run's stack label.
     """
 
     scenario: object
@@ -309,6 +312,7 @@ class SweepSpec:
     axes: dict = field(default_factory=dict)
     samples: int | None = None
     seed: int = 0
+    options: tuple = ({},)
 
     def __post_init__(self) -> None:
         if not self.backends:
@@ -320,9 +324,12 @@ class SweepSpec:
             raise InvalidInputError(f"--sample must be a whole number of runs >= 1, got {self.samples!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InvalidInputError(f"--seed must be an integer >= 0, got {self.seed!r}")
-        if not self.axes:
+        if not self.options:
+            raise InvalidInputError("sweep: options must hold at least one option set ({} for the defaults)")
+        if not self.axes and len(self.options) < 2:
             raise InvalidInputError("sweep: nothing to vary; give --vary NAME=VALUES, e.g. --vary impulse=2:8:4 "
-                                    f"direction=all phase=stance,flight (names: {', '.join(AXES)})")
+                                    f"direction=all phase=stance,flight (names: {', '.join(AXES)}), or a plugin option "
+                                    f"with several values, e.g. --vary wbc.com_kp=60,80,100")
         for name, values in self.axes.items():
             if name not in AXES:
                 raise InvalidInputError(f"sweep: unknown perturbation {name!r}; valid: {', '.join(AXES)}")
@@ -394,9 +401,10 @@ class SweepSpec:
         runs = {}
         for point in self.points():
             for stack in self.stacks:
-                for backend in self.backends:
-                    run = make_run(self.scenario, backend, stack, point)
-                    runs.setdefault(run["run_id"], run)
+                for options in self.options:
+                    for backend in self.backends:
+                        run = make_run(self.scenario, backend, stack, point, options)
+                        runs.setdefault(run["run_id"], run)
         return list(runs.values())
 
     def as_dict(self) -> dict:
@@ -404,6 +412,7 @@ class SweepSpec:
         return {
             "scenario": self.scenario.as_dict(),
             "stacks": [dict(s) for s in self.stacks],
+            "options": [{k: dict(v) for k, v in o.items()} for o in self.options],
             "backends": list(self.backends),
             "axes": {n: ({"low": v.low, "high": v.high} if isinstance(v, Range) else list(v))
                      for n, v in self.axis_values().items()},
@@ -413,38 +422,55 @@ class SweepSpec:
         }
 
 
-def stack_label(plugins: dict) -> str:
-    """Short name of a plugin stack: the kinds that differ from ``flatslip run``'s defaults."""
+def stack_label(plugins: dict, options: dict | None = None) -> str:
+    """Short name of a plugin stack: the kinds that differ from ``flatslip run``'s defaults, then
+    the plugin options (``wbc.com_kp=80``)."""
     from flatslip.core.runtime.session import DEFAULTS
 
     diff = [f"{k}={plugins[k]}" for k in STACK_KINDS if plugins.get(k, DEFAULTS[k]) != DEFAULTS[k]]
+    diff += [f"{k}.{o}={_option_text(v)}" for k, opts in sorted((options or {}).items()) for o, v in sorted(opts.items())]
     return ",".join(diff) if diff else "reference"
 
 
-def make_run(scenario, backend: str, plugins: dict, params: dict) -> dict:
-    """One run: ``{"run_id", "scenario", "backend", "plugins", "params"}``.
+def _option_text(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else (str(value).lower() if isinstance(value, bool) else str(value))
 
-    ``run_id`` hashes the scenario's definition, backend, full plugin stack and every parameter,
-    so the same run has the same id in every sweep and on every machine.
+
+def make_run(scenario, backend: str, plugins: dict, params: dict, options: dict | None = None) -> dict:
+    """One run: ``{"run_id", "scenario", "backend", "plugins", "options", "params"}``.
+
+    ``run_id`` hashes the scenario's definition, backend, full plugin stack, the plugin options
+    (only when there are any, so the ids of runs without options do not change) and every
+    parameter, so the same run has the same id in every sweep and on every machine.
     """
     from flatslip.core.runtime.session import DEFAULTS
 
     plugins = {k: plugins.get(k, DEFAULTS[k]) for k in STACK_KINDS}
     params = {n: params.get(n) for n in AXES}
+    options = {k: dict(v) for k, v in (options or {}).items() if v}
     key = {"format": RUN_FORMAT, "scenario": scenario.as_dict(), "backend": backend, "plugins": plugins,
            "params": params}
+    if options:
+        key["options"] = options
     run_id = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-    return {"run_id": run_id, "scenario": scenario, "backend": backend, "plugins": plugins, "params": params}
+    return {"run_id": run_id, "scenario": scenario, "backend": backend, "plugins": plugins, "options": options,
+            "params": params}
 
 
 def check_support(spec: SweepSpec) -> None:
     """Raise :class:`InvalidInputError` before running when this flatslip cannot apply a varied
     perturbation, or a plugin or backend name is unknown."""
+    from flatslip.core.registry import check_options, get_registry
     from flatslip.core.runtime.session import run_scenario, validate_names
 
     for stack in spec.stacks:
         for backend in spec.backends:
             validate_names({**stack, "backend": backend})
+        for options in spec.options:  # an unknown option or a wrong type: before anything runs
+            for kind, opts in options.items():
+                if kind not in STACK_KINDS:
+                    raise InvalidInputError(f"sweep: option {kind}.…: the stacks' kinds are {', '.join(STACK_KINDS)}")
+                check_options(get_registry().get(kind, stack[kind]), opts)
     needs = [n for n in ("friction", "payload", "sensor_noise", "state_noise", "delay", "seed") if n in spec.axes]
     accepted = inspect.signature(run_scenario).parameters
     if needs and "perturbations" not in accepted:
@@ -557,8 +583,11 @@ def execute_run(run: dict) -> dict:
         kwargs["perturbations"] = build_perturbations(params)
     if "seed" in accepted:
         kwargs["seed"] = int(params.get("seed") or 0)
-    record = {"run_id": run["run_id"], "stack": stack_label(run["plugins"]), "backend": run["backend"],
-              "plugins": run["plugins"], "params": params}
+    options = run.get("options") or {}
+    if options:
+        kwargs["options"] = options
+    record = {"run_id": run["run_id"], "stack": stack_label(run["plugins"], options), "backend": run["backend"],
+              "plugins": run["plugins"], "params": params, **({"options": options} if options else {})}
     wall0 = time.perf_counter()
     try:
         status, metrics, log = run_scenario(scenario, names, out=None, plots=False, **kwargs)

@@ -140,17 +140,31 @@ def stack_from_args(args: argparse.Namespace, kinds=KINDS, fixed: dict | None = 
     return names, options
 
 
-def check_stack(names: dict, options: dict, registry=None) -> None:
+def check_stack(names: dict, options: dict, registry=None, model=None) -> None:
     """Every name registered and every option accepted with the right type, before anything runs.
 
     Raises:
         InvalidInputError: The message names the component and its accepted options.
+
+    ``model`` (a name, path or RobotModel, :func:`flatslip.core.runtime.session.load_model`) is
+    what a component taking ``**options`` is built for once to check them.
     """
-    from flatslip.core.registry import check_options, get_registry
-    from flatslip.core.runtime.session import validate_names
+    from flatslip.core.registry import accepted_option_names, check_options, get_registry
+    from flatslip.core.runtime.session import build_stack, load_model, validate_names
 
     registry = registry or get_registry()
     validate_names(names, registry)
     for kind, opts in options.items():
-        if kind in names:
-            check_options(registry.get(kind, names[kind]), opts)
+        if kind not in names:
+            continue
+        info = registry.get(kind, names[kind])
+        check_options(info, opts)
+        if opts and accepted_option_names(info.factory) is None and kind != "backend":
+            # A factory taking **options checks them itself: build it once, now, so that a
+            # misspelt option is refused before any output folder is made.
+            build_stack(names, load_model(model), registry, options=options, kinds=_with_context(kind))
+
+
+def _with_context(kind: str) -> tuple[str, ...]:
+    # A foothold planner is built with the stance planner it is offered.
+    return ("stance_planner", "foothold_planner") if kind == "foothold_planner" else (kind,)

@@ -54,7 +54,7 @@ import sys
 import time
 from pathlib import Path
 
-from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, stack_from_args
+from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.session import (
     EXIT_STATUS,
@@ -62,7 +62,6 @@ from flatslip.core.runtime.session import (
     load_model,
     run_scenario,
     sensor_noise_from,
-    validate_names,
 )
 
 
@@ -164,7 +163,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
     names, options = stack_from_args(args)
-    validate_names(names)
+    check_stack(names, options, model=args.model)  # unknown names, options and wrong types: before any folder is made
     robot = load_model(args.model)
     perturbations = Perturbations(friction=args.friction, payload_mass=args.payload,
                                   actuation_delay=args.actuation_delay, sensor_noise=sensor_noise_from(args.sensor_noise),

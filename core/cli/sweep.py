@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from flatslip.core.cli._stack import add_option_arguments, load_stack_file
 from flatslip.core.errors import InvalidInputError
 
 
@@ -48,16 +49,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
     p.add_argument("--duration", type=float, default=None, help="simulated time of each run, s")
     p.add_argument("--vary", action="append", nargs="+", default=[], metavar="NAME=VALUES",
-                   help=f"a perturbation and its values: a,b,c or LO:HI:N (N values), or LO:HI with --sample. "
-                        f"Names: {names}")
+                   help=f"a perturbation and its values: a,b,c or LO:HI:N (N values), or LO:HI with --sample; "
+                        f"or a plugin option KIND.OPTION=a,b,c (TOML values) or LO:HI:N, one stack per value "
+                        f"(always a grid, also with --sample). Names: {names}")
     p.add_argument("--sample", type=int, default=None, metavar="N",
                    help="draw N random points (seeded by --seed) instead of the full grid")
     p.add_argument("--seed", type=int, default=0, help="seed of the random sample and of each run's noise (default 0)")
-    p.add_argument("--backend", nargs="+", default=[DEFAULTS["backend"]], help="simulator backend(s) (default: mujoco)")
+    p.add_argument("--backend", nargs="+", default=None, help="simulator backend(s) (default: the stack file's, "
+                                                               "else mujoco)")
     for kind in ("stance_planner", "foothold_planner", "mpc", "wbc", "estimator"):
-        p.add_argument("--" + kind.replace("_", "-"), nargs="+", default=[DEFAULTS[kind]], dest=kind,
+        p.add_argument("--" + kind.replace("_", "-"), nargs="+", default=None, dest=kind,
                        help=f"{kind.replace('_', ' ')} plugin(s); several give one stack per combination "
-                            f"(default: {DEFAULTS[kind]})")
+                            f"(default: the stack file's, else {DEFAULTS[kind]})")
+    add_option_arguments(p)
     p.add_argument("--executor", choices=EXECUTORS, default="process",
                    help="process: a local process pool (default); dask: an existing Dask cluster at --address; "
                         "serial: in this process")
@@ -79,12 +83,74 @@ def spec_from_args(args: argparse.Namespace):
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.analysis.sweep import STACK_KINDS, SweepSpec, parse_vary
 
+    from flatslip.core.runtime.session import DEFAULTS, parse_set_options
+
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
     items = [item for group in args.vary for item in group]
-    axes = parse_vary(items, random=args.sample is not None)
+    option_items = [i for i in items if "." in i.partition("=")[0]]
+    axes = parse_vary([i for i in items if i not in option_items], random=args.sample is not None)
+    file_names, file_options = load_stack_file(args.stack) if getattr(args, "stack", None) else ({}, {})
+
+    def names_of(kind):
+        given = getattr(args, kind, None)
+        return given if given else [file_names.get(kind, DEFAULTS[kind])]
+
     stacks = tuple(dict(zip(STACK_KINDS, combo))
-                   for combo in itertools.product(*(_unique(getattr(args, k), k) for k in STACK_KINDS)))
-    return SweepSpec(scenario, stacks, tuple(_unique(args.backend, "backend")), axes, args.sample, args.seed)
+                   for combo in itertools.product(*(_unique(names_of(k), k) for k in STACK_KINDS)))
+    fixed = {k: dict(v) for k, v in file_options.items() if k in STACK_KINDS}
+    for kind, opts in parse_set_options(getattr(args, "set_options", []) or []).items():
+        fixed.setdefault(kind, {}).update(opts)
+    options = option_sets(option_items, fixed)
+    return SweepSpec(scenario, stacks, tuple(_unique(names_of("backend"), "backend")), axes, args.sample, args.seed,
+                     options=options)
+
+
+def option_sets(items: list[str], fixed: dict | None = None) -> tuple[dict, ...]:
+    """The plugin option sets of ``--vary KIND.OPTION=VALUES`` items (a grid over them), each
+    merged over ``fixed`` (``--set`` and the stack file).
+
+    ``VALUES``: comma-separated TOML values (``60,80,100``, ``true,false``, ``"daqp","osqp"``)
+    or ``LO:HI:N`` (N evenly spaced numbers from LO to HI inclusive).
+
+    Raises:
+        InvalidInputError: Bad syntax, no or repeated values, or an option given twice.
+    """
+    import numpy as np
+
+    from flatslip.core.runtime.session import parse_set_options
+
+    axes: list[tuple[str, str, list]] = []
+    for item in items:
+        key, _, text = item.partition("=")
+        text = text.strip()
+        if not text:
+            raise InvalidInputError(f"--vary {item!r}: no values; give KIND.OPTION=a,b,c or LO:HI:N")
+        parts = text.split(":")
+        if len(parts) == 3:
+            try:
+                lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+            except ValueError:
+                raise InvalidInputError(f"--vary {item!r}: LO:HI:N needs two numbers and a whole count") from None
+            if n < 2:
+                raise InvalidInputError(f"--vary {item!r}: N must be >= 2, got {n}")
+            values = [float(f"{v:.10g}") for v in np.linspace(lo, hi, n)]
+        else:
+            values = [next(iter(next(iter(parse_set_options([f"{key}={v}"]).values())).values()))
+                      for v in text.split(",")]
+        (kind, opts), = parse_set_options([f"{key}=0"]).items()
+        option = next(iter(opts))
+        if any((k, o) == (kind, option) for k, o, _ in axes):
+            raise InvalidInputError(f"--vary {key}: given twice")
+        if len({repr(v) for v in values}) != len(values):
+            raise InvalidInputError(f"--vary {item!r}: a value is repeated")
+        axes.append((kind, option, values))
+    sets = []
+    for combo in itertools.product(*(v for _, _, v in axes)):
+        merged = {k: dict(v) for k, v in (fixed or {}).items()}
+        for (kind, option, _), value in zip(axes, combo):
+            merged.setdefault(kind, {})[option] = value
+        sets.append(merged)
+    return tuple(sets)
 
 
 def _unique(values: list[str], what: str) -> list[str]:
@@ -119,9 +185,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         write_report(out, spec, records, plots=not args.no_plots)
         print(_summary_text(out, spec, records, len(runs), 0, 0))
         return 0 if len(records) == len(runs) else 1
-    print(f"flatslip sweep: {len(runs)} runs ({len(spec.stacks)} stack(s) x {len(spec.backends)} backend(s) x "
-          f"{len(runs) // (len(spec.stacks) * len(spec.backends))} points) on {args.executor}, output {out}",
-          file=sys.stderr)
+    per = len(spec.stacks) * len(spec.options) * len(spec.backends)
+    sets = f" x {len(spec.options)} option set(s)" if len(spec.options) > 1 else ""
+    print(f"flatslip sweep: {len(runs)} runs ({len(spec.stacks)} stack(s){sets} x {len(spec.backends)} backend(s) x "
+          f"{len(runs) // per} points) on {args.executor}, output {out}", file=sys.stderr)
     import signal
 
     def on_sigterm(signum, frame):
