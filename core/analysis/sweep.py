@@ -460,7 +460,7 @@ def make_run(scenario, backend: str, plugins: dict, params: dict, options: dict 
 def check_support(spec: SweepSpec) -> None:
     """Raise :class:`InvalidInputError` before running when this flatslip cannot apply a varied
     perturbation, or a plugin or backend name is unknown."""
-    from flatslip.core.registry import check_options, get_registry
+    from flatslip.core.registry import accepted_option_names, check_options, get_registry
     from flatslip.core.runtime.session import run_scenario, validate_names
 
     for stack in spec.stacks:
@@ -470,7 +470,14 @@ def check_support(spec: SweepSpec) -> None:
             for kind, opts in options.items():
                 if kind not in STACK_KINDS:
                     raise InvalidInputError(f"sweep: option {kind}.…: the stacks' kinds are {', '.join(STACK_KINDS)}")
-                check_options(get_registry().get(kind, stack[kind]), opts)
+                info = get_registry().get(kind, stack[kind])
+                check_options(info, opts)
+                if opts and accepted_option_names(info.factory) is None:
+                    # A factory taking **options checks them itself: build it once, before any run.
+                    from flatslip.core.runtime.session import build_stack, load_model
+
+                    kinds = ("stance_planner", "foothold_planner") if kind == "foothold_planner" else (kind,)
+                    build_stack(stack, load_model(None), options=options, kinds=kinds)
     needs = [n for n in ("friction", "payload", "sensor_noise", "state_noise", "delay", "seed") if n in spec.axes]
     accepted = inspect.signature(run_scenario).parameters
     if needs and "perturbations" not in accepted:
