@@ -67,10 +67,46 @@ from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.types import ContactReading, RobotState
 
-try:
-    import pybullet as pb
-except ImportError as exc:  # pragma: no cover - pybullet is a hard dependency
-    raise FlatslipError("the PyBullet backend needs the 'pybullet' package (pip install pybullet)") from exc
+#: The pybullet module, imported by the first PyBulletBackend (_import_pybullet): registering the
+#: backend must not load PyBullet, whose import prints a build banner on every command.
+pb = None
+
+
+def _import_pybullet():
+    """Import pybullet once, without its "pybullet build time" banner (C-level stderr; the
+    version is recorded in metrics.json under versions.simulator)."""
+    global pb
+    if pb is not None:
+        return pb
+    import contextlib
+    import os
+    import sys
+
+    @contextlib.contextmanager
+    def silenced():
+        # The banner is written by C code to stderr; Python-level errors still raise.
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            null = os.open(os.devnull, os.O_WRONLY)
+        except (OSError, ValueError, AttributeError):  # no real fd 2 (embedded, captured): say nothing
+            yield
+            return
+        try:
+            os.dup2(null, 2)
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(null)
+
+    try:
+        with silenced():
+            import pybullet
+    except ImportError as exc:  # pragma: no cover - pybullet is a hard dependency
+        raise FlatslipError("the PyBullet backend needs the 'pybullet' package (pip install pybullet)") from exc
+    pb = pybullet
+    return pb
 
 #: Normal force in N above which a foot counts as in contact.
 CONTACT_THRESHOLD = 1.0
@@ -135,6 +171,7 @@ class PyBulletBackend(Backend):
         payload_mass: float = 0.0,
     ):
         dt, friction, payload_mass = self.check_options("PyBulletBackend", robot, dt, friction, payload_mass)
+        _import_pybullet()
         self.robot = robot
         self.dt = dt
         self.contact_threshold = float(contact_threshold)

@@ -79,6 +79,9 @@ class Registry:
         self.pm = pluggy.PluginManager(hookspecs.PROJECT)
         self.pm.add_hookspecs(hookspecs)
         self._components: dict[tuple[str, str], ComponentInfo] = {}
+        #: Registrations of a (kind, name) already taken by another plugin: not used, listed by
+        #: ``flatslip plugins`` so that the clash can be seen and fixed.
+        self.shadowed: list[ComponentInfo] = []
         self._plugin_dist: dict[int, tuple[str | None, str | None]] = {}
         if autoload is None:
             autoload = not os.environ.get(DISABLE_AUTOLOAD_ENV)
@@ -133,7 +136,15 @@ class Registry:
         ])
 
         def register(kind: str, name: str, factory: Callable[..., Any], description: str = "") -> None:
-            self.add(kind, name, factory, distribution=distribution, version=version, description=description)
+            # A clash between installed distributions must not make every command fail (then even
+            # `flatslip plugins`, which shows it, could not run): the first registration is used
+            # (entry points load in name order), the other is kept in `shadowed` and warned about.
+            try:
+                self.add(kind, name, factory, distribution=distribution, version=version, description=description)
+            except DuplicateComponentError as exc:
+                warnings.warn(f"{exc}; using the one from {self._components[(kind, name)].distribution!r}",
+                              FlatslipWarning, stacklevel=2)
+                self.shadowed.append(ComponentInfo(kind, name, factory, distribution, version, description))
 
         caller(register=register)
 
@@ -167,7 +178,7 @@ class Registry:
     def components(self, kind: str | None = None) -> list[ComponentInfo]:
         """All registered components, optionally of one kind, sorted by (kind, name)."""
         if kind is not None and kind not in KINDS:
-            raise InvalidInputError(f"unknown layer kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; valid kinds: {', '.join(KINDS)}")
         items = [c for c in self._components.values() if kind is None or c.kind == kind]
         return sorted(items, key=lambda c: (KINDS.index(c.kind), c.name))
 
@@ -179,7 +190,7 @@ class Registry:
         """The component ``name`` of ``kind``; raises :class:`UnknownComponentError` listing
         the available names."""
         if kind not in KINDS:
-            raise InvalidInputError(f"unknown layer kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; valid kinds: {', '.join(KINDS)}")
         try:
             return self._components[(kind, name)]
         except KeyError:

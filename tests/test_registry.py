@@ -80,11 +80,19 @@ def test_unknown_kind_is_rejected():
 
 
 def test_duplicate_names_name_both_distributions():
+    # Two plugins: a warning naming both, the first is used, the second is listed as shadowed.
     reg = Registry(autoload=False)
     reg.register_plugin(_plugin("p1", ("estimator", "same", Dummy)), distribution="dist-one")
-    with pytest.raises(DuplicateComponentError) as err:
+    with pytest.warns(FlatslipWarning) as rec:
         reg.register_plugin(_plugin("p2", ("estimator", "same", Dummy)), distribution="dist-two")
-    assert "dist-one" in str(err.value) and "dist-two" in str(err.value)
+    msg = str(rec[0].message)
+    assert "dist-one" in msg and "dist-two" in msg and "using the one from 'dist-one'" in msg
+    assert reg.get("estimator", "same").distribution == "dist-one"
+    assert [(c.name, c.distribution) for c in reg.shadowed] == [("same", "dist-two")]
+    # Registered directly (no plugin), a duplicate is still an error.
+    with pytest.raises(DuplicateComponentError) as err:
+        reg.add("estimator", "same", Dummy, distribution="dist-three")
+    assert "dist-one" in str(err.value) and "dist-three" in str(err.value)
 
 
 def test_misspelled_hook_is_an_error():

@@ -35,10 +35,19 @@ COMMAND_MODULES: tuple[str, ...] = (
 def _cmd_plugins(args: argparse.Namespace) -> int:
     from flatslip.core.registry import get_registry
 
-    rows = [c.as_dict() for c in get_registry().components(args.kind)]
+    registry = get_registry()
+    rows = [c.as_dict() for c in registry.components(args.kind)]
+    shadowed = [{**c.as_dict(), "shadowed": True} for c in getattr(registry, "shadowed", [])
+                if args.kind is None or c.kind == args.kind]
+    for r in shadowed:
+        used = registry.get(r["kind"], r["name"]).distribution
+        r["description"] = f"NOT USED: {r['kind']} {r['name']!r} is also registered by {used!r}; uninstall one"
     if args.json:
-        print(json.dumps([{k: r[k] for k in ("kind", "name", "distribution", "version")} for r in rows], indent=2))
+        print(json.dumps([{k: r[k] for k in ("kind", "name", "distribution", "version")}
+                          for r in rows] + [{k: r[k] for k in ("kind", "name", "distribution", "version", "shadowed")}
+                                            for r in shadowed], indent=2))
         return 0
+    rows += shadowed
     widths = [max([len(str(r[k])) for r in rows] + [len(k)]) for k in ("kind", "name", "distribution", "version")]
     header = ("kind", "name", "distribution", "version")
     print("  ".join(h.ljust(w) for h, w in zip(header, widths)) + "  description")
@@ -47,9 +56,19 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
     return 0
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("flatslip")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser (subcommands from :data:`COMMAND_MODULES` included)."""
     parser = argparse.ArgumentParser(prog="flatslip", description="3D running of point-foot bipeds.")
+    parser.add_argument("--version", action="version", version=f"flatslip {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("plugins", help="list registered components (layer, name, distribution, version)")
     p.add_argument("--json", action="store_true", help="print a JSON list of objects")

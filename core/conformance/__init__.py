@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
+from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError, did_you_mean
 from flatslip.core.interfaces import (
     KINDS,
     MPC,
@@ -254,12 +254,15 @@ def resolve(component, kind: str | None = None, registry=None, options: dict | N
         if ":" in name and kind is None:
             kind, name = name.split(":", 1)
         if kind is not None and kind not in KINDS:
-            raise InvalidInputError(f"unknown layer kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; "
+                                    f"valid kinds: {', '.join(KINDS)}")
         kinds = [kind] if kind else [k for k in KINDS if name in reg.names(k)]
         if not kinds or (kind and name not in reg.names(kind)):
+            comps = reg.components(kind) if kind else reg.components()
             available = ", ".join(f"{c.kind}:{c.name}" for c in reg.components()) or "none"
-            raise InvalidInputError(f"no component named {name!r}{f' of kind {kind}' if kind else ''}; "
-                                    f"registered components: {available}")
+            raise InvalidInputError(f"no component named {name!r}{f' of kind {kind}' if kind else ''}"
+                                    f"{did_you_mean(name, [c.name for c in comps])}; "
+                                    f"registered components: {available}{_filter_note()}")
         if len(kinds) > 1:
             raise InvalidInputError(f"{name!r} names components of several kinds ({', '.join(kinds)}); "
                                     f"choose one with --kind (or 'kind:{name}')")
@@ -332,6 +335,16 @@ def _probe_options(subject: Subject) -> None:
                                 f"{type(exc).__name__}: {exc}") from None
     if isinstance(probe, Backend):
         probe.close()
+
+
+def _filter_note() -> str:
+    """Say so when FLATSLIP_LOAD_PLUGINS hides distributions (a missing name may be one of them)."""
+    import os
+
+    from flatslip.core.registry import LOAD_ONLY_ENV
+
+    only = os.environ.get(LOAD_ONLY_ENV)
+    return f" ({LOAD_ONLY_ENV}={only} loads only those distributions)" if only else ""
 
 
 def _deep_copy_problem(component) -> str | None:

@@ -65,7 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flatslip.core.errors import InvalidInputError
+from flatslip.core.errors import InvalidInputError, did_you_mean
 from flatslip.core.runtime.runner import Push
 from flatslip.core.types import COMMAND_APEX_RANGE, COMMAND_SPEED_RANGE, GaitCommand
 
@@ -274,8 +274,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     plugins = _plugin_scenarios()
     if text in plugins:
         return plugins[text]
-    available = ", ".join(list(BUILTIN_SCENARIOS) + list(plugins))
-    raise InvalidInputError(f"unknown scenario {text!r}; available: {available} (or a path to a .toml file)")
+    names = list(BUILTIN_SCENARIOS) + list(plugins)
+    raise InvalidInputError(f"unknown scenario {text!r}{did_you_mean(text, names)}; available: {', '.join(names)} "
+                            f"(or a path to a .toml file)")
 
 
 _TOP_KEYS = {"name", "description", "duration", "apex", "speed", "pushes"}

@@ -1,0 +1,81 @@
+"""Small command-line conveniences: --version, "did you mean", no PyBullet banner, duplicate
+registrations listed by `flatslip plugins`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from importlib import metadata
+
+import pytest
+
+from flatslip.core import cli
+
+
+def flatslip(*args, cwd=None, env=None):
+    return subprocess.run([sys.executable, "-P", "-m", "flatslip.core.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, env=env)
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"flatslip {metadata.version('flatslip')}"
+
+
+@pytest.mark.parametrize("args, hint", [
+    (["run", "--scenario", "push-laterl"], "did you mean 'push-lateral'"),
+    (["run", "--wbc", "tsc_q"], "did you mean 'tsc_qp'"),
+    (["run", "--set", "wcb.com_kp=1"], "did you mean 'wbc'"),
+    (["check", "tsc_q"], "did you mean 'tsc_qp'"),
+    (["check", "tsc_qp", "--kind", "wbcc"], "did you mean 'wbc'"),
+    (["plugins", "--kind", "wbcc"], "did you mean 'wbc'"),
+    (["template", "--mpc", "srb_convx"], "did you mean 'srb_convex'"),
+    (["bench", "--backend", "mujoko"], "did you mean 'mujoco'"),
+])
+def test_near_miss_names_get_a_suggestion(tmp_path, capsys, args, hint):
+    assert cli.main([*args] + (["--out", str(tmp_path / "o")] if args[0] in ("run", "template") else [])) == 2
+    assert hint in capsys.readouterr().err
+
+
+def test_no_pybullet_banner_unless_pybullet_runs_and_not_even_then(tmp_path):
+    proc = flatslip("plugins")
+    assert proc.returncode == 0 and "pybullet build time" not in proc.stderr + proc.stdout
+    proc = flatslip("run", "--backend", "pybullet", "--duration", "0.1", "--no-plots", "--quiet",
+                    "--out", str(tmp_path / "pb"))
+    assert proc.returncode == 0, proc.stderr
+    assert "pybullet build time" not in proc.stderr + proc.stdout
+    assert json.loads((tmp_path / "pb" / "metrics.json").read_text())["versions"]["simulator"].startswith("pybullet")
+
+
+def test_duplicate_registration_warns_and_plugins_still_lists_both(capsys, monkeypatch):
+    import types
+
+    import flatslip.core.registry as R
+    from flatslip.core.errors import FlatslipWarning
+    from flatslip.core.hookspecs import hookimpl
+
+    def plugin(dist):
+        module = types.ModuleType(dist)
+
+        @hookimpl
+        def flatslip_register_components(register):
+            register("estimator", "twin", lambda robot: None, description=f"from {dist}")
+
+        module.flatslip_register_components = flatslip_register_components
+        return module
+
+    reg = R.Registry(autoload=False)
+    reg.register_plugin(plugin("dist-a"), distribution="dist-a")
+    with pytest.warns(FlatslipWarning, match="dist-a.*dist-b|dist-b.*dist-a"):
+        reg.register_plugin(plugin("dist-b"), distribution="dist-b")
+    monkeypatch.setattr(R, "_default", reg)
+    assert cli.main(["plugins"]) == 0
+    out = capsys.readouterr().out
+    assert "dist-a" in out and "dist-b" in out and "NOT USED" in out
+    assert cli.main(["plugins", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["distribution"], r.get("shadowed", False)) for r in rows if r["name"] == "twin"] == \
+        [("dist-a", False), ("dist-b", True)]
