@@ -39,7 +39,7 @@ def main() -> int:
         for scenario in SCENARIOS:
             out = root / f"{backend}-{scenario}"
             proc = subprocess.run(["flatslip", "run", "--backend", backend, "--scenario", scenario,
-                                   "--out", str(out), "--quiet", *extra], capture_output=True, text=True)
+                                   "--out", str(out), "--overwrite", "--quiet", *extra], capture_output=True, text=True)
             (out / "log.npz").unlink(missing_ok=True)
             for png in out.glob("*.png"):
                 # Ground truth: the paper's figures on MuJoCo; an estimator: its estimation figure.

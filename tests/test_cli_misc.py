@@ -79,3 +79,25 @@ def test_duplicate_registration_warns_and_plugins_still_lists_both(capsys, monke
     rows = json.loads(capsys.readouterr().out)
     assert [(r["distribution"], r.get("shadowed", False)) for r in rows if r["name"] == "twin"] == \
         [("dist-a", False), ("dist-b", True)]
+
+
+def test_out_holding_another_run_is_refused_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "r"
+    args = ["run", "--duration", "0.1", "--no-plots", "--quiet", "--out", str(out)]
+    assert cli.main(args) == 0
+    (out / "push.png").write_bytes(b"old figure")
+    (out / "run.mp4").write_bytes(b"old video")
+    (out / "notes.txt").write_text("mine")
+    before = (out / "metrics.json").read_text()
+    capsys.readouterr()
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "holds another run" in err and "--overwrite" in err
+    assert (out / "metrics.json").read_text() == before and (out / "push.png").exists()  # untouched
+    assert cli.main([*args, "--overwrite"]) == 0
+    assert not (out / "push.png").exists() and not (out / "run.mp4").exists()  # the old run's outputs went
+    assert (out / "notes.txt").read_text() == "mine"  # anything else stays
+    assert (out / "metrics.json").exists() and (out / "log.npz").exists()
+    # An empty existing folder is fine without --overwrite.
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["run", "--duration", "0.1", "--no-plots", "--quiet", "--out", str(tmp_path / "empty")]) == 0

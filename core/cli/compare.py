@@ -31,6 +31,7 @@ COMPARE_KINDS = ("estimator", "stance_planner", "foothold_planner", "mpc", "wbc"
 
 def add_parser(subparsers) -> None:
     """Register the ``compare`` subcommand."""
+    from flatslip.core.cli._outputs import add_overwrite_argument
     from flatslip.core.cli._stack import add_name_arguments, add_option_arguments
 
     p = subparsers.add_parser(
@@ -46,6 +47,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     add_name_arguments(p, COMPARE_KINDS)
     add_option_arguments(p)
+    add_overwrite_argument(p)
     p.add_argument("--no-open-loop", action="store_true", help="skip the open-loop torque replays")
     p.add_argument("--settle", type=float, default=1.0, help="start of the mean-speed window, s (default 1)")
     p.add_argument("--out", default=None, help="report folder (default: runs/compare-<scenario>-<time>)")
@@ -70,10 +72,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     names, options = stack_from_args(args, COMPARE_KINDS)
     check_stack(names, options)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
+    from flatslip.core.cli._outputs import prepare_out
+
+    prepare_out(out, args.overwrite, subfolders=tuple(backends))
 
     def progress(backend: str, t: float, duration: float) -> None:
         if not args.quiet:

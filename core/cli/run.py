@@ -54,6 +54,7 @@ import sys
 import time
 from pathlib import Path
 
+from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
 from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.session import (
@@ -113,6 +114,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--viewer", action="store_true",
                    help="play the run in MuJoCo's viewer when it has finished (needs a display)")
     add_option_arguments(p)
+    add_overwrite_argument(p)
     p.add_argument("--strict", action="store_true",
                    help=f"a failed pass criterion of the scenario is exit status {STRICT_STATUS} (for CI); without it "
                         f"the criteria are reported and the exit status says only whether the run fell or failed")
@@ -186,10 +188,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         require_display("--viewer")
     out = Path(args.out) if args.out else Path("runs") / f"{names['backend']}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
+    prepare_out(out, args.overwrite)
     wall0 = time.perf_counter()
 
     def progress(t: float, duration: float) -> None:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
 from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
 
@@ -49,6 +50,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     add_name_arguments(p, PLANNING_KINDS)
     add_option_arguments(p)
+    add_overwrite_argument(p)
     p.add_argument("--out", default=None, help="output folder (default: runs/template-<scenario>-<time>)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run_template)
@@ -92,10 +94,7 @@ def run_template(args: argparse.Namespace) -> int:
     stack = build_planning_stack(names["stance_planner"], names["foothold_planner"], names["mpc"], robot,
                                  options=options)
     out = Path(args.out) if args.out else Path("runs") / f"template-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
+    prepare_out(out, args.overwrite)
 
     def progress(t: float, duration: float) -> None:
         if not args.quiet:
