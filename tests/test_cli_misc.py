@@ -101,3 +101,33 @@ def test_out_holding_another_run_is_refused_unless_overwrite(tmp_path, capsys):
     # An empty existing folder is fine without --overwrite.
     (tmp_path / "empty").mkdir()
     assert cli.main(["run", "--duration", "0.1", "--no-plots", "--quiet", "--out", str(tmp_path / "empty")]) == 0
+
+
+def test_progress_bar_fills_and_shows_an_eta():
+    from flatslip.core.cli._progress import BAR_CELLS, frame_progress, progress_line
+
+    mid = progress_line("mujoco fixed-speed", 1.0, 4.0, elapsed=2.0)  # 0.5x real time
+    assert "#" * (BAR_CELLS // 4) + "." in mid and "0.5x real time" in mid and "ETA 0:06" in mid
+    end = progress_line("mujoco fixed-speed", 4.0, 4.0, elapsed=8.0)
+    assert "[" + "#" * BAR_CELLS + "]" in end and "took 0:08" in end
+    # 99.9 % rounds to a full bar, not one cell short.
+    assert "[" + "#" * BAR_CELLS + "]" in progress_line("x", 3.998, 4.0, elapsed=1.0)
+    import io
+
+    stream = io.StringIO()
+    draw = frame_progress("video", stream=stream)
+    for i in range(1, 11):
+        draw(i, 10)
+    assert stream.getvalue().rsplit("\r", 1)[-1].startswith("video [" + "#" * BAR_CELLS + "] 10/10 frames")
+
+
+def test_run_writes_an_html_replay_and_the_video_shows_progress(tmp_path):
+    out = tmp_path / "r"
+    proc = flatslip("run", "--duration", "0.2", "--no-plots", "--out", str(out), "--html", str(out / "run.html"),
+                    "--video", str(out / "run.mp4"))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "run.html").stat().st_size > 500_000 and (out / "run.mp4").stat().st_size > 1000
+    assert "frames" in proc.stderr and "ETA" in proc.stderr
+    assert f"html: {out / 'run.html'}" in proc.stdout
+    proc = flatslip("run", "--duration", "0.2", "--out", str(tmp_path / "bad"), "--html", "run.mp4")
+    assert proc.returncode == 2 and "--html must name an .html file" in proc.stderr

@@ -288,9 +288,14 @@ def test_viewer_without_display_is_a_clear_error(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
     run.mkdir()
     np.savez(run / "log.npz", **synthetic_log(0.1))
-    assert cli_main(["replay", str(run), "--viewer"]) == 3
+    assert cli_main(["replay", str(run), "--viewer"]) == 2  # bad input for this machine, not a plugin failure
     err = capsys.readouterr().err
-    assert "needs a display" in err and "--video" in err
+    assert "needs a display" in err and "--video" in err and "--html" in err
+    # `flatslip run --viewer` too, before anything runs; its suggestion (--html) is an option of run.
+    out = tmp_path / "r"
+    assert cli_main(["run", "--viewer", "--duration", "0.1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "needs a display" in err and "--html" in err and not out.exists()
     with pytest.raises(R.DisplayUnavailableError):
         R.view_log(run)
 

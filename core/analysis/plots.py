@@ -41,7 +41,7 @@ def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
     if title:
         a1.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)
     return path
 
@@ -58,7 +58,7 @@ def plot_command_tracking(log: dict, path: Path, title: str = "") -> Path:
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)
     return path
 
@@ -88,7 +88,7 @@ def plot_push(log: dict, path: Path, lateral: bool, window: tuple[float, float] 
     if title:
         axes[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)
     return path
 
@@ -119,6 +119,6 @@ def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
     if title:
         axes[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)
     return path

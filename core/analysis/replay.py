@@ -59,8 +59,9 @@ REQUIRED_ARRAYS: dict[str, tuple[int, ...]] = {"t": (), "base_pos": (3,), "base_
 VIDEO_WIDTH, VIDEO_HEIGHT, VIDEO_FPS = 640, 480, 30
 
 
-class DisplayUnavailableError(FlatslipError):
-    """A live viewer was asked for on a machine with no display."""
+class DisplayUnavailableError(InvalidInputError):
+    """A live viewer was asked for on a machine with no display: bad input for this machine
+    (exit status 2), with a suggestion that works without one."""
 
 
 @dataclass(frozen=True)
@@ -290,11 +291,13 @@ def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_
 
 def render_video(run_dir_or_log, path, fps: float = VIDEO_FPS, width: int = VIDEO_WIDTH, height: int = VIDEO_HEIGHT,
                  speed: float = 1.0, camera: TrackingCamera | None = None, max_frames: int | None = None,
-                 robot=None, antialias: bool = False) -> Path:
+                 robot=None, antialias: bool = False, progress=None) -> Path:
     """Render a run to an H.264 mp4 at ``path`` (offscreen; no display or GPU needed).
 
-    Arguments as in :func:`render_frames`. Returns the path written. Width and height should be
-    multiples of 16 (the encoder's macro block); other sizes are padded by imageio-ffmpeg.
+    Arguments as in :func:`render_frames`; ``progress(done, total)`` is called after each
+    frame (rendering on a CPU takes ~40 ms per frame, half a minute for a 10 s run). Returns the
+    path written. Width and height should be multiples of 16 (the encoder's macro block); other
+    sizes are padded by imageio-ffmpeg.
     """
     import imageio.v2 as imageio
 
@@ -308,9 +311,14 @@ def render_video(run_dir_or_log, path, fps: float = VIDEO_FPS, width: int = VIDE
                                     macro_block_size=16, ffmpeg_log_level="error")
     except Exception as exc:  # noqa: BLE001
         raise FlatslipError(f"replay: cannot open the video writer for {str(path)!r}: {exc}") from exc
+    log = load_log(run_dir_or_log)
+    total = len(frame_indices(log["t"], fps, speed))
+    total = min(total, int(max_frames)) if max_frames is not None else total
     with writer:
-        for frame in frames:
+        for done, frame in enumerate(frames, start=1):
             writer.append_data(frame)
+            if progress is not None:
+                progress(done, total)
     return path
 
 
@@ -471,8 +479,9 @@ def require_display(what: str = "the live viewer") -> None:
     if not _display_present():
         raise DisplayUnavailableError(
             f"{what} needs a display, and this session has none (DISPLAY and WAYLAND_DISPLAY are unset). "
-            f"Write a video instead (--video run.mp4) or an interactive HTML replay (--html run.html), or run "
-            f"with a display (e.g. `xvfb-run -a flatslip ...` with a virtual one)")
+            f"Write a video instead (--video run.mp4) or an interactive HTML replay to open in a browser "
+            f"(--html run.html; both work on `flatslip run` and `flatslip replay RUN_DIR`), or run with a "
+            f"display (e.g. `xvfb-run -a flatslip ...` with a virtual one)")
 
 
 def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False, close_at_end: bool = False) -> float:

@@ -18,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -36,6 +37,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--viewer", action="store_true", help="play it in MuJoCo's viewer (needs a display)")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of the video and HTML (default 30)")
     p.add_argument("--speed", type=float, default=1.0, help="playback speed, 1 = real time (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress output while rendering")
     p.add_argument("--size", default="640x480", help="video size WIDTHxHEIGHT in pixels (default 640x480)")
     p.set_defaults(func=cmd_replay)
 
@@ -79,7 +81,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         R.require_display("--viewer")  # before minutes of rendering, not after
     if video:
         t0 = time.perf_counter()
-        path = R.render_video(log, video, fps=args.fps, width=width, height=height, speed=args.speed)
+        from flatslip.core.cli._progress import frame_progress
+
+        path = R.render_video(log, video, fps=args.fps, width=width, height=height, speed=args.speed,
+                              progress=None if args.quiet else frame_progress("video"))
+        if not args.quiet:
+            print(file=sys.stderr)
         print(f"video: {path} ({width}x{height}, {args.fps:g} fps, {time.perf_counter() - t0:.1f} s to render)")
     if html:
         path = R.write_html(log, html, fps=args.fps, speed=args.speed, title=_title(run_dir))

@@ -54,6 +54,7 @@ import sys
 import time
 from pathlib import Path
 
+from flatslip.core.cli._progress import frame_progress, progress_line
 from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
 from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
@@ -111,6 +112,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--video", metavar="FILE.mp4", default=None,
                    help="also render the run to an mp4 (offscreen, no display needed)")
+    p.add_argument("--html", metavar="FILE.html", default=None,
+                   help="also write an interactive 3D replay, one self-contained HTML file (no display needed)")
     p.add_argument("--viewer", action="store_true",
                    help="play the run in MuJoCo's viewer when it has finished (needs a display)")
     add_option_arguments(p)
@@ -187,17 +190,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         from flatslip.core.analysis.replay import require_display
 
         require_display("--viewer")
+    if args.video and not str(args.video).lower().endswith(".mp4"):
+        raise InvalidInputError(f"--video must name an .mp4 file, got {args.video!r}")
+    if args.html and not str(args.html).lower().endswith((".html", ".htm")):
+        raise InvalidInputError(f"--html must name an .html file, got {args.html!r}")
     out = Path(args.out) if args.out else Path("runs") / f"{names['backend']}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     prepare_out(out, args.overwrite)
     wall0 = time.perf_counter()
 
     def progress(t: float, duration: float) -> None:
-        if args.quiet:
-            return
-        elapsed = time.perf_counter() - wall0
-        bar = int(30 * min(t / duration, 1.0))
-        print(f"\r{names['backend']} {scenario.name} [{'#' * bar}{'.' * (30 - bar)}] {t:5.2f}/{duration:.2f} s "
-              f"({t / elapsed if elapsed > 0 else 0:.1f}x real time)", end="", file=sys.stderr, flush=True)
+        if not args.quiet:
+            print("\r" + progress_line(f"{names['backend']} {scenario.name}", t, duration,
+                                       time.perf_counter() - wall0), end="", file=sys.stderr, flush=True)
 
     def on_sigterm(signum, frame):
         # The runner stops at the next bytecode, writes the log up to there, exit status 143.
@@ -219,12 +223,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     if not args.quiet:
-        print(file=sys.stderr)
+        done = float(metrics.get("duration_s") or 0.0) if not metrics.get("complete") else scenario.duration
+        # The runner reports about twice a second; the last report falls short of the end.
+        print("\r" + progress_line(f"{names['backend']} {scenario.name}", done, scenario.duration,
+                                   time.perf_counter() - wall0), file=sys.stderr)
     print(_summary(metrics, out, status))
     if args.video and status not in (130, 143):
         from flatslip.core.analysis.replay import render_video
 
-        print(f"  video: {render_video(out, args.video)}")
+        path = render_video(out, args.video, progress=None if args.quiet else frame_progress("video", wall=time.perf_counter()))
+        if not args.quiet:
+            print(file=sys.stderr)
+        print(f"  video: {path}")
+    if args.html and status not in (130, 143):
+        from flatslip.core.analysis.replay import write_html
+
+        title = f"{names['backend']} / {scenario.name}"
+        print(f"  html: {write_html(out, args.html, title=title)}")
     if args.viewer and status not in (130, 143):
         from flatslip.core.analysis.replay import view_log
 
