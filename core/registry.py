@@ -178,7 +178,8 @@ class Registry:
     def components(self, kind: str | None = None) -> list[ComponentInfo]:
         """All registered components, optionally of one kind, sorted by (kind, name)."""
         if kind is not None and kind not in KINDS:
-            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; valid kinds: {', '.join(KINDS)}")
+            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; "
+                                    f"valid kinds: {', '.join(KINDS)}")
         items = [c for c in self._components.values() if kind is None or c.kind == kind]
         return sorted(items, key=lambda c: (KINDS.index(c.kind), c.name))
 
@@ -190,7 +191,8 @@ class Registry:
         """The component ``name`` of ``kind``; raises :class:`UnknownComponentError` listing
         the available names."""
         if kind not in KINDS:
-            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; valid kinds: {', '.join(KINDS)}")
+            raise InvalidInputError(f"unknown layer kind {kind!r}{did_you_mean(kind, KINDS)}; "
+                                    f"valid kinds: {', '.join(KINDS)}")
         try:
             return self._components[(kind, name)]
         except KeyError:

@@ -407,8 +407,8 @@ def test_clipping_after_the_solve_fails_only_under_load():
 
 
 def test_flatslip_check_fails_the_clipping_wrapper(capsys):
-    from flatslip.core import cli
     import flatslip.core.registry as R
+    from flatslip.core import cli
 
     reg = Registry(autoload=False)
     for info in REGISTRY.components():

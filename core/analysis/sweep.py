@@ -428,7 +428,8 @@ def stack_label(plugins: dict, options: dict | None = None) -> str:
     from flatslip.core.runtime.session import DEFAULTS
 
     diff = [f"{k}={plugins[k]}" for k in STACK_KINDS if plugins.get(k, DEFAULTS[k]) != DEFAULTS[k]]
-    diff += [f"{k}.{o}={_option_text(v)}" for k, opts in sorted((options or {}).items()) for o, v in sorted(opts.items())]
+    diff += [f"{k}.{o}={_option_text(v)}" for k, opts in sorted((options or {}).items())
+             for o, v in sorted(opts.items())]
     return ",".join(diff) if diff else "reference"
 
 

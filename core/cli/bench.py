@@ -281,7 +281,8 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     """The full bench; returns (JSON-able figures, recorded problems per QP plugin).
 
     Figures: ``backend``, ``scenario``, ``plugins``, ``duration_s``, ``control_ticks``,
-    ``fell``, ``error``, ``plugin_options`` (``options``: ``{kind: {option: value}}``), ``timing`` (:func:`~flatslip.core.runtime.telemetry.layer_summary`),
+    ``fell``, ``error``, ``plugin_options`` (``options``: ``{kind: {option: value}}``), ``timing``
+    (:func:`~flatslip.core.runtime.telemetry.layer_summary`),
     ``cpu`` (the loop's process CPU time and sim time / CPU time: the real-time factor the
     loop would have on an otherwise idle core), ``qp`` (``{plugin: {"problems", "n_vars",
     "solvers": compare_solvers(...)}}``),
@@ -313,7 +314,8 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     groups: dict[str, list[RecordedQP]] = {}
     if qp_duration > 0:
         short = scenario.with_overrides(duration=min(qp_duration, scenario.duration))
-        groups = {k: spread(v, qp_problems) for k, v in record_run_qps(short, names, short.duration, registry, options).items()}
+        recorded = record_run_qps(short, names, short.duration, registry, options)
+        groups = {k: spread(v, qp_problems) for k, v in recorded.items()}
         for plugin, problems in groups.items():
             figures["qp"][plugin] = {"problems": len(problems),
                                      "n_vars": sorted({p.n for p in problems}),

@@ -194,7 +194,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"--video must name an .mp4 file, got {args.video!r}")
     if args.html and not str(args.html).lower().endswith((".html", ".htm")):
         raise InvalidInputError(f"--html must name an .html file, got {args.html!r}")
-    out = Path(args.out) if args.out else Path("runs") / f"{names['backend']}-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / f"{names['backend']}-{scenario.name}-{stamp}"
     prepare_out(out, args.overwrite)
     wall0 = time.perf_counter()
 
@@ -231,7 +232,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.video and status not in (130, 143):
         from flatslip.core.analysis.replay import render_video
 
-        path = render_video(out, args.video, progress=None if args.quiet else frame_progress("video", wall=time.perf_counter()))
+        path = render_video(out, args.video, progress=None if args.quiet else frame_progress("video"))
         if not args.quiet:
             print(file=sys.stderr)
         print(f"  video: {path}")

@@ -125,7 +125,7 @@ def run_template(args: argparse.Namespace) -> int:
         def fmt(v, unit):
             return "n/a" if v is None or v != v else f"{v:.3f} {unit}"
 
-        print(f"{scenario.name}: {'fell at %.2f s' % result.fall_time if result.fell else 'did not fall'}, "
+        print(f"{scenario.name}: {f'fell at {result.fall_time:.2f} s' if result.fell else 'did not fall'}, "
               f"{metrics['n_stances']} stances, flight speed error {fmt(metrics['flight_vx_error_mps'], 'm/s')}, "
               f"apex error {fmt(metrics['apex_error_m'], 'm')}, {metrics['realtime_factor']:.1f}x real time -> {out}")
     else:

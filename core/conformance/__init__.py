@@ -282,9 +282,9 @@ def resolve(component, kind: str | None = None, registry=None, options: dict | N
             raise InvalidInputError(f"{component.__name__} is not a flatslip component: subclass one of "
                                     f"{', '.join(c.__name__ for c in _ABC.values())}")
         name = _registered_name(reg, k, lambda f: f is component) or getattr(component, "name", "") or component.__name__
-        from flatslip.core.registry import ComponentInfo as _Info, check_options
+        from flatslip.core.registry import check_options
 
-        check_options(_Info(k, name, component, None, None), options)
+        check_options(ComponentInfo(k, name, component, None, None), options)
         subject = Subject(k, name, component, _is_registered(reg, k, name, component) and not options,
                           registry=reg, options=options)
         if options:

@@ -130,8 +130,9 @@ class PlacoDynamicsWBC(WholeBodyController):
                 f"wbc 'placo_dynamics' has no option {unknown[0]!r}{did_you_mean(unknown[0], valid)}; "
                 f"accepted options: {', '.join(valid)}"
             )
+        defaults = {"fixed_base": False, "torque_cost": 0.0, **{f.name: f.default for f in fields(WBCSettings)}}
         check_option_values("wbc 'placo_dynamics'", {"fixed_base": fixed_base, "torque_cost": torque_cost, **gains},
-                            {"fixed_base": False, "torque_cost": 0.0, **{f.name: f.default for f in fields(WBCSettings)}})
+                            defaults)
         if not (math.isfinite(torque_cost) and torque_cost >= 0):
             raise InvalidInputError(f"placo_dynamics: torque_cost must be finite and >= 0, got {torque_cost!r}")
         import pinocchio as pin
