@@ -57,7 +57,15 @@ def cmd_check(args: argparse.Namespace) -> int:
         backends = [b.strip() for b in args.backends.split(",") if b.strip()]
         unknown = sorted(set(backends) - set(installed_backends()))
         if unknown:
-            raise InvalidInputError(f"unknown backends {unknown}; installed backends: {', '.join(installed_backends())}")
+            import os
+
+            from flatslip.core.errors import did_you_mean
+            from flatslip.core.registry import LOAD_ONLY_ENV
+
+            only = os.environ.get(LOAD_ONLY_ENV)
+            note = f" ({LOAD_ONLY_ENV}={only} loads only those distributions)" if only else ""
+            raise InvalidInputError(f"unknown backend {unknown[0]!r}{did_you_mean(unknown[0], installed_backends())}; "
+                                    f"installed backends: {', '.join(installed_backends()) or 'none'}{note}")
 
     def show(res) -> None:
         if args.json:

@@ -94,7 +94,12 @@ def _summary(comp, report: Path) -> str:
     lines = [f"flatslip compare: {comp.scenario.name} on {', '.join(comp.runs)}"]
     for b, r in comp.runs.items():
         m = r.metrics
-        lines.append(f"  {b}: fell {m.get('fell')}, stances {m.get('n_stances')}, passed {m.get('passed')}")
+        fell = f"fell at {m['fall_time_s']:.2f} s" if m.get("fell") and m.get("fall_time_s") is not None else (
+            "fell" if m.get("fell") else "did not fall")
+        failed = [c["name"] for c in m.get("criteria", []) if not c["passed"]]
+        verdict = "every criterion passed" if m.get("passed") else (
+            f"failed: {', '.join(failed)}" if failed else "not judged")
+        lines.append(f"  {b}: {fell}, {m.get('n_stances')} stances, {verdict}")
     for (a, b), d in comp.differences.items():
         s = d.summary()
 
