@@ -79,7 +79,7 @@ def test_template_takes_options_and_refuses_layers_it_does_not_run(tmp_path, cap
                      "--out", str(tmp_path / "t")]) == 0
     assert json.loads((tmp_path / "t" / "metrics.json").read_text())["plugin_options"] == {"mpc": {"fz_min": 5.0}}
     assert cli.main(["template", "--set", "wbc.com_kp=1", "--out", str(tmp_path / "u")]) == 2
-    assert "builds no wbc" in capsys.readouterr().err
+    assert "takes no wbc options" in capsys.readouterr().err
     assert cli.main(["template", "--set", "mpc.fz_min=\"x\"", "--out", str(tmp_path / "u")]) == 2
     assert "accepted options: state_weights" in capsys.readouterr().err
 

@@ -125,8 +125,8 @@ def stack_from_args(args: argparse.Namespace, kinds=KINDS, fixed: dict | None = 
     command = getattr(args, "command", None) or "this command"
     for kind in cli_options:
         if kind not in kinds:
-            raise InvalidInputError(f"--set {kind}.…: flatslip {command} builds no {kind}; it builds "
-                                    f"{', '.join(kinds)}")
+            raise InvalidInputError(f"--set {kind}.…: flatslip {command} takes no {kind} options (it runs no "
+                                    f"{kind} of its own); it takes options for {', '.join(kinds)}")
     names = {}
     for kind in kinds:
         given = getattr(args, kind, None)

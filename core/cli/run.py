@@ -2,7 +2,8 @@
 
 Writes into ``--out`` (default ``runs/<backend>-<scenario>-<time>``):
 
-* ``metrics.json``: ``backend``, ``scenario``, ``plugins`` (kind -> name), ``duration_s``,
+* ``metrics.json``: ``backend``, ``scenario``, ``plugins`` (kind -> name), ``plugin_options``
+  (kind -> {option: value}, from ``--set`` and ``--stack``), ``strict``, ``duration_s``,
   ``fell``, ``fall_time_s``, ``fall_reason``, ``n_stances``, ``flight_vx_error_mps``,
   ``apex_error_m``, ``max_lateral_drift_m``, ``max_yaw_drift_rad``, ``realtime_factor``,
   ``timing_ms`` (per layer: p50, p99, max), ``timing`` (per-layer statistics and deadline
