@@ -281,7 +281,8 @@ def check_option_values(owner: str, options: dict[str, Any], defaults: dict[str,
     """Raise :class:`InvalidInputError` when an option's value has another type than its default.
 
     Only defaults of a plain type are checked (bool, int, float, str; an int is a valid float,
-    a bool is no number); options without a default or with a None default take anything. A
+    a bool is no number); options without a default or with a None default take anything, and a
+    None value is left to the component. A
     component whose factory takes ``**options`` calls this itself with its own defaults.
 
     Args:
@@ -298,7 +299,7 @@ def check_option_values(owner: str, options: dict[str, Any], defaults: dict[str,
 
     for key, value in options.items():
         want = kind_of(defaults.get(key))
-        if want is None:
+        if want is None or value is None:  # None: the component decides (often "its default")
             continue
         got = kind_of(value)
         ok = got is want or (want is float and got is int)
