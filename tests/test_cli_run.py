@@ -165,8 +165,8 @@ def test_help_documents_the_exit_statuses():
 def test_sigterm_outside_the_loop_still_exits_143(tmp_path, monkeypatch, capsys):
     """SIGTERM while the stack is built or the final files and figures are written (outside the
     runner's loop) is still exit status 143, not Ctrl-C's 130."""
-    from flatslip.core.cli import run as cli_run
     from flatslip.core.cli import main
+    from flatslip.core.cli import run as cli_run
 
     def terminated(*args, **kwargs):
         raise KeyboardInterrupt("SIGTERM")  # what cmd_run's SIGTERM handler raises
@@ -183,10 +183,10 @@ def test_sigterm_outside_the_loop_still_exits_143(tmp_path, monkeypatch, capsys)
 
 
 def test_default_sensor_noise_leaves_a_ground_truth_run_unchanged():
-    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.sensors import SensorNoise
+    from flatslip.core.runtime.session import run_scenario
 
     sc = load_scenario("fixed-speed").with_overrides(duration=0.6)
     logs = [run_scenario(sc, {}, plots=False, perturbations=Perturbations(sensor_noise=noise), seed=seed)[2]

@@ -16,8 +16,6 @@ import sys
 import numpy as np
 import pytest
 
-from flatslip.core.errors import InvalidInputError
-from flatslip.core.runtime.scenarios import load_scenario
 from flatslip.core.analysis.sweep import (
     AXES,
     DIRECTIONS,
@@ -28,6 +26,8 @@ from flatslip.core.analysis.sweep import (
     parse_vary,
     recoverable_impulse,
 )
+from flatslip.core.errors import InvalidInputError
+from flatslip.core.runtime.scenarios import load_scenario
 
 SCENARIO = load_scenario("fixed-speed").with_overrides(duration=2.5)
 REF = ({"wbc": "tsc_qp"},)

@@ -12,7 +12,8 @@ means GLFW, which needs a display. This module sets ``MUJOCO_GL=egl`` (``setdefa
 the user chose wins) when it is imported, which helps only if that happens before anything
 imports ``mujoco`` (the MuJoCo backend does). The ``flatslip`` command sets it too: its
 ``compare`` and ``replay`` modules do at import, and the CLI imports every command module to
-build its parser before any command runs (checked: ``mujoco`` is not imported by then). When ``mujoco`` was already imported with GLFW and there is no display (measured on
+build its parser before any command runs (checked: ``mujoco`` is not imported by then). When
+``mujoco`` was already imported with GLFW and there is no display (measured on
 this machine: ``mujoco.Renderer`` then fails with "an OpenGL platform library has not been
 loaded into this process"), :func:`open_renderer` builds the renderer with MuJoCo's own EGL
 context class instead (``mujoco.egl.GLContext``), so a Python session that ran a simulation
@@ -44,9 +45,9 @@ import json  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
+from collections.abc import Iterator, Mapping  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Iterator, Mapping  # noqa: E402
 
 import numpy as np  # noqa: E402
 

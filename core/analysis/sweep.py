@@ -206,7 +206,8 @@ AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("friction", "float", "", 0.0, 5.0, low_open=True, default=None, help="ground friction coefficient"),
     Axis("payload", "float", "kg", -40.0, 40.0, default=0.0,
          help="mass added to the base (negative: a lighter base; the backend bounds it)"),
-    Axis("sensor_noise", "float", "", 0.0, 100.0, default=1.0, help="scale of SensorNoise.default() (1: the noise flatslip run applies)"),
+    Axis("sensor_noise", "float", "", 0.0, 100.0, default=1.0,
+         help="scale of SensorNoise.default() (1: the noise flatslip run applies)"),
     Axis("state_noise", "float", "", 0.0, 100.0, default=0.0, help="scale of the estimated-state noise"),
     Axis("delay", "float", "s", 0.0, 0.1, default=0.0, help="actuation delay"),
     Axis("seed", "int", "", 0, 2**31 - 1, default=None, help="seed of the run's noise"),
@@ -1019,7 +1020,8 @@ def ineffective_axes(spec: SweepSpec, records: list[dict]) -> list[tuple[str, st
     for axis in [n for n in spec.axes if not AXES[n].push]:
         ignore = {axis, "seed"} if axis in ("sensor_noise", "state_noise") else {axis}
         for (stack, backend), recs in _group(records, lambda r: (r["stack"], r["backend"])).items():
-            groups = _group(recs, lambda r, ignore=ignore: tuple(str(v) for k, v in sorted(r["params"].items()) if k not in ignore))
+            groups = _group(recs, lambda r, ignore=ignore: tuple(str(v) for k, v in sorted(r["params"].items())
+                                                                 if k not in ignore))
             compared = [g for g in groups.values() if len({str(r["params"][axis]) for r in g}) > 1]
             if compared and all(len({r.get("log_digest") for r in g}) == 1 and g[0].get("log_digest")
                                 for g in compared):

@@ -3,7 +3,8 @@
 Two parts, both on the chosen stack and backend:
 
 1. **Layer timing.** The scenario runs closed loop with the same components and loop as
-   ``flatslip run`` (without sensor noise, perturbations or periodic flushes); every layer's compute time per call is summarised by
+   ``flatslip run`` (without sensor noise, perturbations or periodic flushes); every layer's compute time
+   per call is summarised by
    :func:`flatslip.core.runtime.telemetry.layer_summary` (median, p99, max in ms, calls, deadline
    misses against the layer's period) with the loop's real-time factor.
 2. **QP backends.** A second, shorter run records the QPs that every plugin solves through
@@ -221,8 +222,8 @@ def compare_solvers(problems: list[RecordedQP], solvers: list[str] | None = None
 
 # -- the bench ------------------------------------------------------------------------------------
 def _build(names: dict, scenario, registry=None, options: dict | None = None):
-    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.core.control.controller import build_controller
+    from flatslip.core.runtime.session import DEFAULTS, build_stack, initial_state
     from flatslip.models import load_robot
 
     names = {**DEFAULTS, **names}
@@ -258,8 +259,8 @@ def record_run_qps(scenario, names: dict, duration: float, registry=None,
                    options: dict | None = None) -> dict[str, list[RecordedQP]]:
     """Run ``scenario`` for ``duration`` s recording every DenseQP solve; returns the problems
     grouped by the plugin that solved them (``"wbc:tsc_qp"``, ``"mpc:srb_convex"``, ...)."""
-    from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.runtime.runner import simulate
+    from flatslip.core.runtime.session import DEFAULTS
 
     names = {**DEFAULTS, **names}
     _, comps, controller, state0 = _build(names, scenario, registry, options)

@@ -55,8 +55,8 @@ import sys
 import time
 from pathlib import Path
 
-from flatslip.core.cli._progress import frame_progress, progress_line
 from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
+from flatslip.core.cli._progress import frame_progress, progress_line
 from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.session import (
@@ -66,7 +66,6 @@ from flatslip.core.runtime.session import (
     run_scenario,
     sensor_noise_from,
 )
-
 
 _EPILOG = "exit status:\n" + "\n".join(f"  {k:>3}  {v}" for k, v in EXIT_STATUS.items()) + """
 

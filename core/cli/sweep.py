@@ -31,8 +31,8 @@ from flatslip.core.errors import InvalidInputError
 
 def add_parser(subparsers) -> None:
     """Register the ``sweep`` subcommand."""
-    from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.analysis.sweep import AXES, EXECUTORS
+    from flatslip.core.runtime.session import DEFAULTS
 
     names = ", ".join(f"{a.name} ({a.help}; {a.valid()})" for a in AXES.values())
     p = subparsers.add_parser(
@@ -80,9 +80,8 @@ def add_parser(subparsers) -> None:
 def spec_from_args(args: argparse.Namespace):
     """The :class:`~flatslip.core.analysis.sweep.SweepSpec` of the command line (bad input raises
     :class:`InvalidInputError`)."""
-    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.analysis.sweep import STACK_KINDS, SweepSpec, parse_vary
-
+    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.session import DEFAULTS, parse_set_options
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)

@@ -30,7 +30,7 @@ import numpy as np
 
 from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
 from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
-from flatslip.core.errors import FlatslipError, InvalidInputError, UnknownComponentError
+from flatslip.core.errors import FlatslipError
 
 #: The layers the template runs (no WBC, estimator or simulator backend: the SRB model is the plant).
 PLANNING_KINDS = ("stance_planner", "foothold_planner", "mpc")
@@ -84,8 +84,8 @@ def _load_robot():
 def run_template(args: argparse.Namespace) -> int:
     """Run the template loop and write its outputs; returns the exit status."""
     from flatslip.core.analysis.metrics import compute_metrics, timing_summary
-    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.numerics.srb import run_reduced_order
+    from flatslip.core.runtime.scenarios import load_scenario
 
     scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
     names, options = stack_from_args(args, PLANNING_KINDS)

@@ -50,10 +50,11 @@ import copy
 import inspect
 import math
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
-from typing import Any, Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -410,7 +411,7 @@ class Check:
     """
 
     name: str
-    func: Callable[["CheckContext"], None]
+    func: Callable[[CheckContext], None]
     requires: frozenset = frozenset()
     backend: str | None = None
     slow: bool = False
@@ -767,8 +768,8 @@ def _pin() -> _Pin:
 @lru_cache(maxsize=1)
 def canonical_scenarios() -> CanonicalScenarios:
     """The kit's scenarios for the installed robot model (computed once)."""
-    from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.numerics.slip import SlipParams, passive_fixed_point, simulate_passive_stance
+    from flatslip.core.runtime.scenarios import load_scenario
 
     robot = _robot()
     pin = _pin()
@@ -1513,7 +1514,10 @@ def check_mpc_prediction_is_physical(ctx: CheckContext) -> None:
             a = F[k].sum(axis=0) / problem.mass - np.array([0.0, 0.0, GRAVITY])
             p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
             feet = np.asarray(problem.foot_pos)[k]
-            x = solve_ivp(lambda t, y: srb_dynamics(y, F[k], feet, params), (0.0, dt), x, rtol=1e-8, atol=1e-10).y[:, -1]
+            def rhs(t, y, force=F[k], feet=feet, params=params):
+                return srb_dynamics(y, force, feet, params)
+
+            x = solve_ivp(rhs, (0.0, dt), x, rtol=1e-8, atol=1e-10).y[:, -1]
             ctx.expect(np.abs(X[k + 1, 3:6] - p).max() <= 5e-3 and np.abs(X[k + 1, 9:12] - v).max() <= 5e-2,
                        f"at {label}: predicted CoM at step {k + 1} ({X[k + 1, 3:6]} m, {X[k + 1, 9:12]} m/s) is not "
                        f"what the planned forces give ({p} m, {v} m/s): forces in N, dt in s, gravity -z")

@@ -57,9 +57,9 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_shape, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
-from flatslip.core.registry import check_option_values
 from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
+from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState, WBCCommand, WBCOutput
 
