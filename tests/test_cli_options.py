@@ -132,3 +132,15 @@ def test_run_help_documents_strict_and_the_stack_file():
     proc = flatslip("run", "--help")
     assert proc.returncode == 0
     assert "--strict" in proc.stdout and "--stack" in proc.stdout and "  5  a pass criterion failed" in proc.stdout
+
+
+def test_check_takes_the_stack_files_options_of_its_kind(tmp_path, capsys):
+    stack = tmp_path / "stack.toml"
+    stack.write_text('[wbc]\nname = "tsc_qp"\noptions = { com_kp = 80.0 }\n[mpc.options]\nfz_min = 1.0\n')
+    assert cli.main(["check", "tsc_qp", "--no-smoke", "--stack", str(stack)]) == 0
+    assert "options com_kp=80.0" in capsys.readouterr().out  # the mpc's options are not the checked wbc's
+    stack.write_text('[wbc.options]\ncom_kp = "stiff"\n')
+    assert cli.main(["check", "tsc_qp", "--no-smoke", "--stack", str(stack)]) == 2
+    assert "'com_kp' must be a float" in capsys.readouterr().err
+    assert cli.main(["check", "tsc_qp", "--no-smoke", "--set", "mpc.fz_min=1"]) == 2
+    assert "checks a wbc" in capsys.readouterr().err
