@@ -114,8 +114,9 @@ def test_strict_turns_a_failed_criterion_into_its_own_exit_status(tmp_path, caps
     assert strict["status"] == 5 and strict["strict"] and strict["status_meaning"] == EXIT_STATUS[5]
     out = capsys.readouterr().out
     assert "[FAIL]" in out and "exit status 5" in out
-    # A run whose criteria all pass (1 s: enough stances to alternate) is 0 under --strict too.
-    assert cli.main(["run", "--duration", "1.0", "--no-plots", "--quiet", "--strict",
+    # A run whose criteria all pass (1.6 s: stances alternate, and flights 1 s after the start are
+    # settled enough to judge) is 0 under --strict too.
+    assert cli.main(["run", "--duration", "1.6", "--no-plots", "--quiet", "--strict",
                      "--out", str(tmp_path / "ok")]) == 0
     assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["passed"]
 
