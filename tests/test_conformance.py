@@ -168,6 +168,20 @@ class ForcePerKgPlanner(FlatSlipPlanner):
         return replace(p, force=p.force / self.params.mass)
 
 
+class MillisecondStancePlanner(FlatSlipPlanner):
+    """Declares its nominal stance time in ms instead of s."""
+
+    def nominal_stance_time(self, command):
+        return 1e3 * super().nominal_stance_time(command)
+
+
+class PositionalOnlyFootholds(RaibertPlanner):
+    """foothold() without the keywords the stack passes in stance."""
+
+    def foothold(self, state, command, foot):
+        return super().foothold(state, command, foot)
+
+
 class SwingForceMPC(SRBConvexMPC):
     """Puts a force on the swing foot."""
 
@@ -225,6 +239,8 @@ class StaleDeviation(RaibertPlanner):
     (BackwardPlanner, {"check_foothold_speed_feedback"}),
     (UncheckedPlanner, {"check_foothold_bad_input"}),
     (ForcePerKgPlanner, {"check_plan_force_is_slip_dynamics"}),
+    (MillisecondStancePlanner, {"check_stance_planner_declares_its_template"}),
+    (PositionalOnlyFootholds, {"check_foothold_accepts_the_stance_keywords"}),
     (SwingForceMPC, {"check_mpc_swing_forces_zero", "check_mpc_prediction_is_physical"}),
     (InflatedForceMPC, {"check_mpc_prediction_is_physical"}),
     (LocalVelocityBackend, {"check_backend_reset_roundtrip", "check_backend_model_consistent"}),

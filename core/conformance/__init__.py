@@ -1028,6 +1028,46 @@ def check_plan_types_and_shapes(ctx: CheckContext) -> None:
 
 
 @_check("stance_planner")
+def check_stance_planner_declares_its_template(ctx: CheckContext) -> None:
+    """What the stack and foothold planners read from a stance planner (StancePlanner's declared
+    members): ``params`` with a rest length in m, ``nominal_stance_time`` in s, ``target`` as a
+    SagittalState, and ``nominal_touchdown_angle`` as rad or None."""
+    planner = _new(ctx)
+    command = ctx.sc.command
+    params = getattr(planner, "params", None)
+    l0 = getattr(params, "rest_length", None)
+    ctx.expect(isinstance(l0, (float, int)) and 0.1 < l0 < 2.0,
+               f"params.rest_length must be the SLIP leg's rest length in m (0.1 to 2), got {l0!r} "
+               f"(params = {params!r})")
+    t_st = ctx.call("nominal_stance_time(command)", planner.nominal_stance_time, command)
+    ctx.expect(isinstance(t_st, (float, int)) and 0.05 < t_st < 1.0,
+               f"nominal_stance_time() must be a stance of this robot in s (0.05 to 1), got {t_st!r}")
+    target = ctx.call("target(command)", planner.target, command)
+    ctx.expect(isinstance(target, SagittalState) and all(math.isfinite(v) for v in
+                                                          (target.x, target.z, target.xd, target.zd)),
+               f"target() must return a finite SagittalState (the desired lift-off), got {target!r}")
+    angle = ctx.call("nominal_touchdown_angle(command)", planner.nominal_touchdown_angle, command)
+    ctx.expect(angle is None or (isinstance(angle, (float, int)) and abs(angle) < math.pi / 2),
+               f"nominal_touchdown_angle() must be None or an angle in (-pi/2, pi/2) rad, got {angle!r}")
+
+
+@_check("foothold_planner")
+def check_foothold_accepts_the_stance_keywords(ctx: CheckContext) -> None:
+    """foothold() takes the keywords FootholdPlanner declares (``stance_plan``, ``time_to_liftoff``),
+    which the stack passes in stance, and ``reset()``, which it calls when a run starts."""
+    planner = _new(ctx)
+    try:
+        params = inspect.signature(planner.foothold).parameters
+    except (TypeError, ValueError):
+        params = None
+    if params is not None and not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        missing = [k for k in ("stance_plan", "time_to_liftoff") if k not in params]
+        ctx.expect(not missing, f"foothold() must accept the keyword(s) {missing} (FootholdPlanner.foothold's "
+                                f"signature); the stack passes them in stance")
+    ctx.call("reset()", planner.reset)
+
+
+@_check("stance_planner")
 def check_plan_finite(ctx: CheckContext) -> None:
     """Every number of the plan is finite."""
     planner = _new(ctx)
@@ -1212,18 +1252,12 @@ def _foothold(ctx: CheckContext, planner, state: CentroidalState, foot: int, com
     command = command or ctx.sc.command
     kwargs = {}
     if np.any(state.contact):
-        try:
-            params = inspect.signature(planner.foothold).parameters
-        except (TypeError, ValueError):
-            params = {}
-        if "stance_plan" in params:
-            # What the stack passes in stance: the current plan from the touchdown.
-            td = SagittalState(float(state.com_pos[0] - state.foot_pos[0, 0]), float(state.com_pos[2]),
-                               float(state.com_vel[0]), float(state.com_vel[2]))
-            plan = _reference_stance_planner().plan(ctx.sc.touchdown if state.t == 0 else td, command)
-            kwargs["stance_plan"] = plan
-        if "time_to_liftoff" in params:
-            kwargs["time_to_liftoff"] = max(ctx.sc.fixed_point.stance_time - state.t, 0.0)
+        # What the stack passes in stance (FootholdPlanner.foothold's declared keywords): the
+        # current plan from the touchdown and the remaining stance time.
+        td = SagittalState(float(state.com_pos[0] - state.foot_pos[0, 0]), float(state.com_pos[2]),
+                           float(state.com_vel[0]), float(state.com_vel[2]))
+        kwargs["stance_plan"] = _reference_stance_planner().plan(ctx.sc.touchdown if state.t == 0 else td, command)
+        kwargs["time_to_liftoff"] = max(ctx.sc.fixed_point.stance_time - state.t, 0.0)
     fh = ctx.call(f"foothold({label or 'state'}, foot={foot})", planner.foothold, state, command, foot, **kwargs)
     ctx.expect(isinstance(fh, Foothold), f"foothold() must return a Foothold, got {type(fh).__name__}")
     return fh
