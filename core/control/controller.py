@@ -52,14 +52,41 @@ class SwingConfig:
     Attributes:
         blend_time: Time over which a swing foot's horizontal reference moves from its
             lift-off point to the planned foothold, s. The target itself keeps moving as the
-            foothold planner re-plans; the blend only removes the jump at lift-off.
+            foothold planner re-plans; the blend only removes the jump at lift-off. A foot
+            that lifts off to step again at once (two stances on one foot) has only the
+            flight: its blend lasts at most ``blend_fraction`` of the predicted time to its
+            touchdown (after the 6.5 N·s push at 0.1 of a stance that flight lasted 0.095 s,
+            and with the full blend the foot landed 0.14 m short of its foothold).
+        blend_fraction: See ``blend_time``.
         max_speed: Largest swing-foot velocity reference, m/s.
         max_acceleration: Largest swing-foot feedforward acceleration, m/s².
     """
 
     blend_time: float = 0.15
+    blend_fraction: float = 0.6
     max_speed: float = 4.0
     max_acceleration: float = 30.0
+
+
+@dataclass
+class ExtensionRelease:
+    """Early lift-off of a stance leg that runs out of extension (not in the paper).
+
+    The stance planner's SLIP leg lies in the sagittal plane. When the CoM moves sideways over
+    and past the stance foot (a lateral push toward the stance foot's side), the real hip-to-
+    foot distance outgrows the leg before the planned lift-off: the knee then straightened at
+    27 rad/s into its lower stop during the 6.5 N·s push at 0.1 of a stance, and the impact
+    gave the base 1.2 rad/s of roll and 1.8 rad/s of pitch in 6 ms. The stance is therefore
+    released (the foot becomes a swing foot) once the CoM rises and the knee is closer to its
+    lower stop than the distance it needs to stop at ``deceleration`` plus ``margin``.
+
+    Attributes:
+        deceleration: Braking acceleration of the knee assumed for the stop distance, rad/s².
+        margin: Extra distance to the knee's lower stop, rad.
+    """
+
+    deceleration: float = 1000.0
+    margin: float = 0.05
 
 
 @dataclass
@@ -184,8 +211,14 @@ class RunningController:
     """
 
     def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
-                 swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None):
+                 swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None,
+                 extension_release: ExtensionRelease | None = None):
         self.robot = robot
+        self.extension_release = extension_release or ExtensionRelease()
+        knees = [i for i, name in enumerate(robot.joint_names) if name.endswith("knee")]
+        self._knee = knees if len(knees) == 2 else None
+        #: (t, foot) of every stance released early by :class:`ExtensionRelease`.
+        self.released: list[tuple[float, int]] = []
         self.stack = stack
         self.wbc = wbc
         self.command = command
@@ -205,6 +238,7 @@ class RunningController:
         self._tick_times: list[float] = []
         self._swing_start = np.zeros((2, 3))
         self._swing_t0 = np.full(2, -math.inf)
+        self._swing_blend = np.full(2, self.swing.blend_time)
         self._was_stance = np.zeros(2, bool)
         self._prev_pos: np.ndarray | None = None
         self._prev_vel = np.zeros((2, 3))
@@ -286,6 +320,7 @@ class RunningController:
         governed = self._governed(self._cmd)
         command = self.stack.tick(centroidal, self._adapted(governed))
         self._adapt_speed(centroidal, governed)
+        command = self._release_extended(estimate, centroidal, command)
         command = self._shape_swing(centroidal, command)
         self.last_command = command
         t0 = time.perf_counter()
@@ -318,6 +353,42 @@ class RunningController:
         out = self.stack.drain_faults() + self._faults
         self._faults = []
         return sorted(out, key=lambda f: f.t)
+
+    # -- early lift-off ------------------------------------------------------------------------
+    def _release_extended(self, estimate: EstimatedState, state: CentroidalState, command: WBCCommand) -> WBCCommand:
+        """Release a stance foot whose knee is about to hit its lower stop (:class:`ExtensionRelease`)."""
+        if self._knee is None or state.com_vel[2] <= 0.0:
+            return command
+        stance = np.asarray(command.stance, bool)
+        if not stance.any():
+            return command
+        cfg = self.extension_release
+        q, qd = estimate.state.q, estimate.state.qd
+        lower = np.asarray(self.robot.joint_lower, float)
+        out = None
+        for foot in (0, 1):
+            if not stance[foot]:
+                continue
+            j = self._knee[foot]
+            closing = min(float(qd[j]), 0.0)
+            if q[j] - lower[j] < closing * closing / (2.0 * cfg.deceleration) + cfg.margin:
+                if out is None:
+                    out = stance.copy()
+                out[foot] = False
+                self.released.append((float(state.t), foot))
+        if out is None:
+            return command
+        forces = np.array(command.forces, float)
+        feet = np.array(command.foot_pos, float)
+        stack = self.stack
+        for foot in (0, 1):
+            if stance[foot] and not out[foot]:
+                forces[foot] = 0.0
+                # Up off the ground; toward the foothold when this foot steps next.
+                if foot == stack.next_foot and stack.foothold is not None:
+                    feet[foot] = np.asarray(stack.foothold.position, float)
+                feet[foot, 2] = stack.config.swing_clearance
+        return replace(command, stance=out, forces=forces, foot_pos=feet)
 
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
@@ -418,11 +489,15 @@ class RunningController:
             if started[i]:
                 self._swing_start[i] = state.foot_pos[i]
                 self._swing_t0[i] = state.t
+                T = self.swing.blend_time
+                fh = self.stack.foothold
+                if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
+                    T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
+                self._swing_blend[i] = T
         pos = np.array(command.foot_pos, float)
-        T = self.swing.blend_time
         swinging = [i for i in (0, 1) if not in_stance[i]]
         for i in swinging:
-            s = (state.t - self._swing_t0[i]) / T
+            s = (state.t - self._swing_t0[i]) / self._swing_blend[i]
             if s < 1.0:
                 h, _, _ = min_jerk(s)
                 pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
@@ -460,4 +535,4 @@ def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, w
     return RunningController(robot, stack, wbc, command, swing, speed_adaptation)
 
 
-__all__ = ["FLIGHT", "RunningController", "SpeedAdaptation", "SwingConfig", "build_controller"]
+__all__ = ["FLIGHT", "ExtensionRelease", "RunningController", "SpeedAdaptation", "SwingConfig", "build_controller"]

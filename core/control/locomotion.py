@@ -173,6 +173,10 @@ class LocomotionConfig:
             triggers the foothold planner and the MPC at once (a push).
         lateral_reference: The MPC's constant lateral CoM reference: ``"current"`` (the CoM's
             lateral position when the MPC is solved) or ``"line"`` (the running line).
+        crossover_limit: How far past the CoM's predicted touchdown position, m, toward the
+            other foot's side, the next foot may be asked to land before the foot on that side
+            steps instead (two stances on one foot; module docstring, "Lateral balance").
+            None always alternates.
     """
 
     horizon: float = 0.4
@@ -189,6 +193,7 @@ class LocomotionConfig:
     lateral_reference: str = "current"
     waiting_foot_margin: float = 0.07
     disturbance_threshold: float = 0.1
+    crossover_limit: float | None = 0.09
 
 
 class ModeOrganizer:
@@ -311,6 +316,9 @@ class LocomotionStack:
         self._next_plan_exact: tuple[tuple, StancePlan] | None = None
         self._t_last_tick: float | None = None
         self._last_flight_velocity: tuple[float, np.ndarray] | None = None
+        self._same_foot = False
+        #: (t, foot) of every decision to step again with the foot that was last in stance.
+        self.same_foot_steps: list[tuple[float, int]] = []
 
     # -- failures ---------------------------------------------------------------------------
     def _fault(self, t: float, layer: str, exc: BaseException | None, fallback: str,
@@ -373,6 +381,7 @@ class LocomotionStack:
         self.t_touchdown = state.t
         self.stance_pos[foot] = np.asarray(state.foot_pos[foot], float)
         self.next_foot = 1 - foot
+        self._same_foot = False
         td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
         if math.hypot(td.x, td.z) > self.rest_length:
             # The foot met the ground while the sagittal leg was still longer than l0 (0.6 mm
@@ -389,6 +398,17 @@ class LocomotionStack:
                 v = start[3:] + np.array([0.0, 0.0, -g * tau])
                 td = self._sagittal(p, v, self.stance_pos[foot], command)
                 self.t_touchdown = state.t + tau
+        elif math.hypot(td.x, td.z) < self.rest_length:
+            # The foot met the ground with the sagittal leg already shorter than l0. The SLIP
+            # leg's spring is the whole leg, lateral offset included: after a sideways step
+            # (0.18 m to the side after the lateral push) the foot lands with the 3D leg at
+            # or beyond l0 while its sagittal projection is 1-2 cm short, and a plan from that
+            # state starts with the spring compressed: a force step the robot cannot make
+            # at touchdown (all three leg joints saturated, the base pitched 23 deg in 20 ms).
+            # A contact carries no force when it begins, so the stance is planned from the
+            # sagittal leg at l0 (the CoM state scaled along the leg, the velocity kept).
+            scale = self.rest_length / max(math.hypot(td.x, td.z), 1e-9)
+            td = SagittalState(td.x * scale, td.z * scale, td.xd, td.zd)
         t0 = time.perf_counter()
         try:
             self.plan = self._checked_plan(self.stance_planner.plan(td, command))
@@ -503,8 +523,42 @@ class LocomotionStack:
         self.timings.foothold_planner.append(time.perf_counter() - t0)
         if fh is None:
             return
+        if fh is not self.foothold and self._crossover(query, fh, self.next_foot, t_offset, command) > (
+                self.config.crossover_limit if self.config.crossover_limit is not None else math.inf) \
+                and not self._same_foot:
+            # The next foot would have to cross far over to the other side: the foot on that
+            # side steps again instead (module docstring, "Lateral balance").
+            other = 1 - self.next_foot
+            try:
+                alt = _checked_foothold(self.foothold_planner.foothold(query, command, other, **extra))
+            except PluginError:
+                raise
+            except (SolverError, FlatslipError) as exc:
+                self.planner_failures += 1
+                self._fault(state.t, "foothold_planner", exc, "the alternating foothold is kept")
+                alt = None
+            except Exception as exc:
+                raise _plugin_exception("foothold_planner", exc) from exc
+            if alt is not None:
+                if t_offset:
+                    alt = Foothold(alt.position, alt.touchdown_angle, alt.time_to_touchdown + t_offset, alt.value)
+                self.next_foot, self._same_foot, fh = other, True, alt
+                self.same_foot_steps.append((float(state.t), other))
         self.foothold = fh
         self.t_foothold = state.t
+
+    def _crossover(self, query: CentroidalState, fh: Foothold, foot: int, t_offset: float,
+                   command: GaitCommand) -> float:
+        """How far ``fh`` lies past the CoM's predicted touchdown position toward the side of
+        the other foot, m (negative: on ``foot``'s own side). The CoM is extrapolated from
+        ``query`` (``t_offset`` s after now) at its lateral velocity."""
+        _, n = self._axes(command)
+        tau = max(float(fh.time_to_touchdown) - t_offset, 0.0)
+        if not math.isfinite(tau):
+            tau = 0.0
+        y_td = float(np.dot(query.com_pos, n)) + float(np.dot(query.com_vel, n)) * tau
+        side = 1.0 if foot == 0 else -1.0
+        return -side * (float(np.dot(fh.position, n)) - y_td)
 
     @staticmethod
     def _time_to_height(z: float, vz: float, h: float, g: float = 9.81) -> float:
@@ -766,6 +820,12 @@ class LocomotionStack:
                     target[2] = max(gap, cfg.swing_clearance)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
+                if self._same_foot:
+                    # The other foot steps twice: this one waits through a stance and a flight
+                    # (0.3 s, 0.3 m of lateral CoM travel after the lateral push), so it waits
+                    # under the CoM rather than where it lifted off (reaching after that point
+                    # straightened the leg into its knee stop in flight and pitched the base).
+                    target[:2] = np.asarray(state.com_pos, float)[:2]
                 if self.foothold is not None:
                     # The foot waiting for its turn keeps to its own side of the next foothold,
                     # so that a crossover step after a lateral push does not hit it (the feet

@@ -154,13 +154,21 @@ class LateralRule:
     side is +1 for the left foot (0) and -1 for the right (1). y_ref is latched from the CoM
     at the first call (or set by ``lateral_reference``) and moves with the commanded lateral
     speed; :meth:`reset` forgets it.
+
+    **Friction bound** (decision; the paper is silent). A point foot pushes along the leg, so a
+    foot |y_foot - y| to the side of a CoM at height h above the ground asks the ground for a
+    lateral force of about |y_foot - y| / h times the normal force. The offset is clipped to
+    ``friction_ratio`` · h (default 0.7 μ: 0.42 with μ = 0.6, about 0.16 m at touchdown): after
+    the 6.5 N·s push at 0.1 of a stance the unclipped rule asked for 0.24 m at h = 0.38 m
+    (a ratio of 0.62, past μ) and the foot slid on landing. The clipped foot still takes
+    0.42 g ≈ 4 m/s² of lateral speed per stance, 0.8 m/s in a 0.19 s stance.
     """
 
     RULES = ("com_line", "hip_offset")
 
     def __init__(self, rule: str = "com_line", robot=None, hip_width: float | None = None,
                  velocity_gain: float | None = None, position_gain: float | None = None,
-                 lateral_reference: float | None = None):
+                 lateral_reference: float | None = None, friction_ratio: float | None = None):
         if rule not in self.RULES:
             raise InvalidInputError(f"lateral_rule must be one of {self.RULES}, got {rule!r}")
         self.rule = rule
@@ -180,6 +188,13 @@ class LateralRule:
         self.position_gain = (0.1 if rule == "com_line" else 0.0) if position_gain is None else float(position_gain)
         self._y_ref = None if lateral_reference is None else float(lateral_reference)
         self._t_ref = None
+        if friction_ratio is None:
+            mu = float(getattr(robot, "mu", 0.6)) if robot is not None else 0.6
+            friction_ratio = 0.7 * mu
+        if not (friction_ratio > 0 and math.isfinite(friction_ratio)):
+            raise InvalidInputError(f"LateralRule: friction_ratio must be a positive ratio of lateral to normal "
+                                    f"force, got {friction_ratio!r}")
+        self.friction_ratio = float(friction_ratio)
 
     def reset(self, lateral_reference: float | None = None) -> None:
         """Forget (or set) the lateral reference line."""
@@ -194,12 +209,19 @@ class LateralRule:
             self._t_ref = float(t)
         return self._y_ref + command.lateral_speed * (t - self._t_ref)
 
-    def place(self, y_td: float, vy: float, t_state: float, y_now: float, command: GaitCommand, foot: int) -> float:
-        """Lateral foot coordinate (along n) for a touchdown with CoM at ``y_td``."""
+    def place(self, y_td: float, vy: float, t_state: float, y_now: float, command: GaitCommand, foot: int,
+              height: float | None = None) -> float:
+        """Lateral foot coordinate (along n) for a touchdown with CoM at ``y_td``, ``height``
+        m above the ground (the offset is clipped to ``friction_ratio · height``; no clip
+        without it)."""
         side = 1.0 if foot == 0 else -1.0
         y_ref = self.reference(t_state, y_now, command)
-        return (y_td + side * self.hip_width + self.velocity_gain * (vy - command.lateral_speed)
-                + self.position_gain * (y_td - y_ref))
+        offset = (side * self.hip_width + self.velocity_gain * (vy - command.lateral_speed)
+                  + self.position_gain * (y_td - y_ref))
+        if height is not None and height > 0:
+            bound = self.friction_ratio * height
+            offset = min(max(offset, -bound), bound)
+        return y_td + offset
 
 
 # --------------------------------------------------------------------------------------
@@ -412,7 +434,7 @@ def foothold_from_angle(flight: Flight, state: CentroidalState, command: GaitCom
     forward = flight.ve * t + l0 * math.sin(angle)
     y_now = float(np.asarray(state.com_pos) @ flight.n)
     y_td = flight.lateral + flight.vn * (t + (flight.t0 if math.isfinite(flight.t0) else 0.0))
-    y_foot = lateral.place(y_td, flight.vn, state.t, y_now, command, foot)
+    y_foot = lateral.place(y_td, flight.vn, state.t, y_now, command, foot, height=l0 * math.cos(angle))
     pos = flight.origin + forward * flight.e
     pos = pos - (pos @ flight.n) * flight.n + y_foot * flight.n
     pos[2] = flight.ground_height
