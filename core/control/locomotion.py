@@ -225,8 +225,15 @@ class ModeOrganizer:
         self.phase = FLIGHT if not ground.any() else (LEFT_STANCE if ground[0] else RIGHT_STANCE)
         self.t_event = state.t
 
-    def update(self, state: CentroidalState) -> tuple[str, int] | None:
-        """Advance the phase; returns ``("touchdown", foot)``, ``("liftoff", foot)`` or None."""
+    def update(self, state: CentroidalState, stance_over: bool = False) -> tuple[str, int] | None:
+        """Advance the phase; returns ``("touchdown", foot)``, ``("liftoff", foot)`` or None.
+
+        ``stance_over``: the current stance has outlasted its plan. Then the other foot
+        landing while the CoM falls is a touchdown even though the stance foot has not left
+        the ground (after a sideways push the stance foot, at the end of its reach, dragged
+        on the ground while the CoM fell past it: without this the stance never ended and the
+        other foot, kept at clearance for a flight that never came, never caught the fall).
+        """
         if state.t - self.t_event < self.min_phase:
             return None
         ground = self.on_ground(state)
@@ -236,6 +243,10 @@ class ModeOrganizer:
                 foot = int(np.argmax(ground))
                 self.phase, self.t_event = foot + 1, state.t
                 return ("touchdown", foot)
+        elif stance_over and vz < 0.0 and ground[2 - self.phase]:
+            foot = 2 - self.phase
+            self.phase, self.t_event = foot + 1, state.t
+            return ("touchdown", foot)
         elif not ground.any() and vz > 0.0:
             foot = self.phase - 1
             self.phase, self.t_event = FLIGHT, state.t
@@ -750,7 +761,10 @@ class LocomotionStack:
         if self._t_last_tick is not None:
             self.y_line += command.lateral_speed * (state.t - self._t_last_tick)
         self._t_last_tick = state.t
-        event = self.organizer.update(state)
+        foot_now = self.organizer.stance_foot
+        stance_over = (foot_now is not None and self.plan is not None
+                       and state.t - self.t_touchdown >= self.plan.duration)
+        event = self.organizer.update(state, stance_over and self.next_foot != foot_now)
         resolve = False
         disturbed = self._flight_disturbed(state)
         if event is not None:
@@ -814,7 +828,10 @@ class LocomotionStack:
             if i == self.next_foot and self.foothold is not None:
                 target = np.asarray(self.foothold.position, float).copy()
                 gap = state.com_pos[2] - self._touchdown_height()
-                if self.organizer.phase == FLIGHT and not rising:
+                stance_over = (self.plan is not None and state.t - self.t_touchdown >= self.plan.duration)
+                if (self.organizer.phase == FLIGHT or stance_over) and not rising:
+                    # In flight, or past the stance plan's end with the CoM falling (the stance
+                    # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
                 else:
                     target[2] = max(gap, cfg.swing_clearance)
