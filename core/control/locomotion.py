@@ -177,6 +177,9 @@ class LocomotionConfig:
             other foot's side, the next foot may be asked to land before the foot on that side
             steps instead (two stances on one foot; module docstring, "Lateral balance").
             None always alternates.
+        touchdown_compression_tol: Sagittal leg shortfall at touchdown, m, beyond which a
+            touchdown with the whole (3D) leg at l0 or longer is planned from the sagittal leg
+            at l0 (``LocomotionStack._touchdown``).
     """
 
     horizon: float = 0.4
@@ -194,6 +197,7 @@ class LocomotionConfig:
     waiting_foot_margin: float = 0.07
     disturbance_threshold: float = 0.1
     crossover_limit: float | None = 0.09
+    touchdown_compression_tol: float = 0.003
 
 
 class ModeOrganizer:
@@ -409,15 +413,18 @@ class LocomotionStack:
                 v = start[3:] + np.array([0.0, 0.0, -g * tau])
                 td = self._sagittal(p, v, self.stance_pos[foot], command)
                 self.t_touchdown = state.t + tau
-        elif math.hypot(td.x, td.z) < self.rest_length:
+        elif (math.hypot(td.x, td.z) < self.rest_length - self.config.touchdown_compression_tol
+              and float(np.linalg.norm(np.asarray(state.com_pos) - self.stance_pos[foot])) >= self.rest_length):
             # The foot met the ground with the sagittal leg already shorter than l0. The SLIP
             # leg's spring is the whole leg, lateral offset included: after a sideways step
             # (0.18 m to the side after the lateral push) the foot lands with the 3D leg at
             # or beyond l0 while its sagittal projection is 1-2 cm short, and a plan from that
             # state starts with the spring compressed: a force step the robot cannot make
             # at touchdown (all three leg joints saturated, the base pitched 23 deg in 20 ms).
-            # A contact carries no force when it begins, so the stance is planned from the
-            # sagittal leg at l0 (the CoM state scaled along the leg, the velocity kept).
+            # A contact carries no force when it begins, so when the whole leg is at least l0
+            # the stance is planned from the sagittal leg at l0 (the CoM state scaled along
+            # the leg, the velocity kept). Sagittal legs up to ``touchdown_compression_tol``
+            # short are the contact height's measurement scatter and planned as they are.
             scale = self.rest_length / max(math.hypot(td.x, td.z), 1e-9)
             td = SagittalState(td.x * scale, td.z * scale, td.xd, td.zd)
         t0 = time.perf_counter()
