@@ -134,3 +134,39 @@ def test_push_recovery_does_not_depend_on_when_or_which_side(backend, time_s, im
     assert len(log["pushes"]) == 1
     dt = M.recovery_time(M.flight_phases(log), float(log["pushes"][0, 0]), 0.41, 0.1, 0.03)
     assert dt <= 3.0
+
+
+def _recovery(log: dict, t_push: float, apex: float = 0.41) -> dict:
+    """Issue 13's "recovered", from the simulator's log: from 3 s after the push the stances
+    alternate and every flight's mean forward speed is within 0.1 m/s of its command and its
+    apex within 0.03 m of ``apex``."""
+    t_from = t_push + 3.0
+    phases = [p for p in M.flight_phases(log) if p.t_start >= t_from]
+    after = [s for s in M.stances(log) if s.t_start >= t_from]
+    return {"flights": len(phases), "stances": len(after), "alternate": M.alternates(after),
+            "speed_error": max((abs(p.mean_vx - p.cmd_vx) for p in phases), default=float("inf")),
+            "apex_error": max((abs(p.apex - apex) for p in phases), default=float("inf"))}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lateral_push_early_in_a_stance_is_recovered(backend):
+    """6.5 N·s sideways at 0.1 of a stance, toward the stance foot's side: the hard case.
+
+    The first stance after 1.2 s is the left foot's; the push to the left carries the CoM over
+    and past that foot at 0.9-1.1 m/s, and the right foot could catch it only by crossing
+    over beyond its ab/ad range. Before the same-foot step, the early lift-off before the knee
+    stop and the friction-bounded footholds this fell on both backends 0.3-0.55 s after the
+    push (the limit at 0.1 of a stance was between 3.0 and 4.5 N·s).
+    """
+    sc = scenario_from_dict({"name": "lateral-early-stance", "duration": 6.0, "speed": 0.6,
+                             "pushes": [{"time": 1.2, "impulse": [0.0, 6.5, 0.0], "phase": "stance",
+                                         "phase_fraction": 0.1}]})
+    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    assert status == 0 and not metrics["fell"], metrics.get("fall_reason")
+    assert len(log["pushes"]) == 1
+    phase, fraction = log["push_phase"][0]
+    assert phase == 1 and abs(fraction - 0.1) < 0.03, log["push_phase"]  # left stance, early
+    r = _recovery(log, float(log["pushes"][0, 0]))
+    assert r["flights"] >= 4 and r["stances"] >= 4, r
+    assert r["alternate"], r
+    assert r["speed_error"] <= 0.1 and r["apex_error"] <= 0.03, r
