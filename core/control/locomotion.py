@@ -72,11 +72,29 @@ Lateral balance (decision; the paper is silent)
 -----------------------------------------------
 With point feet the lateral dynamics is an inverted pendulum that only foot placement
 controls. Lateral placement is the foothold planner's job (both reference planners default
-to the CoM-line rule y_foot = y_td + 0.19 v_y + 0.1 (y_td − y_line), see
+to the CoM-line rule y_foot = y_td + 0.25 v_y + 0.1 (y_td − y_line), its offset bounded by
+friction (0.42 of the CoM height), see
 :class:`flatslip.plugins.planners.flat_slip_value.LateralRule`); the stack uses the planner's
 foothold unchanged. Measured in the SRB loop: with that rule the 6.5 N·s lateral push is
 recovered (also with a 2 cm step width); with the hip-offset rule (feet at ±0.08 m) the SRB
 runs 10 s at 0.6 m/s but falls 0.17 s after the lateral push.
+
+**Two stances on one foot** (decision; the paper is silent, issue 13 allows it). A push toward
+the stance foot's side early in a stance carries the CoM over and past that foot: after 6.5 N·s
+at 0.1 of a left stance the CoM left the stance at 1.0-1.1 m/s to the left, and the capture
+foothold lay 0.16-0.3 m left of the CoM. The right foot could reach it only by crossing over,
+about 0.11 m past the CoM at its ab/ad stop (0.6 rad), and fell there. So when the next foot's
+foothold lies more than ``crossover_limit`` (0.09 m) past the CoM's predicted touchdown position
+toward the other foot's side, the other foot (the stance foot, or the one that just lifted off)
+steps again instead; the foot that waits meanwhile waits under the CoM. The decision holds
+until the next touchdown; alternation resumes after it. With 0.05 m the robot kept hopping on
+one foot while the position term brought it back to the running line at 0.3 m/s.
+
+When a stance outlasts its plan while the CoM falls (the stance foot, at the end of its reach,
+could not leave the ground), the next foot descends as in flight, and its landing is a
+touchdown (:meth:`ModeOrganizer.update`, ``stance_over``): after 6.5 N·s to the right at 0.1 of
+a left stance the left foot dragged on the ground while the right foot hovered at clearance
+waiting for a flight that never came, and the robot fell 0.45 s after the push.
 
 The foothold matters to the MPC before touchdown too: the next stance in the horizon is
 planned at it. While the other leg is in stance, the nominal foothold extrapolates the
