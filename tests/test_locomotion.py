@@ -200,3 +200,62 @@ def test_a_touchdown_with_the_leg_longer_than_l0_plans_the_stance_from_where_it_
     # Before that instant the MPC reference holds the touchdown state, and the foot is in stance.
     problem = stack.build_problem(state, CMD)
     assert problem.contact[0, 0] and not problem.contact[0, 1]
+
+
+# -- push recovery in every phase (issue 13) ---------------------------------------------------
+def _stance_state(t: float, com, vel, left, right, contact=(True, False)) -> CentroidalState:
+    return CentroidalState(t=t, com_pos=np.array(com, float), com_vel=np.array(vel, float), euler=np.zeros(3),
+                           omega=np.zeros(3), foot_pos=np.array([left, right], float), contact=np.array(contact))
+
+
+def test_a_crossover_beyond_the_limit_makes_the_stance_foot_step_again():
+    """Early in a left stance with the CoM moving left at 1 m/s, the right foot's foothold lies
+    far left of the CoM: the left foot steps again instead; a mild lateral speed alternates."""
+    fast = _stance_state(0.0, [0.0, 0.0, 0.37], [0.6, 1.0, -0.5], [0.02, 0.02, 0.0], [-0.1, -0.1, 0.06])
+    stack = _stack()
+    stack.reset(fast, CMD)
+    assert stack.organizer.stance_foot == 0
+    assert stack.next_foot == 0 and stack.same_foot_steps == [(0.0, 0)]
+    # The foothold is on the left foot's own side of the CoM's predicted touchdown position.
+    assert stack._crossover(fast, stack.foothold, 0, 0.0, CMD) < 0.0
+    slow = _stance_state(0.0, [0.0, 0.0, 0.37], [0.6, 0.1, -0.5], [0.02, 0.02, 0.0], [-0.1, -0.1, 0.06])
+    stack = _stack()
+    stack.reset(slow, CMD)
+    assert stack.next_foot == 1 and stack.same_foot_steps == []
+    # Without the limit the stack always alternates.
+    stack = LocomotionStack(FlatSlipPlanner(), FlatSlipValuePlanner(), SRBConvexMPC(), SRBParams(),
+                            locomotion.LocomotionConfig(crossover_limit=None))
+    stack.reset(fast, CMD)
+    assert stack.next_foot == 1
+
+
+def test_the_other_foot_landing_after_an_overlong_stance_is_a_touchdown():
+    org = locomotion.ModeOrganizer()
+    state = _stance_state(0.0, [0.0, 0.0, 0.38], [0.6, 0.0, -0.3], [0.0, 0.1, 0.0], [0.0, -0.1, 0.04])
+    org.reset(state)
+    assert org.phase == locomotion.LEFT_STANCE
+    both = _stance_state(0.2, [0.0, 0.0, 0.36], [0.6, 0.0, -0.3], [0.0, 0.1, 0.0], [0.1, -0.1, 0.0],
+                         contact=(True, True))
+    assert org.update(both) is None  # within its plan the stance goes on
+    assert org.update(both, stance_over=True) == ("touchdown", 1)
+    assert org.phase == locomotion.RIGHT_STANCE
+    rising = _stance_state(0.4, [0.0, 0.0, 0.36], [0.6, 0.0, 0.3], [0.0, 0.1, 0.0], [0.1, -0.1, 0.0],
+                           contact=(True, True))
+    assert org.update(rising, stance_over=True) is None  # a rising CoM is not landing
+
+
+def test_a_touchdown_short_in_the_sagittal_plane_with_the_whole_leg_at_l0_plans_from_l0():
+    """After a sideways step the foot lands with its sagittal leg 1 cm short and the whole leg
+    longer than l0: the stance starts force-free, planned from the sagittal leg at l0."""
+    foot = np.array([0.30, 0.20, 0.0])
+    com = foot + np.array([-0.03, -0.16, 0.385])
+    state = _stance_state(1.0, com, [0.45, 1.0, -0.5], foot, [0.2, -0.1, 0.05])
+    stack = _stack()
+    stack.reset(state, CMD)
+    assert stack.drain_faults() == []
+    assert math.hypot(stack.plan.x[0], stack.plan.z[0]) == pytest.approx(L0, abs=1e-9)
+    # A sagittal shortfall within the measurement scatter (1 mm) is planned as measured.
+    com = foot + np.array([-0.03, -0.02, math.sqrt((L0 - 1e-3) ** 2 - 0.03 ** 2)])
+    stack = _stack()
+    stack.reset(_stance_state(1.0, com, [0.6, 0.0, -0.5], foot, [0.2, -0.1, 0.05]), CMD)
+    assert math.hypot(stack.plan.x[0], stack.plan.z[0]) == pytest.approx(L0 - 1e-3, abs=1e-9)

@@ -19,7 +19,7 @@ from flatslip.core.numerics.slip import SlipParams, passive_fixed_point, touchdo
 from flatslip.core.types import CentroidalState, GaitCommand, SagittalState
 from flatslip.plugins.planners import flat_slip, flat_slip_value, raibert
 from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
-from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
+from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner, LateralRule
 from flatslip.plugins.planners.raibert import RaibertPlanner
 
 M, K, L0, G, MU = 7.95, 4000.0, 0.40, 9.81, 0.6
@@ -407,6 +407,22 @@ def test_lateral_rules():
         assert fh.position[1] == pytest.approx(y_td + side * 0.08 + 0.19 * 0.2, abs=1e-9)
     with pytest.raises(InvalidInputError, match="lateral_rule"):
         RaibertPlanner(lateral_rule="sideways")
+
+
+def test_lateral_offset_is_bounded_by_friction():
+    """At 1.1 m/s sideways the rule asks for 0.28 m; the foot goes 0.7 μ h to the side, no more."""
+    command = GaitCommand(0.6, APEX)
+    state = flight_state([0.0, 0.0, APEX], [0.6, 1.1, 0.0])
+    planner = FlatSlipValuePlanner(lateral_reference=0.0)
+    assert planner.lateral.friction_ratio == pytest.approx(0.42)
+    fh = planner.foothold(state, command, 0)
+    y_td = 1.1 * fh.time_to_touchdown
+    h = planner.params.rest_length * math.cos(fh.touchdown_angle)
+    assert fh.position[1] - y_td == pytest.approx(0.42 * h, abs=1e-9)
+    mirrored = planner.foothold(flight_state([0.0, 0.0, APEX], [0.6, -1.1, 0.0]), command, 1)
+    assert mirrored.position[1] + y_td == pytest.approx(-0.42 * h, abs=1e-9)
+    with pytest.raises(InvalidInputError, match="friction_ratio"):
+        LateralRule(friction_ratio=0.0)
 
 
 def test_heading_rotates_the_running_frame(value_planner):
