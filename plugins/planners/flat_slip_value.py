@@ -240,7 +240,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         angle_tol: Brent's absolute tolerance on the angle, rad.
         speed_gain: Guess slope dθ/dv in rad/(m/s) (≈ the V_S optimum's sensitivity).
         lateral_rule, hip_width, lateral_velocity_gain, lateral_position_gain,
-        lateral_reference: See :class:`LateralRule`.
+        lateral_reference, lateral_friction_ratio: See :class:`LateralRule` (``friction_ratio``).
         planner_options: Options for the default stance planner.
     """
 
@@ -260,6 +260,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         lateral_velocity_gain: float | None = None,
         lateral_position_gain: float | None = None,
         lateral_reference: float | None = None,
+        lateral_friction_ratio: float | None = None,
         planner_options: dict | None = None,
     ):
         if stance_planner is None:
@@ -280,7 +281,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         self.angle_tol = float(angle_tol)
         self.speed_gain = float(speed_gain)
         self.lateral = LateralRule(lateral_rule, robot, hip_width, lateral_velocity_gain,
-                                   lateral_position_gain, lateral_reference)
+                                   lateral_position_gain, lateral_reference, lateral_friction_ratio)
         self.last_evaluations = 0
         #: Whether the last :meth:`foothold` reused the previous search (see there).
         self.last_search_cached = False

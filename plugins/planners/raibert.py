@@ -46,7 +46,8 @@ class RaibertPlanner(FootholdPlanner):
         stance_time: Fixed T_s in s; by default the nominal passive gait's stance time.
         ground_height: Ground z in the world, m.
         lateral_rule, hip_width, lateral_velocity_gain, lateral_position_gain,
-        lateral_reference: See :class:`flatslip.plugins.planners.flat_slip_value.LateralRule`.
+        lateral_reference, lateral_friction_ratio: See
+            :class:`flatslip.plugins.planners.flat_slip_value.LateralRule` (``friction_ratio``).
     """
 
     capabilities = frozenset({"deterministic"})
@@ -54,7 +55,8 @@ class RaibertPlanner(FootholdPlanner):
     def __init__(self, robot=None, params: SlipParams | None = None, velocity_gain: float = 0.06,
                  stance_time: float | None = None, ground_height: float = 0.0, lateral_rule: str = "com_line",
                  hip_width: float | None = None, lateral_velocity_gain: float | None = None,
-                 lateral_position_gain: float | None = None, lateral_reference: float | None = None):
+                 lateral_position_gain: float | None = None, lateral_reference: float | None = None,
+                 lateral_friction_ratio: float | None = None):
         from flatslip.plugins.planners.flat_slip_value import LateralRule
 
         self.robot = robot
@@ -65,7 +67,7 @@ class RaibertPlanner(FootholdPlanner):
         self.stance_time = stance_time
         self.ground_height = float(ground_height)
         self.lateral = LateralRule(lateral_rule, robot, hip_width, lateral_velocity_gain,
-                                   lateral_position_gain, lateral_reference)
+                                   lateral_position_gain, lateral_reference, lateral_friction_ratio)
         self._nominal: dict[tuple[float, float], tuple[float, SagittalState]] = {}
 
     def reset(self) -> None:
