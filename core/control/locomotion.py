@@ -198,6 +198,9 @@ class LocomotionConfig:
         touchdown_compression_tol: Sagittal leg shortfall at touchdown, m, beyond which a
             touchdown with the whole (3D) leg at l0 or longer is planned from the sagittal leg
             at l0 (``LocomotionStack._touchdown``).
+        stance_disturbance_threshold: CoM velocity change in stance beyond the one the
+            commanded forces explain, m/s, that replans the rest of the stance from the
+            measured state (a push; :meth:`LocomotionStack._replan_stance`).
     """
 
     horizon: float = 0.4
@@ -216,6 +219,7 @@ class LocomotionConfig:
     disturbance_threshold: float = 0.1
     crossover_limit: float | None = 0.09
     touchdown_compression_tol: float = 0.003
+    stance_disturbance_threshold: float = 0.3
 
 
 class ModeOrganizer:
@@ -350,6 +354,10 @@ class LocomotionStack:
         self._t_last_tick: float | None = None
         self._last_flight_velocity: tuple[float, np.ndarray] | None = None
         self._same_foot = False
+        self._last_stance_velocity: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._last_forces_acc = np.array([0.0, 0.0, -self.srb.gravity])
+        #: Times of the stance plans made again from the measured state after a push in stance.
+        self.stance_replans: list[float] = []
         #: (t, foot) of every decision to step again with the foot that was last in stance.
         self.same_foot_steps: list[tuple[float, int]] = []
 
@@ -491,6 +499,51 @@ class LocomotionStack:
         """
         return (self.organizer.phase == FLIGHT and self.foothold is not None and state.com_vel[2] < 0.0
                 and state.com_pos[2] <= self._touchdown_height())
+
+    def _stance_disturbed(self, state: CentroidalState) -> bool:
+        """True when, in stance, the CoM velocity jumped by more than
+        ``stance_disturbance_threshold`` beyond what the commanded forces explain since the
+        last tick (a push). The leg forces change the velocity by at most
+        fz_max / m · dt ≈ 0.1 m/s per 2 ms tick; the 8 N·s push changes it by 1 m/s at once."""
+        previous, self._last_stance_velocity = self._last_stance_velocity, None
+        foot = self.organizer.stance_foot
+        if foot is None or self.plan is None:
+            return False
+        v = np.asarray(state.com_vel, float)
+        self._last_stance_velocity = (state.t, v.copy(), self._last_forces_acc)
+        if previous is None:
+            return False
+        t0, v0, acc = previous
+        expected = v0 + acc * (state.t - t0)
+        return bool(np.linalg.norm(v - expected) > self.config.stance_disturbance_threshold)
+
+    def _replan_stance(self, state: CentroidalState, command: GaitCommand) -> None:
+        """Plan the rest of the stance from the measured state (after a push in stance).
+
+        The stance plan was made at touchdown for the state the robot then had; after a push
+        its reference (and its lift-off time) no longer fit: after 8 N·s backward at 0.2 of
+        a stance the CoM moved back at 0.4 m/s while the plan still carried it forward over
+        the foot. ``flat_slip`` plans from any stance state; the plan's time origin is now."""
+        foot = self.organizer.stance_foot
+        td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
+        if math.hypot(td.x, td.z) >= self.rest_length:
+            return  # not a compressed leg: nothing for the stance planner to plan from
+        t0 = time.perf_counter()
+        try:
+            plan = self._checked_plan(self.stance_planner.plan(td, command))
+        except PluginError:
+            raise
+        except (SolverError, FlatslipError) as exc:
+            self.planner_failures += 1
+            self._fault(state.t, "stance_planner", exc, "the stance plan from touchdown is kept")
+            plan = None
+        except Exception as exc:
+            raise _plugin_exception("stance_planner", exc) from exc
+        self.timings.stance_planner.append(time.perf_counter() - t0)
+        if plan is not None:
+            self.plan, self.t_touchdown = plan, state.t
+            self.stance_replans.append(float(state.t))
+        self._update_foothold(state, command)
 
     def _touchdown_height(self) -> float:
         angle = self.foothold.touchdown_angle if self.foothold is not None else 0.0
@@ -792,6 +845,7 @@ class LocomotionStack:
         event = self.organizer.update(state, stance_over and self.next_foot != foot_now)
         resolve = False
         disturbed = self._flight_disturbed(state)
+        stance_disturbed = self._stance_disturbed(state)
         if event is not None:
             kind, foot = event
             self.events.append((state.t, kind, foot))
@@ -802,6 +856,9 @@ class LocomotionStack:
             resolve = True
         elif disturbed:
             self._update_foothold(state, command)
+            resolve = True
+        elif stance_disturbed:
+            self._replan_stance(state, command)
             resolve = True
         elif state.t - self.t_foothold >= 1.0 / cfg.planner_rate - 1e-9 and not self._touchdown_due(state):
             # In flight from the measured state; in stance from the predicted lift-off.
@@ -880,6 +937,7 @@ class LocomotionStack:
                     target = target + (y_new - y_i) * nrm
             feet[i] = target
         acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
+        self._last_forces_acc = acc
         return WBCCommand(
             stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
             base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
