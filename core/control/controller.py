@@ -219,7 +219,6 @@ class RunningController:
         self._knee = knees if len(knees) == 2 else None
         #: (t, foot) of every stance released early by :class:`ExtensionRelease`.
         self.released: list[tuple[float, int]] = []
-        self._released_stance: tuple | None = None
         self.stack = stack
         self.wbc = wbc
         self.command = command
@@ -312,7 +311,6 @@ class RunningController:
         self._was_stance[:] = False
         self._swing_start[:] = centroidal.foot_pos
         self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
-        self._released_stance = None
         self._prev_pos, self._t_prev = None, -math.inf
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:
@@ -359,13 +357,10 @@ class RunningController:
     # -- early lift-off ------------------------------------------------------------------------
     def _release_extended(self, estimate: EstimatedState, state: CentroidalState, command: WBCCommand) -> WBCCommand:
         """Release a stance foot whose knee is about to hit its lower stop (:class:`ExtensionRelease`)."""
-        stance = np.asarray(command.stance, bool)
-        if self._knee is None or not stance.any():
+        if self._knee is None or state.com_vel[2] <= 0.0:
             return command
-        # A release holds for the rest of that stance (the knee bends again as the foot lifts).
-        this_stance = (self.stack.organizer.stance_foot, self.stack.t_touchdown)
-        held = self._released_stance == this_stance
-        if not held and state.com_vel[2] <= 0.0:
+        stance = np.asarray(command.stance, bool)
+        if not stance.any():
             return command
         cfg = self.extension_release
         q, qd = estimate.state.q, estimate.state.qd
@@ -376,13 +371,11 @@ class RunningController:
                 continue
             j = self._knee[foot]
             closing = min(float(qd[j]), 0.0)
-            if held or q[j] - lower[j] < closing * closing / (2.0 * cfg.deceleration) + cfg.margin:
+            if q[j] - lower[j] < closing * closing / (2.0 * cfg.deceleration) + cfg.margin:
                 if out is None:
                     out = stance.copy()
                 out[foot] = False
-                if not held:
-                    self.released.append((float(state.t), foot))
-                    self._released_stance = this_stance
+                self.released.append((float(state.t), foot))
         if out is None:
             return command
         forces = np.array(command.forces, float)
