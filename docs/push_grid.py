@@ -14,7 +14,7 @@ Cases at 0.6 m/s, apex 0.41 m, 6 s runs, one push each, timed by the controller'
 
 "Recovered" (issue 13): no fall, and from 3 s after the push the stances alternate and every
 flight's mean forward CoM speed is within 0.1 m/s of the command and its apex within 0.03 m of
-the commanded apex (:mod:`flatslip.core.metrics`: flight phases and stances from the simulator's
+the commanded apex (:mod:`flatslip.core.analysis.metrics`: flight phases and stances from the simulator's
 contact flags). Writes ``results.csv`` and ``results.md`` (one row per case) under ``--out``.
 """
 
@@ -46,7 +46,7 @@ def cases(which: str) -> list[tuple[str, float, str, float]]:
 
 def judge(log: dict, t_push: float, fell: bool) -> dict:
     """Issue 13's recovery criterion on a run log (module docstring)."""
-    from flatslip.core import metrics as M
+    from flatslip.core.analysis import metrics as M
 
     t_from = t_push + 3.0
     phases = [p for p in M.flight_phases(log) if p.t_start >= t_from]
@@ -61,8 +61,8 @@ def judge(log: dict, t_push: float, fell: bool) -> dict:
 
 def run_case(args: tuple) -> dict:
     backend, (direction, impulse, phase, fraction) = args
-    from flatslip.core.cli_run import run_scenario
-    from flatslip.core.scenarios import scenario_from_dict
+    from flatslip.core.runtime.session import run_scenario
+    from flatslip.core.runtime.scenarios import scenario_from_dict
 
     j = [impulse * c for c in DIRECTIONS[direction]]
     sc = scenario_from_dict({"name": f"{direction}-{phase}-{fraction}", "duration": DURATION, "speed": SPEED,
