@@ -612,9 +612,9 @@ class LocomotionStack:
         self.timings.foothold_planner.append(time.perf_counter() - t0)
         if fh is None:
             return
-        if fh is not self.foothold and self._crossover(query, fh, self.next_foot, t_offset, command) > (
-                self.config.crossover_limit if self.config.crossover_limit is not None else math.inf) \
-                and not self._same_foot:
+        limit = self.config.crossover_limit
+        if (limit is not None and not self._same_foot and fh is not self.foothold
+                and self._crossover(query, fh, self.next_foot, t_offset, command) > limit):
             # The next foot would have to cross far over to the other side: the foot on that
             # side steps again instead (module docstring, "Lateral balance").
             other = 1 - self.next_foot
