@@ -19,8 +19,8 @@ built-in or a user's TOML file, is judged on:
   never happened is not a pass);
 * **recovery from each push**: within :data:`RECOVERY_TIME` of the impulse a flight from which
   on, up to the next push, every flight is within 0.1 m/s of its command and 0.03 m of the
-  commanded apex, and the stances from there alternate left/right. (The recovery itself may
-  use any sequence of stances.)
+  commanded apex, and the stances from :data:`RECOVERY_TIME` after the push on alternate
+  left/right. (The recovery itself may use any sequence of stances.)
 
 Built-in scenarios add the paper's figures (issue "closed-loop running"):
 
@@ -121,8 +121,11 @@ def _recovery(scenario, log, phases, pushes: np.ndarray, t_end: float) -> list[C
         dt = M.recovery_time(window, tp, scenario.apex, RECOVERY_SPEED_TOL, RECOVERY_APEX_TOL)
         ok = dt <= RECOVERY_TIME
         if ok:
-            t_rec = tp + dt
-            ok = M.alternates([s for s in st if t_rec <= s.t_start < t_next])
+            # Issue 13: "from 3 s after the push: alternating stances"; before that the recovery
+            # may use any sequence of stances (two on one foot instead of a crossover step,
+            # often while the flight speed is already back within tolerance).
+            t_alt = tp + RECOVERY_TIME
+            ok = M.alternates([s for s in st if t_alt <= s.t_start < t_next])
         out.append(Criterion(f"recovered after impulse at {tp:.2f} s (speed within {RECOVERY_SPEED_TOL} m/s, "
                              f"apex within {RECOVERY_APEX_TOL} m, alternating stances)", bool(ok), _num(dt),
                              f"<= {RECOVERY_TIME:g} s"))
