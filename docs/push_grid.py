@@ -61,8 +61,8 @@ def judge(log: dict, t_push: float, fell: bool) -> dict:
 
 def run_case(args: tuple) -> dict:
     backend, (direction, impulse, phase, fraction) = args
-    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.scenarios import scenario_from_dict
+    from flatslip.core.runtime.session import run_scenario
 
     j = [impulse * c for c in DIRECTIONS[direction]]
     sc = scenario_from_dict({"name": f"{direction}-{phase}-{fraction}", "duration": DURATION, "speed": SPEED,

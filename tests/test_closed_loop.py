@@ -14,8 +14,8 @@ import pytest
 
 from flatslip.core.analysis import criteria as C
 from flatslip.core.analysis import metrics as M
-from flatslip.core.runtime.session import run_scenario
 from flatslip.core.runtime.scenarios import load_scenario, scenario_from_dict
+from flatslip.core.runtime.session import run_scenario
 
 BACKENDS = ("mujoco", "pybullet")
 SCENARIOS = ("fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral")

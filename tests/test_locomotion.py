@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from flatslip.core.control import locomotion
-from flatslip.core.errors import InvalidInputError
 from flatslip.core.control.locomotion import LocomotionStack, time_to_leg_length
+from flatslip.core.errors import InvalidInputError
 from flatslip.core.numerics.srb import SRBParams
 from flatslip.core.types import CentroidalState, GaitCommand
 from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
@@ -149,10 +149,10 @@ def test_a_normal_fixed_speed_run_records_no_stance_planner_events():
     """``flatslip run`` (fixed-speed, MuJoCo, reference stack): no stance-planner fault at all
     (it had 11), and the run still passes its criteria."""
     pytest.importorskip("mujoco")
-    from flatslip.core.runtime.session import run_scenario
     from flatslip.core.runtime.runner import Perturbations
     from flatslip.core.runtime.scenarios import load_scenario
     from flatslip.core.runtime.sensors import SensorNoise
+    from flatslip.core.runtime.session import run_scenario
 
     status, metrics, _ = run_scenario(load_scenario("fixed-speed"), {"backend": "mujoco"}, plots=False,
                                       perturbations=Perturbations(sensor_noise=SensorNoise.default()))

@@ -14,8 +14,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from flatslip.core.errors import InvalidInputError, SolverError
-from flatslip.core.registry import Registry
 from flatslip.core.numerics.slip import SlipParams, passive_fixed_point, touchdown_state
+from flatslip.core.registry import Registry
 from flatslip.core.types import CentroidalState, GaitCommand, SagittalState
 from flatslip.plugins.planners import flat_slip, flat_slip_value, raibert
 from flatslip.plugins.planners.flat_slip import FlatSlipPlanner

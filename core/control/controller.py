@@ -27,14 +27,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
+from flatslip.core.control.swing import min_jerk
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError, PluginError, SolverError, check_output
-from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.events import Phase, RunEvent
-from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
-from flatslip.core.robot import RobotModel
+from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
-from flatslip.core.control.swing import min_jerk
+from flatslip.core.robot import RobotModel
 from flatslip.core.types import (
     SPEED_CORRECTION_MAX,
     CentroidalState,

@@ -149,8 +149,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flatslip.core.conventions import quat_from_euler_zyx
-from flatslip.core.events import Phase, RunEvent
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
+from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.so3 import rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
