@@ -49,10 +49,7 @@ def test_scenario_passes_its_criteria(backend, scenario):
 
 
 @pytest.mark.skipif(not HAVE_DRAKE, reason="needs the drake extra (pip install 'flatslip[drake]')")
-@pytest.mark.parametrize("scenario", ["fixed-speed", pytest.param("push-lateral", marks=pytest.mark.xfail(
-    strict=True, reason="with the issue-13 controller (speed regulation, merged 12:19) the robot falls on Drake "
-                        "at 1.80 s (base tilt) after the lateral push; with the controller before it, it "
-                        "recovered in 0.39 s, as on MuJoCo and PyBullet: a controller finding, open"))])
+@pytest.mark.parametrize("scenario", ["fixed-speed", "push-lateral"])
 def test_scenario_passes_its_criteria_on_drake(scenario):
     """The third engine, same controller parameters: the paper's fixed speed and lateral push,
     4 s each (a Drake physics step costs several MuJoCo steps; the full-length runs of all five
