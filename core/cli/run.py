@@ -1,31 +1,9 @@
 """``flatslip run``: the main job. The full robot runs a scenario on a simulator backend.
 
-Writes into ``--out`` (default ``runs/<backend>-<scenario>-<time>``):
-
-* ``metrics.json``: ``backend``, ``scenario``, ``plugins`` (kind -> name), ``plugin_options``
-  (kind -> {option: value}, from ``--set`` and ``--stack``), ``strict``, ``duration_s``,
-  ``fell``, ``fall_time_s``, ``fall_reason``, ``n_stances``, ``flight_vx_error_mps``,
-  ``apex_error_m``, ``max_lateral_drift_m``, ``max_yaw_drift_rad``, ``realtime_factor``,
-  ``timing_ms`` (per layer: p50, p99, max), ``timing`` (per-layer statistics and deadline
-  misses, :func:`flatslip.core.runtime.telemetry.layer_summary`), ``criteria`` (the scenario's pass
-  criteria, judged on the log), ``passed``, ``error``, ``events`` (every
-  :class:`~flatslip.core.runtime.runner.RunEvent`: ``t``, ``layer``, ``kind``, ``message``, ``fatal``),
-  ``events_dropped``, ``wbc_failures``, ``mpc_failures``, ``status`` (the exit status) and
-  ``status_meaning``, ``complete`` (the whole duration was run), ``partial`` (true in the
-  files written while the run goes on), ``perturbations``, ``sensor_noise``, ``seed``,
-  ``model``, ``versions``.
-* ``log.npz``: arrays at the WBC rate (:mod:`flatslip.core.runtime.runner`, "Log arrays"), ground
-  truth and the estimate the controller saw.
-* PNG figures: ``velocity_height.png`` (Fig. 3), ``command_tracking.png`` (Fig. 4), for
-  runs with pushes ``push.png`` (Figs. 5 and 6), and when the controller's estimate differs
-  from the simulator's state (an estimator other than ``ground_truth``, or state noise)
-  ``estimation.png`` (estimated against true CoM velocity, CoM height error).
-
-``metrics.json`` and ``log.npz`` are written every ``--flush-interval`` s of simulated time
-while the run goes on (``partial: true``), and at the end; each write goes to a temporary file
-in the same folder that then replaces the old one (``os.replace``), so the files on disk are
-always complete and readable, even when the process is killed. An interrupted run
-(Ctrl-C / SIGINT, SIGTERM) writes its outputs up to the last whole control tick.
+Writes into ``--out`` (default ``runs/<backend>-<scenario>-<time>``) what
+:func:`flatslip.core.runtime.session.run_scenario` writes: ``metrics.json``, ``log.npz`` (both
+rewritten atomically every ``--flush-interval`` s and at the end) and the PNG figures; that
+module's docstring lists their contents.
 
 Exit status (:data:`EXIT_STATUS`):
 

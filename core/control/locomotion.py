@@ -130,7 +130,7 @@ later, and up to 33 ms of waiting decided whether the foot could reach far enoug
 Failures
 --------
 A plugin that *declares* a failure is worked around and recorded in :attr:`LocomotionStack.faults`
-(the runner turns each into a non-fatal :class:`~flatslip.core.runtime.runner.RunEvent`): a stance or
+(the runner turns each into a non-fatal :class:`~flatslip.core.events.RunEvent`): a stance or
 foothold planner raising :class:`~flatslip.core.errors.FlatslipError` (e.g. ``SolverError``)
 keeps the previous plan or foothold; an MPC returning ``ok=False`` has its own fallback used
 (``srb_convex``: the previous solution shifted), one raising ``SolverError`` keeps the previous

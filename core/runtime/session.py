@@ -6,7 +6,6 @@ the public face is :mod:`flatslip.core.api`.
 
 Outputs written into ``out``:
 
-
 * ``metrics.json``: ``backend``, ``scenario``, ``plugins`` (kind -> name), ``plugin_options``
   (kind -> {option: value}, from ``--set`` and ``--stack``), ``strict``, ``duration_s``,
   ``fell``, ``fall_time_s``, ``fall_reason``, ``n_stances``, ``flight_vx_error_mps``,
@@ -14,7 +13,7 @@ Outputs written into ``out``:
   ``timing_ms`` (per layer: p50, p99, max), ``timing`` (per-layer statistics and deadline
   misses, :func:`flatslip.core.runtime.telemetry.layer_summary`), ``criteria`` (the scenario's pass
   criteria, judged on the log), ``passed``, ``error``, ``events`` (every
-  :class:`~flatslip.core.runtime.runner.RunEvent`: ``t``, ``layer``, ``kind``, ``message``, ``fatal``),
+  :class:`~flatslip.core.events.RunEvent`: ``t``, ``layer``, ``kind``, ``message``, ``fatal``),
   ``events_dropped``, ``wbc_failures``, ``mpc_failures``, ``status`` (the exit status) and
   ``status_meaning``, ``complete`` (the whole duration was run), ``partial`` (true in the
   files written while the run goes on), ``perturbations``, ``sensor_noise``, ``seed``,
