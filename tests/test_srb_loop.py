@@ -178,7 +178,10 @@ def test_push_recovery(name):
     assert metrics.recovery_time(phases, pushes[0, 0], sc.apex, 0.1, 0.03) < 3.0
     m = metrics.compute_metrics(result.log, sc.apex)
     assert m["flight_vx_error_mps"] < 0.05 and m["apex_error_m"] < 0.02
-    assert m["alternating"]
+    # Alternating stances from 3 s after the push (issue 13's "recovered"): the recovery itself
+    # may step twice on one foot instead of crossing the legs.
+    later = [st for st in metrics.stances(result.log) if st.t_start >= pushes[0, 0] + 3.0]
+    assert len(later) >= 4 and metrics.alternates(later)
     if name == "push-lateral":
         # The push moved the CoM sideways and the run came back under control (no roll-over).
         assert 0.03 < m["max_lateral_drift_m"] < 0.3

@@ -31,7 +31,7 @@ from flatslip.core.runtime.scenarios import load_scenario
 
 SCENARIO = load_scenario("fixed-speed").with_overrides(duration=2.5)
 REF = ({"wbc": "tsc_qp"},)
-VARY = ["impulse=3,9", "direction=left,down", "phase=stance,flight"]
+VARY = ["impulse=3,16", "direction=left,down", "phase=stance,flight"]
 SWEEP_ARGS = ["sweep", "--duration", "2.5", "--vary", *VARY, "--workers", "2"]
 
 
@@ -220,7 +220,7 @@ def test_pool_sweep_tables_and_heatmaps(pool_sweep):
     for t in table:
         cell = {r["params"]["impulse"]: r["survived"] for r in records.values()
                 if r["params"]["direction"] == t["direction"] and r["params"]["phase"] == t["phase"]}
-        expected = 0.0 if not cell[3.0] else (9.0 if cell[9.0] else 3.0)
+        expected = 0.0 if not cell[3.0] else (16.0 if cell[16.0] else 3.0)
         assert float(t["recoverable_impulse_Ns"]) == expected, (t, cell)
     assert [(r["direction"], r["phase"], r["recoverable_impulse_Ns"]) for r in summary["recoverable_impulse"]] == [
         (t["direction"], t["phase"], float(t["recoverable_impulse_Ns"])) for t in table]
@@ -228,11 +228,11 @@ def test_pool_sweep_tables_and_heatmaps(pool_sweep):
     assert len(runs) == 8 and {"impulse", "direction", "phase", "survived", "fall_reason"} <= set(runs[0])
     for png in ("recoverable_impulse.png", "survival_impulse.png"):
         assert (out / png).stat().st_size > 10_000
-    # the sweep measures something: 9 N·s sideways in stance is not survived, 3 N·s are
+    # the sweep measures something: 16 N·s sideways in stance is not survived (9 N·s is, since the push-recovery work), 3 N·s are
     by = {(r["params"]["impulse"], r["params"]["direction"], r["params"]["phase"]): r for r in records.values()}
     assert by[(3.0, "left", "flight")]["survived"] and by[(3.0, "down", "flight")]["survived"]
-    assert by[(3.0, "left", "stance")]["survived"] and not by[(9.0, "left", "stance")]["survived"]
-    assert by[(9.0, "left", "stance")]["fell"] and by[(9.0, "left", "stance")]["fall_reason"]
+    assert by[(3.0, "left", "stance")]["survived"] and not by[(16.0, "left", "stance")]["survived"]
+    assert by[(16.0, "left", "stance")]["fell"] and by[(16.0, "left", "stance")]["fall_reason"]
 
 
 def test_dask_local_cluster_gives_the_pool_results(pool_sweep, tmp_path):
