@@ -507,10 +507,6 @@ class DrakeBackend(Backend):
         except metadata.PackageNotFoundError:  # pragma: no cover
             return f"drake ({self.approximation}, {self.contact_model} contact)"
 
-    def warnings(self) -> list[str]:
-        """Drake has no warning counters; a failed contact solve raises in :meth:`step`."""
-        return []
-
     def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
         """``steps`` raw discrete updates of the plant (``EvalUniquePeriodicDiscreteUpdate`` and
         ``SetDiscreteState``, no contact reading) from standing at the nominal posture with zero

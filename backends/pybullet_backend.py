@@ -474,10 +474,6 @@ class PyBulletBackend(Backend):
         except metadata.PackageNotFoundError:  # pragma: no cover
             return f"pybullet (API {pb.getAPIVersion()})"
 
-    def warnings(self) -> list[str]:
-        """PyBullet has no warning counters; divergence raises in :meth:`step` instead."""
-        return []
-
     def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
         """``steps`` raw ``stepSimulation`` calls from the backend's current state with zero joint
         torques, s: the best of ``repeats``; the world is restored afterwards."""
