@@ -182,3 +182,30 @@ def test_single_triple_rotation_equals_the_batched_srb_rotation_bit_for_bit():
     batched = rotation_zyx(angles)
     for e, r in zip(angles, batched):
         assert np.array_equal(rotation_zyx_one(e), r)
+
+
+def test_compiled_passive_stance_fixed_interval_matches_the_python_rk4():
+    """The compiled integrator's fixed-interval path (``t_end``) is the Python RK4 step chained,
+    bit for bit (no fastmath, the same operations in the same order), and its kernels were
+    compiled at import, not at the first call."""
+    import math
+
+    from flatslip.core.numerics.jit import warm_up_time
+    from flatslip.core.numerics.slip import SlipParams, _rk4_step, simulate_passive_stance
+
+    assert "flatslip.core.numerics.slip" in warm_up_time()
+    p = SlipParams()
+    c, l0, g = p.stiffness / p.mass, p.rest_length, p.gravity
+    td = (l0 * math.sin(-0.2), l0 * math.cos(0.2), 0.9, -0.7)
+    st = simulate_passive_stance(td, p, dt=0.005, t_end=0.173)
+    assert st.reason == "end" and not st.lifted_off
+    n = len(st.t) - 1
+    h = 0.173 / n
+    s = td
+    for k in range(n):
+        s = _rk4_step(*s, h, c, l0, g)
+        np.testing.assert_array_equal(st.states[k + 1], s)
+        assert st.t[k + 1] == (k + 1) * h
+    l = np.sqrt(st.states[:, 0] ** 2 + st.states[:, 1] ** 2)
+    a = c * (l0 - l) / l
+    np.testing.assert_array_equal(st.accelerations, np.stack([a * st.states[:, 0], a * st.states[:, 1] - g], axis=1))

@@ -43,9 +43,10 @@ in place, and that must be an ordinary, mirrored command.
 Parameters k and l0 are not in the paper; :meth:`SlipParams.from_robot` derives them for
 the 7.95 kg, h_n = 0.365 m point-foot biped (see its docstring for the numbers and why).
 
-Passive stance integration: a fixed-step classical Runge-Kutta (RK4) scheme in scalar
-Python floats (for one 4-dimensional state this is ~20x faster than numpy and ~30x faster
-than :func:`scipy.integrate.solve_ivp`), with the lift-off instant located inside the last
+Passive stance integration: a fixed-step classical Runge-Kutta (RK4) scheme on scalar
+floats, compiled with numba (:mod:`flatslip.core.numerics.jit`; about 100x faster than the
+same loop in Python, which was itself ~20x faster than numpy and ~30x faster than
+:func:`scipy.integrate.solve_ivp` for one 4-dimensional state), with the lift-off instant located inside the last
 step by regula falsi on the RK4 map itself and samples at arbitrary times by cubic Hermite
 interpolation. With the default 4 ms step (ω dt ≈ 0.09 for k/m = 503 s⁻²) the CoM differs
 from ``solve_ivp`` at rtol 1e-10 by well under 1e-5 m (checked in tests/test_slip.py).
@@ -60,6 +61,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from flatslip.core.errors import InvalidInputError, SolverError
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.robot import GRAVITY
 from flatslip.core.types import PLANNER_SPEED_LIMIT, SagittalState
 
@@ -385,6 +387,9 @@ def simulate_passive_stance(
     Lift-off is the first instant after the leg has been compressed at which l = l0 again.
     A state at l ≥ l0 that is already extending lifts off at once (reason "immediate"). The
     CoM dropping below l0 / 5 stops the integration (reason "fell").
+
+    The integration runs in the compiled :func:`_passive_kernel` (the arithmetic of
+    :func:`_rk4_step`, bit for bit).
     """
     if isinstance(touchdown, SagittalState):
         x, z, xd, zd = touchdown.x, touchdown.z, touchdown.xd, touchdown.zd
@@ -394,104 +399,166 @@ def simulate_passive_stance(
         raise InvalidInputError(f"simulate_passive_stance: dt must be positive, got {dt!r}")
     if z <= 0:
         raise InvalidInputError(f"simulate_passive_stance: the CoM must be above the foot (z > 0), got z = {z}")
-    c = params.stiffness / params.mass
-    l0 = params.rest_length
-    g = params.gravity
-    ts = [0.0]
-    xs = [(x, z, xd, zd)]
+    ts, st, accs, code = _passive_kernel(float(x), float(z), float(xd), float(zd), float(dt), float(t_max),
+                                         math.nan if t_end is None else float(t_end),
+                                         params.stiffness / params.mass, params.rest_length, params.gravity, 2.0)
+    reason, lifted = _REASONS[code]
+    valid = lifted and st[-1, 3] > 0.0
+    return PassiveStance(ts, st, accs, float(ts[-1]), lifted, bool(valid), reason, params)
 
-    def finish(reason: str, lifted: bool) -> PassiveStance:
-        st = np.array(xs)
-        l = np.sqrt(st[:, 0] ** 2 + st[:, 1] ** 2)
+
+#: Exit codes of :func:`_passive_kernel`: (reason, lifted off).
+_REASONS = (("liftoff", True), ("immediate", True), ("time", False), ("fell", False), ("end", False))
+
+
+with timed_import(__name__):
+
+    @compiled("UniTuple(float64, 4)(float64, float64, float64, float64, float64, float64, float64, float64)")
+    def _rk4_kernel(x, z, xd, zd, h, c, l0, g):  # pragma: no cover - compiled
+        """:func:`_rk4_step`, compiled (same operations in the same order)."""
+        l = math.sqrt(x * x + z * z)
         a = c * (l0 - l) / l
-        accs = np.stack([a * st[:, 0], a * st[:, 1] - g], axis=1)
-        valid = lifted and st[-1, 3] > 0.0
-        return PassiveStance(np.array(ts), st, accs, ts[-1], lifted, bool(valid), reason, params)
+        k1x, k1z, k1u, k1w = xd, zd, a * x, a * z - g
+        hh = 0.5 * h
+        x2 = x + hh * k1x
+        z2 = z + hh * k1z
+        l = math.sqrt(x2 * x2 + z2 * z2)
+        a = c * (l0 - l) / l
+        k2x, k2z, k2u, k2w = xd + hh * k1u, zd + hh * k1w, a * x2, a * z2 - g
+        x3 = x + hh * k2x
+        z3 = z + hh * k2z
+        l = math.sqrt(x3 * x3 + z3 * z3)
+        a = c * (l0 - l) / l
+        k3x, k3z, k3u, k3w = xd + hh * k2u, zd + hh * k2w, a * x3, a * z3 - g
+        x4 = x + h * k3x
+        z4 = z + h * k3z
+        l = math.sqrt(x4 * x4 + z4 * z4)
+        a = c * (l0 - l) / l
+        k4x, k4z, k4u, k4w = xd + h * k3u, zd + h * k3w, a * x4, a * z4 - g
+        h6 = h / 6.0
+        return (
+            x + h6 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+            z + h6 * (k1z + 2.0 * k2z + 2.0 * k3z + k4z),
+            xd + h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u),
+            zd + h6 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w),
+        )
 
-    if t_end is not None:
-        n = max(1, int(math.ceil(t_end / dt - 1e-9)))
-        h = t_end / n
-        s = xs[0]
-        for i in range(n):
-            s = _rk4_step(*s, h, c, l0, g)
-            ts.append((i + 1) * h)
-            xs.append(s)
-        return finish("end", False)
+    @compiled("Tuple((float64[::1], float64[:, ::1], float64[:, ::1], int64))"
+              "(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64)")
+    def _passive_kernel(x, z, xd, zd, dt, t_max, t_end, c, l0, g, two):  # pragma: no cover - compiled
+        """The passive stance of :func:`simulate_passive_stance` (``t_end`` NaN: until lift-off).
 
-    l = math.sqrt(x * x + z * z)
-    if l >= l0 - 1e-12 and (x * xd + z * zd) >= 0.0:
-        return finish("immediate", True)
-    t = 0.0
-    z_fall = 0.2 * l0
-    sqrt = math.sqrt
-    h = dt
-    hh = 0.5 * h
-    h6 = h / 6.0
-    n_max = int(t_max / dt) + 1
-    l_new = l  # |(x, z)| at the start of each step: the previous step's end length
-    for _ in range(n_max):
-        # One RK4 step, inlined: this loop is the foothold search's hot path.
-        r0 = l_new
-        a = c * (l0 - r0) / r0
-        k1u, k1w = a * x, a * z - g
-        x2, z2 = x + hh * xd, z + hh * zd
-        u2, w2 = xd + hh * k1u, zd + hh * k1w
-        r = sqrt(x2 * x2 + z2 * z2)
-        a = c * (l0 - r) / r
-        k2u, k2w = a * x2, a * z2 - g
-        x3, z3 = x + hh * u2, z + hh * w2
-        u3, w3 = xd + hh * k2u, zd + hh * k2w
-        r = sqrt(x3 * x3 + z3 * z3)
-        a = c * (l0 - r) / r
-        k3u, k3w = a * x3, a * z3 - g
-        x4, z4 = x + h * u3, z + h * w3
-        u4, w4 = xd + h * k3u, zd + h * k3w
-        r = sqrt(x4 * x4 + z4 * z4)
-        a = c * (l0 - r) / r
-        k4u, k4w = a * x4, a * z4 - g
-        xn = x + h6 * (xd + 2 * u2 + 2 * u3 + u4)
-        zn = z + h6 * (zd + 2 * w2 + 2 * w3 + w4)
-        xdn = xd + h6 * (k1u + 2 * k2u + 2 * k3u + k4u)
-        zdn = zd + h6 * (k1w + 2 * k2w + 2 * k3w + k4w)
-        l_new = sqrt(xn * xn + zn * zn)
-        if l_new >= l0:
-            s = (x, z, xd, zd)
-            # Regula falsi (Illinois) on the step length of the RK4 map for l(h) = l0.
-            lo, hi = 0.0, dt
-            f_lo = r0 - l0
-            f_hi = l_new - l0
-            s_hit = (xn, zn, xdn, zdn)
-            hm = dt
-            side = 0
-            for _ in range(30):
-                hm = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
-                s_m = _rk4_step(*s, hm, c, l0, g)
-                f_m = sqrt(s_m[0] ** 2 + s_m[1] ** 2) - l0
-                s_hit = s_m
-                if abs(f_m) < 1e-13 or hi - lo < 1e-12:
-                    break
-                if f_m > 0:
-                    hi, f_hi = hm, f_m
-                    if side == 1:
-                        f_lo *= 0.5
-                    side = 1
-                else:
-                    lo, f_lo = hm, f_m
-                    if side == -1:
-                        f_hi *= 0.5
-                    side = -1
-            ts.append(t + hm)
-            xs.append(s_hit)
-            return finish("liftoff", True)
-        t += dt
-        x, z, xd, zd = xn, zn, xdn, zdn
-        ts.append(t)
-        xs.append((x, z, xd, zd))
-        if z < z_fall:
-            return finish("fell", False)
-        if t >= t_max:
-            break
-    return finish("time", False)
+        Returns (node times (K,), states (K, 4), accelerations (K, 2), exit code into
+        :data:`_REASONS`).
+        """
+        if t_end == t_end:  # not NaN: a fixed interval, lift-off ignored
+            n = max(1, int(math.ceil(t_end / dt - 1e-9)))
+            cap = n + 1
+        else:
+            n = int(t_max / dt) + 1
+            cap = n + 2
+        ts = np.empty(cap)
+        st = np.empty((cap, 4))
+        ts[0] = 0.0
+        st[0, 0], st[0, 1], st[0, 2], st[0, 3] = x, z, xd, zd
+        k = 1
+        code = 2
+        if t_end == t_end:
+            h = t_end / n
+            s0, s1, s2, s3 = x, z, xd, zd
+            for i in range(n):
+                s0, s1, s2, s3 = _rk4_kernel(s0, s1, s2, s3, h, c, l0, g)
+                ts[k] = (i + 1) * h
+                st[k, 0], st[k, 1], st[k, 2], st[k, 3] = s0, s1, s2, s3
+                k += 1
+            code = 4
+        else:
+            l = math.sqrt(x * x + z * z)
+            if l >= l0 - 1e-12 and (x * xd + z * zd) >= 0.0:
+                code = 1
+            else:
+                t = 0.0
+                z_fall = 0.2 * l0
+                h = dt
+                hh = 0.5 * h
+                h6 = h / 6.0
+                l_new = l  # |(x, z)| at the start of each step: the previous step's end length
+                for _ in range(n):
+                    r0 = l_new
+                    a = c * (l0 - r0) / r0
+                    k1u, k1w = a * x, a * z - g
+                    x2, z2 = x + hh * xd, z + hh * zd
+                    u2, w2 = xd + hh * k1u, zd + hh * k1w
+                    r = math.sqrt(x2 * x2 + z2 * z2)
+                    a = c * (l0 - r) / r
+                    k2u, k2w = a * x2, a * z2 - g
+                    x3, z3 = x + hh * u2, z + hh * w2
+                    u3, w3 = xd + hh * k2u, zd + hh * k2w
+                    r = math.sqrt(x3 * x3 + z3 * z3)
+                    a = c * (l0 - r) / r
+                    k3u, k3w = a * x3, a * z3 - g
+                    x4, z4 = x + h * u3, z + h * w3
+                    u4, w4 = xd + h * k3u, zd + h * k3w
+                    r = math.sqrt(x4 * x4 + z4 * z4)
+                    a = c * (l0 - r) / r
+                    k4u, k4w = a * x4, a * z4 - g
+                    xn = x + h6 * (xd + 2.0 * u2 + 2.0 * u3 + u4)
+                    zn = z + h6 * (zd + 2.0 * w2 + 2.0 * w3 + w4)
+                    xdn = xd + h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
+                    zdn = zd + h6 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+                    l_new = math.sqrt(xn * xn + zn * zn)
+                    if l_new >= l0:
+                        # Regula falsi (Illinois) on the step length of the RK4 map for l(h) = l0.
+                        lo, hi = 0.0, dt
+                        f_lo = r0 - l0
+                        f_hi = l_new - l0
+                        m0, m1, m2, m3 = xn, zn, xdn, zdn
+                        hm = dt
+                        side = 0
+                        for _ in range(30):
+                            hm = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
+                            m0, m1, m2, m3 = _rk4_kernel(x, z, xd, zd, hm, c, l0, g)
+                            # Squared through libm's pow, as the Python loop did with ``**``
+                            # (pow can differ from m0 * m0 by an ulp; ``two`` is a run-time value
+                            # so that LLVM does not fold pow(m0, 2) into a product).
+                            f_m = math.sqrt(math.pow(m0, two) + math.pow(m1, two)) - l0
+                            if abs(f_m) < 1e-13 or hi - lo < 1e-12:
+                                break
+                            if f_m > 0:
+                                hi, f_hi = hm, f_m
+                                if side == 1:
+                                    f_lo *= 0.5
+                                side = 1
+                            else:
+                                lo, f_lo = hm, f_m
+                                if side == -1:
+                                    f_hi *= 0.5
+                                side = -1
+                        ts[k] = t + hm
+                        st[k, 0], st[k, 1], st[k, 2], st[k, 3] = m0, m1, m2, m3
+                        k += 1
+                        code = 0
+                        break
+                    t += dt
+                    x, z, xd, zd = xn, zn, xdn, zdn
+                    ts[k] = t
+                    st[k, 0], st[k, 1], st[k, 2], st[k, 3] = x, z, xd, zd
+                    k += 1
+                    if z < z_fall:
+                        code = 3
+                        break
+                    if t >= t_max:
+                        break
+        ts = ts[:k].copy()
+        st = st[:k].copy()
+        acc = np.empty((k, 2))
+        for i in range(k):
+            px, pz = st[i, 0], st[i, 1]
+            l = math.sqrt(px * px + pz * pz)
+            a = c * (l0 - l) / l
+            acc[i, 0] = a * px
+            acc[i, 1] = a * pz - g
+        return ts, st, acc, code
 
 
 # --------------------------------------------------------------------------------------

@@ -1,0 +1,64 @@
+"""Compiled hot paths: numba, with its on-disk cache, for the controller's scalar loops.
+
+flatslip's 500 Hz loop and its planners spend their time in short loops over a few floats (the
+SLIP integrator, small matrix assembly), where the Python interpreter, not the arithmetic, is
+the cost. Those loops are compiled with numba (a wheel on every platform flatslip supports; no
+compiler is needed on the user's machine).
+
+* Kernels are compiled **eagerly**, with explicit signatures, when the module defining them is
+  imported: the first call in a run never compiles, so a run's timings do not depend on whether
+  the cache was warm. :func:`warm_up_time` reports what the imports cost.
+* ``cache=True`` keeps the machine code in ``__pycache__`` next to the source (or numba's user
+  cache directory when that is read-only; ``NUMBA_CACHE_DIR`` overrides both), so only the
+  first import on a machine compiles.
+* No ``fastmath``: the kernels do the IEEE operations of the Python code they replace, in the
+  same order, so their results are bit-identical to it (tests/test_fast_paths.py checks that).
+
+Numba is a hard dependency (``pyproject.toml``): without it this module raises an ImportError
+that says how to install it, rather than falling back silently to slow code.
+"""
+
+from __future__ import annotations
+
+import time
+
+try:
+    import numba as _numba
+except ImportError as exc:  # pragma: no cover - numba is a declared dependency
+    raise ImportError(
+        "flatslip needs numba for its compiled control loop (flatslip.core.numerics.jit); it is a declared "
+        "dependency: install it with `pip install 'numba>=0.60'` (a wheel, no compiler needed)"
+    ) from exc
+
+#: Seconds spent importing (compiling or loading from the cache) each module of kernels, by name.
+_IMPORT_SECONDS: dict[str, float] = {}
+
+
+def compiled(signature):
+    """Decorator: ``numba.njit(signature, cache=True)``, compiled at import (module docstring)."""
+    return _numba.njit(signature, cache=True, nogil=True)
+
+
+class timed_import:
+    """Context manager recording how long a module's kernels took to compile or load.
+
+    Use as ``with timed_import(__name__): ...`` around the ``@compiled`` definitions.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __enter__(self) -> timed_import:
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _IMPORT_SECONDS[self.name] = _IMPORT_SECONDS.get(self.name, 0.0) + time.perf_counter() - self._t0
+
+
+def warm_up_time() -> dict[str, float]:
+    """Seconds each imported module of kernels took to compile (cold cache) or load (warm), s."""
+    return dict(_IMPORT_SECONDS)
+
+
+__all__ = ["compiled", "timed_import", "warm_up_time"]
