@@ -308,31 +308,13 @@ class PassiveStance:
     def sample(self, times) -> tuple[np.ndarray, np.ndarray]:
         """States (n, 4) and accelerations (n, 2) at ``times`` (s, clipped to [0, duration])
         by cubic Hermite interpolation of positions and velocities (error O(dt⁴))."""
-        times = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
-        t = self.t
-        idx = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(t) - 2)
-        t0 = t[idx]
-        h = t[idx + 1] - t0
-        s = np.where(h > 0, (times - t0) / np.where(h > 0, h, 1.0), 0.0)
-        s2 = s * s
-        s3 = s2 * s
-        h00 = 2 * s3 - 3 * s2 + 1
-        h10 = s3 - 2 * s2 + s
-        h01 = -2 * s3 + 3 * s2
-        h11 = s3 - s2
-        # Positions and velocities in one pass: with y = (x, z, ẋ, ż, ẍ, z̈) per node, the
-        # Hermite formula for (pos, vel) uses y[:, 0:4] as values and y[:, 2:6] as slopes.
-        y = np.concatenate([self.states, self.accelerations], axis=1)
-        y0, y1 = y[idx], y[idx + 1]
-        hh = h[:, None]
-        pv = h00[:, None] * y0[:, 0:4] + (h10[:, None] * hh) * y0[:, 2:6] + h01[:, None] * y1[:, 0:4] \
-            + (h11[:, None] * hh) * y1[:, 2:6]
         p = self.params
-        px, pz = pv[:, 0], pv[:, 1]
-        l = np.sqrt(px ** 2 + pz ** 2)
-        a = p.stiffness * (p.rest_length - l) / (l * p.mass)
-        acc = np.stack([a * px, a * pz - p.gravity], axis=1)
-        return pv, acc
+        # Compiled (_hermite_kernel): the same element-wise IEEE operations as the numpy version
+        # of this method, row by row, so the same bits.
+        c = np.ascontiguousarray
+        return _hermite_kernel(c(self.t, float), c(self.states, float), c(self.accelerations, float),
+                               np.ascontiguousarray(np.atleast_1d(np.asarray(times, dtype=float)).reshape(-1)),
+                               float(self.duration), p.stiffness, p.rest_length, p.mass, p.gravity)
 
 
 def _rk4_step(x, z, xd, zd, h, c, l0, g):
@@ -559,6 +541,53 @@ with timed_import(__name__):
             acc[i, 0] = a * px
             acc[i, 1] = a * pz - g
         return ts, st, acc, code
+
+    @compiled("Tuple((float64[:, ::1], float64[:, ::1]))(float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], "
+              "float64, float64, float64, float64, float64)")
+    def _hermite_kernel(t, states, accs, times, duration, k, l0, m, g):  # pragma: no cover - compiled
+        """:meth:`PassiveStance.sample`: cubic Hermite interpolation of positions and velocities
+        between the nodes (slopes: velocities and accelerations), then the passive acceleration
+        at the interpolated position. Returns (states (n, 4), accelerations (n, 2))."""
+        n = times.shape[0]
+        K = t.shape[0]
+        pv = np.empty((n, 4))
+        acc = np.empty((n, 2))
+        for j in range(n):
+            tj = min(max(times[j], 0.0), duration)
+            # side="right" search, minus one, clipped to [0, K - 2] (K - 2 = -1 for one node:
+            # numpy's clip then gives -1 too, and the wrapped index is that node).
+            lo, hi = 0, K
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if tj < t[mid]:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            i = min(max(lo - 1, 0), K - 2)
+            i1 = i + 1
+            if i < 0:
+                i += K
+            t0 = t[i]
+            h = t[i1] - t0
+            s = (tj - t0) / h if h > 0 else 0.0
+            s2 = s * s
+            s3 = s2 * s
+            h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+            h10 = s3 - 2.0 * s2 + s
+            h01 = -2.0 * s3 + 3.0 * s2
+            h11 = s3 - s2
+            a10 = h10 * h
+            a11 = h11 * h
+            for c in range(4):
+                d0 = states[i, c + 2] if c < 2 else accs[i, c - 2]
+                d1 = states[i1, c + 2] if c < 2 else accs[i1, c - 2]
+                pv[j, c] = h00 * states[i, c] + a10 * d0 + h01 * states[i1, c] + a11 * d1
+            px, pz = pv[j, 0], pv[j, 1]
+            l = math.sqrt(px * px + pz * pz)
+            a = k * (l0 - l) / (l * m)
+            acc[j, 0] = a * px
+            acc[j, 1] = a * pz - g
+        return pv, acc
 
 
 # --------------------------------------------------------------------------------------

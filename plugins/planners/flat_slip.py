@@ -295,6 +295,7 @@ class FlatSlipPlanner(StancePlanner):
         self.dt = float(dt)
         self.basis = _basis(self.degree, int(friction_elevation))
         self._fixed_points: OrderedDict[tuple[float, float], FixedPoint | None] = OrderedDict()
+        self._targets: dict[tuple[float, float], SagittalState] = {}
         self._precompute()
 
     def _precompute(self) -> None:
@@ -372,10 +373,23 @@ class FlatSlipPlanner(StancePlanner):
             InvalidInputError: For a commanded speed outside |v| ≤ SPEED_LIMIT, a non-positive
                 apex, or an apex below the lift-off height.
         """
+        key = (command.speed, command.apex_height)
+        hit = self._targets.get(key)
+        if hit is not None:
+            return hit
         v = check_speed(command.speed, "flat_slip", "command.speed")
         h = float(command.apex_height)
         if not (math.isfinite(h) and h > 0):
             raise InvalidInputError(f"flat_slip: command.apex_height must be positive (m), got {h!r}")
+        out = self._target(command, v, h)
+        # A pure function of the command (and of the parameters, fixed at construction), asked
+        # for at every V_S evaluation of the foothold search: kept for the last few commands.
+        if len(self._targets) >= 64:
+            self._targets.pop(next(iter(self._targets)))
+        self._targets[key] = out
+        return out
+
+    def _target(self, command: GaitCommand, v: float, h: float) -> SagittalState:
         fp = self.nominal(command)
         if fp is not None:
             x_d, z_d = fp.liftoff.x, fp.liftoff.z
@@ -408,9 +422,9 @@ class FlatSlipPlanner(StancePlanner):
                 raise InvalidInputError(
                     f"flat_slip: touchdown must be a SagittalState or (x, z, xd, zd), got {touchdown!r}"
                 ) from exc
-        arr = touchdown.as_array()
-        if not np.all(np.isfinite(arr)):
-            raise InvalidInputError(f"flat_slip: touchdown state must be finite, got {arr}")
+        isfinite = math.isfinite
+        if not (isfinite(touchdown.x) and isfinite(touchdown.z) and isfinite(touchdown.xd) and isfinite(touchdown.zd)):
+            raise InvalidInputError(f"flat_slip: touchdown state must be finite, got {touchdown.as_array()}")
         if touchdown.z <= 0.0:
             raise InvalidInputError(f"flat_slip: the CoM must be above the foot (z > 0), got z = {touchdown.z}")
         if math.hypot(touchdown.x, touchdown.z) > self.params.rest_length * (1 + 1e-6):
