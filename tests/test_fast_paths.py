@@ -209,3 +209,47 @@ def test_compiled_passive_stance_fixed_interval_matches_the_python_rk4():
     l = np.sqrt(st.states[:, 0] ** 2 + st.states[:, 1] ** 2)
     a = c * (l0 - l) / l
     np.testing.assert_array_equal(st.accelerations, np.stack([a * st.states[:, 0], a * st.states[:, 1] - g], axis=1))
+
+
+def test_speed_feedforward_interpolation_is_numpys():
+    """SpeedAdaptation.feedforward_at interpolates on floats with np.interp's own formula."""
+    from flatslip.core.control.controller import SpeedAdaptation, _interp
+
+    sa = SpeedAdaptation()
+    xp, fp = np.asarray(sa.speeds, float), np.asarray(sa.feedforward, float)
+    xs = np.concatenate([np.random.default_rng(0).uniform(-0.1, 1.8, 5000), xp, np.nextafter(xp, 9), np.nextafter(xp, -9)])
+    for x in xs.tolist():
+        assert _interp(x, xp.tolist(), fp.tolist()) == float(np.interp(x, xp, fp))
+        assert sa.feedforward_at(-x) == -sa.feedforward_at(x) or x == 0.0
+
+
+def test_to_pinocchio_on_floats_matches_eigen_and_numpy_bit_for_bit():
+    """RobotDynamics.to_pinocchio's float arithmetic against pinocchio's quaternion rotation and
+    np.matmul (what it replaced), exactly, on random (slightly off-unit) states."""
+    import math
+    from dataclasses import replace
+
+    import pinocchio as pin
+
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
+    from flatslip.core.types import RobotState
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    dyn = RobotDynamics(robot)
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        quat = rng.normal(size=4)
+        quat *= rng.uniform(0.999, 1.001) / np.linalg.norm(quat)
+        state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
+                                base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
+        state = replace(state, base_quat=quat)  # make() normalises; the estimate may be off-unit
+        q, v = dyn.to_pinocchio(state)
+        q_ref = np.zeros(7)
+        q_ref[0:3], q_ref[3:6], q_ref[6] = state.base_pos, state.base_quat[1:4], state.base_quat[0]
+        q_ref[3:7] /= math.sqrt(q_ref[3] * q_ref[3] + q_ref[4] * q_ref[4] + q_ref[5] * q_ref[5] + q_ref[6] * q_ref[6])
+        R = pin.Quaternion(q_ref[3:7]).toRotationMatrix()
+        np.testing.assert_array_equal(q[0:7], q_ref)
+        np.testing.assert_array_equal(dyn.R, R)
+        np.testing.assert_array_equal(v[0:3], np.matmul(state.base_lin_vel, R))
+        np.testing.assert_array_equal(v[3:6], np.matmul(state.base_ang_vel, R))

@@ -21,6 +21,7 @@ faults are described in :mod:`flatslip.core.control.locomotion` ("Failures").
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass, replace
@@ -187,11 +188,14 @@ class SpeedAdaptation:
             raise InvalidInputError(f"SpeedAdaptation: max_command_step must be > 0 m/s, got {self.max_command_step!r}")
         if self.command_scale <= 0:
             raise InvalidInputError(f"SpeedAdaptation: command_scale must be > 0 m/s, got {self.command_scale!r}")
+        # The table as float lists for _interp (called every tick; np.interp on one scalar costs
+        # several times the arithmetic).
+        self._xp, self._fp = speeds.tolist(), ff.tolist()
 
     def feedforward_at(self, speed: float) -> float:
         """The feedforward bias at a commanded signed speed, m/s (odd in the speed)."""
         v = abs(float(speed))
-        return math.copysign(float(np.interp(v, self.speeds, self.feedforward)), float(speed))
+        return math.copysign(_interp(v, self._xp, self._fp), float(speed))
 
     @classmethod
     def off(cls) -> SpeedAdaptation:
@@ -441,7 +445,8 @@ class RunningController:
         if previous is not None and self._flight_n > 0:
             t0, v0 = previous
             jump = v - v0 + np.array([0.0, 0.0, self.stack.srb.gravity * (state.t - t0)])
-            if float(np.linalg.norm(jump)) > self.stack.config.disturbance_threshold:
+            # np.linalg.norm of a vector is sqrt(x.dot(x)): the same dot, without its dispatch.
+            if math.sqrt(jump.dot(jump)) > self.stack.config.disturbance_threshold:
                 self._flight_sum, self._flight_n = 0.0, -1  # nothing more from this flight
                 return True
         return False
@@ -513,6 +518,26 @@ class RunningController:
         self._prev_pos, self._prev_vel, self._t_prev = pos, vel, state.t
         self._was_stance = stance.copy()
         return replace(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp(x, xp, fp)`` for one float, with numpy's own formula and special cases (the
+    same bits; tests/test_fast_paths.py checks it): the end values outside ``xp``, ``fp[j]`` at a
+    node, else ``slope (x - xp[j]) + fp[j]``, retried from the right node if that is NaN."""
+    if x >= xp[-1]:
+        return fp[-1]
+    if x < xp[0]:
+        return fp[0]
+    j = bisect.bisect_right(xp, x) - 1
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    out = slope * (x - xp[j]) + fp[j]
+    if out != out:
+        out = slope * (x - xp[j + 1]) + fp[j + 1]
+        if out != out and fp[j] == fp[j + 1]:
+            out = fp[j]
+    return out
 
 
 def _clip_row(row: np.ndarray, limit: float) -> np.ndarray:

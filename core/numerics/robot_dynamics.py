@@ -57,6 +57,11 @@ def as_slice(index: np.ndarray) -> slice | np.ndarray:
     return index
 
 
+def _floats(a) -> list[float]:
+    """The entries of a 1-D array-like as Python floats (no copy through numpy for an ndarray)."""
+    return a.tolist() if type(a) is np.ndarray else np.asarray(a, dtype=float).tolist()
+
+
 class RobotDynamics:
     """pinocchio model of a :class:`~flatslip.core.robot.RobotModel` and its terms at one state.
 
@@ -145,21 +150,33 @@ class RobotDynamics:
         """flatslip state -> pinocchio (q (13,), v (12,)) in this model's joint order.
 
         Same result as :func:`flatslip.core.conventions.state_to_pinocchio` (a test checks it),
-        computed with pinocchio's quaternion to stay cheap inside the control loop. Also sets
-        :attr:`R` to the base rotation.
+        computed on Python floats to stay cheap inside the control loop. Also sets :attr:`R` to
+        the base rotation.
         """
-        quat = state.base_quat
-        q = self.q_pin
-        q[0:3] = state.base_pos
-        q[3:6] = quat[1:4]
-        q[6] = quat[0]
+        # On Python floats: the same IEEE operations, in the same order, as the normalisation
+        # (q[3:7] /= |q|), Eigen's Quaternion::toRotationMatrix and np.matmul(v, R) on these
+        # three-element vectors (checked bit for bit in tests/test_fast_paths.py), at a fraction
+        # of the cost of the numpy and pinocchio calls on scalars.
+        w, x, y, z = _floats(state.base_quat)
         # Normalised like conventions.quat_to_matrix, so a slightly off-unit estimate is harmless.
-        q[3:7] /= math.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6])
-        R = self._pin.Quaternion(q[3:7]).toRotationMatrix()
-        self.R[:] = R
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / n, y / n, z / n, w / n
+        q = self.q_pin
+        px, py, pz = _floats(state.base_pos)
+        q[0:7] = (px, py, pz, x, y, z, w)
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        r00, r01, r02 = 1.0 - (tyy + tzz), txy - twz, txz + twy
+        r10, r11, r12 = txy + twz, 1.0 - (txx + tzz), tyz - twx
+        r20, r21, r22 = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        self.R.flat[:] = (r00, r01, r02, r10, r11, r12, r20, r21, r22)
+        a, b, c = _floats(state.base_lin_vel)
+        d, e, f = _floats(state.base_ang_vel)
         v = self.v_pin
-        np.matmul(state.base_lin_vel, R, out=v[0:3])  # Rᵀ v_world
-        np.matmul(state.base_ang_vel, R, out=v[3:6])
+        v[0:6] = (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22,
+                  d * r00 + e * r10 + f * r20, d * r01 + e * r11 + f * r21, d * r02 + e * r12 + f * r22)
         q[self.q_select] = state.q
         v[self.v_select] = state.qd
         return q, v
