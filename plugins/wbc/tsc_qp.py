@@ -57,6 +57,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_shape, did_you_mean
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.registry import check_option_values
@@ -155,6 +156,14 @@ def check_state(state: RobotState, owner: str) -> None:
         check_shape(f"state.{name}", getattr(state, name), shape, owner)
 
 
+def _f64(a) -> np.ndarray:
+    """``a`` as a writable float64 array for the compiled kernels (their signatures take writable
+    arrays, one compilation each): no copy when it already is one."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64)
+
+
 def joint_acceleration_bounds(q, qd, lower, upper, deceleration: float, dt: float):
     """Joint-acceleration bounds (6,), (6,) that keep each joint able to stop before its limit.
 
@@ -173,6 +182,104 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     return pin.log3(np.ascontiguousarray(R))
+
+
+# -- compiled assembly ------------------------------------------------------------------------
+# The per-tick copies and element-wise arithmetic of the QP, compiled (flatslip.core.numerics.jit):
+# each kernel does the operations of the numpy code it replaced, element by element and in the
+# same order (no fastmath), so the QP is the same to the bit. The matrix products (T^T T, T^T e,
+# M a) stay numpy's: BLAS sums in its own order (with FMA), which a loop would not reproduce.
+_A1, _A2, _A3, _I1 = "float64[:]", "float64[:, :]", "float64[:, :, :]", "int64[:]"
+
+with timed_import(__name__):
+
+    @compiled(f"boolean({_A2}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, "
+              f"{_A1}, {_I1}, {_A2}, {_A2}, {_A3}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1})")
+    def _task_rows(T, e, J_com, com_drift, com, com_vel, com_pos_ref, com_vel_ref, com_acc_ref, R, ori_log,
+                   ang_acc_ref, ang_vel_ref, omega, swing, foot_centre, foot_centre_vel, J_foot, foot_drift,
+                   foot_pos_ref, foot_vel_ref, foot_acc_ref, r_offset, gains):  # pragma: no cover - compiled
+        """The weighted task rows T, e of :meth:`TaskSpaceQP._fill_tasks`; True when all are finite.
+
+        ``gains`` = (√w_com, com_kp, com_kd, √w_orientation, orientation_kp, orientation_kd,
+        √w_swing, swing_kp, swing_kd).
+        """
+        w, kp, kd = gains[0], gains[1], gains[2]
+        nv = T.shape[1]
+        for a in range(3):
+            cmd = com_acc_ref[a] + kp * (com_pos_ref[a] - com[a]) + kd * (com_vel_ref[a] - com_vel[a])
+            for j in range(nv):
+                T[a, j] = w * J_com[a, j]
+            e[a] = w * (com_drift[a] - cmd)
+        w, kp, kd = gains[3], gains[4], gains[5]
+        for a in range(3):
+            cmd = ang_acc_ref[a] + kp * ori_log[a] + kd * (ang_vel_ref[a] - omega[a])
+            for j in range(nv):
+                T[3 + a, j] = 0.0
+            for j in range(3):
+                T[3 + a, 3 + j] = w * R[a, j]
+            e[3 + a] = -w * cmd
+        w, kp, kd = gains[6], gains[7], gains[8]
+        for k in range(swing.shape[0]):
+            i = swing[k]
+            for a in range(3):
+                point = foot_centre[i, a] + r_offset[a]
+                cmd = foot_acc_ref[i, a] + kp * (foot_pos_ref[i, a] - point) + kd * (foot_vel_ref[i, a]
+                                                                                    - foot_centre_vel[i, a])
+                r = 6 + 3 * k + a
+                for j in range(nv):
+                    T[r, j] = w * J_foot[i, a, j]
+                e[r] = w * (foot_drift[i, a] - cmd)
+        for r in range(T.shape[0]):
+            if not math.isfinite(e[r]):
+                return False
+            for j in range(nv):
+                if not math.isfinite(T[r, j]):
+                    return False
+        return True
+
+    @compiled(f"void({_A2}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, {_A2}, {_A2}, {_A1}, {_A3}, {_A2}, {_I1}, {_I1}, "
+              f"{_A1}, {_A2}, float64, boolean)")
+    def _dynamics_rows(A, b, G, h, h_lower, q, Jc, M, nle, J_contact, contact_drift, feet, jsel, tau_max, forces,
+                       w_force, fixed_base):  # pragma: no cover - compiled
+        """The equality, torque-limit and force-reference rows of :meth:`TaskSpaceQP._fill_dynamics`
+        (copies and negations only), with the stance feet's contact Jacobian into ``Jc``."""
+        nv = M.shape[0]
+        nc = feet.shape[0]
+        nj = jsel.shape[0]
+        tr = 4 * nc
+        for r in range(6):
+            for j in range(nv):
+                A[r, j] = (1.0 if r == j else 0.0) if fixed_base else M[r, j]
+            b[r] = 0.0 if fixed_base else -nle[r]
+        for r in range(nj):
+            for j in range(nv):
+                G[tr + r, j] = M[jsel[r], j]
+            h[tr + r] = tau_max[r] - nle[jsel[r]]
+            h_lower[tr + r] = -tau_max[r] - nle[jsel[r]]
+        for k in range(nc):
+            f = feet[k]
+            for a in range(3):
+                c = 3 * k + a
+                for j in range(nv):
+                    Jc[c, j] = J_contact[f, a, j]
+                for r in range(6):
+                    A[r, nv + c] = 0.0 if fixed_base else -J_contact[f, a, r]
+                for j in range(nv):
+                    A[6 + c, j] = J_contact[f, a, j]
+                b[6 + c] = -contact_drift[f, a]
+                for r in range(nj):
+                    G[tr + r, nv + c] = -J_contact[f, a, jsel[r]]
+                q[nv + c] = forces[f, a] * -w_force
+
+    @compiled(f"void({_A1}, {_A1}, {_A1}, {_A1}, float64, float64, {_A1}, {_A1}, {_I1})")
+    def _joint_bounds_into(q, qd, lower, upper, deceleration, dt, lb, ub, jsel):  # pragma: no cover - compiled
+        """:func:`joint_acceleration_bounds` written into the variable bounds ``lb``, ``ub`` at
+        the joints' columns ``jsel``."""
+        for k in range(q.shape[0]):
+            up = math.sqrt(2.0 * deceleration * max(upper[k] - q[k], 0.0))
+            down = math.sqrt(2.0 * deceleration * max(q[k] - lower[k], 0.0))
+            ub[jsel[k]] = -deceleration if q[k] > upper[k] else (up - qd[k]) / dt
+            lb[jsel[k]] = deceleration if q[k] < lower[k] else (-down - qd[k]) / dt
 
 
 class _Layout:
@@ -212,6 +319,9 @@ class _Layout:
         n_task = 6 + 3 * len(self.swing)
         self.T = np.zeros((n_task, nv))  # stacked √w-scaled task Jacobians
         self.e = np.zeros(n_task)  # √w-scaled (drift − commanded acceleration)
+        self.feet_index = np.array(self.feet, dtype=np.int64)
+        self.swing_index = np.array(self.swing, dtype=np.int64)
+        self.Jc = np.zeros((3 * nc, nv))  # the stance feet's contact Jacobian, filled each tick
 
 
 class TaskSpaceQP(WholeBodyController):
@@ -256,14 +366,17 @@ class TaskSpaceQP(WholeBodyController):
             for a in (False, True)
             for b in (False, True)
         }
-        self._tau_max = np.asarray(robot.torque_limits, dtype=float)
-        self._q_lower = np.asarray(robot.joint_lower, dtype=float)
-        self._q_upper = np.asarray(robot.joint_upper, dtype=float)
+        self._tau_max = np.array(robot.torque_limits, dtype=float)  # a writable copy: the kernels take writable arrays
+        self._q_lower = np.array(robot.joint_lower, dtype=float)
+        self._q_upper = np.array(robot.joint_upper, dtype=float)
         self._jsel = self.dyn.v_select  # a slice for the reference model: views, not copies
+        self._jindex = np.asarray(self.dyn.v_index, dtype=np.int64)
         self._neg_tau_max = -self._tau_max
         self._base_selector = np.eye(6, nv)
         s = self.settings
         self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
+        self._gains = np.array([self._sw["w_com"], s.com_kp, s.com_kd, self._sw["w_orientation"], s.orientation_kp,
+                                s.orientation_kd, self._sw["w_swing"], s.swing_kp, s.swing_kd])
         self._r_offset = np.array([0.0, 0.0, -robot.foot_radius])
         self._tau_prev = np.zeros(len(robot.joint_names))
         import pinocchio
@@ -288,43 +401,26 @@ class TaskSpaceQP(WholeBodyController):
 
     def _fill_tasks(self, state: RobotState, command: WBCCommand, lay) -> None:
         """The weighted task rows T q̈ − e (CoM, base orientation, swing feet) and the cost they make."""
-        s = self.settings
         dyn = self.dyn
         qp = lay.qp
         nv = self.nv
         T, e = lay.T, lay.e
-
-        # CoM task (13), stabilising sign (module docstring).
-        w = self._sw["w_com"]
-        com_cmd = command.com_acc + s.com_kp * (command.com_pos - dyn.com) + s.com_kd * (command.com_vel - dyn.com_vel)
-        T[0:3] = w * dyn.J_com
-        e[0:3] = w * (dyn.com_drift - com_cmd)
-        # Base orientation: world angular acceleration R ω̇_local (drift-free).
-        w = self._sw["w_orientation"]
-        R = dyn.R
-        omega = state.base_ang_vel
         qr = command.base_quat
         R_ref = self._pin.Quaternion(qr[0], qr[1], qr[2], qr[3]).normalized().toRotationMatrix()
-        ori_cmd = (command.base_ang_acc + s.orientation_kp * rotation_log(R_ref @ R.T)
-                   + s.orientation_kd * (command.base_ang_vel - omega))
-        T[3:6] = 0.0
-        T[3:6, 3:6] = w * R
-        e[3:6] = -w * ori_cmd
-        # Swing feet (14), on the sphere's lowest point.
-        w = self._sw["w_swing"]
-        for k, i in enumerate(lay.swing):
-            rows = slice(6 + 3 * k, 9 + 3 * k)
-            point = dyn.foot_centre[i] + self._r_offset
-            cmd = (command.foot_acc[i] + s.swing_kp * (command.foot_pos[i] - point)
-                   + s.swing_kd * (command.foot_vel[i] - dyn.foot_centre_vel[i]))
-            T[rows] = w * dyn.J_foot[i]
-            e[rows] = w * (dyn.foot_drift[i] - cmd)
-
+        ori_log = rotation_log(R_ref @ dyn.R.T)
+        # CoM task (13), stabilising sign (module docstring); base orientation in the world
+        # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
+        f = _f64
+        finite = _task_rows(T, e, dyn.J_com, dyn.com_drift, dyn.com, dyn.com_vel, f(command.com_pos),
+                            f(command.com_vel), f(command.com_acc), dyn.R, ori_log, f(command.base_ang_acc),
+                            f(command.base_ang_vel), f(state.base_ang_vel), lay.swing_index, dyn.foot_centre,
+                            dyn.foot_centre_vel, dyn.J_foot, dyn.foot_drift, f(command.foot_pos), f(command.foot_vel),
+                            f(command.foot_acc), self._r_offset, self._gains)
         P_aa = qp.P[:nv, :nv]
         np.matmul(T.T, T, out=P_aa)
         lay.P_diag += lay.acc_damping
         np.matmul(T.T, e, out=qp.q[:nv])
-        if not (math.isfinite(float(e.sum())) and math.isfinite(float(T.sum()))):
+        if not finite:
             check_command(command, "tsc_qp", full=True)
             check_state(state, "tsc_qp")
 
@@ -333,33 +429,10 @@ class TaskSpaceQP(WholeBodyController):
         reference; returns the stance feet's contact Jacobian (3 n_c, 12), or None in flight."""
         dyn = self.dyn
         qp = lay.qp
-        nv = self.nv
-        M, nle = dyn.M, dyn.nle
-        feet = lay.feet_select
-        nc = lay.nc
-        A = qp.A
-        if self.fixed_base:
-            A[0:6, :nv] = self._base_selector
-            qp.b[0:6] = 0.0
-        else:
-            A[0:6, :nv] = M[0:6]
-            qp.b[0:6] = -nle[0:6]
-        G = qp.G
-        tr = lay.torque_rows
-        G[tr, :nv] = M[self._jsel]
-        nle_j = nle[self._jsel]
-        np.subtract(self._tau_max, nle_j, out=qp.h[tr])
-        np.subtract(self._neg_tau_max, nle_j, out=qp.h_lower[tr])
-        if not nc:
-            return None
-        Jc = dyn.J_contact[feet].reshape(3 * nc, nv)  # (3 nc, 12)
-        A[0:6, nv:] = 0.0 if self.fixed_base else -Jc[:, 0:6].T
-        A[6:, :nv] = Jc
-        qp.b[6:] = -dyn.contact_drift[feet].reshape(-1)
-        G[tr, nv:] = -Jc[:, self._jsel].T
-        f_ref = np.asarray(command.forces, dtype=float)[feet].reshape(-1)
-        np.multiply(f_ref, -self.settings.w_force, out=qp.q[nv:])
-        return Jc
+        _dynamics_rows(qp.A, qp.b, qp.G, qp.h, qp.h_lower, qp.q, lay.Jc, dyn.M, dyn.nle, dyn.J_contact,
+                       dyn.contact_drift, lay.feet_index, self._jindex, self._tau_max, _f64(command.forces),
+                       self.settings.w_force, self.fixed_base)
+        return lay.Jc if lay.nc else None
 
     def _solve(self, state: RobotState, lay):
         """Solve with the joint-limit bounds, and without them if that is infeasible; returns
@@ -367,11 +440,8 @@ class TaskSpaceQP(WholeBodyController):
         s = self.settings
         qp = lay.qp
         if s.joint_limits:
-            qdd_min, qdd_max = joint_acceleration_bounds(
-                state.q, state.qd, self._q_lower, self._q_upper, s.joint_limit_deceleration, s.control_dt
-            )
-            qp.lb[self._jsel] = qdd_min
-            qp.ub[self._jsel] = qdd_max
+            _joint_bounds_into(_f64(state.q), _f64(state.qd), self._q_lower, self._q_upper, s.joint_limit_deceleration,
+                               s.control_dt, qp.lb, qp.ub, self._jindex)
         result = qp.solve()
         if not result.ok and s.joint_limits:
             qp.lb[self._jsel] = -np.inf
