@@ -253,3 +253,15 @@ def test_to_pinocchio_on_floats_matches_eigen_and_numpy_bit_for_bit():
         np.testing.assert_array_equal(dyn.R, R)
         np.testing.assert_array_equal(v[0:3], np.matmul(state.base_lin_vel, R))
         np.testing.assert_array_equal(v[3:6], np.matmul(state.base_ang_vel, R))
+
+
+def test_missing_numba_is_a_clear_import_error():
+    """Without numba the compiled kernels do not fall back to slow code silently: importing them
+    raises an ImportError that names numba and how to install it."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "try:\n    import flatslip.core.numerics.slip\nexcept ImportError as exc:\n    print('ERR', exc)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout
+    assert out.startswith("ERR") and "numba" in out and "pip install" in out, out
