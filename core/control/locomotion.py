@@ -142,6 +142,7 @@ solution (fatal on the very first solve, when there is none). A plugin that brea
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -389,9 +390,9 @@ class LocomotionStack:
     # -- helpers --------------------------------------------------------------------------
     @staticmethod
     def _axes(command: GaitCommand) -> tuple[np.ndarray, np.ndarray]:
-        e = np.array([math.cos(command.heading), math.sin(command.heading), 0.0])
-        n = np.array([-e[1], e[0], 0.0])
-        return e, n
+        h = float(command.heading)
+        # The sign of a zero heading is part of the key: sin(-0.0) is -0.0.
+        return _running_axes(h, math.copysign(1.0, h))
 
     @property
     def phase(self) -> Phase:
@@ -936,7 +937,10 @@ class LocomotionStack:
                     y_new = side * max(side * y_i, side * y_next + cfg.waiting_foot_margin)
                     target = target + (y_new - y_i) * nrm
             feet[i] = target
-        acc = forces.sum(axis=0) / self.srb.mass - np.array([0.0, 0.0, self.srb.gravity])
+        # forces.sum(axis=0) / m - (0, 0, g) on floats: the same two-term sums and divisions.
+        (f0x, f0y, f0z), (f1x, f1y, f1z) = forces.tolist()
+        m = self.srb.mass
+        acc = np.array([(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - self.srb.gravity])
         self._last_forces_acc = acc
         return WBCCommand(
             stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
@@ -1006,6 +1010,17 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
         if tau > 0.0 and df < 0.0 and b1 - g * tau < 0.0 and z > 0.0 and (best is None or tau < best):
             best = tau
     return best
+
+
+@functools.lru_cache(maxsize=64)
+def _running_axes(heading: float, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and leftward unit vectors (3,) of a heading, rad; read-only and cached (the stack
+    asks for them a few dozen times per tick with the same heading)."""
+    e = np.array([math.cos(heading), math.sin(heading), 0.0])
+    n = np.array([-e[1], e[0], 0.0])
+    e.setflags(write=False)
+    n.setflags(write=False)
+    return e, n
 
 
 def _plugin_exception(layer: str, exc: BaseException) -> PluginError:
