@@ -28,10 +28,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack
+from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack, checked_array
 from flatslip.core.control.swing import min_jerk
 from flatslip.core.conventions import euler_zyx_from_quat
-from flatslip.core.errors import InvalidInputError, PluginError, SolverError, check_output
+from flatslip.core.errors import InvalidInputError, PluginError, SolverError
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
@@ -342,7 +342,7 @@ class RunningController:
         self._wbc_times.append(time.perf_counter() - t0)
         if not isinstance(out, WBCOutput):
             raise PluginError("wbc", "bad_shape", f"compute() returned {type(out).__name__}; expected a WBCOutput")
-        tau = check_output("wbc", "WBCOutput.tau", out.tau, (6,))
+        tau = checked_array("wbc", "WBCOutput.tau", out.tau, (6,))
         if not out.ok:
             self.wbc_failures += 1
             self._faults.append(RunEvent(float(estimate.t), "wbc", "qp_failure",

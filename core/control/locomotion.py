@@ -783,8 +783,8 @@ class LocomotionStack:
                     pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
                 except Exception as exc:
                     raise _plugin_exception("stance_planner", exc) from exc
-                pos2 = check_output("stance_planner", "evaluate() position", pos2, (2,))
-                vel2 = check_output("stance_planner", "evaluate() velocity", vel2, (2,))
+                pos2 = checked_array("stance_planner", "evaluate() position", pos2, (2,))
+                vel2 = checked_array("stance_planner", "evaluate() velocity", vel2, (2,))
                 p = s.foot_pos + pos2[0] * e + np.array([0.0, 0.0, pos2[1]])
                 v = vel2[0] * e + np.array([0.0, 0.0, vel2[1]])
                 contact[k, s.foot] = True
@@ -822,8 +822,8 @@ class LocomotionStack:
         n = np.asarray(problem.dt).shape[0]
         if not isinstance(sol, MPCSolution):
             raise PluginError("mpc", "bad_shape", f"solve() returned {type(sol).__name__}; expected an MPCSolution")
-        check_output("mpc", "MPCSolution.forces", sol.forces, (n, 2, 3))
-        check_output("mpc", "MPCSolution.states", sol.states, (n + 1, NX))
+        checked_array("mpc", "MPCSolution.forces", sol.forces, (n, 2, 3))
+        checked_array("mpc", "MPCSolution.states", sol.states, (n + 1, NX))
         if not sol.ok:
             self.mpc_failures += 1
             self._fault(state.t, "mpc", None, f"{sol.status} (the MPC's own fallback is used)", kind="qp_failure")
@@ -1010,6 +1010,16 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
         if tau > 0.0 and df < 0.0 and b1 - g * tau < 0.0 and z > 0.0 and (best is None or tau < best):
             best = tau
     return best
+
+
+def checked_array(layer: str, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """:func:`~flatslip.core.errors.check_output` with a fast path for the normal case: a float64
+    array of ``shape`` whose entries sum to a finite number (a NaN or an infinity anywhere makes
+    the sum NaN or infinite) is returned as it is, which is what check_output returns for it;
+    anything else goes through check_output for its checks and messages."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape and math.isfinite(value.sum()):
+        return value
+    return check_output(layer, name, value, shape)
 
 
 @functools.lru_cache(maxsize=64)
