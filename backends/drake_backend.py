@@ -178,8 +178,13 @@ class DrakeBackend(Backend):
 
     def __init__(self, robot: RobotModel, dt: float = 1e-3, contact_threshold: float = CONTACT_THRESHOLD,
                  friction: float | None = None, payload_mass: float = 0.0, contact_model: str = "point",
-                 approximation: str = "sap"):
+                 approximation: str = "sap", terrain=None):
         dt, friction, payload_mass = self.check_options("DrakeBackend", robot, dt, friction, payload_mass)
+        if self.check_terrain("DrakeBackend", terrain) is not None:
+            # Not yet: the terrain's boxes would go in as collision geometry with the floor's
+            # properties; until then a terrain run on Drake would silently run on flat ground.
+            raise InvalidInputError("DrakeBackend does not support terrain yet (the scenario's [terrain]); "
+                                    "run it with --backend mujoco or --backend pybullet")
         if contact_model not in CONTACT_MODELS:
             raise InvalidInputError(f"DrakeBackend: contact_model must be one of {CONTACT_MODELS}, "
                                     f"got {contact_model!r}")

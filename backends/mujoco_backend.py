@@ -33,6 +33,12 @@ Choices (the paper is silent on all of these):
   (measured; the tests allow 10 µm and 100 µrad). Resetting
   the base state every step instead would give the joints the dynamics of a free-floating
   robot, which is not what a held robot does.
+* ``terrain`` (a :class:`~flatslip.core.terrain.TerrainSpec`) adds the terrain's boxes
+  (:func:`~flatslip.core.terrain.terrain_boxes`) to the world body through ``MjSpec`` and
+  lowers the floor plane to :func:`~flatslip.core.terrain.floor_height`. The boxes copy the
+  floor's contact parameters (``solref``, ``solimp``, ``condim``) and have priority 2, above
+  the feet's 1, so that a box's own friction (a friction patch's ``mu``) is the contact's;
+  every other box takes the ground friction of :meth:`set_ground_friction`.
 * ``friction`` sets the floor's and feet's sliding friction (:meth:`set_ground_friction`);
   ``payload_mass`` rewrites the base's inertial through ``MjSpec`` before compiling (mass,
   CoM, full inertia by the parallel-axis theorem), so ``body_subtreemass`` and every
@@ -70,6 +76,7 @@ from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationErr
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
+from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
 from flatslip.core.types import ContactReading, RobotState
 
 try:
@@ -83,6 +90,10 @@ except ImportError as exc:  # pragma: no cover - mujoco is a hard dependency
 CONTACT_THRESHOLD = 1.0
 
 _HOLD_WELD_NAME = "flatslip_hold_base"
+#: Name prefix of the terrain's box geoms.
+TERRAIN_GEOM_PREFIX = "flatslip_terrain_"
+#: Contact priority of the terrain's boxes (the feet have 1: see the module docstring).
+TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
 
@@ -101,13 +112,16 @@ class MujocoBackend(Backend):
             and inertia about it are rewritten in the model before it is compiled (the parallel
             axis theorem; a payload at the base's own CoM changes only the mass). Negative: that
             point mass removed (the same formulas; limit in :meth:`Backend.check_payload`).
+        terrain: Uneven ground (:class:`~flatslip.core.terrain.TerrainSpec`), or None for the
+            model's flat floor.
     """
 
-    capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
+    capabilities = frozenset({"deterministic", "contact_forces", "hold_base", "terrain"})
 
     def __init__(self, robot: RobotModel, dt: float = 1e-3, contact_threshold: float = CONTACT_THRESHOLD,
-                 friction: float | None = None, payload_mass: float = 0.0):
+                 friction: float | None = None, payload_mass: float = 0.0, terrain: TerrainSpec | None = None):
         dt, friction, payload_mass = self.check_options("MujocoBackend", robot, dt, friction, payload_mass)
+        self.terrain = self.check_terrain("MujocoBackend", terrain)
         self.robot = robot
         self.dt = dt
         self.contact_threshold = float(contact_threshold)
@@ -137,6 +151,8 @@ class MujocoBackend(Backend):
         except Exception as exc:  # noqa: BLE001 - re-raise MuJoCo's errors as flatslip's
             raise FlatslipError(f"MujocoBackend: cannot load MJCF {robot.mjcf_path}: {exc}") from exc
         self._ensure_imu(spec, robot)
+        if self.terrain is not None:
+            add_terrain(spec, self.terrain, "MujocoBackend")
         if self.payload_mass != 0.0:
             self._add_payload(spec, robot)
         weld = spec.add_equality()
@@ -258,6 +274,12 @@ class MujocoBackend(Backend):
         self._floor_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] == 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE}
         if not self._floor_geoms:
             raise FlatslipError("MujocoBackend: MJCF has no floor (a plane geom on the world body)")
+        # The terrain's boxes are floor too; those of a friction patch keep their own friction.
+        self._terrain_geoms: dict[int, float | None] = {}
+        for k, box in enumerate(terrain_boxes(self.terrain) if self.terrain is not None else []):
+            g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{TERRAIN_GEOM_PREFIX}{k}")
+            self._terrain_geoms[g] = box.mu
+            self._floor_geoms.add(g)
         robot_bodies = {b for b in range(m.nbody) if self._is_descendant(b, base)}
         self._robot_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies}
         self._index_imu()
@@ -443,9 +465,16 @@ class MujocoBackend(Backend):
         if not (np.isfinite(mu) and mu >= 0.0):
             raise InvalidInputError(f"MujocoBackend.set_ground_friction: mu must be >= 0, got {mu!r}")
         for g in list(self._floor_geoms) + self._foot_geoms:
-            self.m.geom_friction[g, 0] = mu
+            patch = self._terrain_geoms.get(g)
+            self.m.geom_friction[g, 0] = mu if patch is None else patch
         #: The foot-ground friction coefficient in effect.
         self.ground_friction = mu
+
+    def ground_at(self, x: float, y: float) -> tuple[float, float]:
+        """The ground as MuJoCo sees it at world (x, y): the height a vertical ray from 10 m
+        up first meets a floor geom at, m, and the friction coefficient of a foot's contact
+        there (the geom of higher priority's)."""
+        return ground_ray(self.m, self.d, x, y, self._floor_geoms, self._foot_geoms[0])
 
     def hold_base(self, fixed: bool) -> None:
         """Weld the base to the world at its current pose (``True``) or release it.
@@ -517,6 +546,88 @@ class MujocoBackend(Backend):
     def close(self) -> None:
         self.d = None
         self.m = None
+
+
+def add_terrain(spec, terrain: TerrainSpec, owner: str = "MujocoBackend") -> None:
+    """Add the boxes of ``terrain`` to an ``MjSpec``'s world body and lower its floor plane to
+    :func:`~flatslip.core.terrain.floor_height` (the module docstring)."""
+    planes = [g for g in spec.worldbody.geoms if g.type == mujoco.mjtGeom.mjGEOM_PLANE]
+    if not planes:
+        raise FlatslipError(f"{owner}: MJCF has no floor (a plane geom on the world body) to build the terrain on")
+    floor = planes[0]
+    z = floor_height(terrain)
+    for plane in planes:
+        plane.pos = [plane.pos[0], plane.pos[1], z]
+    for k, box in enumerate(terrain_boxes(terrain)):
+        geom = spec.worldbody.add_geom()
+        geom.name = f"{TERRAIN_GEOM_PREFIX}{k}"
+        geom.type = mujoco.mjtGeom.mjGEOM_BOX
+        geom.size = box.half_size
+        geom.pos = box.center
+        geom.quat = box.quat
+        geom.condim, geom.solref, geom.solimp = floor.condim, floor.solref, floor.solimp
+        geom.contype, geom.conaffinity = floor.contype, floor.conaffinity
+        geom.priority = TERRAIN_PRIORITY
+        geom.friction = [floor.friction[0] if box.mu is None else box.mu, floor.friction[1], floor.friction[2]]
+        geom.rgba = [0.55, 0.5, 0.45, 1.0] if box.mu is None else [0.35, 0.45, 0.7, 1.0]
+
+
+def ground_ray(m, d, x: float, y: float, floor_geoms, foot_geom: int) -> tuple[float, float]:
+    """(height in m, contact friction) where a vertical ray down through world (x, y) meets the
+    floor (the plane or a terrain box: geom group 0, which no robot geom is in); the friction is
+    that of the geom of higher priority between it and ``foot_geom`` (MuJoCo's rule; the
+    maximum on a tie)."""
+    geomid = np.array([-1], dtype=np.int32)
+    top = 10.0
+    groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+    mujoco.mj_forward(m, d)
+    dist = mujoco.mj_ray(m, d, np.array([x, y, top], float), np.array([0.0, 0.0, -1.0]), groups, 1, -1, geomid)
+    g = int(geomid[0])
+    if g < 0 or g not in floor_geoms:
+        raise FlatslipError(f"MujocoBackend.ground_at: no floor geom under ({x}, {y}) (hit geom {g})")
+    pg, pf = m.geom_priority[g], m.geom_priority[foot_geom]
+    mu = m.geom_friction[g, 0] if pg > pf else (m.geom_friction[foot_geom, 0] if pf > pg
+                                                 else max(m.geom_friction[g, 0], m.geom_friction[foot_geom, 0]))
+    return float(top - dist), float(mu)
+
+
+def drop_probe(terrain: TerrainSpec | None, x: float, y: float, radius: float = 0.02, height: float = 0.3,
+               duration: float = 1.0, dt: float = 1e-3) -> float:
+    """Where a sphere dropped on ``terrain`` comes to rest: the z of its lowest point, m.
+
+    A 1 kg sphere of ``radius`` m starts at rest ``height`` m above the ground at world (x, y),
+    in a scene of the terrain alone (built by :func:`add_terrain`, the floor's contact
+    parameters of the shipped model) and falls for ``duration`` s of ``dt`` steps.
+    """
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    model_spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    floor = next(g for g in model_spec.worldbody.geoms if g.type == mujoco.mjtGeom.mjGEOM_PLANE)
+    spec = mujoco.MjSpec()
+    plane = spec.worldbody.add_geom()
+    plane.type, plane.size = mujoco.mjtGeom.mjGEOM_PLANE, [0.0, 0.0, 0.05]
+    plane.condim, plane.solref, plane.solimp = floor.condim, floor.solref, floor.solimp
+    plane.friction = floor.friction
+    if terrain is not None and not terrain.is_flat:
+        add_terrain(spec, terrain, "drop_probe")
+    from flatslip.core.terrain import TerrainHeightMap
+
+    z0 = float(TerrainHeightMap(terrain).height(x, y)) if terrain is not None else 0.0
+    body = spec.worldbody.add_body()
+    body.pos = [x, y, z0 + height + radius]
+    body.add_freejoint()
+    ball = body.add_geom()
+    ball.type, ball.size, ball.mass = mujoco.mjtGeom.mjGEOM_SPHERE, [radius, 0.0, 0.0], 1.0
+    ball.condim, ball.solref, ball.solimp, ball.priority = floor.condim, floor.solref, floor.solimp, 1
+    m = spec.compile()
+    m.opt.timestep = dt
+    m.opt.gravity[:] = (0.0, 0.0, -GRAVITY)
+    m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    d = mujoco.MjData(m)
+    for _ in range(int(round(duration / dt))):
+        mujoco.mj_step(m, d)
+    return float(d.qpos[2] - radius)
 
 
 @hookimpl

@@ -28,6 +28,13 @@ Choices (the paper is silent on all of these):
 * Friction: PyBullet multiplies the two surfaces' coefficients. The plane has 1.0, so each
   link's own coefficient is the effective one: the feet get ``mu`` (0.6), other links the
   model's 0.6.
+* ``terrain`` (a :class:`~flatslip.core.terrain.TerrainSpec`) adds one static box body per
+  terrain box (:func:`~flatslip.core.terrain.terrain_boxes`) and lowers the plane to
+  :func:`~flatslip.core.terrain.floor_height`. The boxes' collision margin is set to
+  :data:`TERRAIN_MARGIN` (Bullet rounds a box's edges by its margin, 4 cm by default, which
+  would round every step's edge), restitution and rolling friction to 0 like the plane; their
+  friction is 1.0 like the plane's, and μ_patch / μ_feet on a friction patch, so that the
+  product PyBullet forms is the patch's μ (recomputed by :meth:`set_ground_friction`).
 * ``friction`` sets the feet's lateral friction (:meth:`set_ground_friction`);
   ``payload_mass`` raises the
   base mass with ``changeDynamics`` at load, keeping the inertia (see the constructor).
@@ -65,6 +72,7 @@ from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationErr
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
+from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
 from flatslip.core.types import ContactReading, RobotState
 
 #: The pybullet module, imported by the first PyBulletBackend (_import_pybullet): registering the
@@ -110,6 +118,8 @@ def _import_pybullet():
 
 #: Normal force in N above which a foot counts as in contact.
 CONTACT_THRESHOLD = 1.0
+#: Collision margin of the terrain's boxes, m (module docstring).
+TERRAIN_MARGIN = 1e-4
 #: Friction coefficient of the ground plane; PyBullet multiplies it with each link's.
 PLANE_FRICTION = 1.0
 _HOLD_MAX_FORCE = 1e6  # N: far above anything 33.5 N·m joints or gravity can produce
@@ -159,7 +169,7 @@ class PyBulletBackend(Backend):
             base (limit in :meth:`Backend.check_payload`).
     """
 
-    capabilities = frozenset({"deterministic", "contact_forces", "hold_base"})
+    capabilities = frozenset({"deterministic", "contact_forces", "hold_base", "terrain"})
 
     def __init__(
         self,
@@ -169,8 +179,10 @@ class PyBulletBackend(Backend):
         solver_iterations: int = 50,
         friction: float | None = None,
         payload_mass: float = 0.0,
+        terrain: TerrainSpec | None = None,
     ):
         dt, friction, payload_mass = self.check_options("PyBulletBackend", robot, dt, friction, payload_mass)
+        self.terrain = self.check_terrain("PyBulletBackend", terrain)
         _import_pybullet()
         self.robot = robot
         self.dt = dt
@@ -191,6 +203,10 @@ class PyBulletBackend(Backend):
         self._plane = pb.createMultiBody(0.0, plane_shape, physicsClientId=cid)
         pb.changeDynamics(self._plane, -1, lateralFriction=PLANE_FRICTION, restitution=0.0,
                           rollingFriction=0.0, spinningFriction=0.0, physicsClientId=cid)
+        #: Terrain box bodies and their friction patch's μ (None: the ground's).
+        self._terrain_bodies: dict[int, float | None] = (
+            add_terrain(cid, self._plane, self.terrain) if self.terrain is not None else {})
+        self._ground_bodies = [self._plane, *self._terrain_bodies]
         flags = (pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_SELF_COLLISION
                  | pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS)
         try:
@@ -402,7 +418,12 @@ class PyBulletBackend(Backend):
     def _read_contacts(self) -> None:
         forces = np.zeros((2, 3))
         left, right = self._feet
-        for c in pb.getContactPoints(bodyA=self._body, bodyB=self._plane, physicsClientId=self._cid):
+        if self._terrain_bodies:
+            ground = set(self._ground_bodies)
+            points = [c for c in pb.getContactPoints(bodyA=self._body, physicsClientId=self._cid) if c[2] in ground]
+        else:
+            points = pb.getContactPoints(bodyA=self._body, bodyB=self._plane, physicsClientId=self._cid)
+        for c in points:
             link, n, fn, f1, d1, f2, d2 = c[3], c[7], c[9], c[10], c[11], c[12], c[13]
             if link == left:
                 foot = 0
@@ -433,8 +454,33 @@ class PyBulletBackend(Backend):
             raise InvalidInputError(f"PyBulletBackend.set_ground_friction: mu must be >= 0, got {mu!r}")
         for foot in self._feet:
             pb.changeDynamics(self._body, foot, lateralFriction=mu / PLANE_FRICTION, physicsClientId=self._cid)
+        patches = {b: p for b, p in getattr(self, "_terrain_bodies", {}).items() if p is not None}
+        if patches and mu <= 0.0:
+            raise InvalidInputError("PyBulletBackend.set_ground_friction: mu must be > 0 with friction patches "
+                                    "(a patch's box friction is its mu divided by the feet's)")
+        for b, patch in patches.items():
+            pb.changeDynamics(b, -1, lateralFriction=patch / mu, physicsClientId=self._cid)
         #: The foot-ground friction coefficient in effect.
         self.ground_friction = mu
+
+    def ground_at(self, x: float, y: float) -> tuple[float, float]:
+        """The ground as PyBullet sees it at world (x, y): the height where a vertical ray from
+        10 m up first meets the plane or a terrain box (robot links are stepped through), m,
+        and the friction a foot's contact there has (the product of the two coefficients)."""
+        cid, top = self._cid, 10.0
+        z = top
+        while True:
+            hit = pb.rayTest([x, y, z], [x, y, -10.0], physicsClientId=cid)[0]
+            body, fraction = hit[0], hit[2]
+            if body < 0:
+                raise FlatslipError(f"PyBulletBackend.ground_at: no ground under ({x}, {y})")
+            z_hit = z + (-10.0 - z) * fraction
+            if body in self._ground_bodies:
+                break
+            z = z_hit - 1e-6
+        mu_ground = pb.getDynamicsInfo(body, -1, physicsClientId=cid)[1]
+        mu_foot = pb.getDynamicsInfo(self._body, self._feet[0], physicsClientId=cid)[1]
+        return float(z_hit), float(mu_ground * mu_foot)
 
     def hold_base(self, fixed: bool) -> None:
         """Fix the base to the world at its current pose (``True``) or release it.
@@ -509,6 +555,55 @@ class PyBulletBackend(Backend):
             self.close()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
+
+
+def add_terrain(cid: int, plane: int, terrain: TerrainSpec) -> dict[int, float | None]:
+    """Add the boxes of ``terrain`` to PyBullet client ``cid`` as static bodies, lower ``plane``
+    to :func:`~flatslip.core.terrain.floor_height` (module docstring); {body id: patch μ or None}."""
+    pb.resetBasePositionAndOrientation(plane, [0.0, 0.0, floor_height(terrain)], [0.0, 0.0, 0.0, 1.0],
+                                       physicsClientId=cid)
+    out: dict[int, float | None] = {}
+    for box in terrain_boxes(terrain):
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=box.half_size.tolist(), physicsClientId=cid)
+        body = pb.createMultiBody(0.0, shape, -1, box.center.tolist(), quat_wxyz_to_xyzw(box.quat).tolist(),
+                                  physicsClientId=cid)
+        pb.changeDynamics(body, -1, lateralFriction=PLANE_FRICTION, restitution=0.0, rollingFriction=0.0,
+                          spinningFriction=0.0, collisionMargin=TERRAIN_MARGIN, physicsClientId=cid)
+        out[body] = box.mu
+    return out
+
+
+def drop_probe(terrain: TerrainSpec | None, x: float, y: float, radius: float = 0.02, height: float = 0.3,
+               duration: float = 1.0, dt: float = 1e-3) -> float:
+    """Where a sphere dropped on ``terrain`` comes to rest: the z of its lowest point, m.
+
+    A 1 kg sphere of ``radius`` m starts at rest ``height`` m above the ground at world (x, y),
+    in a scene of the terrain alone (:func:`add_terrain`, the backend's plane and solver
+    settings) and falls for ``duration`` s of ``dt`` steps.
+    """
+    from flatslip.core.terrain import TerrainHeightMap
+
+    _import_pybullet()
+    cid = pb.connect(pb.DIRECT)
+    try:
+        pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=cid)
+        pb.setTimeStep(dt, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSubSteps=0, numSolverIterations=50, deterministicOverlappingPairs=1,
+                                     physicsClientId=cid)
+        plane = pb.createMultiBody(0.0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid),
+                                   physicsClientId=cid)
+        pb.changeDynamics(plane, -1, lateralFriction=PLANE_FRICTION, restitution=0.0, physicsClientId=cid)
+        if terrain is not None and not terrain.is_flat:
+            add_terrain(cid, plane, terrain)
+        z0 = float(TerrainHeightMap(terrain).height(x, y)) if terrain is not None else 0.0
+        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=cid)
+        ball = pb.createMultiBody(1.0, shape, -1, [x, y, z0 + height + radius], physicsClientId=cid)
+        pb.changeDynamics(ball, -1, restitution=0.0, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        for _ in range(int(round(duration / dt))):
+            pb.stepSimulation(physicsClientId=cid)
+        return float(pb.getBasePositionAndOrientation(ball, physicsClientId=cid)[0][2] - radius)
+    finally:
+        pb.disconnect(cid)
 
 
 @hookimpl

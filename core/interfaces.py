@@ -320,6 +320,30 @@ class Backend(Component):
                                     f"{MAX_BASE_MASS_REMOVED:.0%} of the base's {base_mass:.3g} kg; valid: "
                                     f">= {limit:.3g} kg (negative values make the base lighter)")
 
+    @staticmethod
+    def check_terrain(owner: str, terrain):
+        """Validate a backend's ``terrain`` option: a :class:`~flatslip.core.terrain.TerrainSpec`
+        or None. Returns None for no terrain or a flat one (the model's own floor), else the spec.
+
+        Raises:
+            InvalidInputError: Anything else, naming what was given.
+        """
+        from flatslip.core.errors import InvalidInputError
+        from flatslip.core.terrain import TerrainSpec
+
+        if terrain is None:
+            return None
+        if not isinstance(terrain, TerrainSpec):
+            raise InvalidInputError(f"{owner}: terrain must be a flatslip.core.terrain.TerrainSpec or None, "
+                                    f"got {type(terrain).__name__}")
+        return None if terrain.is_flat else terrain
+
+    def ground_at(self, x: float, y: float) -> tuple[float, float]:
+        """The ground as the engine has it at world (x, y): (height z in m, the friction
+        coefficient a foot's contact there has). For conformance tests of the terrain; the
+        default raises :class:`NotImplementedError`."""
+        raise NotImplementedError(f"{type(self).__name__} does not report the ground (ground_at)")
+
     @abstractmethod
     def reset(self, state: RobotState) -> None:
         """Set the full simulator state (time is set to ``state.t``) and zero all forces."""

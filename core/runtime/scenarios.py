@@ -45,6 +45,10 @@ A user scenario is a TOML file; every key except ``duration`` is optional::
     in_flight = true             # default true
     # phase = "stance"           # optional: "stance" or "flight" (then in_flight is ignored) ...
     # phase_fraction = 0.5       # ... and where in that phase, in [0, 1) (default 0)
+    [terrain]                    # optional uneven ground (flatslip.core.terrain, docs/scenarios.md)
+    [[terrain.steps]]
+    x = 1.0                      # m, where the ground height changes ...
+    height = 0.03                # m, ... and by how much (+ up)
 
 A push with ``phase`` waits, after ``time``, for the next phase of that kind and lands
 ``phase_fraction`` of the way through it, the phase's duration taken from the previous phase of
@@ -67,6 +71,7 @@ import numpy as np
 
 from flatslip.core.errors import InvalidInputError, did_you_mean
 from flatslip.core.runtime.runner import Push
+from flatslip.core.terrain import TerrainSpec, terrain_from_dict
 from flatslip.core.types import COMMAND_APEX_RANGE, COMMAND_SPEED_RANGE, GaitCommand
 
 #: Accepted ranges of the commands (inclusive), m/s and m: the shared definitions in
@@ -140,6 +145,7 @@ class Scenario:
         apex: Commanded apex CoM height in m.
         pushes: Base impulses to apply.
         description: One line for listings.
+        terrain: The uneven ground, or None for the flat floor (z = 0).
     """
 
     name: str
@@ -148,12 +154,15 @@ class Scenario:
     apex: float = 0.41
     pushes: tuple[Push, ...] = field(default_factory=tuple)
     description: str = ""
+    terrain: TerrainSpec | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise InvalidInputError(f"scenario field 'name' must be a non-empty string, got {self.name!r}")
         _check_range("duration", self.duration, DURATION_RANGE, "s")
         _check_range("apex", self.apex, APEX_RANGE, "m")
+        if self.terrain is not None and not isinstance(self.terrain, TerrainSpec):
+            raise InvalidInputError(f"scenario field 'terrain' must be a TerrainSpec or None, got {self.terrain!r}")
 
     def command(self, t: float) -> GaitCommand:
         """The running command at time ``t`` (s)."""
@@ -186,6 +195,7 @@ class Scenario:
                       "interpolation": self.speed.interpolation},
             "pushes": [{"time": p.time, "impulse": [float(v) for v in p.impulse], "in_flight": p.in_flight,
                         "phase": p.phase, "phase_fraction": float(p.phase_fraction)} for p in self.pushes],
+            **({"terrain": self.terrain.as_dict()} if self.terrain is not None else {}),
         }
 
 
@@ -279,7 +289,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                             f"(or a path to a .toml file)")
 
 
-_TOP_KEYS = {"name", "description", "duration", "apex", "speed", "pushes"}
+_TOP_KEYS = {"name", "description", "duration", "apex", "speed", "pushes", "terrain"}
 _SPEED_KEYS = {"times", "values", "interpolation"}
 _PUSH_KEYS = {"time", "impulse", "in_flight", "phase", "phase_fraction"}
 
@@ -317,8 +327,9 @@ def scenario_from_dict(data: dict, default_name: str = "custom", where: str = "s
         description = data.get("description", "")
         if not isinstance(description, str):
             raise InvalidInputError(f"{where}: field 'description' must be a string, got {description!r}")
+        terrain = terrain_from_dict(data["terrain"]) if "terrain" in data else None
         return Scenario(name=name, duration=data["duration"], speed=speed, apex=data.get("apex", 0.41),
-                        pushes=pushes, description=description)
+                        pushes=pushes, description=description, terrain=terrain)
     except InvalidInputError as exc:
         msg = str(exc)
         raise InvalidInputError(msg if msg.startswith(where) else f"{where}: {msg}") from None
