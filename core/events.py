@@ -22,7 +22,7 @@ from flatslip.core.interfaces import KINDS
 #: the runner itself.
 EVENT_LAYERS: tuple[str, ...] = (*KINDS, "controller", "runner")
 
-#: A fall: the CoM below this height, m ...
+#: A fall: the CoM below this height above the ground under it, m ...
 FALL_COM_HEIGHT: float = 0.2
 #: ... or the base tilted more than this from upright, rad (45°), or a body other than the
 #: feet on the ground.
@@ -78,7 +78,7 @@ def detect_fall(com_z: float, base_quat: np.ndarray, other_ground_contact: bool 
     tilted beyond :data:`FALL_TILT`, or a body other than the feet on the ground.
 
     Args:
-        com_z: CoM height, m.
+        com_z: CoM height above the ground under it, m (on flat ground its z).
         base_quat: Base orientation, wxyz, shape (4,).
         other_ground_contact: A body other than the feet touches the ground.
     """

@@ -24,7 +24,8 @@ def flatslip_register_components(register: Callable[..., None]) -> None:
     Called once when the registry loads plugins. Call
     ``register(kind, name, factory, description="")`` once per component, where
     ``kind`` is one of ``stance_planner``, ``foothold_planner``, ``mpc``, ``wbc``,
-    ``backend``, ``estimator`` and ``factory(robot, **options)`` builds the component.
+    ``backend``, ``estimator``, ``terrain`` and ``factory(robot, **options)`` builds the
+    component.
     """
 
 

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from flatslip.core.numerics.slip import SlipParams
 
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
-KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator")
+KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator", "terrain")
 
 
 class Component(ABC):  # noqa: B024 - the common base of the layer ABCs; each layer declares its own methods
@@ -145,6 +145,16 @@ class FootholdPlanner(Component):
         """Forget any state kept between calls (called when a run starts). The default keeps
         none."""
 
+    #: The ground the planner knows (:class:`~flatslip.core.terrain.HeightMap`), or None: flat
+    #: ground at z = 0 (blind). Set by :meth:`set_terrain`.
+    terrain = None
+
+    def set_terrain(self, terrain) -> None:
+        """Tell the planner the ground (a :class:`~flatslip.core.terrain.HeightMap`, or None
+        for blind); called once before a run. A planner that ignores it plans for flat ground
+        at z = 0. The default stores it in :attr:`terrain`."""
+        self.terrain = terrain
+
 
 class MPC(Component):
     """Receding-horizon planner of ground forces on the single-rigid-body model."""
@@ -183,6 +193,32 @@ class StateEstimator(Component):
     @abstractmethod
     def update(self, measurement: Measurement) -> EstimatedState:
         """Estimate the state from the latest measurement."""
+
+
+class TerrainProvider(Component):
+    """Supplies what the planners know of the ground: a
+    :class:`~flatslip.core.terrain.HeightMap`, or None for blind running (flat ground assumed).
+
+    The reference providers are ``none`` (blind, the default) and ``map`` (the scenario's
+    terrain as known ground truth, :class:`~flatslip.core.terrain.TerrainHeightMap`). A
+    perception plugin registers another one under this kind.
+    """
+
+    kind = "terrain"
+
+    @abstractmethod
+    def height_map(self, terrain, ground_friction: float):
+        """The height map for a run, asked once before it starts.
+
+        Args:
+            terrain: The scenario's :class:`~flatslip.core.terrain.TerrainSpec`, or None (flat
+                floor); a provider that perceives the ground itself may ignore it.
+            ground_friction: The run's ground friction coefficient outside friction patches.
+
+        Returns:
+            A :class:`~flatslip.core.terrain.HeightMap`, or None: the planners assume flat
+            ground at z = 0.
+        """
 
 
 class ContactAccumulator:

@@ -54,7 +54,7 @@ MAX_STEP: float = 0.5
 MAX_SLOPE_DEG: float = 30.0
 MAX_BOXES: int = 5000
 
-__all__ = ["FrictionPatch", "HeightMap", "Rough", "Slope", "Step", "TerrainBox", "TerrainHeightMap",
+__all__ = ["FrictionPatch", "terrain_of_log", "HeightMap", "Rough", "Slope", "Step", "TerrainBox", "TerrainHeightMap",
            "TerrainSpec", "terrain_boxes", "terrain_from_dict"]
 
 
@@ -474,3 +474,11 @@ class TerrainHeightMap(HeightMap):
             out = np.where((x >= p.x_min) & (x < p.x_max) & (y >= p.y_min) & (y < p.y_max), p.mu, out)
         return out
 
+
+
+def terrain_of_log(log) -> TerrainSpec | None:
+    """The terrain a run's log (its arrays, e.g. ``np.load("log.npz")``) ran on, from its
+    ``terrain_json``; None for a run on the flat floor (no such array)."""
+    if "terrain_json" not in log:
+        return None
+    return TerrainSpec.from_json(str(np.asarray(log["terrain_json"])[()]))

@@ -387,7 +387,7 @@ class RunningController:
                 # Up off the ground; toward the foothold when this foot steps next.
                 if foot == stack.next_foot and stack.foothold is not None:
                     feet[foot] = np.asarray(stack.foothold.position, float)
-                feet[foot, 2] = stack.config.swing_clearance
+                feet[foot, 2] = stack.config.swing_clearance + stack.ground_under(feet[foot])
         return replace(command, stance=out, forces=forces, foot_pos=feet)
 
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
@@ -529,9 +529,13 @@ def _clip_norm(rows: np.ndarray, limit: float) -> np.ndarray:
 
 def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
                      stack_config=None, swing: SwingConfig | None = None,
-                     speed_adaptation: SpeedAdaptation | None = None) -> RunningController:
-    """A :class:`RunningController` from components (as created by the registry)."""
+                     speed_adaptation: SpeedAdaptation | None = None, terrain=None) -> RunningController:
+    """A :class:`RunningController` from components (as created by the registry).
+
+    ``terrain``: the :class:`~flatslip.core.terrain.HeightMap` the planners know (a ``terrain``
+    provider's), or None to run blind (flat ground at z = 0 assumed)."""
     stack = build_locomotion_stack(robot, stance_planner, foothold_planner, mpc, stack_config)
+    stack.set_terrain(terrain)
     return RunningController(robot, stack, wbc, command, swing, speed_adaptation)
 
 

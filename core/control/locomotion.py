@@ -235,6 +235,8 @@ class ModeOrganizer:
         self.min_phase = float(min_phase)
         self.phase = FLIGHT
         self.t_event = -math.inf
+        #: The known ground (a :class:`~flatslip.core.terrain.HeightMap`), or None: z = 0.
+        self.terrain = None
 
     @property
     def stance_foot(self) -> int | None:
@@ -242,8 +244,13 @@ class ModeOrganizer:
         return None if self.phase == FLIGHT else self.phase - 1
 
     def on_ground(self, state: CentroidalState) -> np.ndarray:
-        """Which feet touch the ground, (2,) bool."""
-        return np.asarray(state.contact, bool) | (np.asarray(state.foot_pos)[:, 2] <= self.ground_tol)
+        """Which feet touch the ground, (2,) bool: the contact flag, or the contact point within
+        ``ground_tol`` of the ground (z = 0 blind, the known ground's height with a terrain)."""
+        feet = np.asarray(state.foot_pos)
+        if self.terrain is None:
+            return np.asarray(state.contact, bool) | (feet[:, 2] <= self.ground_tol)
+        ground = self.terrain.height(feet[:, 0], feet[:, 1])
+        return np.asarray(state.contact, bool) | (feet[:, 2] <= ground + self.ground_tol)
 
     def reset(self, state: CentroidalState) -> None:
         """Initial phase from the state: stance of a foot on the ground, else flight."""
@@ -336,6 +343,30 @@ class LocomotionStack:
         #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
         self.faults: list[RunEvent] = []
         self._reset_fields()
+
+    #: The known ground (:meth:`set_terrain`), or None: blind, flat ground at z = 0.
+    terrain = None
+
+    def set_terrain(self, terrain) -> None:
+        """Plan on known ground: a :class:`~flatslip.core.terrain.HeightMap`, or None (blind).
+
+        With a terrain the organizer's contact height, the touchdown height of the swing foot
+        and the MPC's flight are measured from the ground under the foothold, the swing
+        clearance from the higher of the ground under the foot and under its foothold, and
+        the foothold planner is told the terrain (:meth:`FootholdPlanner.set_terrain`). Blind,
+        every one of these is the flat-ground figure, exactly."""
+        self.terrain = terrain
+        self.organizer.terrain = terrain
+        self.foothold_planner.set_terrain(terrain)
+
+    def ground_under(self, point) -> float:
+        """Known ground height under world ``point`` (x, y, ...), m; 0.0 blind."""
+        if self.terrain is None:
+            return 0.0
+        return float(self.terrain.height(float(point[0]), float(point[1])))
+
+    def _foothold_ground(self) -> float:
+        return 0.0 if self.foothold is None else self.ground_under(self.foothold.position)
 
     def _reset_fields(self) -> None:
         self.plan: StancePlan | None = None
@@ -498,7 +529,7 @@ class LocomotionStack:
         kept; a push (:meth:`_flight_disturbed`) still re-plans.
         """
         return (self.organizer.phase == FLIGHT and self.foothold is not None and state.com_vel[2] < 0.0
-                and state.com_pos[2] <= self._touchdown_height())
+                and state.com_pos[2] <= self._touchdown_height() + self._foothold_ground())
 
     def _stance_disturbed(self, state: CentroidalState) -> bool:
         """True when, in stance, the CoM velocity jumped by more than
@@ -720,7 +751,7 @@ class LocomotionStack:
             t_cursor = state.t
         if t_cursor >= t_end:
             return segs
-        tau = self._time_to_height(start[2], start[5], h_td, g)
+        tau = self._time_to_height(start[2], start[5], h_td + self._foothold_ground(), g)
         if self.foothold is not None:
             # The next touchdown is where the sagittal leg from the planned foothold reaches l0
             # (module docstring, "MPC references"); the height l0 cos(α) is that instant only if
@@ -916,7 +947,10 @@ class LocomotionStack:
                     # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
                 else:
-                    target[2] = max(gap, cfg.swing_clearance)
+                    clearance = cfg.swing_clearance
+                    if self.terrain is not None:
+                        clearance += max(self.ground_under(target), self.ground_under(state.foot_pos[i]))
+                    target[2] = max(gap, clearance)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
                 if self._same_foot:

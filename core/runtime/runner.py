@@ -559,6 +559,7 @@ def simulate(
     perturbations: Perturbations | None = None,
     on_flush: Callable[[RunResult], None] | None = None,
     flush_interval: float = 1.0,
+    ground=None,
 ) -> RunResult:
     """Run ``controller`` on ``backend`` for ``duration`` s of simulated time.
 
@@ -568,7 +569,9 @@ def simulate(
     :class:`Push`). ``perturbations`` adds sensor noise, state noise and actuation delay (module
     docstring; friction and payload are backend options, see
     :func:`flatslip.core.runtime.session.run_scenario`). ``on_flush(partial_result)`` is called every
-    ``flush_interval`` s of simulated time. Plugin and simulator failures end the run with a
+    ``flush_interval`` s of simulated time. ``ground``: the simulated terrain's
+    :class:`~flatslip.core.terrain.HeightMap` (None: flat floor at z = 0); the fall criterion's
+    CoM height is measured above the ground under the CoM. Plugin and simulator failures end the run with a
     fatal :class:`RunEvent`; a ``KeyboardInterrupt`` ends it with ``interrupted`` set; neither
     raises.
 
@@ -576,7 +579,7 @@ def simulate(
         InvalidInputError: Bad ``perturbations`` (nothing is run).
     """
     return _RunLoop(backend, estimator, controller, duration, control_period, pushes, progress, stop_on_fall,
-                    perturbations, on_flush, flush_interval).run(initial_state)
+                    perturbations, on_flush, flush_interval, ground).run(initial_state)
 
 
 class _RunLoop:
@@ -592,7 +595,8 @@ class _RunLoop:
 
     def __init__(self, backend: Backend, estimator: StateEstimator, controller: Controller, duration: float,
                  control_period: float, pushes: list[Push] | None, progress, stop_on_fall: bool,
-                 perturbations: Perturbations | None, on_flush, flush_interval: float):
+                 perturbations: Perturbations | None, on_flush, flush_interval: float, ground=None):
+        self.ground = ground
         if perturbations is not None:
             perturbations.validate()
         self.backend, self.estimator, self.controller = backend, estimator, controller
@@ -725,7 +729,10 @@ class _RunLoop:
         feet = backend.foot_positions()
         self.layer = "runner"
         self.log.append(truth, com, tau, contact.in_contact, feet, controller.command_speed, phase, estimate)
-        reason = detect_fall(float(com[0][2]), truth.base_quat, contact.other_ground_contact)
+        com_z = float(com[0][2])
+        if self.ground is not None:
+            com_z -= float(self.ground.height(float(com[0][0]), float(com[0][1])))
+        reason = detect_fall(com_z, truth.base_quat, contact.other_ground_contact)
         if reason is not None and not self.fell:
             self.fell, self.fall_time, self.fall_reason = True, t, reason
             if self.stop_on_fall:

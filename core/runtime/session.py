@@ -60,6 +60,7 @@ import numpy as np
 from flatslip.core.errors import FlatslipError, InvalidInputError, PluginError, UnknownComponentError, did_you_mean
 from flatslip.core.interfaces import KINDS
 from flatslip.core.runtime.outputs import atomic_write, json_default
+from flatslip.core.terrain import TerrainHeightMap
 
 DEFAULTS = {
     "backend": "mujoco",
@@ -68,6 +69,7 @@ DEFAULTS = {
     "foothold_planner": "flat_slip_value",
     "mpc": "srb_convex",
     "wbc": "tsc_qp",
+    "terrain": "none",
 }
 
 
@@ -304,6 +306,9 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
         backend_options["friction"] = float(perturbations.friction)
     if perturbations.payload_mass:
         backend_options["payload_mass"] = float(perturbations.payload_mass)
+    terrain = getattr(scenario, "terrain", None)
+    if terrain is not None:
+        backend_options["terrain"] = terrain
     validate_names(names, registry)
     if perturbations.sensor_noise is not None:
         from flatslip.core.runtime.runner import _sensor_model
@@ -316,25 +321,45 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     version = None
     try:
         version = backend.version
+        mu = perturbations.friction if perturbations.friction is not None else robot.mu
+        try:
+            height_map = comps["terrain"].height_map(terrain, float(mu))
+        except FlatslipError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a provider's bug is a plugin failure
+            raise PluginError("terrain", "exception", f"terrain {names['terrain']!r}: height_map() failed: "
+                              f"{type(exc).__name__}: {exc}") from exc
         controller = build_controller(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"],
-                                      comps["wbc"], scenario.command, speed_adaptation=speed_adaptation)
+                                      comps["wbc"], scenario.command, speed_adaptation=speed_adaptation,
+                                      terrain=height_map)
         state0 = initial_state(robot, scenario.command(0.0))
 
         def flush(partial) -> None:
-            log = partial.log.arrays()
+            log = _log_arrays(partial, scenario)
             metrics = _metrics(partial, log, controller, info, version, partial=True)
             write_outputs(out, metrics, log, scenario, plots=False, compress=False)
 
         result = simulate(backend, comps["estimator"], controller, state0, scenario.duration,
                           pushes=list(scenario.pushes), progress=progress, perturbations=perturbations,
-                          on_flush=flush if out is not None else None, flush_interval=flush_interval)
+                          on_flush=flush if out is not None else None, flush_interval=flush_interval,
+                          ground=None if terrain is None else TerrainHeightMap(terrain))
     finally:
         backend.close()
-    log = result.log.arrays()
+    log = _log_arrays(result, scenario)
     metrics = _metrics(result, log, controller, info, version, partial=False)
     if out is not None:
         write_outputs(out, metrics, log, scenario, plots, robot=robot)
     return metrics["status"], metrics, log
+
+
+def _log_arrays(result, scenario) -> dict:
+    """The log's arrays; with a terrain, ``terrain_json`` (its :meth:`TerrainSpec.to_json`, a 0-d
+    string array) so that a log alone says what ground it ran on (:func:`terrain_of_log`)."""
+    log = result.log.arrays()
+    terrain = getattr(scenario, "terrain", None)
+    if terrain is not None:
+        log["terrain_json"] = np.array(terrain.to_json())
+    return log
 
 
 def _metrics(result, log: dict, controller, info: dict, version, partial: bool) -> dict:
@@ -389,6 +414,7 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
         "seed": pert["sensor_seed"],
         "model": str(info["robot"].name),
         "scenario_definition": scenario.as_dict(),
+        "terrain": None if getattr(scenario, "terrain", None) is None else scenario.terrain.as_dict(),
         "versions": {"flatslip": _version("flatslip"), "simulator": version, "numpy": np.__version__},
     })
     return metrics

@@ -108,6 +108,7 @@ def predict_flight(
     liftoff: SagittalState | None,
     ground_height: float,
     time_to_liftoff: float | None = None,
+    stance_ground: float | None = None,
 ) -> Flight:
     """The flight that precedes the touchdown of ``foot``.
 
@@ -115,6 +116,10 @@ def predict_flight(
     in contact (the stance foot is the other one when it touches, else ``foot`` itself), it
     starts at the predicted lift-off ``liftoff`` (relative to the stance foot), placed at the
     stance foot's position; the lateral state is the current one.
+
+    ``ground_height`` is the ground's z where the foot lands. ``stance_ground`` (known terrain):
+    the ground's z under the stance foot, from which the lift-off height is measured; None
+    takes it as ``ground_height`` (flat ground).
     """
     e, n = running_axes(command.heading)
     p = np.asarray(state.com_pos, dtype=float)
@@ -131,7 +136,8 @@ def predict_flight(
     f = np.asarray(state.foot_pos[stance_foot], dtype=float)
     origin = np.array([f[0], f[1], ground_height]) + liftoff.x * e
     t0 = float(time_to_liftoff) if time_to_liftoff is not None else float("nan")
-    return Flight(origin, e, n, float(liftoff.z), float(liftoff.xd), float(liftoff.zd),
+    height = float(liftoff.z) if stance_ground is None else float(liftoff.z + stance_ground - ground_height)
+    return Flight(origin, e, n, height, float(liftoff.xd), float(liftoff.zd),
                   float(p @ n), float(v @ n), t0, ground_height)
 
 
@@ -227,6 +233,10 @@ class LateralRule:
 # --------------------------------------------------------------------------------------
 # The value-function planner
 # --------------------------------------------------------------------------------------
+#: Passes of the foothold-height iteration on known terrain (FlatSlipValuePlanner).
+TERRAIN_ITERATIONS = 4
+
+
 class FlatSlipValuePlanner(FootholdPlanner):
     """Touchdown angle minimising the flat-SLIP stance value V_S (bounded Brent search).
 
@@ -397,7 +407,35 @@ class FlatSlipValuePlanner(FootholdPlanner):
         liftoff = None
         if np.any(np.asarray(state.contact, dtype=bool)):
             liftoff = stance_plan.liftoff if stance_plan is not None else self._nominal_liftoff(command)
+        if self.terrain is not None:
+            return self._foothold_on_terrain(state, command, foot, liftoff, time_to_liftoff)
         flight = predict_flight(state, command, foot, liftoff, self.ground_height, time_to_liftoff)
+        return self._plan_flight(flight, state, command, foot)
+
+    def _foothold_on_terrain(self, state: CentroidalState, command: GaitCommand, foot: int,
+                             liftoff: SagittalState | None, time_to_liftoff: float | None) -> Foothold:
+        """The foothold on known ground (:attr:`terrain`): the flight is planned down to the
+        ground's height at the foothold, found by fixed-point iteration from the ground under
+        the CoM (the foothold moves with the height it lands at: at most
+        :data:`TERRAIN_ITERATIONS` passes, the last one's foothold kept). In stance the
+        lift-off height is measured from the stance foot's contact point."""
+        contact = np.asarray(state.contact, dtype=bool).reshape(-1)
+        stance = 1 - foot if contact[1 - foot] else (foot if contact[foot] else None)
+        stance_ground = None if stance is None else float(np.asarray(state.foot_pos)[stance, 2])
+        p = np.asarray(state.com_pos, float)
+        ground = float(self.terrain.height(p[0], p[1]))
+        fh = None
+        for _ in range(TERRAIN_ITERATIONS):
+            flight = predict_flight(state, command, foot, liftoff, ground, time_to_liftoff,
+                                    stance_ground=stance_ground)
+            fh = self._plan_flight(flight, state, command, foot)
+            landed = float(self.terrain.height(fh.position[0], fh.position[1]))
+            if abs(landed - ground) < 1e-4:
+                break
+            ground = landed
+        return fh
+
+    def _plan_flight(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int) -> Foothold:
         # The search is a function of the flight's sagittal state, the command and the
         # settings only. In stance that flight starts at the stance plan's lift-off, the same
         # at every 30 Hz re-evaluation of one stance (only the lateral state moves), so the

@@ -1,0 +1,1 @@
+"""flatslip plugins.terrain: terrain providers."""
