@@ -54,8 +54,8 @@ MAX_STEP: float = 0.5
 MAX_SLOPE_DEG: float = 30.0
 MAX_BOXES: int = 5000
 
-__all__ = ["FrictionPatch", "terrain_of_log", "HeightMap", "Rough", "Slope", "Step", "TerrainBox", "TerrainHeightMap",
-           "TerrainSpec", "terrain_boxes", "terrain_from_dict"]
+__all__ = ["FrictionPatch", "HeightMap", "LevelGround", "Rough", "Slope", "Step", "TerrainBox", "TerrainHeightMap",
+           "TerrainSpec", "floor_height", "terrain_boxes", "terrain_from_dict", "terrain_of_log"]
 
 
 @dataclass(frozen=True)
@@ -431,6 +431,21 @@ class HeightMap(ABC):
     def friction(self, x, y) -> np.ndarray:
         """Friction coefficient at (x, y), NaN where the map does not know it (the default)."""
         return np.full(np.broadcast(np.asarray(x), np.asarray(y)).shape, np.nan)
+
+
+class LevelGround(HeightMap):
+    """Level ground at height ``z`` m everywhere (what a blind planner assumes: the ground
+    continues at the height of the last touchdown)."""
+
+    def __init__(self, z: float):
+        self.z = float(z)
+
+    def height(self, x, y) -> np.ndarray:
+        return np.full(np.broadcast(np.asarray(x), np.asarray(y)).shape, self.z)
+
+    def normal(self, x, y) -> np.ndarray:
+        shape = np.broadcast(np.asarray(x), np.asarray(y)).shape
+        return np.broadcast_to(np.array([0.0, 0.0, 1.0]), (*shape, 3)).copy()
 
 
 class TerrainHeightMap(HeightMap):

@@ -22,6 +22,9 @@ built-in or a user's TOML file, is judged on:
   commanded apex, and the stances from :data:`RECOVERY_TIME` after the push on alternate
   left/right. (The recovery itself may use any sequence of stances.)
 
+On a scenario with a ``[terrain]`` the tracking tolerance is :data:`TERRAIN_SPEED_TOL`
+(0.1 m/s, issue 16's target on uneven ground) instead of 0.05 m/s.
+
 Built-in scenarios add the paper's figures (issue "closed-loop running"):
 
 * ``fixed-speed``: over the last 5 s the flight-phase forward speed within 0.05 m/s of the
@@ -64,6 +67,8 @@ def _num(v) -> float | None:
 SETTLE_TIME: float = 1.0
 #: Largest |flight speed - command| of a settled flight, m/s.
 SETTLED_SPEED_TOL: float = 0.05
+#: Largest |flight speed - command| of a settled flight on a scenario with terrain, m/s (issue 16).
+TERRAIN_SPEED_TOL: float = 0.1
 #: Time within which a push must be recovered, s.
 RECOVERY_TIME: float = 3.0
 #: Recovery tolerances: flight speed (m/s) and apex (m).
@@ -99,6 +104,7 @@ def holds(schedule, duration: float) -> list[tuple[float, float, float]]:
 
 def _tracking(scenario, phases, push_times: list[float], t_end: float) -> list[Criterion]:
     out = []
+    tol = TERRAIN_SPEED_TOL if getattr(scenario, "terrain", None) is not None else SETTLED_SPEED_TOL
     for a, b, v in holds(scenario.speed, min(scenario.duration, t_end + 1e-9)):
         judged = [p for p in phases if p.t_start >= a + SETTLE_TIME and p.t_end <= b
                   and not any(tp <= p.t_end and p.t_start < tp + RECOVERY_TIME for tp in push_times)]
@@ -106,8 +112,8 @@ def _tracking(scenario, phases, push_times: list[float], t_end: float) -> list[C
             continue
         worst = max(abs(p.mean_vx - v) for p in judged)
         out.append(Criterion(f"every flight from {a + SETTLE_TIME:.1f} s to {b:.1f} s within "
-                             f"{SETTLED_SPEED_TOL} m/s of {v:.2f} m/s ({len(judged)} flights)",
-                             bool(worst <= SETTLED_SPEED_TOL), _num(worst), f"<= {SETTLED_SPEED_TOL} m/s"))
+                             f"{tol} m/s of {v:.2f} m/s ({len(judged)} flights)",
+                             bool(worst <= tol), _num(worst), f"<= {tol} m/s"))
     return out
 
 

@@ -154,6 +154,7 @@ from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.so3 import rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
+from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
     CentroidalState,
     Foothold,
@@ -167,6 +168,10 @@ from flatslip.core.types import (
 
 FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT_STANCE
 
+
+#: Blind: a touchdown's contact height within this of z = 0 is flat ground, m (the contact
+#: point is measured up to about 1 mm above or below the flat floor; a step is centimetres).
+BLIND_LEVEL_DEADBAND = 0.005
 
 @dataclass
 class LocomotionConfig:
@@ -344,8 +349,11 @@ class LocomotionStack:
         self.faults: list[RunEvent] = []
         self._reset_fields()
 
-    #: The known ground (:meth:`set_terrain`), or None: blind, flat ground at z = 0.
+    #: The known ground (:meth:`set_terrain`), or None: blind.
     terrain = None
+    #: Blind: the height of the level ground assumed, m (the last touchdown's, see
+    #: :meth:`_level_blind_ground`).
+    blind_level = 0.0
 
     def set_terrain(self, terrain) -> None:
         """Plan on known ground: a :class:`~flatslip.core.terrain.HeightMap`, or None (blind).
@@ -353,17 +361,39 @@ class LocomotionStack:
         With a terrain the organizer's contact height, the touchdown height of the swing foot
         and the MPC's flight are measured from the ground under the foothold, the swing
         clearance from the higher of the ground under the foot and under its foothold, and
-        the foothold planner is told the terrain (:meth:`FootholdPlanner.set_terrain`). Blind,
-        every one of these is the flat-ground figure, exactly."""
+        the foothold planner is told the terrain (:meth:`FootholdPlanner.set_terrain`).
+
+        Blind, the planning takes the ground as level at the last touchdown's height
+        (:meth:`_level_blind_ground`); on flat ground that is z = 0 and every figure is the
+        flat-ground one, exactly. The organizer's contact height stays z = 0 blind: a level
+        from a raised touchdown would declare the next touchdown while a foot stepping down
+        is still in the air."""
         self.terrain = terrain
+        self.blind_level = 0.0
         self.organizer.terrain = terrain
         self.foothold_planner.set_terrain(terrain)
 
     def ground_under(self, point) -> float:
-        """Known ground height under world ``point`` (x, y, ...), m; 0.0 blind."""
+        """Ground height under world ``point`` (x, y, ...) the planning assumes, m: the known
+        terrain's, or blind the level of the last touchdown (0.0 on flat ground)."""
         if self.terrain is None:
-            return 0.0
+            return self.blind_level
         return float(self.terrain.height(float(point[0]), float(point[1])))
+
+    def _level_blind_ground(self, contact_z: float) -> None:
+        """Blind: take the ground as level at ``contact_z`` (the touchdown's contact height, m)
+        from now on, or at z = 0 within :data:`BLIND_LEVEL_DEADBAND` of it (the scatter of the
+        contact height on flat ground), which keeps flat-ground runs exactly as they were.
+
+        Why (measured, 0.6 m/s over +3 cm steps, MuJoCo): planning a raised stretch as if the
+        ground were at z = 0 put every flight there 0.1 m/s slow (0.48-0.52 m/s), the foothold
+        planner's flight being 3 cm higher above the ground than it is."""
+        if self.terrain is not None:
+            return
+        level = float(contact_z) if abs(contact_z) > BLIND_LEVEL_DEADBAND else 0.0
+        if level != self.blind_level:
+            self.blind_level = level
+            self.foothold_planner.set_terrain(None if level == 0.0 else LevelGround(level))
 
     def _foothold_ground(self) -> float:
         return 0.0 if self.foothold is None else self.ground_under(self.foothold.position)
@@ -452,6 +482,7 @@ class LocomotionStack:
     def _touchdown(self, state: CentroidalState, command: GaitCommand, foot: int) -> None:
         self.t_touchdown = state.t
         self.stance_pos[foot] = np.asarray(state.foot_pos[foot], float)
+        self._level_blind_ground(self.stance_pos[foot][2])
         self.next_foot = 1 - foot
         self._same_foot = False
         td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
@@ -947,9 +978,8 @@ class LocomotionStack:
                     # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
                 else:
-                    clearance = cfg.swing_clearance
-                    if self.terrain is not None:
-                        clearance += max(self.ground_under(target), self.ground_under(state.foot_pos[i]))
+                    clearance = cfg.swing_clearance + max(self.ground_under(target),
+                                                          self.ground_under(state.foot_pos[i]))
                     target[2] = max(gap, clearance)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])

@@ -1,0 +1,177 @@
+"""Terrain (issue 16): the ``[terrain]`` table, its one geometry in every engine, and running on it.
+
+The cross-backend conformance test asks each engine itself (a ray cast, the friction of the
+geometry it hits, a sphere dropped on it) and compares with the height map and with the other
+engine; the closed-loop tests run one case of each terrain kind on both backends and judge
+them from the simulator's log.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flatslip.backends import mujoco_backend, pybullet_backend
+from flatslip.core.analysis import criteria as C
+from flatslip.core.analysis import metrics as M
+from flatslip.core.errors import InvalidInputError
+from flatslip.core.runtime.scenarios import scenario_from_dict
+from flatslip.core.runtime.session import run_scenario
+from flatslip.core.terrain import (
+    TerrainHeightMap,
+    TerrainSpec,
+    terrain_boxes,
+    terrain_from_dict,
+    terrain_of_log,
+)
+from flatslip.models import load_robot
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "terrain"
+
+#: Every kind at once: steps up and down, a slope up and down, rough cells, a friction patch.
+MIXED = {
+    "steps": [{"x": 1.0, "height": 0.08}, {"x": 2.0, "height": -0.16}],
+    "slopes": [{"x": 3.0, "length": 1.0, "angle_deg": 10.0}, {"x": 4.2, "length": 0.5, "angle_deg": -5.0}],
+    "rough": [{"x_start": 5.0, "x_end": 6.0, "amplitude": 0.02, "seed": 3}],
+    "friction_patches": [{"x_min": 7.0, "x_max": 8.0, "y_min": -1.0, "y_max": 0.5, "mu": 0.3}],
+}
+#: Sample points: on each kind, near a step edge, across a rough cell edge, in and out of the patch,
+#: beyond the strip's side and beyond its end (the floor plane).
+POINTS = [(0.5, 0.3), (0.99, 0.2), (1.01, -0.4), (1.5, 0.3), (2.5, -0.4), (3.5, 0.7), (4.4, 0.1), (5.13, 0.07),
+          (5.5, -0.3), (5.91, 0.59), (7.5, 0.2), (7.5, 0.8), (9.0, 1.5), (3.0, 2.5), (40.0, 0.0)]
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return terrain_from_dict(MIXED)
+
+
+# -- the [terrain] table ---------------------------------------------------------------------
+@pytest.mark.parametrize("data, message", [
+    ({"steps": [{"x": 1.0}]}, "missing field(s) ['height'] in terrain.steps[0]"),
+    ({"steps": [{"x": 1.0, "height": 0.9}]}, "field 'terrain.steps[0].height' = 0.9 m is out of range; valid: >= -0.5"),
+    ({"slopes": [{"x": 1.0, "length": 1.0, "angle": 5.0}]}, "unknown field(s) ['angle'] in terrain.slopes[0]"),
+    ({"slopes": [{"x": 1.0, "length": 1.0, "angle_deg": 45.0}]}, "'terrain.slopes[0].angle_deg' = 45.0 deg"),
+    ({"rough": [{"x_start": 2.0, "x_end": 1.0, "amplitude": 0.02}]}, "'terrain.rough[0].x_end' = 1.0 m"),
+    ({"rough": [{"x_start": 1.0, "x_end": 2.0, "amplitude": 0.02, "seed": -1}]}, "'rough[0].seed' must be an integer"),
+    ({"friction_patches": [{"x_min": 0, "x_max": 1, "y_min": -1, "y_max": 1, "mu": 0}]},
+     "'terrain.friction_patches[0].mu' = 0.0"),
+    ({"width": "wide"}, "'terrain.width' must be a finite number in m"),
+    ({"hills": []}, "unknown field(s) ['hills'] in [terrain]; valid:"),
+    ({"steps": {"x": 1.0, "height": "high"}}, "'terrain.steps[0].height' must be a finite number"),
+])
+def test_bad_terrain_names_the_field_and_what_is_valid(data, message):
+    with pytest.raises(InvalidInputError) as err:
+        scenario_from_dict({"duration": 1.0, "terrain": data})
+    assert message in str(err.value)
+
+
+def test_spec_round_trips_through_json_and_the_scenario(mixed):
+    assert TerrainSpec.from_json(mixed.to_json()) == mixed
+    sc = scenario_from_dict({"duration": 1.0, "terrain": MIXED})
+    assert sc.terrain == mixed
+    assert sc.as_dict()["terrain"]["slopes"][0]["angle_deg"] == pytest.approx(10.0)
+    assert scenario_from_dict({"duration": 1.0}).terrain is None
+    assert terrain_boxes(terrain_from_dict({})) == []
+
+
+def test_height_map_is_the_profile(mixed):
+    hm = TerrainHeightMap(mixed, ground_friction=0.6)
+    h = hm.height(np.array([0.5, 1.5, 2.5, 3.5, 4.1, 4.45]), 0.0)
+    slope_up = math.tan(math.radians(10.0))
+    np.testing.assert_allclose(h[:4], [0.0, 0.08, -0.08, -0.08 + 0.5 * slope_up], atol=1e-12)
+    np.testing.assert_allclose(h[4], -0.08 + slope_up, atol=1e-12)
+    np.testing.assert_allclose(h[5], -0.08 + slope_up - 0.25 * math.tan(math.radians(5.0)), atol=1e-12)
+    np.testing.assert_allclose(hm.normal(3.5, 0.0), [-math.sin(math.radians(10)), 0, math.cos(math.radians(10))],
+                               atol=1e-12)
+    np.testing.assert_allclose(hm.friction([7.5, 7.5, 0.0], [0.0, 0.7, 0.0]), [0.3, 0.6, 0.6])
+    rough = hm.height(np.linspace(5.0, 5.99, 50), 0.1) - hm.height(4.9, 0.1)
+    assert 0.005 < np.ptp(rough) <= 0.04 and np.all(np.abs(rough) <= 0.02 + 1e-12)
+
+
+# -- the cross-backend conformance test ------------------------------------------------------
+def test_both_engines_report_the_same_ground_and_friction(mixed):
+    """A vertical ray in each engine meets the ground at the height map's height, and the
+    contact friction there is the map's (the patch's μ in the patch, the model's elsewhere)."""
+    robot = load_robot()
+    hm = TerrainHeightMap(mixed, ground_friction=robot.mu)
+    mj = mujoco_backend.MujocoBackend(robot, terrain=mixed)
+    pb = pybullet_backend.PyBulletBackend(robot, terrain=mixed)
+    try:
+        for x, y in POINTS:
+            h_map, mu_map = float(hm.height(x, y)), float(hm.friction(x, y))
+            if (x, y) in ((3.0, 2.5), (40.0, 0.0)):
+                mu_map = robot.mu  # the floor plane, outside the strip
+            for name, backend in (("mujoco", mj), ("pybullet", pb)):
+                h, mu = backend.ground_at(x, y)
+                assert h == pytest.approx(h_map, abs=1e-9), f"{name} ground height at ({x}, {y})"
+                assert mu == pytest.approx(mu_map, abs=1e-9), f"{name} friction at ({x}, {y})"
+        # --friction moves the ground's friction, not the patch's.
+        for backend in (mj, pb):
+            backend.set_ground_friction(0.8)
+            assert backend.ground_at(0.5, 0.3)[1] == pytest.approx(0.8)
+            assert backend.ground_at(7.5, 0.2)[1] == pytest.approx(0.3)
+    finally:
+        mj.close()
+        pb.close()
+
+
+@pytest.mark.parametrize("x, y", [(0.5, 0.3), (1.5, 0.3), (1.02, -0.5), (2.5, -0.4), (5.13, 0.07), (5.5, -0.3),
+                                  (7.5, 0.2), (3.5, 0.0)])
+def test_a_dropped_probe_lands_at_the_same_height_in_both_engines(mixed, x, y):
+    """A 2 cm sphere dropped from 0.3 m comes to rest at the same height in MuJoCo and PyBullet
+    (their soft contacts sink it by about 10 µm), on the map's ground where that is level;
+    on the slope it rolls down to the foot of it in both."""
+    z_mj = mujoco_backend.drop_probe(mixed, x, y)
+    z_pb = pybullet_backend.drop_probe(mixed, x, y)
+    assert z_mj == pytest.approx(z_pb, abs=1e-4)
+    expected = -0.08 if (x, y) == (3.5, 0.0) else float(TerrainHeightMap(mixed).height(x, y))
+    assert z_mj == pytest.approx(expected, abs=1e-4)
+    assert z_pb == pytest.approx(expected, abs=1e-4)
+
+
+def test_drake_refuses_terrain_clearly(mixed):
+    drake_backend = pytest.importorskip("flatslip.backends.drake_backend")
+    with pytest.raises(InvalidInputError, match="DrakeBackend does not support terrain yet"):
+        drake_backend.DrakeBackend(load_robot(), terrain=mixed)
+
+
+# -- closed loop -----------------------------------------------------------------------------
+def _run(path: str, backend: str, terrain: str = "none", duration: float | None = None):
+    from flatslip.core.runtime.scenarios import load_scenario
+
+    sc = load_scenario(EXAMPLES / path)
+    if duration is not None:
+        sc = sc.with_overrides(duration=duration)
+    status, metrics, log = run_scenario(sc, {"backend": backend, "terrain": terrain}, plots=False)
+    assert metrics["error"] is None, metrics["error"]
+    assert metrics["terrain"] == sc.terrain.as_dict()
+    assert terrain_of_log(log) == sc.terrain
+    return sc, status, metrics, log
+
+
+def _crossed(log: dict, x: float) -> bool:
+    return bool(np.max(log["com_pos"][:, 0]) > x)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mujoco", "pybullet"])
+@pytest.mark.parametrize("path, terrain, duration, x_cross", [
+    ("steps-3cm.toml", "none", 10.0, 4.5),
+    ("steps-8cm.toml", "map", 10.0, 4.5),
+    ("slopes-5deg.toml", "none", 10.0, 5.5),
+    ("slopes-10deg.toml", "map", 10.0, 5.5),
+    ("rough-2cm.toml", "none", 10.0, 5.5),
+    ("friction-patch.toml", "none", 6.0, 3.0),
+])
+def test_terrain_is_crossed(backend, path, terrain, duration, x_cross):
+    """Issue 16's targets: 10 s at 0.6 m/s without a fall, every flight from 1 s within 0.1 m/s."""
+    sc, status, metrics, log = _run(path, backend, terrain, duration)
+    failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
+    assert not failed, f"{backend}/{path}: " + "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+    assert status == 0
+    assert _crossed(log, x_cross)
+    assert len(M.flight_phases(log)) >= 20
