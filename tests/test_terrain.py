@@ -56,7 +56,7 @@ def mixed():
     ({"slopes": [{"x": 1.0, "length": 1.0, "angle": 5.0}]}, "unknown field(s) ['angle'] in terrain.slopes[0]"),
     ({"slopes": [{"x": 1.0, "length": 1.0, "angle_deg": 45.0}]}, "'terrain.slopes[0].angle_deg' = 45.0 deg"),
     ({"rough": [{"x_start": 2.0, "x_end": 1.0, "amplitude": 0.02}]}, "'terrain.rough[0].x_end' = 1.0 m"),
-    ({"rough": [{"x_start": 1.0, "x_end": 2.0, "amplitude": 0.02, "seed": -1}]}, "'rough[0].seed' must be an integer"),
+    ({"rough": [{"x_start": 1.0, "x_end": 2.0, "amplitude": 0.02, "seed": -1}]}, "'terrain.rough[0].seed' must be an integer >= 0"),
     ({"friction_patches": [{"x_min": 0, "x_max": 1, "y_min": -1, "y_max": 1, "mu": 0}]},
      "'terrain.friction_patches[0].mu' = 0.0"),
     ({"width": "wide"}, "'terrain.width' must be a finite number in m"),
