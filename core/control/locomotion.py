@@ -395,6 +395,24 @@ class LocomotionStack:
             self.blind_level = level
             self.foothold_planner.set_terrain(None if level == 0.0 else LevelGround(level))
 
+    def _over_known_ground(self, foot: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """A swing target that clears the known ground between ``foot`` and ``target`` (world,
+        m): while the foot is below the highest ground on the straight path to the target plus
+        half the swing clearance, it rises where it is instead of moving toward the target.
+
+        Measured (0.6 m/s, +8 cm steps, MuJoCo): a foot swinging from 8 cm before a step's
+        face to its foothold on top rose from 6 to 12 cm while it moved 23 cm forward and hit
+        the step's corner."""
+        s = np.linspace(0.0, 1.0, 11)
+        path = foot[None, :2] + s[:, None] * (target[None, :2] - foot[None, :2])
+        highest = float(np.max(self.terrain.height(path[:, 0], path[:, 1])))
+        ground_here = self.ground_under(foot)
+        if highest - ground_here > self.config.ground_tol and foot[2] < highest + 0.5 * self.config.swing_clearance:
+            target = target.copy()
+            target[:2] = foot[:2]
+            target[2] = max(target[2], highest + self.config.swing_clearance)
+        return target
+
     def _foothold_ground(self) -> float:
         return 0.0 if self.foothold is None else self.ground_under(self.foothold.position)
 
@@ -981,6 +999,8 @@ class LocomotionStack:
                     clearance = cfg.swing_clearance + max(self.ground_under(target),
                                                           self.ground_under(state.foot_pos[i]))
                     target[2] = max(gap, clearance)
+                if self.terrain is not None:
+                    target = self._over_known_ground(np.asarray(state.foot_pos[i], float), target)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
                 if self._same_foot:

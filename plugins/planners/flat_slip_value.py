@@ -235,6 +235,19 @@ class LateralRule:
 # --------------------------------------------------------------------------------------
 #: Passes of the foothold-height iteration on known terrain (FlatSlipValuePlanner).
 TERRAIN_ITERATIONS = 4
+#: Known terrain: a foothold keeps this far from an edge along the running direction, m (the
+#: foot sphere's 2 cm radius and 2 cm of foot slip) ...
+EDGE_MARGIN = 0.04
+#: ... and this far behind ground rising ahead of it, m. Measured (0.6 m/s, +8 cm steps,
+#: MuJoCo): footholds 4 and 8 cm before a step's face put the stance leg's shin, which leans
+#: forward from the foot as the knee bends, on the step's corner, and the robot fell.
+EDGE_MARGIN_AHEAD = 0.15
+#: ... an edge being a departure of the ground from its local plane by more than this, m.
+EDGE_HEIGHT = 0.015
+#: Angle increments tried, rad, when the best foothold is at an edge (up to EDGE_ANGLES of them
+#: on each side).
+EDGE_ANGLE_STEP = 0.01
+EDGE_ANGLES = 45
 
 
 class FlatSlipValuePlanner(FootholdPlanner):
@@ -424,7 +437,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         stance_ground = None if stance is None else float(np.asarray(state.foot_pos)[stance, 2])
         p = np.asarray(state.com_pos, float)
         ground = float(self.terrain.height(p[0], p[1]))
-        fh = None
+        fh, flight = None, None
         for _ in range(TERRAIN_ITERATIONS):
             flight = predict_flight(state, command, foot, liftoff, ground, time_to_liftoff,
                                     stance_ground=stance_ground)
@@ -433,7 +446,54 @@ class FlatSlipValuePlanner(FootholdPlanner):
             if abs(landed - ground) < 1e-4:
                 break
             ground = landed
+        if self._clear_of_edges(fh.position, flight.e):
+            return fh
+        # The best foothold is at an edge: the nearest touchdown angle whose foothold is clear,
+        # at its own ground height (the value function is smooth in the angle, so the nearest
+        # clear angle is the cheapest one up to the curvature's asymmetry).
+        for k in range(1, EDGE_ANGLES + 1):
+            for sign in (1.0, -1.0):
+                angle = fh.touchdown_angle + sign * k * EDGE_ANGLE_STEP
+                if not self.angle_bounds[0] <= angle <= self.angle_bounds[1]:
+                    continue
+                cand = self._foothold_at_angle(state, command, foot, liftoff, time_to_liftoff, stance_ground,
+                                               float(self.terrain.height(fh.position[0], fh.position[1])), angle)
+                if cand is not None and self._clear_of_edges(cand.position, flight.e):
+                    return cand
         return fh
+
+    def _foothold_at_angle(self, state, command, foot, liftoff, time_to_liftoff, stance_ground, ground: float,
+                           angle: float) -> Foothold | None:
+        """The foothold of touchdown ``angle`` on known terrain (two passes of the ground height
+        under it), with its stance value; None when no touchdown at that angle is feasible."""
+        cand = None
+        for _ in range(2):
+            flight = predict_flight(state, command, foot, liftoff, ground, time_to_liftoff,
+                                    stance_ground=stance_ground)
+            td = touchdown_from_flight(flight.height, flight.ve, flight.vz, angle, self.params)
+            if td is None:
+                return None
+            value = self.stance_planner.value(td[1], command)
+            if not math.isfinite(value):
+                return None
+            cand = self._foothold_at(flight, state, command, foot, angle, value)
+            landed = float(self.terrain.height(cand.position[0], cand.position[1]))
+            if abs(landed - ground) < 1e-4:
+                break
+            ground = landed
+        return cand
+
+    def _clear_of_edges(self, position, e) -> bool:
+        """True when, along ``e``, the known ground stays within EDGE_HEIGHT of the plane
+        through the foothold within EDGE_MARGIN of ``position`` and does not rise above it by
+        more than that within EDGE_MARGIN_AHEAD (a slope is no edge, a step is)."""
+        s = np.concatenate([np.linspace(-EDGE_MARGIN, EDGE_MARGIN, 9), np.linspace(EDGE_MARGIN, EDGE_MARGIN_AHEAD, 12)])
+        h = self.terrain.height(position[0] + s * e[0], position[1] + s * e[1])
+        n = np.asarray(self.terrain.normal(position[0], position[1]), float)
+        grade = -(n[0] * e[0] + n[1] * e[1]) / max(n[2], 1e-9)
+        dev = h - float(self.terrain.height(position[0], position[1])) - grade * s
+        near = np.abs(s) <= EDGE_MARGIN + 1e-12
+        return bool(np.max(np.abs(dev[near])) <= EDGE_HEIGHT and np.max(dev) <= EDGE_HEIGHT)
 
     def _plan_flight(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int) -> Foothold:
         # The search is a function of the flight's sagittal state, the command and the
