@@ -42,7 +42,16 @@ name                meaning                                                     
 ``state_noise``     scale of the noise added to the estimated state (0: none)     [0, 100]
 ``delay``           actuation delay, s (rounded to control ticks; default 0)      [0, 0.1]
 ``seed``            seed of the run's noise (default ``--seed``)                  integers >= 0
+``step_height``     terrain (issue 16): steps of +h and -h alternating every      (0, 0.5]
+                    metre from x = 1 m, m (replaces the scenario's terrain)
+``roughness``       terrain: rough cells of ±amplitude (0.2 m, seed ``--seed``)   (0, 0.5]
+                    from x = 0.5 m, m
+``slope``           terrain: a ramp of this angle up for 2 m from x = 1 m, 1 m     (0, 30]
+                    level, the same angle down, deg
 ==================  ==========================================================  ==============
+
+The terrain axes combine into one ``[terrain]`` (:func:`build_terrain`); a run with none of
+them keeps the scenario's own terrain.
 
 ``VALUES`` is a comma-separated list (``2,4,6``, ``stance,flight``) or ``LO:HI:N``, N evenly
 spaced values from LO to HI inclusive. With ``--sample N`` (random mode) the sweep draws N
@@ -211,7 +220,14 @@ AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("state_noise", "float", "", 0.0, 100.0, default=0.0, help="scale of the estimated-state noise"),
     Axis("delay", "float", "s", 0.0, 0.1, default=0.0, help="actuation delay"),
     Axis("seed", "int", "", 0, 2**31 - 1, default=None, help="seed of the run's noise"),
+    Axis("step_height", "float", "m", 0.0, 0.5, low_open=True, default=None, help="terrain: alternating step height"),
+    Axis("roughness", "float", "m", 0.0, 0.5, low_open=True, default=None, help="terrain: rough-cell amplitude"),
+    Axis("slope", "float", "deg", 0.0, 30.0, low_open=True, default=None, help="terrain: hill slope angle"),
 )}
+
+#: The terrain axes (:func:`build_terrain`); left out of a run's id when not set, so that the
+#: ids of runs on the scenario's own ground did not change when they were added.
+TERRAIN_AXES: tuple[str, ...] = ("step_height", "roughness", "slope")
 
 #: Largest number of runs a sweep may define (a typo in a grid should not queue a million runs).
 MAX_RUNS = 200_000
@@ -451,7 +467,7 @@ def make_run(scenario, backend: str, plugins: dict, params: dict, options: dict 
     params = {n: params.get(n) for n in AXES}
     options = {k: dict(v) for k, v in (options or {}).items() if v}
     key = {"format": RUN_FORMAT, "scenario": scenario.as_dict(), "backend": backend, "plugins": plugins,
-           "params": params}
+           "params": {n: v for n, v in params.items() if not (n in TERRAIN_AXES and v is None)}}
     if options:
         key["options"] = options
     run_id = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
@@ -521,6 +537,21 @@ def build_push(params: dict):
                 phase_fraction=float(params["phase_fraction"]))
 
 
+def build_terrain(params: dict):
+    """The :class:`~flatslip.core.terrain.TerrainSpec` of a run's terrain axes (module docstring),
+    or None when none is set (the scenario's own terrain is kept)."""
+    from flatslip.core.terrain import Rough, Slope, Step, TerrainSpec
+
+    h, a, deg = (params.get(n) for n in TERRAIN_AXES)
+    if h is None and a is None and deg is None:
+        return None
+    steps = tuple(Step(float(x), float(h) * (1.0 if k % 2 == 0 else -1.0))
+                  for k, x in enumerate(np.arange(1.0, 21.0))) if h else ()
+    slopes = (Slope(1.0, 2.0, math.radians(deg)), Slope(4.0, 2.0, -math.radians(deg))) if deg else ()
+    rough = (Rough(0.5, 20.0, float(a), 0.2, 1.2, int(params.get("seed") or 0)),) if a else ()
+    return TerrainSpec(steps=steps, slopes=slopes, rough=rough)
+
+
 def build_perturbations(params: dict):
     """The :class:`~flatslip.core.runtime.runner.Perturbations` of a run (None when all are at default)."""
     from flatslip.core.runtime.runner import Perturbations
@@ -585,6 +616,9 @@ def execute_run(run: dict) -> dict:
     push = build_push(params)
     if push is not None:  # the swept impulse replaces the scenario's own pushes
         scenario = replace(scenario, pushes=(push,))
+    terrain = build_terrain(params)
+    if terrain is not None:  # the swept terrain replaces the scenario's own
+        scenario = replace(scenario, terrain=terrain)
     names = {**run["plugins"], "backend": run["backend"]}
     kwargs = {}
     accepted = inspect.signature(run_scenario).parameters
