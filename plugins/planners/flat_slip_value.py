@@ -241,7 +241,7 @@ EDGE_MARGIN = 0.04
 #: ... and this far behind ground rising ahead of it, m. Measured (0.6 m/s, +8 cm steps,
 #: MuJoCo): footholds 4 and 8 cm before a step's face put the stance leg's shin, which leans
 #: forward from the foot as the knee bends, on the step's corner, and the robot fell.
-EDGE_MARGIN_AHEAD = 0.15
+EDGE_MARGIN_AHEAD = 0.12
 #: ... an edge being a departure of the ground from its local plane by more than this, m.
 EDGE_HEIGHT = 0.015
 #: Angle increments tried, rad, when the best foothold is at an edge (up to EDGE_ANGLES of them
@@ -448,19 +448,23 @@ class FlatSlipValuePlanner(FootholdPlanner):
             ground = landed
         if self._clear_of_edges(fh.position, flight.e):
             return fh
-        # The best foothold is at an edge: the nearest touchdown angle whose foothold is clear,
-        # at its own ground height (the value function is smooth in the angle, so the nearest
-        # clear angle is the cheapest one up to the curvature's asymmetry).
-        for k in range(1, EDGE_ANGLES + 1):
-            for sign in (1.0, -1.0):
+        # The best foothold is at an edge: on each side of its touchdown angle the nearest angle
+        # whose foothold is clear (V_S grows away from its minimum, so that is the side's
+        # cheapest clear one), each at its own ground height; the one of lower V_S.
+        best = None
+        ground = float(self.terrain.height(fh.position[0], fh.position[1]))
+        for sign in (1.0, -1.0):
+            for k in range(1, EDGE_ANGLES + 1):
                 angle = fh.touchdown_angle + sign * k * EDGE_ANGLE_STEP
                 if not self.angle_bounds[0] <= angle <= self.angle_bounds[1]:
-                    continue
+                    break
                 cand = self._foothold_at_angle(state, command, foot, liftoff, time_to_liftoff, stance_ground,
-                                               float(self.terrain.height(fh.position[0], fh.position[1])), angle)
+                                               ground, angle)
                 if cand is not None and self._clear_of_edges(cand.position, flight.e):
-                    return cand
-        return fh
+                    if best is None or cand.value < best.value:
+                        best = cand
+                    break
+        return fh if best is None else best
 
     def _foothold_at_angle(self, state, command, foot, liftoff, time_to_liftoff, stance_ground, ground: float,
                            angle: float) -> Foothold | None:
