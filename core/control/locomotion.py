@@ -156,6 +156,7 @@ from flatslip.core.numerics.so3 import rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
+    COMMAND_APEX_RANGE,
     CentroidalState,
     Foothold,
     GaitCommand,
@@ -413,6 +414,27 @@ class LocomotionStack:
             target[2] = max(target[2], highest + self.config.swing_clearance)
         return target
 
+    def _stance_command(self, command: GaitCommand, foot: int) -> GaitCommand:
+        """The command a stance of ``foot`` is planned for: on known ground rising ahead (by the
+        ground one nominal step ahead of the stance foot), the apex raised by the rise, so
+        that the flight's apex above the next foothold's ground is the commanded one (within
+        ``COMMAND_APEX_RANGE``).
+
+        Measured (0.6 m/s, +8 cm steps, MuJoCo): with the apex kept over the stance foot, the
+        flight onto the step was 8 cm short of height, its touchdown came early and short, and
+        the foothold past the step's edge needed a stride twice the nominal one: flights of
+        1.1, 0.08 and 1.0 m/s around each step. Blind, the command is unchanged."""
+        if self.terrain is None:
+            return command
+        e, _ = self._axes(command)
+        lo = self.stance_planner.target(command)
+        step_time = self.stance_planner.nominal_stance_time(command) + 2.0 * max(lo.zd, 0.0) / self.srb.gravity
+        here = self.stance_pos[foot]
+        rise = self.ground_under(here + command.speed * step_time * e) - self.ground_under(here)
+        if rise <= 0.0:
+            return command
+        return replace(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
+
     def _foothold_ground(self) -> float:
         return 0.0 if self.foothold is None else self.ground_under(self.foothold.position)
 
@@ -535,7 +557,7 @@ class LocomotionStack:
             td = SagittalState(td.x * scale, td.z * scale, td.xd, td.zd)
         t0 = time.perf_counter()
         try:
-            self.plan = self._checked_plan(self.stance_planner.plan(td, command))
+            self.plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
         except PluginError:
             raise
         except (SolverError, FlatslipError) as exc:
@@ -610,7 +632,7 @@ class LocomotionStack:
             return  # not a compressed leg: nothing for the stance planner to plan from
         t0 = time.perf_counter()
         try:
-            plan = self._checked_plan(self.stance_planner.plan(td, command))
+            plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
         except PluginError:
             raise
         except (SolverError, FlatslipError) as exc:

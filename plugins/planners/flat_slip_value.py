@@ -248,6 +248,7 @@ EDGE_HEIGHT = 0.015
 #: on each side).
 EDGE_ANGLE_STEP = 0.01
 EDGE_ANGLES = 45
+EDGE_SIDES = (1.0, -1.0)
 
 
 class FlatSlipValuePlanner(FootholdPlanner):
@@ -453,7 +454,7 @@ class FlatSlipValuePlanner(FootholdPlanner):
         # cheapest clear one), each at its own ground height; the one of lower V_S.
         best = None
         ground = float(self.terrain.height(fh.position[0], fh.position[1]))
-        for sign in (1.0, -1.0):
+        for sign in EDGE_SIDES:
             for k in range(1, EDGE_ANGLES + 1):
                 angle = fh.touchdown_angle + sign * k * EDGE_ANGLE_STEP
                 if not self.angle_bounds[0] <= angle <= self.angle_bounds[1]:
