@@ -71,6 +71,16 @@ def test_bad_terrain_names_the_field_and_what_is_valid(data, message):
     assert message in str(err.value)
 
 
+def test_every_terrain_key_is_in_the_reference():
+    from flatslip.core import terrain as T
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    for table, (keys, _) in T._KEYS.items():
+        for key in keys:
+            assert f"`{table}[].{key}`" in text or f"`{key}`" in text, f"{table}.{key}"
+    assert "| `width` |" in text
+
+
 def test_spec_round_trips_through_json_and_the_scenario(mixed):
     assert TerrainSpec.from_json(mixed.to_json()) == mixed
     sc = scenario_from_dict({"duration": 1.0, "terrain": MIXED})
@@ -133,6 +143,21 @@ def test_a_dropped_probe_lands_at_the_same_height_in_both_engines(mixed, x, y):
     expected = -0.08 if (x, y) == (3.5, 0.0) else float(TerrainHeightMap(mixed).height(x, y))
     assert z_mj == pytest.approx(expected, abs=1e-4)
     assert z_pb == pytest.approx(expected, abs=1e-4)
+
+
+def test_terrain_providers(mixed):
+    """``none`` is blind (no map); ``map`` is the scenario's terrain, with the documented shapes."""
+    from flatslip.core.registry import get_registry
+
+    reg = get_registry()
+    assert reg.create("terrain", "none", load_robot()).height_map(mixed, 0.6) is None
+    hm = reg.create("terrain", "map", load_robot()).height_map(mixed, 0.6)
+    x, y = np.linspace(0.0, 8.0, 6), np.zeros((4, 1))
+    assert hm.height(x, y).shape == (4, 6) and hm.normal(x, y).shape == (4, 6, 3)
+    assert hm.friction(x, y).shape == (4, 6)
+    np.testing.assert_allclose(np.linalg.norm(hm.normal(x, y), axis=-1), 1.0)
+    flat = reg.create("terrain", "map", load_robot()).height_map(None, 0.6)
+    assert np.all(flat.height(x, y) == 0.0)
 
 
 def test_drake_refuses_terrain_clearly(mixed):

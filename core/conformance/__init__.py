@@ -66,6 +66,7 @@ from flatslip.core.interfaces import (
     FootholdPlanner,
     StancePlanner,
     StateEstimator,
+    TerrainProvider,
     WholeBodyController,
 )
 from flatslip.core.robot import GRAVITY, RobotModel
@@ -98,6 +99,7 @@ CAPABILITIES: dict[str, str] = {
     "warm_start": "an MPC that reuses its previous solution; re-solving gives the same optimum",
     "hold_base": "a backend that can weld its base to the world (check_backend_hold_base)",
     "contact_forces": "a backend that reports contact forces (check_backend_contact_momentum)",
+    "terrain": "a backend that builds a scenario's terrain (its terrain option; tests/test_terrain.py)",
 }
 
 _ABC = {
@@ -107,6 +109,7 @@ _ABC = {
     "wbc": WholeBodyController,
     "backend": Backend,
     "estimator": StateEstimator,
+    "terrain": TerrainProvider,
 }
 
 
