@@ -222,3 +222,46 @@ def test_terrain_is_crossed(backend, path, terrain, duration, x_cross):
     if (path, backend) not in TRACKING_MISSES:
         failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
         assert not failed, "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+
+
+# -- the planners on known ground ------------------------------------------------------------
+def _flight(x, z, v=0.6):
+    from flatslip.core.types import CentroidalState
+
+    return CentroidalState(t=0.0, com_pos=np.array([x, 0.0, z]), com_vel=np.array([v, 0.0, 0.0]), euler=np.zeros(3),
+                           omega=np.zeros(3), foot_pos=np.array([[x, 0.08, z - 0.3], [x, -0.08, z - 0.3]]),
+                           contact=np.zeros(2, bool))
+
+
+def test_flat_slip_value_on_level_known_ground_is_the_flat_plan_shifted():
+    """On level ground at height h the foothold is the flat-ground one with the CoM h lower,
+    lifted by h: the planner plans the flight down to the ground it lands on."""
+    from flatslip.core.terrain import LevelGround
+    from flatslip.core.types import GaitCommand
+    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
+
+    planner = FlatSlipValuePlanner(load_robot())
+    flat = planner.foothold(_flight(1.0, 0.41), GaitCommand(0.6, 0.41), 0)
+    planner.set_terrain(LevelGround(0.05))
+    high = planner.foothold(_flight(1.0, 0.46), GaitCommand(0.6, 0.41), 0)
+    np.testing.assert_allclose(high.position, flat.position + [0.0, 0.0, 0.05], atol=1e-9)
+    assert high.touchdown_angle == pytest.approx(flat.touchdown_angle, abs=1e-9)
+
+
+def test_flat_slip_value_keeps_footholds_clear_of_known_edges():
+    """A foothold that would land 0-12 cm before a step's face (the shin would hit its corner)
+    or within 4 cm past it moves to the nearest clear touchdown angle, on the ground it lands on."""
+    from flatslip.core.types import GaitCommand
+    from flatslip.plugins.planners import flat_slip_value as F
+
+    terrain = TerrainHeightMap(terrain_from_dict({"steps": [{"x": 2.0, "height": 0.08}]}))
+    planner = F.FlatSlipValuePlanner(load_robot())
+    free = planner.foothold(_flight(1.0, 0.41), GaitCommand(0.6, 0.41), 0)
+    planner.set_terrain(terrain)
+    for shift in np.linspace(-0.1, 0.03, 14):  # the unconstrained foothold at face + shift
+        x0 = 1.0 + (2.0 + shift - free.position[0])
+        fh = planner.foothold(_flight(x0, 0.41), GaitCommand(0.6, 0.41), 0)
+        x = fh.position[0]
+        assert x <= 2.0 - F.EDGE_MARGIN_AHEAD + 1e-6 or x >= 2.0 + F.EDGE_MARGIN - 1e-6, (shift, x)
+        assert fh.position[2] == pytest.approx(float(terrain.height(x, fh.position[1])))
+        assert math.isfinite(fh.value)
