@@ -436,7 +436,7 @@ class LocomotionStack:
         return replace(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
 
     def _foothold_ground(self) -> float:
-        return 0.0 if self.foothold is None else self.ground_under(self.foothold.position)
+        return self.blind_level if self.foothold is None else self.ground_under(self.foothold.position)
 
     def _reset_fields(self) -> None:
         self.plan: StancePlan | None = None
@@ -503,6 +503,9 @@ class LocomotionStack:
         """Start from ``state``: phase from the feet, running line through the CoM."""
         self._reset_fields()
         self.foothold_planner.reset()
+        if self.terrain is None and self.blind_level != 0.0:  # a new run starts on unknown ground
+            self.blind_level = 0.0
+            self.foothold_planner.set_terrain(None)
         self.organizer.reset(state)
         _, n = self._axes(command)
         self.y_line = float(np.dot(state.com_pos, n))
