@@ -265,3 +265,30 @@ def test_flat_slip_value_keeps_footholds_clear_of_known_edges():
         assert x <= 2.0 - F.EDGE_MARGIN_AHEAD + 1e-6 or x >= 2.0 + F.EDGE_MARGIN - 1e-6, (shift, x)
         assert fh.position[2] == pytest.approx(float(terrain.height(x, fh.position[1])))
         assert math.isfinite(fh.value)
+
+
+def test_sweep_terrain_axes_build_one_terrain_and_keep_old_run_ids():
+    from flatslip.core.analysis import sweep as S
+    from flatslip.core.runtime.scenarios import load_scenario
+
+    params = {n: None for n in S.AXES}
+    assert S.build_terrain(params) is None
+    spec = S.build_terrain({**params, "step_height": 0.03, "roughness": 0.02, "slope": 5.0, "seed": 4})
+    assert [s.height for s in spec.steps[:3]] == [0.03, -0.03, 0.03]
+    assert spec.slopes[0].angle == pytest.approx(math.radians(5.0)) and spec.rough[0].seed == 4
+    sc = load_scenario("fixed-speed")
+    plain = S.make_run(sc, "mujoco", {}, {"friction": 0.5})
+    # The id hashes only the axes that are set among the terrain axes: runs without them keep
+    # the ids they had before the axes existed.
+    import hashlib
+    import json
+
+    from flatslip.core.runtime.session import DEFAULTS
+    key = {"format": S.RUN_FORMAT, "scenario": sc.as_dict(), "backend": "mujoco",
+           "plugins": {k: DEFAULTS[k] for k in S.STACK_KINDS},
+           "params": {n: (0.5 if n == "friction" else None) for n in S.AXES if n not in S.TERRAIN_AXES}}
+    assert plain["run_id"] == hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    stepped = S.make_run(sc, "mujoco", {}, {"friction": 0.5, "step_height": 0.03})
+    assert stepped["run_id"] != plain["run_id"]
+    with pytest.raises(InvalidInputError, match="step_height"):
+        S.parse_vary(["step_height=0,0.03"])
