@@ -142,9 +142,11 @@ class PoseModel:
 
     Args:
         robot: Robot description (default: ``flatslip.models.load_robot()``).
+        terrain: The run's :class:`~flatslip.core.terrain.TerrainSpec` (from the log,
+            :func:`~flatslip.core.terrain.terrain_of_log`), drawn as its boxes; None: the flat floor.
     """
 
-    def __init__(self, robot=None):
+    def __init__(self, robot=None, terrain=None):
         import mujoco
 
         if robot is None:
@@ -159,6 +161,8 @@ class PoseModel:
                 spec.add_texture(name="flatslip_replay_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                                  builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.62, 0.75, 0.9],
                                  rgb2=[0.2, 0.25, 0.32], width=64, height=384)
+            if terrain is not None and not terrain.is_flat:
+                _draw_terrain(spec, terrain)
             self.m = spec.compile()
         except Exception as exc:  # noqa: BLE001 - MuJoCo's errors as flatslip's
             raise FlatslipError(f"replay: cannot load MJCF {robot.mjcf_path}: {exc}") from exc
@@ -197,6 +201,23 @@ class PoseModel:
         m = self.m
         return [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and not (m.geom_contype[g] or m.geom_conaffinity[g])
                 and m.geom_rgba[g, 3] > 0]
+
+
+def _draw_terrain(spec, terrain) -> None:
+    """The terrain's boxes (:func:`~flatslip.core.terrain.terrain_boxes`, the geometry the
+    backends simulate) as visual geoms of an ``MjSpec``, the floor plane lowered under them."""
+    import mujoco
+
+    from flatslip.core.terrain import floor_height, terrain_boxes
+
+    for g in spec.worldbody.geoms:
+        if g.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            g.pos = [g.pos[0], g.pos[1], floor_height(terrain)]
+    for box in terrain_boxes(terrain):
+        geom = spec.worldbody.add_geom()
+        geom.type, geom.size, geom.pos, geom.quat = mujoco.mjtGeom.mjGEOM_BOX, box.half_size, box.center, box.quat
+        geom.contype = geom.conaffinity = 0
+        geom.rgba = [0.55, 0.5, 0.45, 1.0] if box.mu is None else [0.35, 0.45, 0.7, 1.0]
 
 
 def _display_present() -> bool:
@@ -266,7 +287,9 @@ def render_frames(run_dir_or_log, width: int = VIDEO_WIDTH, height: int = VIDEO_
     if int(width) < 16 or int(height) < 16:
         raise InvalidInputError(f"replay: image size must be at least 16 x 16 pixels, got {width} x {height}")
     camera = camera or TrackingCamera()
-    pose = PoseModel(robot)
+    from flatslip.core.terrain import terrain_of_log
+
+    pose = PoseModel(robot, terrain=terrain_of_log(log))
     idx = frame_indices(log["t"], fps, speed)
     if max_frames is not None:
         idx = idx[: int(max_frames)]
