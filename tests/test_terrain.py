@@ -292,3 +292,13 @@ def test_sweep_terrain_axes_build_one_terrain_and_keep_old_run_ids():
     assert stepped["run_id"] != plain["run_id"]
     with pytest.raises(InvalidInputError, match="step_height"):
         S.parse_vary(["step_height=0,0.03"])
+
+
+def test_replay_draws_the_logged_terrain(mixed):
+    """A log's ``terrain_json`` gives the replay model the terrain's boxes (visual only)."""
+    from flatslip.core.analysis.replay import PoseModel
+
+    log = {"terrain_json": np.array(mixed.to_json())}
+    flat, drawn = PoseModel(), PoseModel(terrain=terrain_of_log(log))
+    assert drawn.m.ngeom - flat.m.ngeom == len(terrain_boxes(mixed))
+    assert terrain_of_log({}) is None
