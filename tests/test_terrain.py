@@ -302,3 +302,13 @@ def test_replay_draws_the_logged_terrain(mixed):
     flat, drawn = PoseModel(), PoseModel(terrain=terrain_of_log(log))
     assert drawn.m.ngeom - flat.m.ngeom == len(terrain_boxes(mixed))
     assert terrain_of_log({}) is None
+
+
+def test_the_fall_from_the_log_is_judged_above_its_terrain():
+    """A CoM 0.35 m up is a fall over a 0.2 m step (0.15 m above the ground), not on flat ground."""
+    t = np.array([0.0, 1.0, 2.0])
+    log = {"t": t, "com_pos": np.array([[0.5, 0.0, 0.35], [1.5, 0.0, 0.35], [2.5, 0.0, 0.35]]),
+           "com_vel": np.zeros((3, 3)), "contact": np.zeros((3, 2), bool)}
+    assert M.fall_time(log) is None
+    step = terrain_from_dict({"steps": [{"x": 1.0, "height": 0.2}]})
+    assert M.fall_time({**log, "terrain_json": np.array(step.to_json())}) == 1.0

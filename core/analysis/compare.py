@@ -214,11 +214,13 @@ class ReplayResult:
     errors: dict = field(default_factory=dict)
 
 
-def _create_backend(name: str, robot, registry=None):
+def _create_backend(name: str, robot, registry=None, terrain=None):
     from flatslip.core.registry import get_registry
 
     registry = registry or get_registry()
     try:
+        if terrain is not None:
+            return registry.create("backend", name, robot, terrain=terrain)
         return registry.create("backend", name, robot)
     except UnknownComponentError as exc:
         raise InvalidInputError(str(exc)) from None
@@ -231,8 +233,13 @@ def open_loop_replay(source_log: dict, initial_state, target: str, robot=None, s
     Each logged torque (6,) N·m is held for one control period (rounded to whole physics steps,
     as :func:`flatslip.core.runtime.runner.simulate` does); the log's pushes (rows ``t, Jx, Jy, Jz``)
     are applied at the tick logged at their time, after the state is read, as in the runner.
+    A log with a terrain (``terrain_json``) is replayed on that terrain, falls judged above it.
     """
     from flatslip.core.runtime.runner import detect_fall
+    from flatslip.core.terrain import TerrainHeightMap, terrain_of_log
+
+    terrain = terrain_of_log(source_log)
+    ground = None if terrain is None else TerrainHeightMap(terrain)
 
     if robot is None:
         from flatslip.models import load_robot
@@ -244,7 +251,7 @@ def open_loop_replay(source_log: dict, initial_state, target: str, robot=None, s
         raise InvalidInputError(f"open_loop_replay: log 'tau' must have shape (T, 6) with T = {t_src.shape[0]}, "
                                 f"got {tau.shape}")
     pushes = np.asarray(source_log.get("pushes", np.zeros((0, 4))), float).reshape(-1, 4)
-    backend = _create_backend(target, robot, registry)
+    backend = _create_backend(target, robot, registry, terrain)
     out = {k: [] for k in ("t", "base_pos", "base_quat", "com_pos", "com_vel", "q")}
     fell_at = None
     try:
@@ -258,7 +265,8 @@ def open_loop_replay(source_log: dict, initial_state, target: str, robot=None, s
                            ("com_vel", vel), ("q", s.q)):
                 out[key].append(np.array(v, dtype=float))
             other = backend.contacts().other_ground_contact
-            if fell_at is None and detect_fall(float(com[2]), s.base_quat, other) is not None:
+            com_z = float(com[2]) - (0.0 if ground is None else float(ground.height(com[0], com[1])))
+            if fell_at is None and detect_fall(com_z, s.base_quat, other) is not None:
                 fell_at = float(s.t)
                 if stop_on_fall:
                     break

@@ -152,9 +152,14 @@ def recovery_time(phases: list[FlightPhase], t_from: float, apex: float, tol_vx:
 
 def fall_time(log) -> float | None:
     """First time the logged trajectory meets flatslip's fall criterion, s (None if never): the
-    vectorised form of :func:`flatslip.core.events.detect_fall` on the CoM height and base tilt."""
+    vectorised form of :func:`flatslip.core.events.detect_fall` on the CoM height (above the
+    log's terrain, ``terrain_json``, when it has one) and base tilt."""
+    from flatslip.core.terrain import TerrainHeightMap, terrain_of_log
+
     t, pos, _, _ = _check_log(log)
-    bad = pos[:, 2] < FALL_COM_HEIGHT
+    terrain = terrain_of_log(log)
+    height = pos[:, 2] if terrain is None else pos[:, 2] - TerrainHeightMap(terrain).height(pos[:, 0], pos[:, 1])
+    bad = height < FALL_COM_HEIGHT
     if "base_quat" in log:
         q = np.asarray(log["base_quat"], float)
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
