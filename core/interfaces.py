@@ -197,7 +197,7 @@ class StateEstimator(Component):
 
 class TerrainProvider(Component):
     """Supplies what the planners know of the ground: a
-    :class:`~flatslip.core.terrain.HeightMap`, or None for blind running (flat ground assumed).
+    :class:`~flatslip.core.terrain.HeightMap`, or None for blind running.
 
     The reference providers are ``none`` (blind, the default) and ``map`` (the scenario's
     terrain as known ground truth, :class:`~flatslip.core.terrain.TerrainHeightMap`). A
@@ -216,8 +216,8 @@ class TerrainProvider(Component):
             ground_friction: The run's ground friction coefficient outside friction patches.
 
         Returns:
-            A :class:`~flatslip.core.terrain.HeightMap`, or None: the planners assume flat
-            ground at z = 0.
+            A :class:`~flatslip.core.terrain.HeightMap`, or None: blind (the planning stack
+            takes the ground as level at the last touchdown's height, z = 0 on flat ground).
         """
 
 

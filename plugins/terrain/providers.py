@@ -1,7 +1,8 @@
 """The reference terrain providers (layer kind ``terrain``).
 
-* ``none`` (the default): blind. The planners know nothing of the ground and assume the flat
-  floor at z = 0, whatever the scenario's terrain is.
+* ``none`` (the default): blind. The planners know nothing of the ground, whatever the
+  scenario's terrain is: the planning stack takes it as level at the last touchdown's contact
+  height (z = 0 on flat ground; :meth:`~flatslip.core.control.locomotion.LocomotionStack.set_terrain`).
 * ``map``: the scenario's ``[terrain]`` as known ground truth, a
   :class:`~flatslip.core.terrain.TerrainHeightMap` (height, normal and friction exactly as the
   engines have them); on a scenario without terrain, the flat floor (a map that knows it is
@@ -41,5 +42,5 @@ class MapTerrain(TerrainProvider):
 
 @hookimpl
 def flatslip_register_components(register):
-    register("terrain", "none", BlindTerrain, description="blind: the planners assume flat ground at z = 0")
+    register("terrain", "none", BlindTerrain, description="blind: ground taken as level at the last touchdown")
     register("terrain", "map", MapTerrain, description="the scenario's [terrain] as a known height map")
