@@ -188,13 +188,13 @@ def _crossed(log: dict, x: float) -> bool:
 #: yet: the measured worst flight (10 s at 0.6 m/s) rounded up, so that the tests catch a
 #: regression. Blind over +-3 cm steps on MuJoCo one flight after each step down is 0.11-0.16 m/s
 #: off; blind on rough ground one flight on MuJoCo 0.105 m/s; over +-8 cm steps with the map the
-#: flight onto each step up is 0.3-0.7 m/s fast (the stance 12 cm before the step's face, kept
+#: flight onto each step up is 0.1-0.6 m/s fast (the stance 10 cm before the step's face, kept
 #: clear of the shin, launches the raised flight with the CoM ahead of the foot).
 TRACKING_MISSES = {
     ("steps-3cm.toml", "mujoco"): 0.2,
     ("rough-2cm.toml", "mujoco"): 0.15,
-    ("steps-8cm.toml", "mujoco"): 0.8,
-    ("steps-8cm.toml", "pybullet"): 0.8,
+    ("steps-8cm.toml", "mujoco"): 0.65,
+    ("steps-8cm.toml", "pybullet"): 0.65,
 }
 
 
@@ -249,7 +249,7 @@ def test_flat_slip_value_on_level_known_ground_is_the_flat_plan_shifted():
 
 
 def test_flat_slip_value_keeps_footholds_clear_of_known_edges():
-    """A foothold that would land 0-12 cm before a step's face (the shin would hit its corner)
+    """A foothold that would land 0-10 cm before a step's face (the shin would hit its corner)
     or within 4 cm past it moves to the nearest clear touchdown angle, on the ground it lands on."""
     from flatslip.core.types import GaitCommand
     from flatslip.plugins.planners import flat_slip_value as F

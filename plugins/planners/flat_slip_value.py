@@ -240,8 +240,9 @@ TERRAIN_ITERATIONS = 4
 EDGE_MARGIN = 0.04
 #: ... and this far behind ground rising ahead of it, m. Measured (0.6 m/s, +8 cm steps,
 #: MuJoCo): footholds 4 and 8 cm before a step's face put the stance leg's shin, which leans
-#: forward from the foot as the knee bends, on the step's corner, and the robot fell.
-EDGE_MARGIN_AHEAD = 0.12
+#: forward from the foot as the knee bends, on the step's corner, and the robot fell; at 12 cm the
+#: worst flight was 0.67 m/s off the command, at 10 cm 0.53 m/s (both engines, no fall).
+EDGE_MARGIN_AHEAD = 0.10
 #: ... an edge being a departure of the ground from its local plane by more than this, m.
 EDGE_HEIGHT = 0.015
 #: Angle increments tried, rad, when the best foothold is at an edge (up to EDGE_ANGLES of them
