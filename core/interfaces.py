@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from flatslip.core.numerics.slip import SlipParams
 
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
-KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator")
+KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator", "terrain")
 
 
 class Component(ABC):  # noqa: B024 - the common base of the layer ABCs; each layer declares its own methods
@@ -145,6 +145,16 @@ class FootholdPlanner(Component):
         """Forget any state kept between calls (called when a run starts). The default keeps
         none."""
 
+    #: The ground the planner knows (:class:`~flatslip.core.terrain.HeightMap`), or None: flat
+    #: ground at z = 0 (blind). Set by :meth:`set_terrain`.
+    terrain = None
+
+    def set_terrain(self, terrain) -> None:
+        """Tell the planner the ground (a :class:`~flatslip.core.terrain.HeightMap`, or None
+        for blind); called once before a run. A planner that ignores it plans for flat ground
+        at z = 0. The default stores it in :attr:`terrain`."""
+        self.terrain = terrain
+
 
 class MPC(Component):
     """Receding-horizon planner of ground forces on the single-rigid-body model."""
@@ -183,6 +193,32 @@ class StateEstimator(Component):
     @abstractmethod
     def update(self, measurement: Measurement) -> EstimatedState:
         """Estimate the state from the latest measurement."""
+
+
+class TerrainProvider(Component):
+    """Supplies what the planners know of the ground: a
+    :class:`~flatslip.core.terrain.HeightMap`, or None for blind running.
+
+    The reference providers are ``none`` (blind, the default) and ``map`` (the scenario's
+    terrain as known ground truth, :class:`~flatslip.core.terrain.TerrainHeightMap`). A
+    perception plugin registers another one under this kind.
+    """
+
+    kind = "terrain"
+
+    @abstractmethod
+    def height_map(self, terrain, ground_friction: float):
+        """The height map for a run, asked once before it starts.
+
+        Args:
+            terrain: The scenario's :class:`~flatslip.core.terrain.TerrainSpec`, or None (flat
+                floor); a provider that perceives the ground itself may ignore it.
+            ground_friction: The run's ground friction coefficient outside friction patches.
+
+        Returns:
+            A :class:`~flatslip.core.terrain.HeightMap`, or None: blind (the planning stack
+            takes the ground as level at the last touchdown's height, z = 0 on flat ground).
+        """
 
 
 class ContactAccumulator:
@@ -319,6 +355,30 @@ class Backend(Component):
             raise InvalidInputError(f"{owner}: payload_mass = {payload_mass} kg removes more than "
                                     f"{MAX_BASE_MASS_REMOVED:.0%} of the base's {base_mass:.3g} kg; valid: "
                                     f">= {limit:.3g} kg (negative values make the base lighter)")
+
+    @staticmethod
+    def check_terrain(owner: str, terrain):
+        """Validate a backend's ``terrain`` option: a :class:`~flatslip.core.terrain.TerrainSpec`
+        or None. Returns None for no terrain or a flat one (the model's own floor), else the spec.
+
+        Raises:
+            InvalidInputError: Anything else, naming what was given.
+        """
+        from flatslip.core.errors import InvalidInputError
+        from flatslip.core.terrain import TerrainSpec
+
+        if terrain is None:
+            return None
+        if not isinstance(terrain, TerrainSpec):
+            raise InvalidInputError(f"{owner}: terrain must be a flatslip.core.terrain.TerrainSpec or None, "
+                                    f"got {type(terrain).__name__}")
+        return None if terrain.is_flat else terrain
+
+    def ground_at(self, x: float, y: float) -> tuple[float, float]:
+        """The ground as the engine has it at world (x, y): (height z in m, the friction
+        coefficient a foot's contact there has). For conformance tests of the terrain; the
+        default raises :class:`NotImplementedError`."""
+        raise NotImplementedError(f"{type(self).__name__} does not report the ground (ground_at)")
 
     @abstractmethod
     def reset(self, state: RobotState) -> None:

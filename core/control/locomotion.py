@@ -155,7 +155,9 @@ from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.so3 import rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
+from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
+    COMMAND_APEX_RANGE,
     CentroidalState,
     Foothold,
     GaitCommand,
@@ -168,6 +170,10 @@ from flatslip.core.types import (
 
 FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT_STANCE
 
+
+#: Blind: a touchdown's contact height within this of z = 0 is flat ground, m (the contact
+#: point is measured up to about 1 mm above or below the flat floor; a step is centimetres).
+BLIND_LEVEL_DEADBAND = 0.005
 
 @dataclass
 class LocomotionConfig:
@@ -236,6 +242,8 @@ class ModeOrganizer:
         self.min_phase = float(min_phase)
         self.phase = FLIGHT
         self.t_event = -math.inf
+        #: The known ground (a :class:`~flatslip.core.terrain.HeightMap`), or None: z = 0.
+        self.terrain = None
 
     @property
     def stance_foot(self) -> int | None:
@@ -243,8 +251,13 @@ class ModeOrganizer:
         return None if self.phase == FLIGHT else self.phase - 1
 
     def on_ground(self, state: CentroidalState) -> np.ndarray:
-        """Which feet touch the ground, (2,) bool."""
-        return np.asarray(state.contact, bool) | (np.asarray(state.foot_pos)[:, 2] <= self.ground_tol)
+        """Which feet touch the ground, (2,) bool: the contact flag, or the contact point within
+        ``ground_tol`` of the ground (z = 0 blind, the known ground's height with a terrain)."""
+        feet = np.asarray(state.foot_pos)
+        if self.terrain is None:
+            return np.asarray(state.contact, bool) | (feet[:, 2] <= self.ground_tol)
+        ground = self.terrain.height(feet[:, 0], feet[:, 1])
+        return np.asarray(state.contact, bool) | (feet[:, 2] <= ground + self.ground_tol)
 
     def reset(self, state: CentroidalState) -> None:
         """Initial phase from the state: stance of a foot on the ground, else flight."""
@@ -338,6 +351,94 @@ class LocomotionStack:
         self.faults: list[RunEvent] = []
         self._reset_fields()
 
+    #: The known ground (:meth:`set_terrain`), or None: blind.
+    terrain = None
+    #: Blind: the height of the level ground assumed, m (the last touchdown's, see
+    #: :meth:`_level_blind_ground`).
+    blind_level = 0.0
+
+    def set_terrain(self, terrain) -> None:
+        """Plan on known ground: a :class:`~flatslip.core.terrain.HeightMap`, or None (blind).
+
+        With a terrain the organizer's contact height, the touchdown height of the swing foot
+        and the MPC's flight are measured from the ground under the foothold, the swing
+        clearance from the higher of the ground under the foot and under its foothold, and
+        the foothold planner is told the terrain (:meth:`FootholdPlanner.set_terrain`).
+
+        Blind, the planning takes the ground as level at the last touchdown's height
+        (:meth:`_level_blind_ground`); on flat ground that is z = 0 and every figure is the
+        flat-ground one, exactly. The organizer's contact height stays z = 0 blind: a level
+        from a raised touchdown would declare the next touchdown while a foot stepping down
+        is still in the air."""
+        self.terrain = terrain
+        self.blind_level = 0.0
+        self.organizer.terrain = terrain
+        self.foothold_planner.set_terrain(terrain)
+
+    def ground_under(self, point) -> float:
+        """Ground height under world ``point`` (x, y, ...) the planning assumes, m: the known
+        terrain's, or blind the level of the last touchdown (0.0 on flat ground)."""
+        if self.terrain is None:
+            return self.blind_level
+        return float(self.terrain.height(float(point[0]), float(point[1])))
+
+    def _level_blind_ground(self, contact_z: float) -> None:
+        """Blind: take the ground as level at ``contact_z`` (the touchdown's contact height, m)
+        from now on, or at z = 0 within :data:`BLIND_LEVEL_DEADBAND` of it (the scatter of the
+        contact height on flat ground), which keeps flat-ground runs exactly as they were.
+
+        Why (measured, 0.6 m/s over +3 cm steps, MuJoCo): planning a raised stretch as if the
+        ground were at z = 0 put every flight there 0.1 m/s slow (0.48-0.52 m/s), the foothold
+        planner's flight being 3 cm higher above the ground than it is."""
+        if self.terrain is not None:
+            return
+        level = float(contact_z) if abs(contact_z) > BLIND_LEVEL_DEADBAND else 0.0
+        if level != self.blind_level:
+            self.blind_level = level
+            self.foothold_planner.set_terrain(None if level == 0.0 else LevelGround(level))
+
+    def _over_known_ground(self, foot: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """A swing target that clears the known ground between ``foot`` and ``target`` (world,
+        m): while the foot is below the highest ground on the straight path to the target plus
+        half the swing clearance, it rises where it is instead of moving toward the target.
+
+        Measured (0.6 m/s, +8 cm steps, MuJoCo): a foot swinging from 8 cm before a step's
+        face to its foothold on top rose from 6 to 12 cm while it moved 23 cm forward and hit
+        the step's corner."""
+        s = np.linspace(0.0, 1.0, 11)
+        path = foot[None, :2] + s[:, None] * (target[None, :2] - foot[None, :2])
+        highest = float(np.max(self.terrain.height(path[:, 0], path[:, 1])))
+        ground_here = self.ground_under(foot)
+        if highest - ground_here > self.config.ground_tol and foot[2] < highest + 0.5 * self.config.swing_clearance:
+            target = target.copy()
+            target[:2] = foot[:2]
+            target[2] = max(target[2], highest + self.config.swing_clearance)
+        return target
+
+    def _stance_command(self, command: GaitCommand, foot: int) -> GaitCommand:
+        """The command a stance of ``foot`` is planned for: on known ground rising ahead (by the
+        ground one nominal step ahead of the stance foot), the apex raised by the rise, so
+        that the flight's apex above the next foothold's ground is the commanded one (within
+        ``COMMAND_APEX_RANGE``).
+
+        Measured (0.6 m/s, +8 cm steps, MuJoCo): with the apex kept over the stance foot, the
+        flight onto the step was 8 cm short of height, its touchdown came early and short, and
+        the foothold past the step's edge needed a stride twice the nominal one: flights of
+        1.1, 0.08 and 1.0 m/s around each step. Blind, the command is unchanged."""
+        if self.terrain is None:
+            return command
+        e, _ = self._axes(command)
+        lo = self.stance_planner.target(command)
+        step_time = self.stance_planner.nominal_stance_time(command) + 2.0 * max(lo.zd, 0.0) / self.srb.gravity
+        here = self.stance_pos[foot]
+        rise = self.ground_under(here + command.speed * step_time * e) - self.ground_under(here)
+        if rise <= 0.0:
+            return command
+        return replace(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
+
+    def _foothold_ground(self) -> float:
+        return self.blind_level if self.foothold is None else self.ground_under(self.foothold.position)
+
     def _reset_fields(self) -> None:
         self.plan: StancePlan | None = None
         self.t_touchdown = 0.0
@@ -403,6 +504,9 @@ class LocomotionStack:
         """Start from ``state``: phase from the feet, running line through the CoM."""
         self._reset_fields()
         self.foothold_planner.reset()
+        if self.terrain is None and self.blind_level != 0.0:  # a new run starts on unknown ground
+            self.blind_level = 0.0
+            self.foothold_planner.set_terrain(None)
         self.organizer.reset(state)
         _, n = self._axes(command)
         self.y_line = float(np.dot(state.com_pos, n))
@@ -422,6 +526,7 @@ class LocomotionStack:
     def _touchdown(self, state: CentroidalState, command: GaitCommand, foot: int) -> None:
         self.t_touchdown = state.t
         self.stance_pos[foot] = np.asarray(state.foot_pos[foot], float)
+        self._level_blind_ground(self.stance_pos[foot][2])
         self.next_foot = 1 - foot
         self._same_foot = False
         td = self._sagittal(state.com_pos, state.com_vel, self.stance_pos[foot], command)
@@ -456,7 +561,7 @@ class LocomotionStack:
             td = SagittalState(td.x * scale, td.z * scale, td.xd, td.zd)
         t0 = time.perf_counter()
         try:
-            self.plan = self._checked_plan(self.stance_planner.plan(td, command))
+            self.plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
         except PluginError:
             raise
         except (SolverError, FlatslipError) as exc:
@@ -499,7 +604,7 @@ class LocomotionStack:
         kept; a push (:meth:`_flight_disturbed`) still re-plans.
         """
         return (self.organizer.phase == FLIGHT and self.foothold is not None and state.com_vel[2] < 0.0
-                and state.com_pos[2] <= self._touchdown_height())
+                and state.com_pos[2] <= self._touchdown_height() + self._foothold_ground())
 
     def _stance_disturbed(self, state: CentroidalState) -> bool:
         """True when, in stance, the CoM velocity jumped by more than
@@ -531,7 +636,7 @@ class LocomotionStack:
             return  # not a compressed leg: nothing for the stance planner to plan from
         t0 = time.perf_counter()
         try:
-            plan = self._checked_plan(self.stance_planner.plan(td, command))
+            plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
         except PluginError:
             raise
         except (SolverError, FlatslipError) as exc:
@@ -721,7 +826,7 @@ class LocomotionStack:
             t_cursor = state.t
         if t_cursor >= t_end:
             return segs
-        tau = self._time_to_height(start[2], start[5], h_td, g)
+        tau = self._time_to_height(start[2], start[5], h_td + self._foothold_ground(), g)
         if self.foothold is not None:
             # The next touchdown is where the sagittal leg from the planned foothold reaches l0
             # (module docstring, "MPC references"); the height l0 cos(α) is that instant only if
@@ -917,7 +1022,11 @@ class LocomotionStack:
                     # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
                 else:
-                    target[2] = max(gap, cfg.swing_clearance)
+                    clearance = cfg.swing_clearance + max(self.ground_under(target),
+                                                          self.ground_under(state.foot_pos[i]))
+                    target[2] = max(gap, clearance)
+                if self.terrain is not None:
+                    target = self._over_known_ground(np.asarray(state.foot_pos[i], float), target)
             else:
                 target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
                 if self._same_foot:

@@ -108,6 +108,7 @@ def predict_flight(
     liftoff: SagittalState | None,
     ground_height: float,
     time_to_liftoff: float | None = None,
+    stance_ground: float | None = None,
 ) -> Flight:
     """The flight that precedes the touchdown of ``foot``.
 
@@ -115,6 +116,10 @@ def predict_flight(
     in contact (the stance foot is the other one when it touches, else ``foot`` itself), it
     starts at the predicted lift-off ``liftoff`` (relative to the stance foot), placed at the
     stance foot's position; the lateral state is the current one.
+
+    ``ground_height`` is the ground's z where the foot lands. ``stance_ground`` (known terrain):
+    the ground's z under the stance foot, from which the lift-off height is measured; None
+    takes it as ``ground_height`` (flat ground).
     """
     e, n = running_axes(command.heading)
     p = np.asarray(state.com_pos, dtype=float)
@@ -131,7 +136,8 @@ def predict_flight(
     f = np.asarray(state.foot_pos[stance_foot], dtype=float)
     origin = np.array([f[0], f[1], ground_height]) + liftoff.x * e
     t0 = float(time_to_liftoff) if time_to_liftoff is not None else float("nan")
-    return Flight(origin, e, n, float(liftoff.z), float(liftoff.xd), float(liftoff.zd),
+    height = float(liftoff.z) if stance_ground is None else float(liftoff.z + stance_ground - ground_height)
+    return Flight(origin, e, n, height, float(liftoff.xd), float(liftoff.zd),
                   float(p @ n), float(v @ n), t0, ground_height)
 
 
@@ -227,6 +233,25 @@ class LateralRule:
 # --------------------------------------------------------------------------------------
 # The value-function planner
 # --------------------------------------------------------------------------------------
+#: Passes of the foothold-height iteration on known terrain (FlatSlipValuePlanner).
+TERRAIN_ITERATIONS = 4
+#: Known terrain: a foothold keeps this far from an edge along the running direction, m (the
+#: foot sphere's 2 cm radius and 2 cm of foot slip) ...
+EDGE_MARGIN = 0.04
+#: ... and this far behind ground rising ahead of it, m. Measured (0.6 m/s, +8 cm steps,
+#: MuJoCo): footholds 4 and 8 cm before a step's face put the stance leg's shin, which leans
+#: forward from the foot as the knee bends, on the step's corner, and the robot fell; at 12 cm the
+#: worst flight was 0.67 m/s off the command, at 10 cm 0.53 m/s (both engines, no fall).
+EDGE_MARGIN_AHEAD = 0.10
+#: ... an edge being a departure of the ground from its local plane by more than this, m.
+EDGE_HEIGHT = 0.015
+#: Angle increments tried, rad, when the best foothold is at an edge (up to EDGE_ANGLES of them
+#: on each side).
+EDGE_ANGLE_STEP = 0.01
+EDGE_ANGLES = 45
+EDGE_SIDES = (1.0, -1.0)
+
+
 class FlatSlipValuePlanner(FootholdPlanner):
     """Touchdown angle minimising the flat-SLIP stance value V_S (bounded Brent search).
 
@@ -397,7 +422,86 @@ class FlatSlipValuePlanner(FootholdPlanner):
         liftoff = None
         if np.any(np.asarray(state.contact, dtype=bool)):
             liftoff = stance_plan.liftoff if stance_plan is not None else self._nominal_liftoff(command)
+        if self.terrain is not None:
+            return self._foothold_on_terrain(state, command, foot, liftoff, time_to_liftoff)
         flight = predict_flight(state, command, foot, liftoff, self.ground_height, time_to_liftoff)
+        return self._plan_flight(flight, state, command, foot)
+
+    def _foothold_on_terrain(self, state: CentroidalState, command: GaitCommand, foot: int,
+                             liftoff: SagittalState | None, time_to_liftoff: float | None) -> Foothold:
+        """The foothold on known ground (:attr:`terrain`): the flight is planned down to the
+        ground's height at the foothold, found by fixed-point iteration from the ground under
+        the CoM (the foothold moves with the height it lands at: at most
+        :data:`TERRAIN_ITERATIONS` passes, the last one's foothold kept). In stance the
+        lift-off height is measured from the stance foot's contact point."""
+        contact = np.asarray(state.contact, dtype=bool).reshape(-1)
+        stance = 1 - foot if contact[1 - foot] else (foot if contact[foot] else None)
+        stance_ground = None if stance is None else float(np.asarray(state.foot_pos)[stance, 2])
+        p = np.asarray(state.com_pos, float)
+        ground = float(self.terrain.height(p[0], p[1]))
+        fh, flight = None, None
+        for _ in range(TERRAIN_ITERATIONS):
+            flight = predict_flight(state, command, foot, liftoff, ground, time_to_liftoff,
+                                    stance_ground=stance_ground)
+            fh = self._plan_flight(flight, state, command, foot)
+            landed = float(self.terrain.height(fh.position[0], fh.position[1]))
+            if abs(landed - ground) < 1e-4:
+                break
+            ground = landed
+        if self._clear_of_edges(fh.position, flight.e):
+            return fh
+        # The best foothold is at an edge: on each side of its touchdown angle the nearest angle
+        # whose foothold is clear (V_S grows away from its minimum, so that is the side's
+        # cheapest clear one), each at its own ground height; the one of lower V_S.
+        best = None
+        ground = float(self.terrain.height(fh.position[0], fh.position[1]))
+        for sign in EDGE_SIDES:
+            for k in range(1, EDGE_ANGLES + 1):
+                angle = fh.touchdown_angle + sign * k * EDGE_ANGLE_STEP
+                if not self.angle_bounds[0] <= angle <= self.angle_bounds[1]:
+                    break
+                cand = self._foothold_at_angle(state, command, foot, liftoff, time_to_liftoff, stance_ground,
+                                               ground, angle)
+                if cand is not None and self._clear_of_edges(cand.position, flight.e):
+                    if best is None or cand.value < best.value:
+                        best = cand
+                    break
+        return fh if best is None else best
+
+    def _foothold_at_angle(self, state, command, foot, liftoff, time_to_liftoff, stance_ground, ground: float,
+                           angle: float) -> Foothold | None:
+        """The foothold of touchdown ``angle`` on known terrain (two passes of the ground height
+        under it), with its stance value; None when no touchdown at that angle is feasible."""
+        cand = None
+        for _ in range(2):
+            flight = predict_flight(state, command, foot, liftoff, ground, time_to_liftoff,
+                                    stance_ground=stance_ground)
+            td = touchdown_from_flight(flight.height, flight.ve, flight.vz, angle, self.params)
+            if td is None:
+                return None
+            value = self.stance_planner.value(td[1], command)
+            if not math.isfinite(value):
+                return None
+            cand = self._foothold_at(flight, state, command, foot, angle, value)
+            landed = float(self.terrain.height(cand.position[0], cand.position[1]))
+            if abs(landed - ground) < 1e-4:
+                break
+            ground = landed
+        return cand
+
+    def _clear_of_edges(self, position, e) -> bool:
+        """True when, along ``e``, the known ground stays within EDGE_HEIGHT of the plane
+        through the foothold within EDGE_MARGIN of ``position`` and does not rise above it by
+        more than that within EDGE_MARGIN_AHEAD (a slope is no edge, a step is)."""
+        s = np.concatenate([np.linspace(-EDGE_MARGIN, EDGE_MARGIN, 9), np.linspace(EDGE_MARGIN, EDGE_MARGIN_AHEAD, 12)])
+        h = self.terrain.height(position[0] + s * e[0], position[1] + s * e[1])
+        n = np.asarray(self.terrain.normal(position[0], position[1]), float)
+        grade = -(n[0] * e[0] + n[1] * e[1]) / max(n[2], 1e-9)
+        dev = h - float(self.terrain.height(position[0], position[1])) - grade * s
+        near = np.abs(s) <= EDGE_MARGIN + 1e-12
+        return bool(np.max(np.abs(dev[near])) <= EDGE_HEIGHT and np.max(dev) <= EDGE_HEIGHT)
+
+    def _plan_flight(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int) -> Foothold:
         # The search is a function of the flight's sagittal state, the command and the
         # settings only. In stance that flight starts at the stance plan's lift-off, the same
         # at every 30 Hz re-evaluation of one stance (only the lateral state moves), so the
