@@ -61,12 +61,26 @@ class SwingConfig:
         blend_fraction: See ``blend_time``.
         max_speed: Largest swing-foot velocity reference, m/s.
         max_acceleration: Largest swing-foot feedforward acceleration, m/s².
+        knee_margin: How far from the knee's straight-leg stop the swing reference stays,
+            rad: the reference is kept within the reach of its hip flexion axis that a knee
+            bent this much beyond its lower limit gives (0.3 rad: 0.388 m on the reference
+            biped, against 0.398 m at the stop). Not in the paper. The horizontal blend runs
+            in the world frame from the lift-off point to a world-fixed foothold, while the
+            hip moves on at the running speed: above 1.3 m/s the trailing foot, left behind
+            just after lift-off, straightened its knee into the stop, and late in the swing the
+            leading foot reached 0.3 m ahead of the CoM at clearance height. At the stop the
+            joint-limit rule demands a braking knee acceleration, and with the swing task's
+            weight (10⁶ against 1 for the CoM) the whole-body QP met it by moving the base
+            through the stance foot: ground forces at the friction limit and at 400 N, stance
+            torques at their limits, 0.9 rad/s of roll rate at a lift-off (1.4 m/s, MuJoCo).
+            None: no limit.
     """
 
     blend_time: float = 0.15
     blend_fraction: float = 0.6
     max_speed: float = 4.0
     max_acceleration: float = 30.0
+    knee_margin: float | None = 0.3
 
 
 @dataclass
@@ -221,12 +235,14 @@ class RunningController:
         self.extension_release = extension_release or ExtensionRelease()
         knees = [i for i, name in enumerate(robot.joint_names) if name.endswith("knee")]
         self._knee = knees if len(knees) == 2 else None
+        self.swing = swing or SwingConfig()
+        self.dynamics = RobotDynamics(robot)
+        self._reach = self._swing_reach(robot)
         #: (t, foot) of every stance released early by :class:`ExtensionRelease`.
         self.released: list[tuple[float, int]] = []
         self.stack = stack
         self.wbc = wbc
         self.command = command
-        self.swing = swing or SwingConfig()
         self.speed_adaptation = speed_adaptation or SpeedAdaptation()
         #: The correction added to the commanded speed for the planners, m/s (SpeedAdaptation).
         self.speed_bias = 0.0
@@ -237,7 +253,6 @@ class RunningController:
         self._flight_plan = None
         self._flight_last: tuple[float, np.ndarray] | None = None
         self._n_events = 0
-        self.dynamics = RobotDynamics(robot)
         self._wbc_times: list[float] = []
         self._tick_times: list[float] = []
         self._swing_start = np.zeros((2, 3))
@@ -291,6 +306,19 @@ class RunningController:
         out["wbc"] = self._wbc_times
         out["controller"] = self._tick_times
         return out
+
+    def _swing_reach(self, robot: RobotModel) -> tuple[list[int], float] | None:
+        """(pinocchio joint ids of the two hip flexion joints, the largest distance in m from a
+        flexion axis to its foot-sphere centre that the swing reference may ask for), or None
+        (no limit: ``knee_margin`` None, or a model without two knees and two hip flexions)."""
+        margin = self.swing.knee_margin
+        flex = [name for name in robot.joint_names if name.endswith("hip_flexion")]
+        if margin is None or self._knee is None or len(flex) != 2:
+            return None
+        l1, l2 = (float(x) for x in robot.leg_lengths)
+        knee = float(np.asarray(robot.joint_lower, float)[self._knee[0]]) + float(margin)
+        reach = math.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * math.cos(knee))
+        return [self.dynamics.model.getJointId(name) for name in flex], reach
 
     def centroidal(self, estimate: EstimatedState) -> CentroidalState:
         """Centroidal view of the estimated state (CoM and feet from pinocchio)."""
@@ -506,6 +534,17 @@ class RunningController:
             if s < 1.0:
                 h, _, _ = min_jerk(s)
                 pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
+        if self._reach is not None and swinging:
+            # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where the
+            # last centroidal() forward kinematics put them (the estimate of this tick).
+            joints, reach = self._reach
+            r = self.dynamics.foot_radius
+            for i in swinging:
+                hip = self.dynamics.data.oMi[joints[i]].translation
+                d = pos[i] + np.array([0.0, 0.0, r]) - hip  # to the sphere centre
+                n = math.sqrt(float(d @ d))
+                if n > reach:
+                    pos[i] = hip + d * (reach / n) - np.array([0.0, 0.0, r])
         vel = np.array(command.foot_vel, float)
         acc = np.array(command.foot_acc, float)
         dt = state.t - self._t_prev
