@@ -157,6 +157,17 @@ class LateralRule:
       ``robot.hip_offsets`` when given), k_v = 0.19 s, k_p = 0: the hip-offset Raibert rule
       that ran on a full-body prototype.
 
+    **Faster, smaller k_v** (decision). Above 0.6 m/s the velocity gain is scaled down with
+    the commanded speed, linearly to ``SPEED_GAIN_SCALE[1]`` (0.8) of it at 1.5 m/s, and kept
+    there beyond: the stance shortens with speed (0.19 s at 0.6 m/s, 0.155 s at 1.5 m/s on the
+    reference biped; 0.8 = 0.155 / 0.19 keeps k_v in proportion to the stance time), while the
+    mean stance force grows (2 m g at 1.5 m/s), so the same offset reverses the lateral speed
+    more. With k_v = 0.25 s at 1.5 m/s the lateral speed at touchdown alternated in sign and
+    grew by 13 % per stance (0.09 to 0.35 m/s in 2.5 s), the body rolled 11 degrees and the
+    stack fell back on same-foot steps (flight speed errors of 0.06 m/s; PyBullet fell once);
+    with 0.2 s it settled at ±0.03 m/s on both backends. At and below 0.6 m/s, where the push
+    recovery was tuned, nothing changes.
+
     side is +1 for the left foot (0) and -1 for the right (1). y_ref is latched from the CoM
     at the first call (or set by ``lateral_reference``) and moves with the commanded lateral
     speed; :meth:`reset` forgets it.
@@ -171,6 +182,10 @@ class LateralRule:
     """
 
     RULES = ("com_line", "hip_offset")
+    #: |commanded speed| in m/s between which the velocity gain is scaled (see the class docstring).
+    SPEED_GAIN_SPEEDS = (0.6, 1.5)
+    #: The velocity gain's multiplier at those speeds.
+    SPEED_GAIN_SCALE = (1.0, 0.8)
 
     def __init__(self, rule: str = "com_line", robot=None, hip_width: float | None = None,
                  velocity_gain: float | None = None, position_gain: float | None = None,
@@ -222,7 +237,9 @@ class LateralRule:
         without it)."""
         side = 1.0 if foot == 0 else -1.0
         y_ref = self.reference(t_state, y_now, command)
-        offset = (side * self.hip_width + self.velocity_gain * (vy - command.lateral_speed)
+        gain = self.velocity_gain * float(np.interp(abs(float(command.speed)), self.SPEED_GAIN_SPEEDS,
+                                                    self.SPEED_GAIN_SCALE))
+        offset = (side * self.hip_width + gain * (vy - command.lateral_speed)
                   + self.position_gain * (y_td - y_ref))
         if height is not None and height > 0:
             bound = self.friction_ratio * height
