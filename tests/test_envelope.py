@@ -240,22 +240,25 @@ def test_the_foothold_is_not_replanned_once_the_touchdown_is_due():
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_ramp_to_1_5_never_makes_a_planner_reject_its_input(backend):
-    """0.6 -> 1.5 m/s at 0.15 m/s², held 4 s. The corrections stay inside the planners' range
-    (before, the bias pushed their speed to 1.5035 m/s and 38-42 solver errors followed): no
-    planner event at all. Running it without a fall and tracking is not reached yet (issue 13):
-    both backends fall 0.2-0.3 s after the flights pass 1.5 m/s; from 1.4 m/s every touchdown
-    drives hip flexion, knee and ab/ad to the 33.5 N·m limit, and a lift-off leaves with pitch
-    and roll rate. That part is reported as an expected failure until it holds."""
+def test_ramp_to_1_5_runs_without_a_fall_and_tracks(backend):
+    """0.6 -> 1.5 m/s at 0.15 m/s², held 4 s: no fall, the scenario's criteria (every flight
+    from 1.0 s into the hold within 0.05 m/s of 1.5 m/s; the last 2 s within 0.08 m/s), and no
+    planner event (before, the speed bias pushed the planners' speed to 1.5035 m/s and 38-42
+    solver errors followed). It fell on both backends (MuJoCo 8.27 s, PyBullet 8.33 s) until the
+    swing reference was kept within reach of its hip, its blend restarted when its foothold
+    comes, and the lateral velocity gain scaled with the stance time (SwingConfig, LateralRule)."""
     from flatslip.core.cli.run import run_scenario
 
     sc = load_scenario("speed-ramp-1.5")
     status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
     planner_events = [e for e in metrics["events"] if e["layer"] in ("stance_planner", "foothold_planner")]
     assert not planner_events, planner_events[:3]
-    flights = [p for p in M.flight_phases(log) if 2.0 <= p.t_start <= 7.0]
-    assert flights and max(abs(p.mean_vx - p.cmd_vx) for p in flights) < 0.1  # tracks the ramp to 1.35 m/s
     crit = C.evaluate(sc, log, metrics["fell"])
-    if not (status == 0 and C.passed(crit)):
-        pytest.xfail(f"1.5 m/s not reached yet: fell at {metrics['fall_time_s']} s; failed: "
-                     + "; ".join(c.name for c in crit if not c.passed))
+    assert status == 0 and not metrics["fell"] and C.passed(crit), [c.as_dict() for c in crit if not c.passed]
+    # From the raw arrays: the ramp is followed (each flight within 0.1 m/s of its command) and
+    # the flights of the 1.5 m/s hold are within 0.05 m/s of it.
+    flights = M.flight_phases(log)
+    ramp = [p for p in flights if 2.0 <= p.t_start <= 8.0]
+    held = [p for p in flights if p.t_start >= 9.0]
+    assert ramp and max(abs(p.mean_vx - p.cmd_vx) for p in ramp) < 0.1
+    assert len(held) >= 8 and max(abs(p.mean_vx - 1.5) for p in held) <= 0.05, [p.mean_vx for p in held]
