@@ -88,6 +88,47 @@ def test_feedforward_is_odd_and_interpolated():
         SpeedAdaptation(gain=1.5)
 
 
+def test_lateral_velocity_gain_follows_the_stance_time_above_0_6():
+    """The lateral rule's velocity gain is unchanged up to 0.6 m/s (where push recovery was
+    tuned) and 0.8 of it from 1.5 m/s (stance 0.19 -> 0.155 s): at 1.5 m/s the full gain made
+    the lateral speed grow 13 % per stance."""
+    from flatslip.plugins.planners.flat_slip_value import LateralRule
+
+    rule = LateralRule()
+
+    def offset(speed, vy=0.2):
+        rule.reset(lateral_reference=0.0)
+        return rule.place(0.0, vy, 0.0, 0.0, GaitCommand(speed, 0.41), foot=0)
+
+    assert offset(0.3) == pytest.approx(0.25 * 0.2) == pytest.approx(offset(0.6))
+    assert offset(1.5) == pytest.approx(0.8 * 0.25 * 0.2) == pytest.approx(offset(1.7))
+    assert offset(-1.5) == pytest.approx(offset(1.5))  # backward running: the same stance times
+    assert offset(0.6) > offset(1.05) > offset(1.5)
+
+
+def test_swing_reach_keeps_the_knee_off_its_stop():
+    """The swing reference stays within the hip-to-foot distance of a knee 0.3 rad past its
+    straight stop (0.388 m on the reference biped; 0.398 m at the stop)."""
+    import math
+
+    from flatslip.core.control.controller import RunningController, SwingConfig
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+
+    class Probe(RunningController):
+        def __init__(self, swing):  # only what _swing_reach needs
+            from flatslip.core.numerics.robot_dynamics import RobotDynamics
+
+            self.swing, self._knee, self.dynamics = swing, [2, 5], RobotDynamics(robot)
+
+    joints, reach = Probe(SwingConfig())._swing_reach(robot)
+    l1, l2 = robot.leg_lengths
+    assert reach == pytest.approx(math.sqrt(l1 * l1 + l2 * l2 + 2 * l1 * l2 * math.cos(0.2 + 0.3)))
+    assert 0.385 < reach < 0.39 and len(joints) == 2
+    assert Probe(SwingConfig(knee_margin=None))._swing_reach(robot) is None
+
+
 # -- criteria ---------------------------------------------------------------------------------
 def _log(t, vx, contact_period=0.3, stance=0.2, cmd=None, pushes=()):
     """A synthetic log: stances of ``stance`` s alternating feet, flights between, forward speed
