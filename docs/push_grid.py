@@ -10,7 +10,8 @@ Cases at 0.6 m/s, apex 0.41 m, 6 s runs, one push each, timed by the controller'
 
 * ``lateral``: 6.5 N·s to the left (+y) and to the right (-y), at stance fractions 0.0-0.9 and
   flight fractions 0.0-0.8 (steps of 0.1);
-* ``sagittal``: 8 N·s forward and backward, at stance and flight fractions 0.2, 0.5 and 0.8.
+* ``sagittal``: 8 N·s forward and backward, at stance and flight fractions 0.2, 0.5 and 0.8;
+* ``vertical``: 8 N·s downward at flight fractions 0.2, 0.5 and 0.8, running at 1.1 m/s.
 
 "Recovered" (issue 13): no fall, and from 3 s after the push the stances alternate and every
 flight's mean forward CoM speed is within 0.1 m/s of the command and its apex within 0.03 m of
@@ -28,7 +29,9 @@ from pathlib import Path
 
 SPEED, APEX, DURATION, PUSH_TIME = 0.6, 0.41, 6.0, 1.2
 DIRECTIONS = {"left": (0.0, 1.0, 0.0), "right": (0.0, -1.0, 0.0), "forward": (1.0, 0.0, 0.0),
-              "backward": (-1.0, 0.0, 0.0)}
+              "backward": (-1.0, 0.0, 0.0), "down": (0.0, 0.0, -1.0)}
+#: Running speed of a direction's cases, m/s (SPEED unless given).
+SPEEDS = {"down": 1.1}
 
 
 def cases(which: str) -> list[tuple[str, float, str, float]]:
@@ -41,6 +44,8 @@ def cases(which: str) -> list[tuple[str, float, str, float]]:
     if which in ("sagittal", "all"):
         for d in ("forward", "backward"):
             out += [(d, 8.0, p, f) for p in ("stance", "flight") for f in (0.2, 0.5, 0.8)]
+    if which in ("vertical", "all"):
+        out += [("down", 8.0, "flight", f) for f in (0.2, 0.5, 0.8)]
     return out
 
 
@@ -65,11 +70,13 @@ def run_case(args: tuple) -> dict:
     from flatslip.core.runtime.session import run_scenario
 
     j = [impulse * c for c in DIRECTIONS[direction]]
-    sc = scenario_from_dict({"name": f"{direction}-{phase}-{fraction}", "duration": DURATION, "speed": SPEED,
+    sc = scenario_from_dict({"name": f"{direction}-{phase}-{fraction}", "duration": DURATION,
+                             "speed": SPEEDS.get(direction, SPEED),
                              "apex": APEX, "pushes": [{"time": PUSH_TIME, "impulse": j, "phase": phase,
                                                        "phase_fraction": fraction}]})
     _, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
-    row = {"backend": backend, "direction": direction, "impulse_Ns": impulse, "phase": phase,
+    row = {"backend": backend, "direction": direction, "speed_mps": SPEEDS.get(direction, SPEED),
+           "impulse_Ns": impulse, "phase": phase,
            "fraction": fraction, "fell": bool(metrics["fell"]), "fall_time_s": metrics.get("fall_time_s")}
     if len(log["pushes"]) == 0:
         row.update(recovered=False, note="push never applied")
@@ -84,7 +91,7 @@ def run_case(args: tuple) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backend", default="mujoco")
-    parser.add_argument("--cases", default="all", choices=("all", "lateral", "sagittal"))
+    parser.add_argument("--cases", default="all", choices=("all", "lateral", "sagittal", "vertical"))
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
@@ -97,10 +104,10 @@ def main() -> int:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    lines = ["| direction | N·s | phase | fraction | recovered | fell | max speed error m/s | max apex error m |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| direction | m/s | N·s | phase | fraction | recovered | fell | max speed error m/s | max apex error m |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        lines.append(f"| {r['direction']} | {r['impulse_Ns']} | {r['phase']} | {r['fraction']} | "
+        lines.append(f"| {r['direction']} | {r['speed_mps']} | {r['impulse_Ns']} | {r['phase']} | {r['fraction']} | "
                      f"{'yes' if r['recovered'] else 'no'} | {'yes' if r['fell'] else 'no'} | "
                      f"{r.get('max_speed_error_mps', math.nan):.3f} | {r.get('max_apex_error_m', math.nan):.3f} |")
     n_ok = sum(r["recovered"] for r in rows)
