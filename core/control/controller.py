@@ -258,7 +258,6 @@ class RunningController:
         self._swing_start = np.zeros((2, 3))
         self._swing_t0 = np.full(2, -math.inf)
         self._swing_blend = np.full(2, self.swing.blend_time)
-        self._next_prev: int | None = None  # the stack's next foot at the last tick
         self._was_stance = np.zeros(2, bool)
         self._prev_pos: np.ndarray | None = None
         self._prev_vel = np.zeros((2, 3))
@@ -345,7 +344,6 @@ class RunningController:
         self._swing_start[:] = centroidal.foot_pos
         self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
         self._prev_pos, self._t_prev = None, -math.inf
-        self._next_prev = None
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:
         t_tick = time.perf_counter()
@@ -529,23 +527,6 @@ class RunningController:
                 if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
                     T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
                 self._swing_blend[i] = T
-        next_foot = self.stack.next_foot
-        if (self._prev_pos is not None and next_foot != self._next_prev and not in_stance[next_foot]
-                and not started[next_foot] and not was_stance[next_foot]):
-            # A swinging foot whose turn comes (the other foot touched down): its target jumps
-            # from where it waited to its foothold, 0.64 m ahead at 1.5 m/s. Without a new blend
-            # the swing task asked for that step at once: at every touchdown the swing hip
-            # flexion and the new stance leg's torques saturated and the QP commanded 400 N.
-            # The blend starts from the last reference, so the reference stays continuous.
-            i = next_foot
-            self._swing_start[i] = self._prev_pos[i]
-            self._swing_t0[i] = state.t
-            fh = self.stack.foothold
-            T = self.swing.blend_time
-            if fh is not None and math.isfinite(fh.time_to_touchdown):
-                T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
-            self._swing_blend[i] = T
-        self._next_prev = next_foot
         pos = np.array(command.foot_pos, float)
         swinging = [i for i in (0, 1) if not in_stance[i]]
         for i in swinging:
