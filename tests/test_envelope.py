@@ -286,8 +286,8 @@ def test_ramp_to_1_5_runs_without_a_fall_and_tracks(backend):
     from 1.0 s into the hold within 0.05 m/s of 1.5 m/s; the last 2 s within 0.08 m/s), and no
     planner event (before, the speed bias pushed the planners' speed to 1.5035 m/s and 38-42
     solver errors followed). It fell on both backends (MuJoCo 8.27 s, PyBullet 8.33 s) until the
-    swing reference was kept within reach of its hip, its blend restarted when its foothold
-    comes, and the lateral velocity gain scaled with the stance time (SwingConfig, LateralRule)."""
+    swing reference was kept within reach of its hip and the lateral velocity gain scaled with
+    the stance time (SwingConfig.knee_margin, LateralRule)."""
     from flatslip.core.cli.run import run_scenario
 
     sc = load_scenario("speed-ramp-1.5")
