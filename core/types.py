@@ -12,6 +12,7 @@ Conventions shared by every layer and backend (see also :mod:`flatslip.core.conv
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,9 +163,20 @@ class EstimatedState:
     contact: np.ndarray
 
 
-#: Forward speeds a user may command (scenarios, ``--speed``, sweeps), m/s, inclusive. The
-#: reference stack is tested from 0 to 1.5 m/s at a 0.41 m apex.
-COMMAND_SPEED_RANGE: tuple[float, float] = (0.0, 1.5)
+#: Forward speeds a user may command (scenarios, ``--speed``, sweeps), m/s, inclusive; negative
+#: runs backward (the planners mirror the gait). The reference stack is tested from 0 to 1.5 m/s
+#: at a 0.41 m apex, and backward at -0.3 m/s.
+COMMAND_SPEED_RANGE: tuple[float, float] = (-0.6, 1.5)
+#: Lateral speeds a user may command (``lateral_speed``, ``--lateral-speed``), m/s, inclusive
+#: (positive: to the left of the heading). Tested at ±0.3 m/s while running at 0.6 m/s.
+COMMAND_LATERAL_SPEED_RANGE: tuple[float, float] = (-0.5, 0.5)
+#: Yaw rates a user may command (``yaw_rate``, ``--yaw-rate``), rad/s, inclusive (positive:
+#: turning left). Tested at 0.5 rad/s at 0.6 m/s (a 1.2 m radius circle).
+COMMAND_YAW_RATE_RANGE: tuple[float, float] = (-1.0, 1.0)
+#: Headings a user may command (``heading``, ``--heading``), rad, inclusive: one turn either way
+#: (a heading is not wrapped, so a schedule can turn continuously within it; for more turns
+#: command a yaw rate).
+COMMAND_HEADING_RANGE: tuple[float, float] = (-2.0 * math.pi, 2.0 * math.pi)
 #: Apex heights a user may command, m, inclusive.
 COMMAND_APEX_RANGE: tuple[float, float] = (0.37, 0.55)
 #: Largest correction, m/s, that the full-body controller's speed regulation
@@ -187,14 +199,21 @@ class GaitCommand:
         speed: Commanded forward speed in m/s: the CoM's horizontal speed in
             flight (its speed at apex), not the stride-average speed.
         apex_height: Commanded CoM height at the top of the flight, m.
-        lateral_speed: Commanded lateral CoM speed in m/s (0 for the paper's runs).
-        heading: Commanded yaw in rad (0: run along +x).
+        lateral_speed: Commanded lateral CoM speed in m/s, along the heading frame's lateral
+            axis n = (-sin ψ, cos ψ, 0) (positive to the left; 0 for the paper's runs).
+        heading: Commanded yaw ψ in rad (0: run along +x); the running direction is
+            e = (cos ψ, sin ψ, 0) and ``speed`` is along it. Not wrapped: a turning command
+            grows through ±π continuously.
+        yaw_rate: The rate of change of ``heading``, rad/s (a feed-forward: ``heading`` already
+            is its integral, as :meth:`flatslip.core.runtime.scenarios.Scenario.command` gives
+            it; 0 for a constant heading).
     """
 
     speed: float
     apex_height: float
     lateral_speed: float = 0.0
     heading: float = 0.0
+    yaw_rate: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,15 @@ def add_parser(subparsers) -> None:
                     "single-rigid-body simulator (massless legs, point feet).",
     )
     p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
-    p.add_argument("--speed", type=float, default=None, help="constant forward speed command, m/s (replaces the schedule)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="constant forward speed command, m/s, negative runs backward (replaces the schedule)")
+    p.add_argument("--lateral-speed", type=float, default=None,
+                   help="constant lateral speed command, m/s, positive to the left of the heading (replaces the schedule)")
+    p.add_argument("--yaw-rate", type=float, default=None,
+                   help="constant yaw rate command, rad/s, positive turns left (replaces the scenario's yaw rate or "
+                        "heading; not with --heading)")
+    p.add_argument("--heading", type=float, default=None,
+                   help="constant heading command, rad (replaces the scenario's yaw rate or heading; not with --yaw-rate)")
     p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     add_name_arguments(p, PLANNING_KINDS)
@@ -87,7 +95,9 @@ def run_template(args: argparse.Namespace) -> int:
     from flatslip.core.numerics.srb import run_reduced_order
     from flatslip.core.runtime.scenarios import load_scenario
 
-    scenario = load_scenario(args.scenario).with_overrides(speed=args.speed, apex=args.apex, duration=args.duration)
+    scenario = load_scenario(args.scenario).with_overrides(
+        speed=args.speed, apex=args.apex, duration=args.duration, lateral_speed=args.lateral_speed,
+        yaw_rate=args.yaw_rate, heading=args.heading)
     names, options = stack_from_args(args, PLANNING_KINDS)
     check_stack(names, options)
     robot = _load_robot()

@@ -455,7 +455,7 @@ class RunningController:
             self._flight_sum, self._flight_n, self._flight_plan, self._flight_last = 0.0, 0, None, None
             residual = self._residual
         elif self.stack.phase == FLIGHT and self.stack.plan is not None and not self._pushed(state):
-            heading = self._cmd.heading
+            heading = self.stack.heading_reference  # the frame the planners run in
             self._flight_sum += state.com_vel[0] * math.cos(heading) + state.com_vel[1] * math.sin(heading)
             self._flight_n += 1
             # The plan of the stance this flight left (at the touchdown tick the stack holds the next).

@@ -208,6 +208,9 @@ class LocomotionConfig:
         stance_disturbance_threshold: CoM velocity change in stance beyond the one the
             commanded forces explain, m/s, that replans the rest of the stance from the
             measured state (a push; :meth:`LocomotionStack._replan_stance`).
+        max_heading_rate: Fastest the heading reference turns toward a commanded heading
+            beyond the command's own yaw rate, rad/s (module docstring, "Heading and lateral
+            speed"); None follows a heading step at once.
     """
 
     horizon: float = 0.4
@@ -227,6 +230,7 @@ class LocomotionConfig:
     crossover_limit: float | None = 0.09
     touchdown_compression_tol: float = 0.003
     stance_disturbance_threshold: float = 0.3
+    max_heading_rate: float | None = 1.0
 
 
 class ModeOrganizer:
@@ -447,6 +451,10 @@ class LocomotionStack:
         self.next_foot = 0
         self.y_line = 0.0
         self._y_ref = 0.0
+        #: The heading reference the planners and the MPC follow, rad (module docstring,
+        #: "Heading and lateral speed"), and its rate of change at the last tick, rad/s.
+        self.heading_reference = 0.0
+        self.heading_rate = 0.0
         self.solution: MPCSolution | None = None
         self.solution_grid = np.zeros(1)
         self.t_solution = -math.inf
@@ -500,9 +508,52 @@ class LocomotionStack:
         """The gait phase (flight, left or right stance)."""
         return self.organizer.phase
 
+    def reference(self, state: CentroidalState, command: GaitCommand) -> GaitCommand:
+        """The command the planners and the MPC follow at ``state``: ``command`` with the heading
+        reference (module docstring, "Heading and lateral speed"); advances that reference and
+        the running line to ``state.t``."""
+        cfg = self.config
+        dt = 0.0 if self._t_last_tick is None else max(state.t - self._t_last_tick, 0.0)
+        previous = self.heading_reference
+        if self._t_last_tick is None:
+            self.heading_reference = float(command.heading)
+        else:
+            # Feed the command's own rate forward, and close the rest of the gap at most at
+            # max_heading_rate (a heading step becomes a turn the feet can follow).
+            ahead = previous + command.yaw_rate * dt
+            gap = float(command.heading) - ahead
+            limit = cfg.max_heading_rate
+            if limit is not None:
+                gap = min(max(gap, -limit * dt), limit * dt)
+            self.heading_reference = ahead + gap
+        self.heading_rate = (self.heading_reference - previous) / dt if dt > 0 else float(command.yaw_rate)
+        ref = replace(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
+        if self._t_last_tick is not None:
+            # The running line moves sideways at the lateral speed and pivots with the heading
+            # about the point abreast of the CoM (as the lateral rule's line does).
+            c = np.asarray(state.com_pos, float)
+            _, n_old = self._axes(replace(command, heading=previous))
+            _, n_new = self._axes(ref)
+            offset = float(c @ n_old) - (self.y_line + command.lateral_speed * dt)
+            self.y_line = float(c @ n_new) - offset
+        self._t_last_tick = state.t
+        return ref
+
+    def _foothold_command(self, state: CentroidalState, command: GaitCommand) -> GaitCommand:
+        """The command for a foothold query: while turning, the heading the reference will have
+        at the predicted touchdown (module docstring, "Heading and lateral speed")."""
+        if command.yaw_rate == 0.0:
+            return command
+        lead = 0.0
+        fh = self.foothold
+        if fh is not None and math.isfinite(fh.time_to_touchdown):
+            lead = min(max(fh.time_to_touchdown - (state.t - self.t_foothold), 0.0), 0.5)
+        return replace(command, heading=command.heading + command.yaw_rate * lead)
+
     def reset(self, state: CentroidalState, command: GaitCommand) -> None:
         """Start from ``state``: phase from the feet, running line through the CoM."""
         self._reset_fields()
+        command = self.reference(state, command)
         self.foothold_planner.reset()
         if self.terrain is None and self.blind_level != 0.0:  # a new run starts on unknown ground
             self.blind_level = 0.0
@@ -704,7 +755,8 @@ class LocomotionStack:
                      "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
         t0 = time.perf_counter()
         try:
-            fh = _checked_foothold(self.foothold_planner.foothold(query, command, self.next_foot, **extra))
+            fh_command = self._foothold_command(state, command)
+            fh = _checked_foothold(self.foothold_planner.foothold(query, fh_command, self.next_foot, **extra))
             if t_offset:
                 fh = Foothold(fh.position, fh.touchdown_angle, fh.time_to_touchdown + t_offset, fh.value)
         except PluginError:
@@ -725,7 +777,7 @@ class LocomotionStack:
             # side steps again instead (module docstring, "Lateral balance").
             other = 1 - self.next_foot
             try:
-                alt = _checked_foothold(self.foothold_planner.foothold(query, command, other, **extra))
+                alt = _checked_foothold(self.foothold_planner.foothold(query, fh_command, other, **extra))
             except PluginError:
                 raise
             except (SolverError, FlatslipError) as exc:
@@ -774,7 +826,7 @@ class LocomotionStack:
         # the predicted touchdown moves only laterally between MPC solves (the key above
         # changes, the sagittal state does not): the last plan from exactly that state is what
         # planning again would return.
-        exact = (sagittal, command)
+        exact = (sagittal, command.speed, command.apex_height)
         if self._next_plan_exact is not None and self._next_plan_exact[0] == exact:
             self._next_plan = (key, self._next_plan_exact[1])
             return self._next_plan[1]
@@ -875,6 +927,11 @@ class LocomotionStack:
         dt = np.diff(np.concatenate([[state.t], t_nodes]))
         n = dt.shape[0]
         e, nrm = self._axes(command)
+        # The yaw reference unwrapped to within π of the measured yaw (the heading is not
+        # wrapped; the estimate's yaw is in (-π, π]): the MPC linearises between the two.
+        yaw0 = float(state.euler[2])
+        yaw_now = yaw0 + math.remainder(float(command.heading) - yaw0, 2.0 * math.pi)
+        c_now = np.asarray(state.com_pos, float)[:2]
         x_ref = np.zeros((n, NX))
         contact = np.zeros((n, 2), bool)
         foot_pos = np.zeros((n, 2, 3))
@@ -900,9 +957,16 @@ class LocomotionStack:
                 v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
             p = p - np.dot(p, nrm) * nrm + (self._y_ref + command.lateral_speed * (t - state.t)) * nrm
             v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
+            turn = command.yaw_rate * (t - state.t)
+            if turn != 0.0:
+                # Turning: the path ahead curves. A point reached after turning by Δψ lies along
+                # the chord, Δψ/2 off the heading; the velocity there points Δψ off it.
+                p[:2] = c_now + _rotate2(p[:2] - c_now, 0.5 * turn)
+                v[:2] = _rotate2(v[:2], turn)
             x_ref[k, 3:6] = p
             x_ref[k, 9:12] = v
-            x_ref[k, 2] = command.heading
+            x_ref[k, 2] = yaw_now + turn
+            x_ref[k, 8] = command.yaw_rate
         x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
         return MPCProblem(x0=x0, x_ref=x_ref, dt=dt, contact=contact, foot_pos=foot_pos, mass=self.srb.mass,
                           inertia=self.srb.inertia, mu=cfg.mu, fz_max=cfg.fz_max, t0=state.t)
@@ -942,9 +1006,7 @@ class LocomotionStack:
         """One control tick: events, planners and MPC when due, then the WBC command."""
         t_start = time.perf_counter()
         cfg = self.config
-        if self._t_last_tick is not None:
-            self.y_line += command.lateral_speed * (state.t - self._t_last_tick)
-        self._t_last_tick = state.t
+        command = self.reference(state, command)
         foot_now = self.organizer.stance_foot
         stance_over = (foot_now is not None and self.plan is not None
                        and state.t - self.t_touchdown >= self.plan.duration)
@@ -1056,6 +1118,12 @@ class LocomotionStack:
             base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
             base_ang_acc=self._angular_acc(x_pred, forces), foot_pos=feet,
             foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
+
+
+def _rotate2(v: np.ndarray, angle: float) -> np.ndarray:
+    """A horizontal vector (2,) rotated by ``angle`` rad about z."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
 def build_locomotion_stack(robot, stance_planner: StancePlanner, foothold_planner: FootholdPlanner, mpc: MPC,

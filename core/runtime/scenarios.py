@@ -72,66 +72,139 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, did_you_mean
 from flatslip.core.runtime.runner import Push
 from flatslip.core.terrain import TerrainSpec, terrain_from_dict
-from flatslip.core.types import COMMAND_APEX_RANGE, COMMAND_SPEED_RANGE, GaitCommand
+from flatslip.core.types import (
+    COMMAND_APEX_RANGE,
+    COMMAND_HEADING_RANGE,
+    COMMAND_LATERAL_SPEED_RANGE,
+    COMMAND_SPEED_RANGE,
+    COMMAND_YAW_RATE_RANGE,
+    GaitCommand,
+)
 
-#: Accepted ranges of the commands (inclusive), m/s and m: the shared definitions in
+#: Accepted ranges of the commands (inclusive), m/s, m, rad/s and rad: the shared definitions in
 #: :mod:`flatslip.core.types` (the planners accept these plus the controller's corrections).
 SPEED_RANGE: tuple[float, float] = COMMAND_SPEED_RANGE
+LATERAL_SPEED_RANGE: tuple[float, float] = COMMAND_LATERAL_SPEED_RANGE
+YAW_RATE_RANGE: tuple[float, float] = COMMAND_YAW_RATE_RANGE
+HEADING_RANGE: tuple[float, float] = COMMAND_HEADING_RANGE
 APEX_RANGE: tuple[float, float] = COMMAND_APEX_RANGE
+#: The scheduled commands: TOML key -> (accepted range, unit). Each is a number or a table with
+#: ``times``, ``values`` and ``interpolation`` (:class:`CommandSchedule`).
+COMMANDS: dict[str, tuple[tuple[float, float], str]] = {
+    "speed": (SPEED_RANGE, "m/s"),
+    "lateral_speed": (LATERAL_SPEED_RANGE, "m/s"),
+    "yaw_rate": (YAW_RATE_RANGE, "rad/s"),
+    "heading": (HEADING_RANGE, "rad"),
+}
 DURATION_RANGE: tuple[float, float] = (0.1, 3600.0)
 INTERPOLATIONS: tuple[str, ...] = ("step", "linear")
 #: Largest accepted magnitude of a push impulse, N·s (a bound against typos, not physics).
 IMPULSE_MAX: float = 100.0
 PUSH_PHASES: tuple[str, ...] = ("stance", "flight")
 
-__all__ = ["BUILTIN_SCENARIOS", "Push", "Scenario", "SpeedSchedule", "list_scenarios", "load_scenario"]
+__all__ = ["BUILTIN_SCENARIOS", "COMMANDS", "CommandSchedule", "Push", "Scenario", "SpeedSchedule", "list_scenarios",
+           "load_scenario"]
 
 
 @dataclass(frozen=True)
-class SpeedSchedule:
-    """Forward-speed command as a function of time.
+class CommandSchedule:
+    """One command (forward speed, lateral speed, yaw rate or heading) as a function of time.
 
     Attributes:
         times: Knot times in s, increasing, shape (K,). Before the first knot the first value
             holds; after the last, the last value.
-        values: Commanded speeds at the knots in m/s, shape (K,).
+        values: Commanded values at the knots, in the quantity's unit (:data:`COMMANDS`),
+            shape (K,).
         interpolation: ``"step"`` holds each value until the next knot; ``"linear"``
             interpolates between knots.
+        quantity: Which command this is, a key of :data:`COMMANDS` (it sets the unit and
+            the accepted range of the values).
     """
 
     times: tuple[float, ...]
     values: tuple[float, ...]
     interpolation: str = "step"
+    quantity: str = "speed"
 
     def __post_init__(self) -> None:
+        if self.quantity not in COMMANDS:
+            raise InvalidInputError(f"command schedule: quantity must be one of {', '.join(COMMANDS)}, "
+                                    f"got {self.quantity!r}")
+        q = self.quantity
         if len(self.times) == 0 or len(self.times) != len(self.values):
             raise InvalidInputError(
-                f"speed schedule: times and values must be non-empty and of equal length, "
+                f"{q} schedule: times and values must be non-empty and of equal length, "
                 f"got {len(self.times)} times and {len(self.values)} values")
+        for t in self.times:
+            if not math.isfinite(t):
+                raise InvalidInputError(f"{q} schedule: times must be finite numbers in s, got {list(self.times)}")
         if any(b <= a for a, b in zip(self.times, self.times[1:])):
-            raise InvalidInputError(f"speed schedule: times must be strictly increasing, got {list(self.times)}")
+            raise InvalidInputError(f"{q} schedule: times must be strictly increasing, got {list(self.times)}")
         if self.interpolation not in INTERPOLATIONS:
             raise InvalidInputError(
-                f"speed schedule: interpolation must be one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}")
+                f"{q} schedule: interpolation must be one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}")
+        bounds, unit = COMMANDS[q]
         for v in self.values:
-            _check_range("speed", v, SPEED_RANGE, "m/s")
+            _check_range(q, v, bounds, unit)
 
     @staticmethod
-    def constant(speed: float) -> SpeedSchedule:
+    def constant(value: float, quantity: str = "speed") -> CommandSchedule:
         """A constant command."""
-        return SpeedSchedule((0.0,), (float(speed),))
+        return CommandSchedule((0.0,), (float(value),), "step", quantity)
+
+    @property
+    def unit(self) -> str:
+        """The values' unit."""
+        return COMMANDS[self.quantity][1]
+
+    def is_zero(self) -> bool:
+        """True when the command is 0 at every time."""
+        return all(v == 0.0 for v in self.values)
 
     def __call__(self, t: float) -> float:
-        """Commanded speed at time ``t`` (s), m/s."""
+        """Commanded value at time ``t`` (s)."""
         times, values = self.times, self.values
         if self.interpolation == "linear":
             return float(np.interp(t, times, values))
         i = int(np.searchsorted(times, t, side="right")) - 1
         return float(values[max(i, 0)])
 
+    def rate(self, t: float) -> float:
+        """The time derivative of the command at ``t`` (s), per s: the slope of a linear
+        segment, 0 elsewhere (a step is not differentiated: its change is a jump)."""
+        times, values = self.times, self.values
+        if self.interpolation != "linear" or not times[0] <= t < times[-1]:
+            return 0.0
+        i = int(np.searchsorted(times, t, side="right")) - 1
+        return float((values[i + 1] - values[i]) / (times[i + 1] - times[i]))
+
+    def integral(self, t: float) -> float:
+        """∫_0^t of the command, exact for both interpolations (the heading a yaw-rate
+        schedule turns through by time ``t``, s; 0 for t <= 0)."""
+        if t <= 0.0:
+            return 0.0
+        # Knots inside (0, t), with the value on each side; integrate piece by piece.
+        knots = [0.0] + [k for k in self.times if 0.0 < k < t] + [float(t)]
+        total = 0.0
+        for a, b in zip(knots, knots[1:]):
+            if self.interpolation == "linear":
+                total += 0.5 * (self(a) + self(b)) * (b - a)
+            else:
+                total += self(a) * (b - a)
+        return float(total)
+
     def change_times(self) -> list[float]:
         """Times at which a step command changes value (for checking step responses), s."""
         return [t for t, a, b in zip(self.times[1:], self.values, self.values[1:]) if a != b]
+
+    def as_dict(self) -> dict:
+        """JSON-friendly description (the TOML table's keys)."""
+        return {"times": list(self.times), "values": list(self.values), "interpolation": self.interpolation}
+
+
+#: The forward-speed schedule (the name it had before the other commands came): a
+#: :class:`CommandSchedule` of quantity ``"speed"``, the default.
+SpeedSchedule = CommandSchedule
 
 
 @dataclass(frozen=True)
@@ -141,20 +214,29 @@ class Scenario:
     Attributes:
         name: Identifier (``flatslip run --scenario NAME``).
         duration: Simulated time in s.
-        speed: Forward-speed command schedule.
+        speed: Forward-speed command schedule (along the heading), m/s.
         apex: Commanded apex CoM height in m.
         pushes: Base impulses to apply.
         description: One line for listings.
         terrain: The uneven ground, or None for the flat floor (z = 0).
+        lateral_speed: Lateral-speed command schedule (along the heading frame's left axis),
+            m/s; None: 0.
+        yaw_rate: Yaw-rate command schedule, rad/s; the heading is its integral from 0 at
+            t = 0. None: no turning (or a ``heading`` schedule).
+        heading: Heading command schedule, rad (0 runs along +x). At most one of ``yaw_rate``
+            and ``heading`` (both would command the same thing twice).
     """
 
     name: str
     duration: float
-    speed: SpeedSchedule
+    speed: CommandSchedule
     apex: float = 0.41
     pushes: tuple[Push, ...] = field(default_factory=tuple)
     description: str = ""
     terrain: TerrainSpec | None = None
+    lateral_speed: CommandSchedule | None = None
+    yaw_rate: CommandSchedule | None = None
+    heading: CommandSchedule | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -163,40 +245,77 @@ class Scenario:
         _check_range("apex", self.apex, APEX_RANGE, "m")
         if self.terrain is not None and not isinstance(self.terrain, TerrainSpec):
             raise InvalidInputError(f"scenario field 'terrain' must be a TerrainSpec or None, got {self.terrain!r}")
+        for key in COMMANDS:
+            sched = getattr(self, key)
+            if sched is None and key == "speed":
+                raise InvalidInputError("scenario field 'speed' must be a schedule, got None")
+            if sched is not None and (not isinstance(sched, CommandSchedule) or sched.quantity != key):
+                raise InvalidInputError(f"scenario field {key!r} must be a CommandSchedule of quantity {key!r}, "
+                                        f"got {sched!r}")
+        if self.yaw_rate is not None and self.heading is not None:
+            raise InvalidInputError("scenario fields 'yaw_rate' and 'heading' are both given; give one: a yaw rate "
+                                    "(rad/s, the heading is its integral) or a heading schedule (rad)")
 
     def command(self, t: float) -> GaitCommand:
-        """The running command at time ``t`` (s)."""
-        return GaitCommand(speed=self.speed(t), apex_height=float(self.apex))
+        """The running command at time ``t`` (s): heading and yaw rate from ``heading`` (its
+        value and slope) or from ``yaw_rate`` (its integral and value)."""
+        heading, yaw_rate = 0.0, 0.0
+        if self.heading is not None:
+            heading, yaw_rate = self.heading(t), self.heading.rate(t)
+        elif self.yaw_rate is not None:
+            heading, yaw_rate = self.yaw_rate.integral(t), self.yaw_rate(t)
+        lateral = self.lateral_speed(t) if self.lateral_speed is not None else 0.0
+        return GaitCommand(speed=self.speed(t), apex_height=float(self.apex), lateral_speed=lateral,
+                           heading=heading, yaw_rate=yaw_rate)
 
     def with_overrides(self, speed: float | None = None, apex: float | None = None,
-                       duration: float | None = None) -> Scenario:
-        """A copy with a constant speed, another apex or another duration (CLI options).
+                       duration: float | None = None, lateral_speed: float | None = None,
+                       yaw_rate: float | None = None, heading: float | None = None) -> Scenario:
+        """A copy with constant commands, another apex or another duration (CLI options).
 
-        A ``speed`` override replaces the whole schedule by that constant speed.
+        A command override replaces that whole schedule by the constant; a ``yaw_rate``
+        override also drops a ``heading`` schedule and a ``heading`` override a ``yaw_rate``
+        one (they command the same thing). Giving both is bad input.
         """
+        if yaw_rate is not None and heading is not None:
+            raise InvalidInputError("--yaw-rate and --heading are both given; give one: a yaw rate (rad/s) or a "
+                                    "constant heading (rad)")
         out = self
-        if speed is not None:
-            _check_range("speed", speed, SPEED_RANGE, "m/s")
-            out = replace(out, speed=SpeedSchedule.constant(speed))
+        for key, value in (("speed", speed), ("lateral_speed", lateral_speed), ("yaw_rate", yaw_rate),
+                           ("heading", heading)):
+            if value is None:
+                continue
+            bounds, unit = COMMANDS[key]
+            _check_range(key, value, bounds, unit)
+            changes = {key: CommandSchedule.constant(value, key)}
+            if key in ("yaw_rate", "heading"):
+                changes["heading" if key == "yaw_rate" else "yaw_rate"] = None
+            out = replace(out, **changes)
         if apex is not None:
             out = replace(out, apex=float(apex))
         if duration is not None:
             out = replace(out, duration=float(duration))
         return out
 
+    def commands(self) -> dict[str, CommandSchedule]:
+        """The scheduled commands that are given (``speed`` always), by TOML key."""
+        return {k: getattr(self, k) for k in COMMANDS if getattr(self, k) is not None}
+
     def as_dict(self) -> dict:
         """JSON-friendly description."""
-        return {
+        out = {
             "name": self.name,
             "description": self.description,
             "duration_s": self.duration,
             "apex_m": self.apex,
-            "speed": {"times": list(self.speed.times), "values": list(self.speed.values),
-                      "interpolation": self.speed.interpolation},
-            "pushes": [{"time": p.time, "impulse": [float(v) for v in p.impulse], "in_flight": p.in_flight,
-                        "phase": p.phase, "phase_fraction": float(p.phase_fraction)} for p in self.pushes],
-            **({"terrain": self.terrain.as_dict()} if self.terrain is not None else {}),
         }
+        for key, sched in self.commands().items():
+            out[key] = sched.as_dict()
+        out["pushes"] = [{"time": p.time, "impulse": [float(v) for v in p.impulse], "in_flight": p.in_flight,
+                          "phase": p.phase, "phase_fraction": float(p.phase_fraction)} for p in self.pushes]
+        if self.terrain is not None:
+            out["terrain"] = self.terrain.as_dict()
+        return out
 
 
 def _check_range(name: str, value, bounds: tuple[float, float], unit: str) -> None:
@@ -289,7 +408,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                             f"(or a path to a .toml file)")
 
 
-_TOP_KEYS = {"name", "description", "duration", "apex", "speed", "pushes", "terrain"}
+_TOP_KEYS = {"name", "description", "duration", "apex", "pushes", "terrain", *COMMANDS}
+#: The keys of a command's table (``[speed]``, ``[lateral_speed]``, ``[yaw_rate]``, ``[heading]``).
 _SPEED_KEYS = {"times", "values", "interpolation"}
 _PUSH_KEYS = {"time", "impulse", "in_flight", "phase", "phase_fraction"}
 
@@ -320,8 +440,12 @@ def scenario_from_dict(data: dict, default_name: str = "custom", where: str = "s
         raise InvalidInputError(f"{where}: unknown field(s) {sorted(unknown)}; valid fields: {sorted(_TOP_KEYS)}")
     if "duration" not in data:
         raise InvalidInputError(f"{where}: missing field 'duration' (s)")
+    if "yaw_rate" in data and "heading" in data:
+        raise InvalidInputError(f"{where}: fields 'yaw_rate' and 'heading' are both given; give one: a yaw rate "
+                                f"(rad/s, the heading is its integral from 0) or a heading (rad)")
     try:
-        speed = _speed_from(data.get("speed", 0.6), where)
+        speed = _schedule_from(data.get("speed", 0.6), "speed", where)
+        others = {key: _schedule_from(data[key], key, where) for key in COMMANDS if key != "speed" and key in data}
         pushes = tuple(_push_from(p, i, where) for i, p in enumerate(_list_of_tables(data.get("pushes", []), where)))
         name = data.get("name", default_name)
         description = data.get("description", "")
@@ -329,35 +453,37 @@ def scenario_from_dict(data: dict, default_name: str = "custom", where: str = "s
             raise InvalidInputError(f"{where}: field 'description' must be a string, got {description!r}")
         terrain = terrain_from_dict(data["terrain"]) if "terrain" in data else None
         return Scenario(name=name, duration=data["duration"], speed=speed, apex=data.get("apex", 0.41),
-                        pushes=pushes, description=description, terrain=terrain)
+                        pushes=pushes, description=description, terrain=terrain, **others)
     except InvalidInputError as exc:
         msg = str(exc)
         raise InvalidInputError(msg if msg.startswith(where) else f"{where}: {msg}") from None
 
 
-def _speed_from(value, where: str) -> SpeedSchedule:
+def _schedule_from(value, key: str, where: str) -> CommandSchedule:
+    """The command ``key`` (a :data:`COMMANDS` key) from its TOML value: a number or a table."""
+    bounds, unit = COMMANDS[key]
     if isinstance(value, dict):
         unknown = set(value) - _SPEED_KEYS
         if unknown:
-            raise InvalidInputError(f"{where}: unknown field(s) {sorted(unknown)} in [speed]; valid: {sorted(_SPEED_KEYS)}")
-        for key in ("times", "values"):
-            if key not in value:
-                raise InvalidInputError(f"{where}: missing field 'speed.{key}' (a list of numbers)")
-            if not isinstance(value[key], list):
-                raise InvalidInputError(f"{where}: field 'speed.{key}' must be a list of numbers, got {value[key]!r}")
-            for v in value[key]:
+            raise InvalidInputError(f"{where}: unknown field(s) {sorted(unknown)} in [{key}]; valid: {sorted(_SPEED_KEYS)}")
+        for part in ("times", "values"):
+            if part not in value:
+                raise InvalidInputError(f"{where}: missing field '{key}.{part}' (a list of numbers)")
+            if not isinstance(value[part], list):
+                raise InvalidInputError(f"{where}: field '{key}.{part}' must be a list of numbers, got {value[part]!r}")
+            for v in value[part]:
                 if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise InvalidInputError(f"{where}: field 'speed.{key}' must hold numbers, got {v!r}")
+                    raise InvalidInputError(f"{where}: field '{key}.{part}' must hold numbers, got {v!r}")
         try:
-            return SpeedSchedule(tuple(float(t) for t in value["times"]), tuple(float(v) for v in value["values"]),
-                                 value.get("interpolation", "step"))
+            return CommandSchedule(tuple(float(t) for t in value["times"]), tuple(float(v) for v in value["values"]),
+                                   value.get("interpolation", "step"), key)
         except InvalidInputError as exc:
-            raise InvalidInputError(f"{where}: field 'speed': {exc}") from None
+            raise InvalidInputError(f"{where}: field '{key}': {exc}") from None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InvalidInputError(f"{where}: field 'speed' must be a number in m/s or a [speed] table with 'times' "
+        raise InvalidInputError(f"{where}: field '{key}' must be a number in {unit} or a [{key}] table with 'times' "
                                 f"and 'values', got {value!r}")
-    _check_range("speed", value, SPEED_RANGE, "m/s")
-    return SpeedSchedule.constant(float(value))
+    _check_range(key, value, bounds, unit)
+    return CommandSchedule.constant(float(value), key)
 
 
 def _list_of_tables(value, where: str) -> list:

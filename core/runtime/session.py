@@ -106,10 +106,18 @@ def initial_state(robot, command):
     """
     from flatslip.core.types import RobotState
 
+    from flatslip.core.conventions import quat_from_euler_zyx
+
     com_offset = np.asarray(robot.nominal_com, float)
     z = command.apex_height + 0.03 - com_offset[2]
-    return RobotState.make(base_pos=[-com_offset[0], 0.0, z], base_lin_vel=[command.speed, 0.0, 0.0],
-                           q=robot.nominal_q)
+    # Facing the commanded heading, moving at the commanded forward and lateral speeds, with the
+    # CoM above the world origin as at heading 0.
+    c, s = math.cos(command.heading), math.sin(command.heading)
+    e, n = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+    base = -com_offset[0] * e - com_offset[1] * n
+    return RobotState.make(base_pos=[base[0], base[1], z],
+                           base_quat=quat_from_euler_zyx(np.array([0.0, 0.0, command.heading])),
+                           base_lin_vel=command.speed * e + command.lateral_speed * n, q=robot.nominal_q)
 
 
 def validate_names(names: dict, registry=None) -> None:

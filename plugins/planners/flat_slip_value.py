@@ -144,10 +144,10 @@ def predict_flight(
 class LateralRule:
     """Lateral foot placement (not in the paper; both foothold planners use it).
 
-    With y the CoM's lateral coordinate (along n) predicted at touchdown and v_y its lateral
-    speed::
+    With y the CoM's lateral coordinate (along n) predicted at touchdown, v_y its lateral
+    speed, v_y,cmd the commanded lateral speed and T_s the nominal stance time::
 
-        y_foot = y + side · hip_width + k_v (v_y - v_y,cmd) + k_p (y - y_ref)
+        y_foot = y + side · hip_width + v_y,cmd T_s / 2 + k_v (v_y - v_y,cmd) + k_p (y - y_ref)
 
     * ``"com_line"`` (default): hip_width = 0, k_v = 0.25 s, k_p = 0.1. The foot lands
       toward the CoM line; these gains stabilised the lateral motion in the SRB MPC loop
@@ -168,9 +168,25 @@ class LateralRule:
     with 0.2 s it settled at ±0.03 m/s on both backends. At and below 0.6 m/s, where the push
     recovery was tuned, nothing changes.
 
-    side is +1 for the left foot (0) and -1 for the right (1). y_ref is latched from the CoM
-    at the first call (or set by ``lateral_reference``) and moves with the commanded lateral
-    speed; :meth:`reset` forgets it.
+    side is +1 for the left foot (0) and -1 for the right (1).
+
+    **Lateral speed command** (decision; the paper has none). v_y,cmd T_s / 2 is the neutral
+    point of a stance that keeps the lateral speed: the CoM sweeps v_y T_s across the foot, and
+    a foot under the middle of that sweep turns the inverted pendulum's lateral push into a
+    symmetric pull, no net change. Without it a commanded lateral speed is held only by a
+    standing lag behind the reference line (k_p (y - y_ref) = v_y,cmd T_s / 2: 0.14 m at
+    0.3 m/s) that builds up over several strides.
+
+    **Reference line** (decision). y_ref is the lateral coordinate of a line along the heading
+    that moves sideways at the commanded lateral speed; it is latched from the CoM at the first
+    call (or set by ``lateral_reference``). When the heading or the lateral speed command
+    changes, the line is re-anchored so that the CoM's offset from it stays what it was: it
+    pivots about the point abreast of the CoM. A line that kept its old anchor would, after a
+    turn, lie across the new running direction (the CoM's coordinate along the new n grows
+    with the distance run), and one that integrated a changed lateral speed from its first
+    call would jump. The offset is evaluated at the query's time and CoM (in stance the
+    predicted lift-off): the reference is linear in time, so queries out of time order are
+    consistent. :meth:`reset` forgets the line.
 
     **Friction bound** (decision; the paper is silent). A point foot pushes along the leg, so a
     foot |y_foot - y| to the side of a CoM at height h above the ground asks the ground for a
@@ -207,8 +223,7 @@ class LateralRule:
         default_gain = 0.25 if rule == "com_line" else 0.19
         self.velocity_gain = default_gain if velocity_gain is None else float(velocity_gain)
         self.position_gain = (0.1 if rule == "com_line" else 0.0) if position_gain is None else float(position_gain)
-        self._y_ref = None if lateral_reference is None else float(lateral_reference)
-        self._t_ref = None
+        self._initial = None if lateral_reference is None else float(lateral_reference)
         if friction_ratio is None:
             mu = float(getattr(robot, "mu", 0.6)) if robot is not None else 0.6
             friction_ratio = 0.7 * mu
@@ -216,30 +231,48 @@ class LateralRule:
             raise InvalidInputError(f"LateralRule: friction_ratio must be a positive ratio of lateral to normal "
                                     f"force, got {friction_ratio!r}")
         self.friction_ratio = float(friction_ratio)
+        self.reset(lateral_reference)
 
     def reset(self, lateral_reference: float | None = None) -> None:
         """Forget (or set) the lateral reference line."""
-        self._y_ref = None if lateral_reference is None else float(lateral_reference)
-        self._t_ref = None
+        if lateral_reference is not None:
+            self._initial = float(lateral_reference)
+        # The line: lateral coordinate y0 along n(heading) at time t0, moving at speed v.
+        self._line: tuple[float, float, float, float] | None = None  # (y0, t0, v, heading)
 
-    def reference(self, t: float, y_now: float, command: GaitCommand) -> float:
-        """The CoM reference line's lateral coordinate at time ``t`` (s)."""
-        if self._y_ref is None:
-            self._y_ref = float(y_now)
-        if self._t_ref is None:
-            self._t_ref = float(t)
-        return self._y_ref + command.lateral_speed * (t - self._t_ref)
+    def reference(self, t: float, com_pos, command: GaitCommand) -> float:
+        """The reference line's lateral coordinate along the command's n at time ``t`` (s), for
+        a CoM at ``com_pos`` (world, m, (3,)) then (class docstring, "Reference line")."""
+        _, n = running_axes(command.heading)
+        c = np.asarray(com_pos, dtype=float)
+        y_now = float(c @ n)
+        v = float(command.lateral_speed)
+        heading = float(command.heading)
+        if self._line is None:
+            y0 = y_now if self._initial is None else self._initial
+            self._line = (y0, float(t), v, heading)
+            return y0
+        y0, t0, v0, h0 = self._line
+        if v == v0 and heading == h0:
+            return y0 + v0 * (t - t0)
+        _, n0 = running_axes(h0)
+        offset = float(c @ n0) - (y0 + v0 * (t - t0))
+        self._line = (y_now - offset, float(t), v, heading)
+        return y_now - offset
 
-    def place(self, y_td: float, vy: float, t_state: float, y_now: float, command: GaitCommand, foot: int,
-              height: float | None = None) -> float:
+    def place(self, y_td: float, vy: float, t_state: float, com_pos, command: GaitCommand, foot: int,
+              height: float | None = None, stance_time: float = 0.0) -> float:
         """Lateral foot coordinate (along n) for a touchdown with CoM at ``y_td``, ``height``
         m above the ground (the offset is clipped to ``friction_ratio · height``; no clip
-        without it)."""
+        without it). ``com_pos``: the CoM (world, m, (3,)) at ``t_state`` (s), for the
+        reference line; ``stance_time``: the nominal stance time T_s, s, of the lateral-speed
+        feed-forward."""
         side = 1.0 if foot == 0 else -1.0
-        y_ref = self.reference(t_state, y_now, command)
+        y_ref = self.reference(t_state, com_pos, command)
         gain = self.velocity_gain * float(np.interp(abs(float(command.speed)), self.SPEED_GAIN_SPEEDS,
                                                     self.SPEED_GAIN_SCALE))
-        offset = (side * self.hip_width + gain * (vy - command.lateral_speed)
+        v_cmd = float(command.lateral_speed)
+        offset = (side * self.hip_width + 0.5 * v_cmd * stance_time + gain * (vy - v_cmd)
                   + self.position_gain * (y_td - y_ref))
         if height is not None and height > 0:
             bound = self.friction_ratio * height
@@ -523,8 +556,10 @@ class FlatSlipValuePlanner(FootholdPlanner):
         # settings only. In stance that flight starts at the stance plan's lift-off, the same
         # at every 30 Hz re-evaluation of one stance (only the lateral state moves), so the
         # last result is reused when the inputs are exactly equal: the same angle, at no cost.
-        key = (flight.height, flight.ve, flight.vz, command, self.angle_bounds, self.window, self.angle_tol,
-               self.speed_gain)
+        # (Of the command only the speed and apex enter the search: the heading and the lateral
+        # speed change nothing in the sagittal plane, and a turn changes the heading every call.)
+        key = (flight.height, flight.ve, flight.vz, command.speed, command.apex_height, self.angle_bounds,
+               self.window, self.angle_tol, self.speed_gain)
         if self._last_search is not None and self._last_search[0] == key:
             angle, value, _ = self._last_search[1]
             self.last_evaluations, self.last_search_cached = 0, True
@@ -543,20 +578,22 @@ class FlatSlipValuePlanner(FootholdPlanner):
 
     def _foothold_at(self, flight: Flight, state: CentroidalState, command: GaitCommand, foot: int,
                      angle: float, value: float) -> Foothold:
-        return foothold_from_angle(flight, state, command, foot, angle, value, self.params, self.lateral)
+        return foothold_from_angle(flight, state, command, foot, angle, value, self.params, self.lateral,
+                                   self._stance_time(command))
 
 
 def foothold_from_angle(flight: Flight, state: CentroidalState, command: GaitCommand, foot: int, angle: float,
-                        value: float, params: SlipParams, lateral: LateralRule) -> Foothold:
-    """The world foothold for a touchdown angle after ``flight``."""
+                        value: float, params: SlipParams, lateral: LateralRule, stance_time: float = 0.0) -> Foothold:
+    """The world foothold for a touchdown angle after ``flight``; ``stance_time`` (s) is the
+    nominal stance time of the lateral rule's lateral-speed feed-forward."""
     l0 = params.rest_length
     t = time_to_touchdown(flight.height, flight.vz, l0 * math.cos(angle), params.gravity)
     if not math.isfinite(t):
         t = max(0.0, flight.vz / params.gravity)  # no touchdown at that angle: use the apex
     forward = flight.ve * t + l0 * math.sin(angle)
-    y_now = float(np.asarray(state.com_pos) @ flight.n)
     y_td = flight.lateral + flight.vn * (t + (flight.t0 if math.isfinite(flight.t0) else 0.0))
-    y_foot = lateral.place(y_td, flight.vn, state.t, y_now, command, foot, height=l0 * math.cos(angle))
+    y_foot = lateral.place(y_td, flight.vn, state.t, state.com_pos, command, foot, height=l0 * math.cos(angle),
+                           stance_time=stance_time)
     pos = flight.origin + forward * flight.e
     pos = pos - (pos @ flight.n) * flight.n + y_foot * flight.n
     pos[2] = flight.ground_height

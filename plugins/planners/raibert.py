@@ -107,7 +107,8 @@ class RaibertPlanner(FootholdPlanner):
             liftoff = stance_plan.liftoff if stance_plan is not None else lo
         flight = predict_flight(state, command, foot, liftoff, self.ground_height, time_to_liftoff)
         angle = raibert_angle(flight, command, self.params, t_s, self.velocity_gain)
-        return foothold_from_angle(flight, state, command, foot, angle, float("nan"), self.params, self.lateral)
+        return foothold_from_angle(flight, state, command, foot, angle, float("nan"), self.params, self.lateral,
+                                   t_s)
 
 
 @hookimpl
