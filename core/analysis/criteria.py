@@ -35,6 +35,24 @@ Built-in scenarios add the paper's figures (issue "closed-loop running"):
   single crossing satisfied).
 * ``speed-ramp`` and ``speed-ramp-1.5``: over the last 2 s the flight-phase speed within
   0.08 m/s of the final command on average.
+
+Lateral speed, yaw rate and heading commands (issue 16), for every scenario that gives one:
+
+* the **forward speed** of the tracking criterion above is the flight's mean CoM velocity along
+  the *commanded* heading e = (cos ψ, sin ψ, 0) (for the paper's runs, ψ = 0: v_x), and flights
+  within :data:`COMMAND_SETTLE_TIME` of a heading step are left to the heading criterion;
+* **lateral speed** (``lateral_speed`` given): the lateral command is cut into holds as the
+  speed is; in each, every flight that starts :data:`COMMAND_SETTLE_TIME` (1.5 s) or more
+  after the hold began and ends in it has both components of its mean CoM velocity in the
+  commanded heading frame (along e and along n = (-sin ψ, cos ψ, 0)) within
+  :data:`SETTLED_SPEED_TOL` of the commands. The value is the larger component error;
+* **heading** (``yaw_rate`` or ``heading`` given): the base yaw (from the simulator's
+  ``base_quat``, unwrapped) within :data:`HEADING_TOL` (0.1 rad) of the commanded heading at
+  every sample, except the first :data:`COMMAND_SETTLE_TIME` after each heading step (a step
+  must be settled within it) and the first :data:`SETTLE_TIME` of the run. With a yaw rate the
+  commanded heading is its integral and has no steps: the error counts from 1 s on;
+* **turn** (``yaw_rate`` given): the base turned through the commanded angle, within
+  :data:`HEADING_TOL`; a command that turns through 2π or more is a full circle.
 """
 
 from __future__ import annotations
@@ -74,6 +92,43 @@ RECOVERY_TIME: float = 3.0
 #: Recovery tolerances: flight speed (m/s) and apex (m).
 RECOVERY_SPEED_TOL: float = 0.1
 RECOVERY_APEX_TOL: float = 0.03
+#: Time after a lateral-speed change or a heading step before tracking is judged, s (issue 16).
+COMMAND_SETTLE_TIME: float = 1.5
+#: Largest |base yaw - commanded heading|, rad, once settled (issue 16).
+HEADING_TOL: float = 0.1
+
+
+def command_arrays(scenario, t) -> dict[str, np.ndarray]:
+    """The scenario's commands at the log times ``t`` (s, (T,)): ``speed`` and ``lateral``
+    (m/s), ``heading`` (rad, not wrapped), each (T,)."""
+    cmds = [scenario.command(float(x)) for x in np.asarray(t, float)]
+    return {"speed": np.array([c.speed for c in cmds], float),
+            "lateral": np.array([c.lateral_speed for c in cmds], float),
+            "heading": np.array([c.heading for c in cmds], float)}
+
+
+def base_yaw(log) -> np.ndarray:
+    """The simulator's base yaw (Z-Y-X), unwrapped, rad, (T,)."""
+    q = np.asarray(log["base_quat"], float)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.unwrap(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def _flight_components(log, phases, heading: np.ndarray) -> list[tuple[float, float]]:
+    """Per flight, the mean CoM velocity along the commanded heading and across it, m/s."""
+    t = np.asarray(log["t"], float)
+    v = np.asarray(log["com_vel"], float)
+    fwd = v[:, 0] * np.cos(heading) + v[:, 1] * np.sin(heading)
+    lat = -v[:, 0] * np.sin(heading) + v[:, 1] * np.cos(heading)
+    out = []
+    for p in phases:
+        sel = (t >= p.t_start) & (t <= p.t_end)
+        out.append((float(fwd[sel].mean()), float(lat[sel].mean())))
+    return out
+
+
+def _turns(scenario) -> bool:
+    return scenario.yaw_rate is not None or scenario.heading is not None
 
 
 def holds(schedule, duration: float) -> list[tuple[float, float, float]]:
@@ -102,15 +157,18 @@ def holds(schedule, duration: float) -> list[tuple[float, float, float]]:
     return [(a, b, v) for a, b, v in out]
 
 
-def _tracking(scenario, phases, push_times: list[float], t_end: float) -> list[Criterion]:
+def _tracking(scenario, phases, push_times: list[float], t_end: float, forward=None) -> list[Criterion]:
     out = []
     tol = TERRAIN_SPEED_TOL if getattr(scenario, "terrain", None) is not None else SETTLED_SPEED_TOL
+    speed = {id(p): f for p, f in zip(phases, forward)} if forward is not None else {}
+    steps = scenario.heading.change_times() if scenario.heading is not None else []
     for a, b, v in holds(scenario.speed, min(scenario.duration, t_end + 1e-9)):
         judged = [p for p in phases if p.t_start >= a + SETTLE_TIME and p.t_end <= b
-                  and not any(tp <= p.t_end and p.t_start < tp + RECOVERY_TIME for tp in push_times)]
+                  and not any(tp <= p.t_end and p.t_start < tp + RECOVERY_TIME for tp in push_times)
+                  and not any(ts <= p.t_end and p.t_start < ts + COMMAND_SETTLE_TIME for ts in steps)]
         if not judged:
             continue
-        worst = max(abs(p.mean_vx - v) for p in judged)
+        worst = max(abs(speed.get(id(p), p.mean_vx) - v) for p in judged)
         out.append(Criterion(f"every flight from {a + SETTLE_TIME:.1f} s to {b:.1f} s within "
                              f"{tol} m/s of {v:.2f} m/s ({len(judged)} flights)",
                              bool(worst <= tol), _num(worst), f"<= {tol} m/s"))
@@ -147,8 +205,16 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
     t_end = float(t[-1]) if t.size else 0.0
     pushes = np.asarray(log.get("pushes", np.zeros((0, 4))), float).reshape(-1, 4)
     n_planned = len(scenario.pushes)
-    tracking = _tracking(scenario, phases, [float(r[0]) for r in pushes], t_end)
+    commanded = None
+    forward = None
+    if scenario.lateral_speed is not None or _turns(scenario):
+        commanded = command_arrays(scenario, t)
+        components = _flight_components(log, phases, commanded["heading"])
+        forward = [c[0] for c in components]
+    tracking = _tracking(scenario, phases, [float(r[0]) for r in pushes], t_end, forward)
     out += tracking
+    if commanded is not None:
+        out += _command_criteria(scenario, log, phases, components, commanded, t_end)
     if not tracking and not n_planned:
         out.append(Criterion("settled flights to judge", False, 0,
                              f">= 1 flight {SETTLE_TIME} s after a command change (the run is too short)"))
@@ -181,6 +247,47 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
         err = float(np.mean([abs(p.mean_vx - final) for p in last])) if last else float("nan")
         out.append(Criterion(f"flight speed error to {final:.2f} m/s, last 2 s", bool(err < 0.08), _num(err),
                              "< 0.08 m/s"))
+    return out
+
+
+def _command_criteria(scenario, log, phases, components, commanded, t_end: float) -> list[Criterion]:
+    """Lateral speed, heading and turn (module docstring)."""
+    out = []
+    t = np.asarray(log["t"], float)
+    if scenario.lateral_speed is not None:
+        duration = min(scenario.duration, t_end + 1e-9)
+        for a, b, v in holds(scenario.lateral_speed, duration):
+            judged = [(p, c) for p, c in zip(phases, components)
+                      if p.t_start >= a + COMMAND_SETTLE_TIME and p.t_end <= b]
+            if not judged:
+                continue
+            worst = max(max(abs(c[0] - scenario.speed(p.t_mid)), abs(c[1] - v)) for p, c in judged)
+            out.append(Criterion(f"every flight from {a + COMMAND_SETTLE_TIME:.1f} s to {b:.1f} s within "
+                                 f"{SETTLED_SPEED_TOL} m/s of the forward and the {v:+.2f} m/s lateral command "
+                                 f"({len(judged)} flights)", bool(worst <= SETTLED_SPEED_TOL), _num(worst),
+                                 f"<= {SETTLED_SPEED_TOL} m/s"))
+    if _turns(scenario) and "base_quat" in log and t.size:
+        yaw = base_yaw(log)
+        err = yaw - commanded["heading"]
+        # The unwrapped yaw starts in (-π, π]; a commanded heading may start a turn away.
+        err -= 2.0 * np.pi * np.round(err[0] / (2.0 * np.pi))
+        judged = t >= SETTLE_TIME
+        steps = scenario.heading.change_times() if scenario.heading is not None else []
+        for ts in steps:
+            judged &= ~((t >= ts) & (t < ts + COMMAND_SETTLE_TIME))
+        if judged.any():
+            worst = float(np.max(np.abs(err[judged])))
+            where = (f"settled {COMMAND_SETTLE_TIME} s after each of {len(steps)} heading steps" if steps
+                     else f"from {SETTLE_TIME:g} s")
+            out.append(Criterion(f"heading error, {where}", bool(worst < HEADING_TOL), _num(worst),
+                                 f"< {HEADING_TOL} rad"))
+        if scenario.yaw_rate is not None:
+            turned_cmd = float(commanded["heading"][-1] - commanded["heading"][0])
+            turned = float(yaw[-1] - yaw[0])
+            circle = " (a full circle)" if abs(turned_cmd) >= 2.0 * np.pi else ""
+            out.append(Criterion(f"turned through the commanded {turned_cmd:.2f} rad{circle}",
+                                 bool(abs(turned - turned_cmd) < HEADING_TOL), _num(turned), f"{turned_cmd:.2f} ± "
+                                 f"{HEADING_TOL} rad"))
     return out
 
 

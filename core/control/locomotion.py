@@ -211,6 +211,7 @@ class LocomotionConfig:
         max_heading_rate: Fastest the heading reference turns toward a commanded heading
             beyond the command's own yaw rate, rad/s (module docstring, "Heading and lateral
             speed"); None follows a heading step at once.
+        max_heading_acceleration: Largest change of that extra turning rate, rad/s².
     """
 
     horizon: float = 0.4
@@ -231,6 +232,7 @@ class LocomotionConfig:
     touchdown_compression_tol: float = 0.003
     stance_disturbance_threshold: float = 0.3
     max_heading_rate: float | None = 1.0
+    max_heading_acceleration: float = 2.0
 
 
 class ModeOrganizer:
@@ -455,6 +457,7 @@ class LocomotionStack:
         #: "Heading and lateral speed"), and its rate of change at the last tick, rad/s.
         self.heading_reference = 0.0
         self.heading_rate = 0.0
+        self._catch_up_rate = 0.0  # the rate beyond the command's, rad/s
         self.solution: MPCSolution | None = None
         self.solution_grid = np.zeros(1)
         self.t_solution = -math.inf
@@ -518,14 +521,24 @@ class LocomotionStack:
         if self._t_last_tick is None:
             self.heading_reference = float(command.heading)
         else:
-            # Feed the command's own rate forward, and close the rest of the gap at most at
-            # max_heading_rate (a heading step becomes a turn the feet can follow).
+            # Feed the command's own rate forward, and close the rest of the gap on a
+            # trapezoidal profile: at most max_heading_rate, accelerating and braking at
+            # max_heading_acceleration (a heading step becomes a turn the feet can follow, and
+            # that ends without a jump in yaw rate the stance forces cannot stop at once).
             ahead = previous + command.yaw_rate * dt
             gap = float(command.heading) - ahead
-            limit = cfg.max_heading_rate
-            if limit is not None:
-                gap = min(max(gap, -limit * dt), limit * dt)
-            self.heading_reference = ahead + gap
+            limit, acc = cfg.max_heading_rate, cfg.max_heading_acceleration
+            if limit is None:
+                step = gap
+            else:
+                wanted = math.copysign(min(limit, math.sqrt(2.0 * acc * abs(gap))), gap)
+                rate = self._catch_up_rate
+                rate += min(max(wanted - rate, -acc * dt), acc * dt)
+                step = rate * dt
+                if abs(step) > abs(gap) or step * gap < 0.0:
+                    step, rate = gap, 0.0  # arrived (or overshot by one tick): hold the command
+                self._catch_up_rate = rate
+            self.heading_reference = ahead + step
         self.heading_rate = (self.heading_reference - previous) / dt if dt > 0 else float(command.yaw_rate)
         ref = replace(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
         if self._t_last_tick is not None:

@@ -1,7 +1,7 @@
 """Running scenarios, defined once for ``flatslip template`` (SRB loop) and ``flatslip run``.
 
-A :class:`Scenario` is a duration, a forward-speed command schedule, an apex-height command
-and a list of base pushes. The five built-ins reproduce the paper's experiments (section IV):
+A :class:`Scenario` is a duration, command schedules (forward speed; optionally lateral
+speed and a yaw rate or a heading), an apex-height command and a list of base pushes. The five built-ins reproduce the paper's experiments (section IV):
 
 =================  ===================================================================  =====
 name               command                                                              s
@@ -20,6 +20,16 @@ Two more cover the envelope beyond the paper (issue 13):
 ``push-vertical-1.1`` 1.1 m/s, 8 N·s downward base impulse at t = 1.2 s in flight           6
 ====================  ================================================================  =====
 
+Four exercise the lateral, turning and backward commands (issue 16):
+
+=================  ====================================================================  =====
+``lateral-steps``  0.6 m/s forward; lateral 0, +0.3 m/s from 2 s, −0.3 m/s from 5 s          8
+``turn-circle``    0.6 m/s; yaw rate ramped 0 → 0.5 rad/s over 1-2 s, then held: a full   14.5
+                   circle (2π by 14.1 s) of 1.2 m radius
+``heading-steps``  0.6 m/s; heading steps of +45° at 2 s and −45° at 5 s                     8
+``backward``       −0.3 m/s                                                                  6
+=================  ====================================================================  =====
+
 A push marked ``in_flight`` waits for the next flight phase when the robot is in stance at its
 time (the paper applies its impulses in flight). Commands follow flatslip's definitions
 (:class:`~flatslip.core.types.GaitCommand`): speed is the CoM's horizontal speed in flight,
@@ -33,12 +43,22 @@ A user scenario is a TOML file; every key except ``duration`` is optional::
     description = "..."
     duration = 8.0               # s
     apex = 0.41                  # m
-    speed = 0.6                  # m/s, constant ...
+    speed = 0.6                  # m/s, constant (negative: backward) ...
     # ... or a schedule (instead of the line above):
     # [speed]
     # times = [0.0, 3.0, 6.0]    # s, increasing
     # values = [0.3, 0.6, 0.9]   # m/s
     # interpolation = "step"     # "step" (hold each value) or "linear"
+    lateral_speed = 0.0          # m/s, to the left of the heading; or a [lateral_speed] table
+    yaw_rate = 0.5               # rad/s, turning left; or a [yaw_rate] table ...
+    # heading = 0.785            # ... or a heading, rad, or a [heading] table (not both)
+
+``lateral_speed``, ``yaw_rate`` and ``heading`` take a number or a table exactly like
+``speed`` (:class:`CommandSchedule`, one parser for all four). The heading of a ``yaw_rate``
+command is its integral from 0 at t = 0; a ``heading`` is given directly (not wrapped) and its
+steps are turned through on a rate- and acceleration-limited profile by the planning stack
+(:mod:`flatslip.core.control.locomotion`, "Heading and lateral speed"). Forward speed is
+along the heading, lateral speed across it.
     [[pushes]]
     time = 1.2                   # s
     impulse = [0.0, 0.0, -8.0]   # N·s, world frame
@@ -348,6 +368,17 @@ def _builtins() -> dict[str, Scenario]:
                  description="0.6 m/s, then a 0.15 m/s^2 ramp to 1.5 m/s from t = 2 s, held 4 s"),
         Scenario("push-vertical-1.1", 6.0, SpeedSchedule.constant(1.1), 0.41, pushes_v,
                  description="1.1 m/s, 8 N.s downward base impulse at 1.2 s in flight"),
+        Scenario("lateral-steps", 8.0, SpeedSchedule.constant(0.6), 0.41,
+                 lateral_speed=CommandSchedule((0.0, 2.0, 5.0), (0.0, 0.3, -0.3), "step", "lateral_speed"),
+                 description="0.6 m/s forward; lateral 0, +0.3 m/s from 2 s, -0.3 m/s from 5 s"),
+        Scenario("turn-circle", 14.5, SpeedSchedule.constant(0.6), 0.41,
+                 yaw_rate=CommandSchedule((1.0, 2.0), (0.0, 0.5), "linear", "yaw_rate"),
+                 description="0.6 m/s; yaw rate ramped to 0.5 rad/s over 1-2 s: a full circle of 1.2 m radius"),
+        Scenario("heading-steps", 8.0, SpeedSchedule.constant(0.6), 0.41,
+                 heading=CommandSchedule((0.0, 2.0, 5.0), (0.0, math.pi / 4, 0.0), "step", "heading"),
+                 description="0.6 m/s; heading steps of +45 deg at 2 s and -45 deg at 5 s"),
+        Scenario("backward", 6.0, SpeedSchedule.constant(-0.3), 0.41,
+                 description="running backward at -0.3 m/s"),
     ]
     return {s.name: s for s in items}
 

@@ -104,9 +104,8 @@ def initial_state(robot, command):
     The CoM starts 3 cm above the commanded apex, moving at the commanded speed, so the swing
     legs have time to reach the first planned foothold before touchdown.
     """
-    from flatslip.core.types import RobotState
-
     from flatslip.core.conventions import quat_from_euler_zyx
+    from flatslip.core.types import RobotState
 
     com_offset = np.asarray(robot.nominal_com, float)
     z = command.apex_height + 0.03 - com_offset[2]

@@ -63,6 +63,15 @@ from flatslip.core.types import MPCProblem, MPCSolution
 
 #: Table II state weights for x = [Θ, p, ω, ṗ], SI units.
 Q_TABLE_II = np.array([5, 10, 20, 20, 20, 40, 0.1, 0.1, 0.3, 1, 1, 2], dtype=float)
+#: The default state weights: Table II with the yaw-rate weight raised from 0.3 to 10
+#: (decision, issue 16; the paper never turns). A point-foot runner changes its yaw only through
+#: the stance forces' moment, in stance; with 0.3 the yaw loop was underdamped: after a 45°
+#: heading step (a 1 rad/s, 2 rad/s² turn of the reference) the base turned at up to 1.46 rad/s
+#: and overshot by 0.22-0.45 rad (MuJoCo); with 10 it overshoots by 0.06 rad and is within
+#: 0.1 rad 1.5 s after the step. In straight running the yaw rate stays near 0, where the
+#: weight changes nothing.
+Q_DEFAULT = Q_TABLE_II.copy()
+Q_DEFAULT[8] = 10.0
 #: Table II force weights (f_x, f_y, f_z) per foot, read in kN⁻² (see the module docstring).
 R_TABLE_II = np.array([0.1, 0.1, 0.5], dtype=float)
 
@@ -72,7 +81,8 @@ class SRBConvexMPC(MPC):
 
     Args:
         robot: Unused except for the documented factory signature.
-        state_weights: Diagonal of Q_k, (12,), SI units.
+        state_weights: Diagonal of Q_k, (12,), SI units (default :data:`Q_DEFAULT`: Table II
+            with a larger yaw-rate weight).
         force_weights: Diagonal of R_k for one foot (f_x, f_y, f_z), (3,), per ``force_unit``².
         force_unit: Force unit in N in which ``force_weights`` are read (1000: kN, the default;
             1.0 reads R in SI N⁻²).
@@ -83,7 +93,7 @@ class SRBConvexMPC(MPC):
 
     capabilities = frozenset({"deterministic"})
 
-    def __init__(self, robot=None, state_weights=Q_TABLE_II, force_weights=R_TABLE_II,
+    def __init__(self, robot=None, state_weights=Q_DEFAULT, force_weights=R_TABLE_II,
                  force_unit: float = 1000.0, fz_min: float = 0.0, relinearize: int = 2,
                  solver: str = "daqp"):
         self.robot = robot
