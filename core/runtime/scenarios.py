@@ -1,7 +1,8 @@
 """Running scenarios, defined once for ``flatslip template`` (SRB loop) and ``flatslip run``.
 
 A :class:`Scenario` is a duration, command schedules (forward speed; optionally lateral
-speed and a yaw rate or a heading), an apex-height command and a list of base pushes. The five built-ins reproduce the paper's experiments (section IV):
+speed and a yaw rate or a heading), an apex-height command and a list of base pushes. The
+five built-ins reproduce the paper's experiments (section IV):
 
 =================  ===================================================================  =====
 name               command                                                              s
