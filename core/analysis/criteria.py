@@ -114,7 +114,7 @@ def base_yaw(log) -> np.ndarray:
     return np.unwrap(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
-def _flight_components(log, phases, heading: np.ndarray) -> list[tuple[float, float]]:
+def flight_components(log, phases, heading: np.ndarray) -> list[tuple[float, float]]:
     """Per flight, the mean CoM velocity along the commanded heading and across it, m/s."""
     t = np.asarray(log["t"], float)
     v = np.asarray(log["com_vel"], float)
@@ -209,7 +209,7 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
     forward = None
     if scenario.lateral_speed is not None or _turns(scenario):
         commanded = command_arrays(scenario, t)
-        components = _flight_components(log, phases, commanded["heading"])
+        components = flight_components(log, phases, commanded["heading"])
         forward = [c[0] for c in components]
     tracking = _tracking(scenario, phases, [float(r[0]) for r in pushes], t_end, forward)
     out += tracking

@@ -122,3 +122,52 @@ def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
     fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)
     return path
+
+
+def commanded_path(t: np.ndarray, speed: np.ndarray, lateral: np.ndarray, heading: np.ndarray,
+                   start: np.ndarray) -> np.ndarray:
+    """The path the commands describe: ∫ (v e(ψ) + v_lat n(ψ)) dt from ``start``.
+
+    Args:
+        t: Times, s, (T,).
+        speed, lateral: Commanded forward and lateral speeds at ``t``, m/s, (T,) each.
+        heading: Commanded heading at ``t``, rad, (T,); e = (cos ψ, sin ψ), n = (-sin ψ, cos ψ).
+        start: Horizontal start point (x, y), m, (2,).
+
+    Returns:
+        Horizontal positions, m, (T, 2) (trapezoidal integration).
+    """
+    t = np.asarray(t, float)
+    c, s = np.cos(heading), np.sin(heading)
+    vel = np.stack([speed * c - lateral * s, speed * s + lateral * c], axis=1)
+    steps = 0.5 * (vel[1:] + vel[:-1]) * np.diff(t)[:, None]
+    return np.asarray(start, float)[None, :] + np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+
+
+def plot_top_view(log: dict, path: Path, command: dict | None = None, title: str = "") -> Path:
+    """Top view: the CoM path, the footholds (where each foot touched down, from the simulator's
+    contact flags and foot positions) and, with ``command``, the commanded path from the CoM's
+    start (:func:`commanded_path`; ``command`` holds ``speed``, ``lateral`` and ``heading``
+    arrays at the log times, as :func:`flatslip.core.analysis.criteria.command_arrays` gives)."""
+    plt = pyplot()
+    t, com = np.asarray(log["t"], float), np.asarray(log["com_pos"], float)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    if command is not None:
+        ref = commanded_path(t, command["speed"], command["lateral"], command["heading"], com[0, :2])
+        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="commanded path")
+    ax.plot(com[:, 0], com[:, 1], lw=1.2, label="CoM")
+    contact = np.asarray(log["contact"], bool)
+    feet = np.asarray(log["foot_pos"], float)
+    for foot, (name, marker) in enumerate((("left", "o"), ("right", "s"))):
+        onset = np.flatnonzero(contact[1:, foot] & ~contact[:-1, foot]) + 1
+        ax.plot(feet[onset, foot, 0], feet[onset, foot, 1], marker, ms=4, ls="none", label=f"{name} footholds")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="best", fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
+    plt.close(fig)
+    return path

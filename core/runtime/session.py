@@ -20,7 +20,8 @@ Outputs written into ``out``:
   ``model``, ``versions``.
 * ``log.npz``: arrays at the WBC rate (:mod:`flatslip.core.runtime.runner`, "Log arrays"), ground
   truth and the estimate the controller saw.
-* PNG figures: ``velocity_height.png`` (Fig. 3), ``command_tracking.png`` (Fig. 4), for
+* PNG figures: ``velocity_height.png`` (Fig. 3), ``command_tracking.png`` (Fig. 4),
+  ``top_view.png`` (CoM path, footholds and the commanded path seen from above), for
   runs with pushes ``push.png`` (Figs. 5 and 6), and when the controller's estimate differs
   from the simulator's state (an estimator other than ``ground_truth``, or state noise)
   ``estimation.png`` (estimated against true CoM velocity, CoM height error).
@@ -445,6 +446,9 @@ def write_outputs(out: Path, metrics: dict, log: dict, scenario, plots: bool = T
         title = f"{metrics['backend']} / {scenario.name}"
         P.plot_velocity_height(log, out / "velocity_height.png", title)
         P.plot_command_tracking(log, out / "command_tracking.png", title)
+        from flatslip.core.analysis.criteria import command_arrays
+
+        P.plot_top_view(log, out / "top_view.png", command_arrays(scenario, log["t"]), title)
         if len(log["pushes"]):
             lateral = abs(log["pushes"][0, 2]) > abs(log["pushes"][0, 3])
             P.plot_push(log, out / "push.png", lateral=lateral, title=title)
