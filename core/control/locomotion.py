@@ -120,6 +120,31 @@ the foothold for a swing foot (at ``swing_clearance`` while the CoM rises, desce
 meets the ground when the CoM reaches the touchdown height), and for the foot that waits for its
 turn its lift-off point, kept ``waiting_foot_margin`` to its own side of the next foothold.
 
+Heading and lateral speed (decisions; the paper runs straight ahead)
+--------------------------------------------------------------------
+Everything runs in the frame of the **heading reference** ψ_ref (e = (cos ψ, sin ψ, 0) forward,
+n = (-sin ψ, cos ψ, 0) lateral; :meth:`LocomotionStack.reference`): it moves with the command's
+yaw rate (a feed-forward; a yaw-rate scenario's heading is that rate's integral) and closes any
+remaining gap to the commanded heading on a trapezoidal profile of at most
+``max_heading_rate`` (1 rad/s) and ``max_heading_acceleration`` (2 rad/s²): a 45° step is turned
+through in 1.3 s. A point foot turns the body only through the stance forces' moment; a step
+handed on unfiltered asked for a yaw the stances could not make and the MPC then overshot.
+
+* The stance planner plans in the touchdown's sagittal plane (along e at touchdown).
+* The foothold planner is asked in the frame of the heading the reference will have at the
+  predicted touchdown (the last foothold's time to touchdown): while turning at 0.5 rad/s that
+  is 0.05-0.15 rad ahead of now, and with the frame of now the flight velocity lagged the
+  heading by 0.04 rad on average (MuJoCo, measured across the heading, -0.023 m/s at 0.6 m/s).
+  The lateral rule puts the foot half a stance sweep ahead for the commanded lateral speed and
+  keeps its reference line through heading changes (its docstring).
+* The MPC tracks the yaw ψ_ref + ψ̇ (t - t0) (unwrapped to within π of the measured yaw) and the
+  yaw rate ψ̇, and the lateral velocity command; while turning its CoM references curve: a node
+  reached after turning by Δψ lies along the chord, Δψ/2 off the heading, and its velocity is
+  turned by Δψ, so the stance forces carry the centripetal acceleration v ψ̇ (0.3 m/s² in the
+  1.2 m circle at 0.6 m/s).
+* The running line (``lateral_reference="line"``) moves sideways at the lateral speed and pivots
+  with the heading about the point abreast of the CoM.
+
 Disturbances
 ------------
 In flight only gravity acts on the CoM: a measured velocity jump of more than
