@@ -304,3 +304,29 @@ def test_closed_loop_lateral_speed(backend):
     assert len(phases) >= 5
     comps = np.array(C.flight_components(log, phases, np.zeros(len(log["t"]))))
     assert abs(comps[:, 0].mean() - 0.6) < 0.05 and abs(comps[:, 1].mean() - 0.3) < 0.05, comps
+
+
+# -- sweep axes ----------------------------------------------------------------------------------
+def test_lateral_speed_and_yaw_rate_are_sweep_axes(monkeypatch):
+    from flatslip.core.analysis import sweep as W
+
+    axes = W.parse_vary(["lateral_speed=-0.3,0.3", "yaw_rate=0:0.5:3"])
+    assert axes == {"lateral_speed": [-0.3, 0.3], "yaw_rate": [0.0, 0.25, 0.5]}
+    with pytest.raises(InvalidInputError, match="out of range; valid: numbers in \\[-0.5, 0.5\\] m/s"):
+        W.parse_vary(["lateral_speed=0.9"])
+    sc = load_scenario("fixed-speed")
+    # A run that varies neither keeps the id it had before these axes existed.
+    plain = W.make_run(sc, "mujoco", {}, {})
+    assert plain["run_id"] == W.make_run(sc, "mujoco", {}, {"lateral_speed": None, "yaw_rate": None})["run_id"]
+    varied = W.make_run(sc, "mujoco", {}, {"yaw_rate": 0.5})
+    assert varied["run_id"] != plain["run_id"]
+    # The swept value replaces the scenario's command in the run.
+    seen = {}
+
+    def fake_run(scenario, names, **kwargs):
+        seen["scenario"] = scenario
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr("flatslip.core.runtime.session.run_scenario", fake_run)
+    assert W.execute_run(varied)["error"] == "RuntimeError: stop here"
+    assert seen["scenario"].yaw_rate(3.0) == 0.5 and seen["scenario"].lateral_speed is None

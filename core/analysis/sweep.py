@@ -48,6 +48,9 @@ name                meaning                                                     
                     from x = 0.5 m, m
 ``slope``           terrain: a ramp of this angle up for 2 m from x = 1 m, 1 m     (0, 30]
                     level, the same angle down, deg
+``lateral_speed``   constant lateral speed command, m/s (replaces the scenario's) [-0.5, 0.5]
+``yaw_rate``        constant yaw rate command, rad/s (replaces the scenario's     [-1, 1]
+                    yaw rate or heading)
 ==================  ==========================================================  ==============
 
 The terrain axes combine into one ``[terrain]`` (:func:`build_terrain`); a run with none of
@@ -123,6 +126,7 @@ import numpy as np
 
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.outputs import atomic_write_text, pyplot, to_jsonable
+from flatslip.core.types import COMMAND_LATERAL_SPEED_RANGE, COMMAND_YAW_RATE_RANGE
 
 #: Version of the run definition hashed into run ids; bump when a parameter's meaning changes.
 RUN_FORMAT = 1
@@ -205,6 +209,9 @@ class Axis:
         return number if self.kind == "int" else _clean_float(number)
 
 
+#: The axes that set a command of the scenario (:meth:`~flatslip.core.runtime.scenarios.Scenario.with_overrides`).
+COMMAND_AXES: tuple[str, ...] = ("lateral_speed", "yaw_rate")
+
 AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("impulse", "float", "N·s", 0.0, 100.0, low_open=True, push=True, help="base impulse magnitude"),
     Axis("direction", "choice", choices=tuple(DIRECTIONS), default="all", push=True, help="impulse direction"),
@@ -223,6 +230,10 @@ AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("step_height", "float", "m", 0.0, 0.5, low_open=True, default=None, help="terrain: alternating step height"),
     Axis("roughness", "float", "m", 0.0, 0.5, low_open=True, default=None, help="terrain: rough-cell amplitude"),
     Axis("slope", "float", "deg", 0.0, 30.0, low_open=True, default=None, help="terrain: hill slope angle"),
+    Axis("lateral_speed", "float", "m/s", *COMMAND_LATERAL_SPEED_RANGE, default=None,
+         help="constant lateral speed command (replaces the scenario's)"),
+    Axis("yaw_rate", "float", "rad/s", *COMMAND_YAW_RATE_RANGE, default=None,
+         help="constant yaw rate command (replaces the scenario's yaw rate or heading)"),
 )}
 
 #: The terrain axes (:func:`build_terrain`); left out of a run's id when not set, so that the
@@ -466,8 +477,11 @@ def make_run(scenario, backend: str, plugins: dict, params: dict, options: dict 
     plugins = {k: plugins.get(k, DEFAULTS[k]) for k in STACK_KINDS}
     params = {n: params.get(n) for n in AXES}
     options = {k: dict(v) for k, v in (options or {}).items() if v}
+    # The terrain and command axes enter the id only when varied, so the ids of runs from before they
+    # existed do not change.
+    key_params = {n: v for n, v in params.items() if not (n in (*TERRAIN_AXES, *COMMAND_AXES) and v is None)}
     key = {"format": RUN_FORMAT, "scenario": scenario.as_dict(), "backend": backend, "plugins": plugins,
-           "params": {n: v for n, v in params.items() if not (n in TERRAIN_AXES and v is None)}}
+           "params": key_params}
     if options:
         key["options"] = options
     run_id = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
@@ -619,6 +633,8 @@ def execute_run(run: dict) -> dict:
     terrain = build_terrain(params)
     if terrain is not None:  # the swept terrain replaces the scenario's own
         scenario = replace(scenario, terrain=terrain)
+    # Swept commands replace the scenario's (as the CLI flags do).
+    scenario = scenario.with_overrides(**{n: params.get(n) for n in COMMAND_AXES})
     names = {**run["plugins"], "backend": run["backend"]}
     kwargs = {}
     accepted = inspect.signature(run_scenario).parameters
