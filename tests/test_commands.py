@@ -275,9 +275,10 @@ def test_closed_loop_turning_at_a_yaw_rate(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_closed_loop_heading_step(backend):
-    """A 45° heading step at 1 s, settled within 1.5 s (0.1 rad) and held to 4 s."""
-    sc = scenario_from_dict({"name": "heading-step", "duration": 4.0, "speed": 0.6,
-                             "heading": {"times": [0.0, 1.0], "values": [0.0, math.pi / 4]}})
+    """A 45° heading step at 2 s (the gait settled from its start), settled within 1.5 s
+    (0.1 rad) and held to 4.5 s."""
+    sc = scenario_from_dict({"name": "heading-step", "duration": 4.5, "speed": 0.6,
+                             "heading": {"times": [0.0, 2.0], "values": [0.0, math.pi / 4]}})
     crit, _ = _run(sc, backend)
     heading = next(c for c in crit if "heading error" in c.name)
     assert heading.passed, heading.as_dict()

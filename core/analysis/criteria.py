@@ -40,7 +40,8 @@ Lateral speed, yaw rate and heading commands (issue 16), for every scenario that
 
 * the **forward speed** of the tracking criterion above is the flight's mean CoM velocity along
   the *commanded* heading e = (cos ψ, sin ψ, 0) (for the paper's runs, ψ = 0: v_x), and flights
-  within :data:`COMMAND_SETTLE_TIME` of a heading step are left to the heading criterion;
+  within :data:`COMMAND_SETTLE_TIME` of a heading step or a lateral-speed change are left to
+  the heading and lateral criteria;
 * **lateral speed** (``lateral_speed`` given): the lateral command is cut into holds as the
   speed is; in each, every flight that starts :data:`COMMAND_SETTLE_TIME` (1.5 s) or more
   after the hold began and ends in it has both components of its mean CoM velocity in the
@@ -162,6 +163,8 @@ def _tracking(scenario, phases, push_times: list[float], t_end: float, forward=N
     tol = TERRAIN_SPEED_TOL if getattr(scenario, "terrain", None) is not None else SETTLED_SPEED_TOL
     speed = {id(p): f for p, f in zip(phases, forward)} if forward is not None else {}
     steps = scenario.heading.change_times() if scenario.heading is not None else []
+    if scenario.lateral_speed is not None:
+        steps = steps + scenario.lateral_speed.change_times()
     for a, b, v in holds(scenario.speed, min(scenario.duration, t_end + 1e-9)):
         judged = [p for p in phases if p.t_start >= a + SETTLE_TIME and p.t_end <= b
                   and not any(tp <= p.t_end and p.t_start < tp + RECOVERY_TIME for tp in push_times)

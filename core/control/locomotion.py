@@ -144,6 +144,19 @@ handed on unfiltered asked for a yaw the stances could not make and the MPC then
   1.2 m circle at 0.6 m/s).
 * The running line (``lateral_reference="line"``) moves sideways at the lateral speed and pivots
   with the heading about the point abreast of the CoM.
+* **Running sideways crosses the legs.** A constant lateral speed v_y needs each foot under the
+  middle of its stance's lateral sweep, so successive footholds lie v_y (T_stance + T_flight)
+  apart along n, 0.09 m at 0.3 m/s: the trailing foot lands 0.07-0.09 m *past* the stance
+  foot, toward the side it moves to. Cutting straight across, its leg hit the stance leg (the
+  legs collide in both engines): the foot came down late, the CoM 2.5 cm below the planned
+  touchdown height at -0.98 m/s instead of -0.70 m/s, the leg vertical instead of 0.11 rad ahead,
+  and the forward flight speed alternated 0.59/0.75 m/s (the lateral one 0.25/0.34 m/s). So a
+  swing foot whose foothold lies within ``swing_pass_margin`` (0.04 m) of the stance foot's line
+  or past it keeps ``swing_pass_margin`` to its own side of the stance foot until it is
+  ``swing_pass_ahead`` (0.03 m) ahead of it, then crosses in front: every flight 1.5 s after a
+  ±0.3 m/s step was then within 0.027 m/s of both commands on both backends. In straight
+  running the footholds stay on their own sides (about ±0.015 m from the CoM line) and the
+  rule does not act.
 
 Disturbances
 ------------
@@ -237,6 +250,11 @@ class LocomotionConfig:
             beyond the command's own yaw rate, rad/s (module docstring, "Heading and lateral
             speed"); None follows a heading step at once.
         max_heading_acceleration: Largest change of that extra turning rate, rad/s².
+        swing_pass_margin: Least lateral distance, m, by which a swing foot keeps to its own
+            side of the stance foot until it is ``swing_pass_ahead`` ahead of it (module
+            docstring, "Heading and lateral speed"); None lets it cut straight across.
+        swing_pass_ahead: How far ahead of the stance foot, m, along the heading, the swing
+            foot may cross to its foothold.
     """
 
     horizon: float = 0.4
@@ -258,6 +276,8 @@ class LocomotionConfig:
     stance_disturbance_threshold: float = 0.3
     max_heading_rate: float | None = 1.0
     max_heading_acceleration: float = 2.0
+    swing_pass_margin: float | None = 0.04
+    swing_pass_ahead: float = 0.03
 
 
 class ModeOrganizer:
@@ -1125,6 +1145,18 @@ class LocomotionStack:
                     clearance = cfg.swing_clearance + max(self.ground_under(target),
                                                           self.ground_under(state.foot_pos[i]))
                     target[2] = max(gap, clearance)
+                other = 1 - i
+                if cfg.swing_pass_margin is not None and stance[other]:
+                    # A foothold across the stance foot (the trailing foot when running
+                    # sideways): pass the stance leg on this foot's own side, and cross only
+                    # once ahead of it (module docstring, "Heading and lateral speed").
+                    e_ax, n_ax = self._axes(command)
+                    side = 1.0 if i == 0 else -1.0
+                    y_st = float(self.stance_pos[other] @ n_ax)
+                    y_t = float(target @ n_ax)
+                    ahead = float((np.asarray(state.foot_pos[i], float) - self.stance_pos[other]) @ e_ax)
+                    if ahead < cfg.swing_pass_ahead and side * (y_t - y_st) < cfg.swing_pass_margin:
+                        target = target + (y_st + side * cfg.swing_pass_margin - y_t) * n_ax
                 if self.terrain is not None:
                     target = self._over_known_ground(np.asarray(state.foot_pos[i], float), target)
             else:
