@@ -55,7 +55,7 @@ def test_run_writes_metrics_log_and_figures(tmp_path, backend):
     np.testing.assert_array_equal(log["est_base_pos"], log["base_pos"])
     assert metrics["status"] == 0 and metrics["complete"] and not metrics["partial"]
     assert metrics["seed"] == 0 and metrics["sensor_noise"]["encoder_counts_per_rev"] > 0  # the default noise
-    for png in ("velocity_height.png", "command_tracking.png", "push.png"):
+    for png in ("velocity_height.png", "command_tracking.png", "top_view.png", "push.png"):
         assert (out / png).stat().st_size > 10_000
     assert not (out / "estimation.png").exists()  # ground truth: nothing to compare
 

@@ -72,7 +72,8 @@ Lateral balance (decision; the paper is silent)
 -----------------------------------------------
 With point feet the lateral dynamics is an inverted pendulum that only foot placement
 controls. Lateral placement is the foothold planner's job (both reference planners default
-to the CoM-line rule y_foot = y_td + 0.25 v_y + 0.1 (y_td − y_line), its offset bounded by
+to the CoM-line rule y_foot = y_td + v_y,cmd T_s/2 + 0.25 (v_y − v_y,cmd) + 0.1 (y_td − y_line)
+(v_y,cmd the commanded lateral speed, T_s the nominal stance time), its offset bounded by
 friction (0.42 of the CoM height), see
 :class:`flatslip.plugins.planners.flat_slip_value.LateralRule`); the stack uses the planner's
 foothold unchanged. Measured in the SRB loop: with that rule the 6.5 N·s lateral push is
