@@ -82,7 +82,7 @@ def test_scenarios_lists_the_paper_experiments():
 
 @pytest.mark.parametrize("args, expected", [
     (["--speed", "nan"], "speed"),
-    (["--speed", "-0.5"], "speed"),
+    (["--speed", "-0.7"], "speed"),  # below the backward range (-0.6 m/s)
     (["--apex", "inf"], "apex"),
     (["--apex", "2"], "apex"),
     (["--duration", "nan"], "duration"),

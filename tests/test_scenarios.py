@@ -19,7 +19,8 @@ from flatslip.core.runtime.scenarios import (
 def test_builtins_match_the_paper_experiments():
     names = [s.name for s in list_scenarios(include_plugins=False)]
     assert names == ["fixed-speed", "speed-steps", "speed-ramp", "push-vertical", "push-lateral",
-                     "speed-ramp-1.5", "push-vertical-1.1"]
+                     "speed-ramp-1.5", "push-vertical-1.1", "lateral-steps", "turn-circle", "heading-steps",
+                     "backward"]
     fixed = load_scenario("fixed-speed")
     assert (fixed.duration, fixed.apex, fixed.speed(0.0), fixed.speed(9.0)) == (10.0, 0.41, 0.6, 0.6)
     steps = load_scenario("speed-steps")
