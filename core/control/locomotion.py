@@ -156,8 +156,10 @@ handed on unfiltered asked for a yaw the stances could not make and the MPC then
   or past it keeps ``swing_pass_margin`` to its own side of the stance foot until it is
   ``swing_pass_ahead`` (0.03 m) ahead of it, then crosses in front: every flight 1.5 s after a
   ±0.3 m/s step was then within 0.027 m/s of both commands on both backends. In straight
-  running the footholds stay on their own sides (about ±0.015 m from the CoM line) and the
-  rule does not act.
+  running successive footholds lie about 0.03 m apart, each on its own side, so the passing
+  foot is moved out by at most about 1 cm while behind the stance foot; the paper's five
+  scenarios passed their criteria on both backends with the rule as before it (fixed-speed
+  flight speed error 0.000 m/s, push-lateral recovered in 0.38 / 0.37 s on MuJoCo / PyBullet).
 
 Disturbances
 ------------
