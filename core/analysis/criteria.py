@@ -25,7 +25,8 @@ built-in or a user's TOML file, is judged on:
 On a scenario with a ``[terrain]`` the tracking tolerance is :data:`TERRAIN_SPEED_TOL`
 (0.1 m/s, issue 16's target on uneven ground) instead of 0.05 m/s.
 
-Built-in scenarios add the paper's figures (issue "closed-loop running"):
+Built-in scenarios add the paper's figures (issue "closed-loop running"), when run straight
+ahead (no lateral speed, yaw rate or heading given, e.g. by ``--yaw-rate``):
 
 * ``fixed-speed``: over the last 5 s the flight-phase forward speed within 0.05 m/s of the
   command and the apex within 0.02 m on average; strictly alternating stances with flights
@@ -225,7 +226,10 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
         out.append(Criterion("impulses applied", bool(len(pushes) >= n_planned), int(len(pushes)),
                              f"== {n_planned} (the scenario's pushes)"))
         out += _recovery(scenario, log, phases, pushes, t_end)
-    name = scenario.name
+    # The built-ins' figure checks are those of straight running along +x; a built-in given a
+    # lateral speed, a yaw rate or a heading (``--yaw-rate`` on fixed-speed) is judged by the
+    # command criteria above instead.
+    name = scenario.name if commanded is None else None
     if name == "fixed-speed":
         last = M.in_window(phases, t_end - 5.0, t_end)
         ev = M.speed_error(last)
