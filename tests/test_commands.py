@@ -251,6 +251,10 @@ def test_the_commanded_path_of_a_yaw_rate_is_a_circle_and_the_top_view_is_drawn(
     np.testing.assert_allclose(radius, 1.2, atol=1e-4)
     out = plot_top_view(run, tmp_path / "top_view.png", C.command_arrays(sc, run["t"]), "circle")
     assert out.stat().st_size > 10_000
+    from flatslip.core.analysis.plots import plot_command_tracking
+
+    out = plot_command_tracking(run, tmp_path / "tracking.png", "circle", C.command_arrays(sc, run["t"]))
+    assert out.stat().st_size > 10_000
 
 
 # -- closed loop, both backends ------------------------------------------------------------------

@@ -46,17 +46,39 @@ def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
     return path
 
 
-def plot_command_tracking(log: dict, path: Path, title: str = "") -> Path:
-    """Fig. 4: commanded against actual forward velocity."""
+def plot_command_tracking(log: dict, path: Path, title: str = "", command: dict | None = None) -> Path:
+    """Fig. 4: commanded against actual forward velocity.
+
+    With ``command`` (``speed``, ``lateral`` and ``heading`` arrays at the log times, as
+    :func:`flatslip.core.analysis.criteria.command_arrays` gives) whose lateral speed or heading
+    is not zero, the CoM velocity is shown in the commanded heading frame, forward and lateral,
+    each against its command; otherwise world v_x against the logged command (the paper's figure).
+    """
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(log["t"], log["com_vel"][:, 0], label="actual CoM v_x")
-    ax.plot(log["t"], log["cmd_vx"], "--", label="command")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("v_x [m/s]")
-    ax.legend()
+    t, v = log["t"], np.asarray(log["com_vel"], float)
+    framed = command is not None and (np.any(command["lateral"] != 0.0) or np.any(command["heading"] != 0.0))
+    if not framed:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        ax.plot(t, v[:, 0], label="actual CoM v_x")
+        ax.plot(t, log["cmd_vx"], "--", label="command")
+        ax.set_ylabel("v_x [m/s]")
+        axes = [ax]
+    else:
+        psi = np.asarray(command["heading"], float)
+        forward = v[:, 0] * np.cos(psi) + v[:, 1] * np.sin(psi)
+        lateral = -v[:, 0] * np.sin(psi) + v[:, 1] * np.cos(psi)
+        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+        for ax, actual, cmd, name in ((axes[0], forward, command["speed"], "forward"),
+                                      (axes[1], lateral, command["lateral"], "lateral")):
+            ax.plot(t, actual, label=f"actual CoM {name} velocity (commanded heading frame)")
+            ax.plot(t, cmd, "--", label="command")
+            ax.set_ylabel(f"v_{name} [m/s]")
+            ax.legend(loc="lower right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    if not framed:
+        axes[0].legend()
     if title:
-        ax.set_title(title)
+        axes[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
     plt.close(fig)

@@ -445,10 +445,11 @@ def write_outputs(out: Path, metrics: dict, log: dict, scenario, plots: bool = T
     if plots and len(log["t"]) > 1:
         title = f"{metrics['backend']} / {scenario.name}"
         P.plot_velocity_height(log, out / "velocity_height.png", title)
-        P.plot_command_tracking(log, out / "command_tracking.png", title)
         from flatslip.core.analysis.criteria import command_arrays
 
-        P.plot_top_view(log, out / "top_view.png", command_arrays(scenario, log["t"]), title)
+        commands = command_arrays(scenario, log["t"])
+        P.plot_command_tracking(log, out / "command_tracking.png", title, commands)
+        P.plot_top_view(log, out / "top_view.png", commands, title)
         if len(log["pushes"]):
             lateral = abs(log["pushes"][0, 2]) > abs(log["pushes"][0, 3])
             P.plot_push(log, out / "push.png", lateral=lateral, title=title)
