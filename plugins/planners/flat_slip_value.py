@@ -174,8 +174,8 @@ class LateralRule:
     point of a stance that keeps the lateral speed: the CoM sweeps v_y T_s across the foot, and
     a foot under the middle of that sweep turns the inverted pendulum's lateral push into a
     symmetric pull, no net change. Without it a commanded lateral speed is held only by a
-    standing lag behind the reference line (k_p (y - y_ref) = v_y,cmd T_s / 2: 0.14 m at
-    0.3 m/s) that builds up over several strides.
+    standing lag behind the reference line (k_p (y - y_ref) = v_y,cmd T_s / 2: 0.26 m at
+    0.3 m/s with T_s = 0.175 s and k_p = 0.1) that builds up over several strides.
 
     **Reference line** (decision). y_ref is the lateral coordinate of a line along the heading
     that moves sideways at the commanded lateral speed; it is latched from the CoM at the first
