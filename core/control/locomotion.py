@@ -152,14 +152,13 @@ handed on unfiltered asked for a yaw the stances could not make and the MPC then
   legs collide in both engines): the foot came down late, the CoM 2.5 cm below the planned
   touchdown height at -0.98 m/s instead of -0.70 m/s, the leg vertical instead of 0.11 rad ahead,
   and the forward flight speed alternated 0.59/0.75 m/s (the lateral one 0.25/0.34 m/s). So a
-  swing foot whose foothold lies within ``swing_pass_margin`` (0.04 m) of the stance foot's line
-  or past it keeps ``swing_pass_margin`` to its own side of the stance foot until it is
+  swing foot whose foothold lies past the stance foot's line (toward the stance foot's side)
+  keeps ``swing_pass_margin`` (0.04 m) to its own side of the stance foot until it is
   ``swing_pass_ahead`` (0.03 m) ahead of it, then crosses in front: every flight 1.5 s after a
-  ±0.3 m/s step was then within 0.027 m/s of both commands on both backends. In straight
-  running successive footholds lie about 0.03 m apart, each on its own side, so the passing
-  foot is moved out by at most about 1 cm while behind the stance foot; the paper's five
-  scenarios passed their criteria on both backends with the rule as before it (fixed-speed
-  flight speed error 0.000 m/s, push-lateral recovered in 0.38 / 0.37 s on MuJoCo / PyBullet).
+  ±0.3 m/s step was then within 0.03 m/s of both commands on both backends. In straight
+  running each foothold lies on its own side of the other foot (about 0.03 m apart) and the
+  rule does not act. (Acting already within 0.04 m of the stance foot's line, it also moved
+  straight-running swings and cost the blind ±3 cm steps on PyBullet 0.003 m/s, past 0.1 m/s.)
 
 Disturbances
 ------------
@@ -253,9 +252,10 @@ class LocomotionConfig:
             beyond the command's own yaw rate, rad/s (module docstring, "Heading and lateral
             speed"); None follows a heading step at once.
         max_heading_acceleration: Largest change of that extra turning rate, rad/s².
-        swing_pass_margin: Least lateral distance, m, by which a swing foot keeps to its own
-            side of the stance foot until it is ``swing_pass_ahead`` ahead of it (module
-            docstring, "Heading and lateral speed"); None lets it cut straight across.
+        swing_pass_margin: Least lateral distance, m, by which a swing foot whose foothold lies
+            past the stance foot keeps to its own side of the stance foot until it is
+            ``swing_pass_ahead`` ahead of it (module docstring, "Heading and lateral speed");
+            None lets it cut straight across.
         swing_pass_ahead: How far ahead of the stance foot, m, along the heading, the swing
             foot may cross to its foothold.
     """
@@ -1158,7 +1158,7 @@ class LocomotionStack:
                     y_st = float(self.stance_pos[other] @ n_ax)
                     y_t = float(target @ n_ax)
                     ahead = float((np.asarray(state.foot_pos[i], float) - self.stance_pos[other]) @ e_ax)
-                    if ahead < cfg.swing_pass_ahead and side * (y_t - y_st) < cfg.swing_pass_margin:
+                    if ahead < cfg.swing_pass_ahead and side * (y_t - y_st) < 0.0:
                         target = target + (y_st + side * cfg.swing_pass_margin - y_t) * n_ax
                 if self.terrain is not None:
                     target = self._over_known_ground(np.asarray(state.foot_pos[i], float), target)
