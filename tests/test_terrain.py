@@ -278,7 +278,7 @@ def test_sweep_terrain_axes_build_one_terrain_and_keep_old_run_ids():
     assert spec.slopes[0].angle == pytest.approx(math.radians(5.0)) and spec.rough[0].seed == 4
     sc = load_scenario("fixed-speed")
     plain = S.make_run(sc, "mujoco", {}, {"friction": 0.5})
-    # The id hashes only the axes that are set among the terrain axes: runs without them keep
+    # The id hashes only the axes that are set among the terrain (and command) axes: runs without them keep
     # the ids they had before the axes existed.
     import hashlib
     import json
@@ -286,7 +286,8 @@ def test_sweep_terrain_axes_build_one_terrain_and_keep_old_run_ids():
     from flatslip.core.runtime.session import DEFAULTS
     key = {"format": S.RUN_FORMAT, "scenario": sc.as_dict(), "backend": "mujoco",
            "plugins": {k: DEFAULTS[k] for k in S.STACK_KINDS},
-           "params": {n: (0.5 if n == "friction" else None) for n in S.AXES if n not in S.TERRAIN_AXES}}
+           "params": {n: (0.5 if n == "friction" else None) for n in S.AXES
+                      if n not in (*S.TERRAIN_AXES, *S.COMMAND_AXES)}}
     assert plain["run_id"] == hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     stepped = S.make_run(sc, "mujoco", {}, {"friction": 0.5, "step_height": 0.03})
     assert stepped["run_id"] != plain["run_id"]
