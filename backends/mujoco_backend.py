@@ -132,7 +132,9 @@ class MujocoBackend(Backend):
         self.m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         self.d = mujoco.MjData(self.m)
         self._tau_max = np.asarray(robot.torque_limits, dtype=float)
+        self._neg_tau_max = -self._tau_max
         self._index_model(robot)
+        self._bind_views()
         self._held = False
         self._fwd_dirty = True
         self._contacts = ContactAccumulator(self.contact_threshold)
@@ -284,6 +286,34 @@ class MujocoBackend(Backend):
         self._robot_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in robot_bodies}
         self._index_imu()
 
+    def _bind_views(self) -> None:
+        # Every ``d.<array>`` access builds a new numpy wrapper (~0.2-1 µs each, several per
+        # physics step); the fixed-size arrays of MjData never move, so views are taken once.
+        # Arrays sized by the contacts (d.contact, d.efc_*) change size and are read afresh.
+        d = self.d
+        self._qpos, self._qvel = d.qpos, d.qvel
+        self._ctrl, self._qfrc_applied = d.ctrl, d.qfrc_applied
+        self._sensordata = d.sensordata
+        self._imu_xmat = d.site_xmat[self._imu_site].reshape(3, 3)
+        self._xpos = d.xpos
+        b = self._base_body
+        self._subtree_com, self._subtree_linvel = d.subtree_com[b], d.subtree_linvel[b]
+        qa, va = self._free_qadr, self._free_vadr
+        self._base_pos_view, self._base_quat_view = self._qpos[qa:qa + 3], self._qpos[qa + 3:qa + 7]
+        self._base_vel_view, self._base_omega_local = self._qvel[va:va + 3], self._qvel[va + 3:va + 6]
+        g = self._gyro_adr
+        self._gyro_view = self._sensordata[g:g + 3]
+        a = self._accel_adr
+        self._accel_view = self._sensordata[a:a + 3]
+        # Per geom, what its contact with the floor means: 0/1 the left/right foot sphere, 2
+        # another robot geom (a fall), -1 anything else; and whether it is a floor plane.
+        self._geom_role = [-1] * self.m.ngeom
+        for g in self._robot_geoms:
+            self._geom_role[g] = 2
+        for foot, g in enumerate(self._foot_geoms):
+            self._geom_role[g] = foot
+        self._is_floor = [g in self._floor_geoms for g in range(self.m.ngeom)]
+
     def _is_descendant(self, body: int, root: int) -> bool:
         while body > 0:
             if body == root:
@@ -342,59 +372,67 @@ class MujocoBackend(Backend):
         self._record_accelerometer()
 
     def get_state(self) -> RobotState:
-        d = self.d
-        # One view of each array: every d.qpos / d.qvel access builds a new numpy wrapper.
-        qpos, qvel = d.qpos, d.qvel
-        qa, va = self._free_qadr, self._free_vadr
-        quat = qpos[qa + 3:qa + 7].copy()
+        quat = self._base_quat_view.copy()
         omega = np.empty(3)
-        mujoco.mju_rotVecQuat(omega, qvel[va + 3:va + 6], quat)
+        mujoco.mju_rotVecQuat(omega, self._base_omega_local, quat)
+        qpos, qvel = self._qpos, self._qvel
         return RobotState(
-            t=float(d.time),
-            base_pos=qpos[qa:qa + 3].copy(),
+            t=float(self.d.time),
+            base_pos=self._base_pos_view.copy(),
             base_quat=quat,
-            base_lin_vel=qvel[va:va + 3].copy(),
+            base_lin_vel=self._base_vel_view.copy(),
             base_ang_vel=omega,
-            q=qpos[self._jq].copy(),
-            qd=qvel[self._jv].copy(),
+            q=qpos[self._jq],  # fancy indexing copies
+            qd=qvel[self._jv],
         )
 
     def _forward(self) -> None:
         # mj_step leaves positions-derived quantities at the state before integration;
-        # recompute them only when someone asks for them.
+        # recompute them only when someone asks for them, and only the stages that com(),
+        # foot_positions() and the gyro read: kinematics (xpos, site_xmat), CoM positions
+        # (subtree_com), CoM velocities (cvel) and the velocity sensors. These are the same
+        # functions mj_forward calls on the same inputs, so the values are the same bits
+        # (checked: closed-loop logs array-identical); the collision and the constraint
+        # solve that mj_forward would add cost more than a physics step and change nothing
+        # that is read here (mj_step recomputes everything from qpos and qvel).
         if self._fwd_dirty:
-            mujoco.mj_forward(self.m, self.d)
+            m, d = self.m, self.d
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_comVel(m, d)
+            mujoco.mj_sensorVel(m, d)
             self._fwd_dirty = False
 
     def com(self) -> tuple[np.ndarray, np.ndarray]:
         self._forward()
         mujoco.mj_subtreeVel(self.m, self.d)
-        b = self._base_body
-        return self.d.subtree_com[b].copy(), self.d.subtree_linvel[b].copy()
+        return self._subtree_com.copy(), self._subtree_linvel.copy()
 
     def foot_positions(self) -> np.ndarray:
         self._forward()
-        return self.d.xpos[self._foot_bodies].copy()
+        return self._xpos[self._foot_bodies]  # fancy indexing copies
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
-        tau = check_shape("tau", tau, (6,), "MujocoBackend.step")
-        if int(n) != n or n < 1:
+        if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
+                and math.isfinite(tau.sum())):
+            tau = check_shape("tau", tau, (6,), "MujocoBackend.step")  # converts, or says what is wrong
+        if (type(n) is not int or n < 1) and (int(n) != n or n < 1):
             raise InvalidInputError(f"MujocoBackend.step: n must be a positive integer, got {n!r}")
         # np.minimum/np.maximum are np.clip's arithmetic (tau is finite here), without its
         # dispatch layers: this runs every control tick.
-        tau = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
+        tau = np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max)
         m, d = self.m, self.d
         if self._actuator is not None:
-            d.ctrl[self._actuator] = tau / self._gear
+            self._ctrl[self._actuator] = tau / self._gear
         else:
-            d.qfrc_applied[self._jv] = tau
+            self._qfrc_applied[self._jv] = tau
         for _ in range(int(n)):
             mujoco.mj_step(m, d)
             self._read_contacts()
         self._fwd_dirty = True
         self._record_accelerometer()
-        if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
+        if not math.isfinite(self._qpos.sum() + self._qvel.sum()):
             raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
                                   f"(warnings: {self.warnings()})")
 
@@ -402,54 +440,55 @@ class MujocoBackend(Backend):
         # The accelerometer as the last mj_step (or mj_forward) computed it, in world axes:
         # its site axes are those of the state it was evaluated at, which mj_step leaves in
         # site_xmat; a later mj_forward overwrites both.
-        a = self._accel_adr
-        self._accel_world = self.d.site_xmat[self._imu_site].reshape(3, 3) @ self.d.sensordata[a:a + 3]
+        self._accel_world = self._imu_xmat @ self._accel_view
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo's gyro (now) and accelerometer (over the last step); see the module docstring."""
         self._forward()
-        d, g = self.d, self._gyro_adr
-        gyro = d.sensordata[g:g + 3].copy()
-        R = d.site_xmat[self._imu_site].reshape(3, 3)  # current: _forward() just ran
-        return gyro, R.T @ self._accel_world
+        # site_xmat is current: _forward() just ran.
+        return self._gyro_view.copy(), self._imu_xmat.T @ self._accel_world
 
     def _read_contacts(self) -> None:
+        ncon = self.d.ncon
+        if not ncon:
+            self._contacts.record_feet(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            return
         m, d = self.m, self.d
-        forces = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-        ncon = d.ncon
-        if ncon:
-            con = d.contact
-            # One read of each contact array, then plain floats: element-wise access and
-            # 3-vector numpy arithmetic cost more than the physics step itself.
-            geoms = con.geom.tolist()
-            active = con.efc_address.tolist()
-            buf = self._contact_buf
-            for i in range(ncon):
-                if active[i] < 0:
-                    continue
-                g1, g2 = geoms[i]
-                floor1 = g1 in self._floor_geoms
-                if floor1 == (g2 in self._floor_geoms):
-                    continue  # self-collision, or not the floor
-                other = g2 if floor1 else g1
-                mujoco.mj_contactForce(m, d, i, buf)
-                if other == self._foot_geoms[0]:
-                    foot = 0
-                elif other == self._foot_geoms[1]:
-                    foot = 1
-                else:
-                    if other in self._robot_geoms and buf[0] > 0.0:
-                        self._contacts.other_ground_contact = True
-                    continue
-                # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
-                # force acts on geom2 along the normal.
-                fn, f1, f2 = buf[0], buf[1], buf[2]
-                fr = con.frame[i].tolist()
-                sign = 1.0 if floor1 else -1.0
-                acc = forces[foot]
-                for k in range(3):
-                    acc[k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
-        self._contacts.record(np.array(forces))
+        con = d.contact
+        # One read of each contact array, then plain floats: element-wise access and
+        # 3-vector numpy arithmetic cost more than the physics step itself.
+        geoms = con.geom.tolist()
+        active = con.efc_address.tolist()
+        role, is_floor = self._geom_role, self._is_floor
+        buf = self._contact_buf
+        forces = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # left x, y, z, right x, y, z
+        frames = None
+        for i in range(ncon):
+            if active[i] < 0:
+                continue
+            g1, g2 = geoms[i]
+            floor1 = is_floor[g1]
+            if floor1 == is_floor[g2]:
+                continue  # self-collision, or not the floor
+            foot = role[g2 if floor1 else g1]
+            if foot < 0:
+                continue
+            mujoco.mj_contactForce(m, d, i, buf)
+            if foot == 2:
+                if buf[0] > 0.0:
+                    self._contacts.other_ground_contact = True
+                continue
+            # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
+            # force acts on geom2 along the normal.
+            fn, f1, f2 = buf[0], buf[1], buf[2]
+            if frames is None:
+                frames = con.frame.tolist()
+            fr = frames[i]
+            sign = 1.0 if floor1 else -1.0
+            o = 3 * foot
+            for k in range(3):
+                forces[o + k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
+        self._contacts.record_feet(*forces)
 
     def contacts(self) -> ContactReading:
         return self._contacts.reading()

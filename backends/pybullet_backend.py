@@ -63,6 +63,7 @@ Choices (the paper is silent on all of these):
 
 from __future__ import annotations
 
+import math
 from importlib import metadata
 
 import numpy as np
@@ -226,6 +227,8 @@ class PyBulletBackend(Backend):
             self.set_ground_friction(friction)
         self._hold = None
         self._contacts = ContactAccumulator(self.contact_threshold)
+        self._neg_tau_max = -self._tau_max
+        self._forget_cache()
         self._initial_world = pb.saveState(physicsClientId=cid)
         self._t = 0.0
         self._accel_world = np.zeros(3)
@@ -297,12 +300,48 @@ class PyBulletBackend(Backend):
                                      forces=[0.0] * len(self._revolute), physicsClientId=cid)
 
     # -- state -----------------------------------------------------------------------------
+    def _forget_cache(self) -> None:
+        # What PyBullet reported about the current state, kept until the state changes (a
+        # step, a reset, an impulse, a hold): get_state(), imu_reading(), com() and
+        # foot_positions() each read the base pose and velocity, and every call into PyBullet
+        # costs microseconds. The same calls on the same state return the same numbers.
+        self._pose = None  # getBasePositionAndOrientation
+        self._twist = None  # getBaseVelocity
+        self._links = None  # getLinkStates of every link, with velocities
+
+    def _base_pose(self):
+        if self._pose is None:
+            self._pose = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
+        return self._pose
+
+    def _base_twist(self):
+        if self._twist is None:
+            self._twist = pb.getBaseVelocity(self._body, physicsClientId=self._cid)
+        return self._twist
+
+    def _link_states(self):
+        if self._links is None:
+            # Link state index 0 is the link's CoM position, 4 the URDF link frame's origin, 6
+            # the CoM's linear velocity (world); forward kinematics for the current state.
+            self._links = pb.getLinkStates(self._body, self._all_links, computeLinkVelocity=1,
+                                           computeForwardKinematics=1, physicsClientId=self._cid)
+        return self._links
+
     def reset(self, state: RobotState) -> None:
         if not isinstance(state, RobotState):
             raise InvalidInputError(f"PyBulletBackend.reset: expected a RobotState, got {type(state).__name__}")
-        cid, body = self._cid, self._body
         self.hold_base(False)
-        pb.restoreState(self._initial_world, physicsClientId=cid)
+        pb.restoreState(self._initial_world, physicsClientId=self._cid)
+        self._place(state)
+        self._t = float(state.t)
+        self._contacts.reset()
+        self._forget_imu()
+        self._forget_cache()
+        self._probe_accelerometer()
+
+    def _place(self, state: RobotState) -> None:
+        """Put the robot in PyBullet at ``state`` (pose and velocities; time and sensors untouched)."""
+        cid, body = self._cid, self._body
         quat = np.asarray(state.base_quat, dtype=float)
         quat = quat / np.linalg.norm(quat)
         R = quat_to_matrix(quat)
@@ -314,10 +353,7 @@ class PyBulletBackend(Backend):
         pb.resetBaseVelocity(body, v_com, omega, physicsClientId=cid)
         for j, q, qd in zip(self._joints, state.q, state.qd):
             pb.resetJointState(body, j, float(q), float(qd), physicsClientId=cid)
-        self._t = float(state.t)
-        self._contacts.reset()
-        self._forget_imu()
-        self._probe_accelerometer()
+        self._forget_cache()
 
     def _probe_accelerometer(self) -> None:
         # MuJoCo's accelerometer after a reset reads the zero-torque acceleration at the reset
@@ -329,32 +365,32 @@ class PyBulletBackend(Backend):
             pb.setJointMotorControlArray(body, self._joints, pb.TORQUE_CONTROL, forces=[0.0] * len(self._joints),
                                          physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
+            self._forget_cache()
             self._accel_world = (self._base_origin_velocity() - v0) / self.dt - _GRAVITY_VEC
         finally:
             pb.restoreState(snapshot, physicsClientId=cid)
             pb.removeState(snapshot, physicsClientId=cid)
+            self._forget_cache()
 
     def _base_origin_velocity(self) -> np.ndarray:
         """World-frame velocity of the base link origin (PyBullet reports the base CoM's)."""
-        cid, body = self._cid, self._body
-        v_com, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+        v_com, omega = self._base_twist()
         if self._origin_at_com:
             return np.array(v_com)  # the shipped model: one call instead of two (runs every step)
-        orn_i = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[1]
+        orn_i = self._base_pose()[1]
         return np.asarray(v_com) + _cross(omega, -_rotate_xyzw(orn_i, self._local_offset))
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray]:
         """Gyro (now) and accelerometer (over the last step) from the base state; see the module docstring."""
-        cid, body = self._cid, self._body
-        orn_i = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[1]
-        omega = pb.getBaseVelocity(body, physicsClientId=cid)[1]
+        orn_i = self._base_pose()[1]
+        omega = self._base_twist()[1]
         # Rᵀx is x rotated by the conjugate of the link quaternion; scalar code, as in get_state.
         x, y, z, w = _qmul_xyzw(orn_i, self._local_orn_conj)
         conj = (-x, -y, -z, w)
         return _rotate_xyzw(conj, omega), _rotate_xyzw(conj, self._accel_world)
 
     def _base_link_pose(self):
-        pos_i, orn_i = pb.getBasePositionAndOrientation(self._body, physicsClientId=self._cid)
+        pos_i, orn_i = self._base_pose()
         pos_i = np.asarray(pos_i)
         # Offset of the link origin from the base CoM, in the world: -R_i (R_local^T p_local).
         offset = -_rotate_xyzw(orn_i, self._local_offset)
@@ -363,7 +399,7 @@ class PyBulletBackend(Backend):
     def get_state(self) -> RobotState:
         cid, body = self._cid, self._body
         pos, orn, offset = self._base_link_pose()
-        v_com, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+        v_com, omega = self._base_twist()
         omega = np.asarray(omega)
         v = np.asarray(v_com) + _cross(omega, offset)
         js = pb.getJointStates(body, self._joints, physicsClientId=cid)
@@ -378,45 +414,44 @@ class PyBulletBackend(Backend):
         )
 
     def com(self) -> tuple[np.ndarray, np.ndarray]:
-        cid, body = self._cid, self._body
-        pos_i, _ = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-        v_i, _ = pb.getBaseVelocity(body, physicsClientId=cid)
-        links = pb.getLinkStates(body, self._all_links, computeLinkVelocity=1,
-                                 computeForwardKinematics=1, physicsClientId=cid)
-        # Link state index 0 is the link's CoM position, 6 its CoM linear velocity (world).
+        pos_i = self._base_pose()[0]
+        v_i = self._base_twist()[0]
+        links = self._link_states()
         p = np.vstack([pos_i] + [s[0] for s in links])
         v = np.vstack([v_i] + [s[6] for s in links])
         m = self._masses
         return m @ p / m.sum(), m @ v / m.sum()
 
     def foot_positions(self) -> np.ndarray:
-        states = pb.getLinkStates(self._body, self._feet, computeForwardKinematics=1,
-                                  physicsClientId=self._cid)
+        links = self._link_states()
         # Index 4 is the URDF link frame: the foot link's origin is the sphere centre.
-        return np.array([s[4] for s in states])
+        return np.array([links[k][4] for k in self._feet])
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
-        tau = check_shape("tau", tau, (6,), "PyBulletBackend.step")
-        if int(n) != n or n < 1:
+        if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
+                and math.isfinite(tau.sum())):
+            tau = check_shape("tau", tau, (6,), "PyBulletBackend.step")  # converts, or says what is wrong
+        if (type(n) is not int or n < 1) and (int(n) != n or n < 1):
             raise InvalidInputError(f"PyBulletBackend.step: n must be a positive integer, got {n!r}")
-        forces = np.clip(tau, -self._tau_max, self._tau_max).tolist()
-        cid, body = self._cid, self._body
+        # np.clip's arithmetic without its dispatch layers (tau is finite here).
+        forces = np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max).tolist()
+        cid, body, joints, torque = self._cid, self._body, self._joints, pb.TORQUE_CONTROL
         for k in range(int(n)):
             if k == n - 1:
                 v_before = self._base_origin_velocity()
-            pb.setJointMotorControlArray(body, self._joints, pb.TORQUE_CONTROL, forces=forces,
-                                         physicsClientId=cid)
+            pb.setJointMotorControlArray(body, joints, torque, forces=forces, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
+            self._forget_cache()
             self._t += self.dt
             self._read_contacts()
         self._accel_world = (self._base_origin_velocity() - v_before) / self.dt - _GRAVITY_VEC
-        pos = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
-        if not np.all(np.isfinite(pos)):
+        pos = self._base_pose()[0]
+        if not math.isfinite(sum(pos)):
             raise SimulationError(f"PyBulletBackend: the simulation diverged at t = {self._t:.4f} s")
 
     def _read_contacts(self) -> None:
-        forces = np.zeros((2, 3))
+        forces = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
         left, right = self._feet
         if self._terrain_bodies:
             ground = set(self._ground_bodies)
@@ -435,9 +470,10 @@ class PyBulletBackend(Backend):
                 continue
             # Force on the robot (body A): normal along contactNormalOnB, friction along the
             # two lateral directions with the signed magnitudes PyBullet reports.
+            acc = forces[foot]
             for k in range(3):
-                forces[foot, k] += fn * n[k] + f1 * d1[k] + f2 * d2[k]
-        self._contacts.record(forces)
+                acc[k] += fn * n[k] + f1 * d1[k] + f2 * d2[k]
+        self._contacts.record_feet(*forces[0], *forces[1])
 
     def contacts(self) -> ContactReading:
         return self._contacts.reading()
@@ -500,12 +536,14 @@ class PyBulletBackend(Backend):
         elif not fixed and self._hold is not None:
             pb.removeConstraint(self._hold, physicsClientId=cid)
             self._hold = None
+        self._forget_cache()
 
     def apply_base_impulse(self, impulse: np.ndarray) -> None:
         J = check_shape("impulse", impulse, (3,), "PyBulletBackend.apply_base_impulse")
         cid, body = self._cid, self._body
         v, w = pb.getBaseVelocity(body, physicsClientId=cid)
         pb.resetBaseVelocity(body, np.asarray(v) + J / self.total_mass, w, physicsClientId=cid)
+        self._forget_cache()
         self._feel_impulse(J)
 
     # -- diagnostics -----------------------------------------------------------------------
@@ -521,25 +559,31 @@ class PyBulletBackend(Backend):
             return f"pybullet (API {pb.getAPIVersion()})"
 
     def raw_step_time(self, steps: int = 1000, repeats: int = 5) -> float:
-        """``steps`` raw ``stepSimulation`` calls from the backend's current state with zero joint
-        torques, s: the best of ``repeats``; the world is restored afterwards."""
+        """``steps`` raw ``stepSimulation`` calls with zero joint torques from standing (the
+        robot's nominal posture, both feet on the ground, at rest: the pose of MuJoCo's ``home``
+        keyframe), s: the best of ``repeats``; the world is restored afterwards."""
         import time
 
         cid, body = self._cid, self._body
         snapshot = pb.saveState(physicsClientId=cid)
         best = float("inf")
         try:
+            robot = self.robot
+            self._place(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height], q=robot.nominal_q))
+            standing = pb.saveState(physicsClientId=cid)
             for _ in range(repeats):
-                pb.restoreState(snapshot, physicsClientId=cid)
+                pb.restoreState(standing, physicsClientId=cid)
                 pb.setJointMotorControlArray(body, self._joints, pb.TORQUE_CONTROL, forces=[0.0] * len(self._joints),
                                              physicsClientId=cid)
                 t0 = time.perf_counter()
                 for _ in range(steps):
                     pb.stepSimulation(physicsClientId=cid)
                 best = min(best, time.perf_counter() - t0)
+            pb.removeState(standing, physicsClientId=cid)
         finally:
             pb.restoreState(snapshot, physicsClientId=cid)
             pb.removeState(snapshot, physicsClientId=cid)
+            self._forget_cache()
         return best
 
     def close(self) -> None:

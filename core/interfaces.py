@@ -237,26 +237,51 @@ class ContactAccumulator:
 
     def reset(self) -> None:
         """Forget all forces (at a backend reset)."""
-        self.forces = np.zeros((2, 3))
-        self.max_normal = np.zeros(2)
+        # Plain floats (left x, y, z, right x, y, z, and the two maxima) rather than small
+        # arrays: backends record after every physics step, and numpy calls on 2x3 arrays
+        # cost more than the arithmetic.
+        self._f = [0.0] * 6
+        self._max = [0.0, 0.0]
         #: Set by the backend when a body other than a foot touches the ground.
         self.other_ground_contact = False
 
+    @property
+    def forces(self) -> np.ndarray:
+        """Forces (2, 3) on the feet during the latest physics step, world frame, N."""
+        return np.array(self._f).reshape(2, 3)
+
+    @property
+    def max_normal(self) -> np.ndarray:
+        """Largest normal force (2,) per foot since the last reading, N."""
+        return np.array(self._max)
+
     def record(self, forces: np.ndarray) -> None:
         """Forces (2, 3) on the feet during the physics step just taken, world frame, N."""
-        self.forces = forces
-        np.maximum(self.max_normal, forces[:, 2], out=self.max_normal)
+        self.record_feet(*np.asarray(forces, dtype=float).reshape(6).tolist())
+
+    def record_feet(self, lx: float, ly: float, lz: float, rx: float, ry: float, rz: float) -> None:
+        """:meth:`record` with the six force components as numbers (left x, y, z, right x, y, z)."""
+        self._f = [lx, ly, lz, rx, ry, rz]
+        m = self._max
+        # np.maximum's rule, NaN included: a NaN force or maximum stays NaN.
+        if lz > m[0] or lz != lz:
+            m[0] = lz
+        if rz > m[1] or rz != rz:
+            m[1] = rz
 
     def reading(self) -> ContactReading:
         """The reading since the previous one; the next maximum starts from the force now acting."""
-        fn = self.forces[:, 2].copy()
+        f, m = self._f, self._max
+        fn = np.array((f[2], f[5]))
         reading = ContactReading(
             in_contact=fn > self.threshold,
-            forces=self.forces.copy(),
-            max_normal_force=np.maximum(self.max_normal, fn),
+            forces=np.array(f).reshape(2, 3),
+            max_normal_force=np.maximum(np.array(m), fn),
             other_ground_contact=bool(self.other_ground_contact),
         )
-        self.max_normal = np.maximum(fn, 0.0)
+        lz, rz = f[2], f[5]
+        # np.maximum(fn, 0.0): NaN stays NaN, -0.0 against 0.0 keeps the first.
+        self._max = [lz if (lz >= 0.0 or lz != lz) else 0.0, rz if (rz >= 0.0 or rz != rz) else 0.0]
         self.other_ground_contact = False
         return reading
 

@@ -940,3 +940,31 @@ def test_mujoco_adds_the_imu_to_a_model_without_one(tmp_path, make_backend):
             np.testing.assert_array_equal(a, b)
     finally:
         plain.close()
+
+
+def test_contact_accumulator_keeps_numpys_maximum_rules_on_plain_floats():
+    """The accumulator tracks the per-step maximum on Python floats (it runs after every physics
+    step); the readings are those of the numpy formulas it replaced, NaN and -0.0 included."""
+    from flatslip.core.interfaces import ContactAccumulator
+
+    rng = np.random.default_rng(3)
+    steps = [rng.normal(0.0, 30.0, (2, 3)) for _ in range(60)]
+    steps[7][0, 2] = np.nan
+    steps[20][1, 2] = -0.0
+    acc = ContactAccumulator(1.0)
+    max_normal = np.zeros(2)
+    for k, forces in enumerate(steps):
+        if k % 2:
+            acc.record(forces)
+        else:
+            acc.record_feet(*forces.reshape(6).tolist())
+        max_normal = np.maximum(max_normal, forces[:, 2])
+        np.testing.assert_array_equal(acc.forces, forces)
+        if k % 3 == 2:
+            reading = acc.reading()
+            fn = forces[:, 2]
+            np.testing.assert_array_equal(reading.max_normal_force, np.maximum(max_normal, fn))
+            np.testing.assert_array_equal(reading.in_contact, fn > 1.0)
+            np.testing.assert_array_equal(reading.forces, forces)
+            max_normal = np.maximum(fn, 0.0)
+            np.testing.assert_array_equal(acc.max_normal, max_normal)

@@ -24,7 +24,7 @@ PER_TICK = {"wbc", "tick", "controller", "backend_step"}
 @pytest.fixture(scope="module")
 def result():
     scenario = load_scenario("fixed-speed").with_overrides(duration=DURATION)
-    return bench(scenario, {"backend": "mujoco"}, qp_duration=0.6, qp_problems=60, raw=True)
+    return bench(scenario, {"backend": "mujoco"}, qp_duration=0.6, qp_problems=60, raw=True, repeats=2)
 
 
 def test_every_layer_has_sane_figures_consistent_with_the_raw_times(result):
@@ -60,6 +60,19 @@ def test_every_layer_has_sane_figures_consistent_with_the_raw_times(result):
         loop["sim_time_s"] / cpu["loop_cpu_time_s"])
     top = sum(layers[k]["total_s"] for k in ("controller", "backend_step", "estimator") if k in layers)
     assert loop["outside_layers_s"] == pytest.approx(loop["wall_time_s"] - top) and loop["outside_layers_s"] >= 0
+
+
+def test_the_loop_physics_ratio_is_the_median_of_the_timed_runs_and_the_table_is_that_runs(result):
+    figures, _ = result
+    ratio = figures["loop_physics"]
+    assert ratio["backend"] == "mujoco" and len(ratio["runs"]) == 2
+    for row in ratio["runs"]:
+        assert row["ratio"] == pytest.approx(row["loop_s_per_sim_s"] / row["raw_1000_steps_s"]) and row["ratio"] > 1.0
+        assert {"wbc", "backend_step", "runner (outside the layers)"} <= set(row["layers_per_sim_s"])
+    assert ratio["ratio"] == pytest.approx(float(np.median([r["ratio"] for r in ratio["runs"]])))
+    # The layer table is one of the timed runs' (the one nearest the median), in the same units.
+    loop = figures["timing"]["loop"]
+    assert any(r["loop_s_per_sim_s"] == pytest.approx(loop["wall_time_s"] / loop["sim_time_s"]) for r in ratio["runs"])
 
 
 def test_qp_backends_agree_on_the_recorded_problems(result):
@@ -124,10 +137,11 @@ def test_spread_keeps_the_ends_and_rejects_nonsense():
 def test_cli_prints_the_table_and_writes_json(tmp_path):
     path = tmp_path / "b.json"
     proc = subprocess.run([sys.executable, "-P", "-m", "flatslip.core.cli", "bench", "--duration", "0.4",
-                           "--qp-duration", "0.3", "--qp-problems", "20", "--json", str(path),
+                           "--repeats", "1", "--qp-duration", "0.3", "--qp-problems", "20", "--json", str(path),
                            "--out", str(tmp_path / "out")], capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    for word in ("WBC", "MPC", "foothold planner", "real-time factor", "on CPU time", "quadprog", "max|x-x_daqp|"):
+    for word in ("loop/physics ratio (mujoco, fixed-speed", "in units of 1000 raw steps", "WBC", "MPC",
+                 "foothold planner", "real-time factor", "on CPU time", "quadprog", "max|x-x_daqp|"):
         assert word in proc.stdout
     figures = json.loads(path.read_text())
     assert figures == json.loads((tmp_path / "out" / "bench.json").read_text())
@@ -155,7 +169,8 @@ def test_every_run_records_the_telemetry_in_its_metrics():
 
 @pytest.mark.parametrize("args, words", [(["--qp-duration", "nan"], "--qp-duration"),
                                          (["--qp-duration", "-1"], "--qp-duration"),
-                                         (["--qp-problems", "0"], "--qp-problems")])
+                                         (["--qp-problems", "0"], "--qp-problems"),
+                                         (["--repeats", "0"], "--repeats")])
 def test_bad_bench_options_exit_2_before_running(capsys, args, words):
     from flatslip.core.cli import main
 

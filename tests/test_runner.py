@@ -297,6 +297,25 @@ def test_divergence_and_non_finite_estimates_stop_the_run_with_an_event():
     assert check_divergence(state0()) is None
 
 
+def test_the_quick_divergence_verdict_is_the_full_tests_on_states_across_every_threshold():
+    """check_divergence answers most ticks on Python floats; it must give the full numpy test's
+    verdict and message everywhere, near the thresholds included."""
+    from flatslip.core.runtime import runner as R
+
+    rng = np.random.default_rng(7)
+    states = [state0(), replace(state0(), base_pos=np.array([0.0, 0.0, np.nan])),
+              replace(state0(), q=np.array([0.0, 0.0, 0.0, 0.0, -np.inf, 0.0])), replace(state0(), t=math.inf)]
+    for scale_v, scale_w, scale_qd in [(1.0, 1.0, 1.0), (22.0, 1.0, 1.0), (1.0, 120.0, 1.0), (1.0, 1.0, 300.0),
+                                       (32.0, 200.0, 500.0)]:
+        for _ in range(200):
+            states.append(replace(state0(), base_pos=rng.normal(0.0, 1.0, 3) + [0.0, 0.0, rng.uniform(0, 60)],
+                                  base_lin_vel=rng.normal(0.0, scale_v, 3), base_ang_vel=rng.normal(0.0, scale_w, 3),
+                                  qd=rng.normal(0.0, scale_qd, 6)))
+    verdicts = [check_divergence(s) for s in states]
+    assert verdicts == [R._divergence(s, 9.81) for s in states]
+    assert {v is None for v in verdicts} == {True, False}  # both sides of the thresholds were tried
+
+
 def test_events_from_the_controller_are_recorded_and_capped():
     class Faulty(ScriptedController):
         def drain_faults(self):

@@ -13,7 +13,7 @@ Command
                    [--sample N] [--seed S]
                    [--backend mujoco pybullet] [--wbc tsc_qp placo_dynamics] [--mpc ...]
                    [--stance-planner ...] [--foothold-planner ...] [--estimator ...]
-                   [--executor process|dask|serial] [--workers N] [--address tcp://HOST:PORT]
+                   [--executor process|dask|serial] [--jobs N] [--address tcp://HOST:PORT]
                    [--out DIR] [--max-runs N] [--report-only] [--no-plots] [--quiet]
 
 Example (impulse direction x phase on MuJoCo, 4 workers)::
@@ -729,7 +729,7 @@ def iter_results(runs: list[dict], executor: str = "process", workers: int | Non
 
     Args:
         executor: ``"process"`` (a local process pool of ``workers`` processes, default
-            ``os.cpu_count()``), ``"dask"`` (an existing Dask ``distributed`` scheduler at
+            :func:`available_cores`), ``"dask"`` (an existing Dask ``distributed`` scheduler at
             ``address``) or ``"serial"`` (in this process, one after the other).
     """
     if executor not in EXECUTORS:
@@ -745,11 +745,19 @@ def iter_results(runs: list[dict], executor: str = "process", workers: int | Non
         yield from _iter_dask(runs, address)
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one, else os.cpu_count())."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
     import concurrent.futures as cf
     import multiprocessing
 
-    n = max(1, min(workers or os.cpu_count() or 1, len(runs)))
+    n = max(1, min(workers or available_cores(), len(runs)))
     # spawn, not fork: the parent may hold simulator and BLAS thread state that a fork copies
     # half-initialised; a fresh interpreter per worker is the same as a Dask worker's.
     pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
@@ -877,7 +885,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: str = "process", workers: in
     if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 0):
         raise InvalidInputError(f"--max-runs must be an integer >= 0, got {max_runs!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
+        raise InvalidInputError(f"--jobs must be an integer >= 1, got {workers!r}")
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     runs = spec.runs()

@@ -57,51 +57,69 @@ def run(quick: bool = False) -> dict:
     return out
 
 
+def raw_physics_time(names: dict, robot, options: dict | None = None) -> float:
+    """1000 raw engine steps of the backend of ``names`` (:meth:`Backend.raw_step_time`, best of
+    5) on a fresh instance, s; :class:`InvalidInputError` when the backend cannot time them."""
+    from flatslip.core.api import build_stack
+
+    backend = names.get("backend", "mujoco")
+    engine = build_stack({"backend": backend}, robot, kinds=("backend",), options=options)["backend"]
+    try:
+        raw = engine.raw_step_time(1000, 5)
+    finally:
+        engine.close()
+    if raw is None:
+        raise InvalidInputError(f"backend {backend!r} cannot time its engine alone (raw_step_time)")
+    return float(raw)
+
+
+def ratio_row(wall_time: float, sim_time: float, timing: dict, raw: float) -> dict:
+    """One run's loop/physics figures: wall time per simulated second, the raw-step time ``raw``
+    (s per 1000 steps), their ratio, and each layer's compute time per simulated second
+    (``timing``: :func:`~flatslip.core.runtime.telemetry.layer_summary` of the run)."""
+    layers = {k: v["total_s"] / sim_time for k, v in timing["layers"].items() if v.get("total_s")}
+    layers["runner (outside the layers)"] = (timing["loop"].get("outside_layers_s") or 0.0) / sim_time
+    loop = wall_time / sim_time
+    return {"loop_s_per_sim_s": loop, "raw_1000_steps_s": raw, "ratio": loop / raw, "layers_per_sim_s": layers}
+
+
 def loop_physics_ratio(backend: str = "mujoco", duration: float = 3.0, runs: int = 3) -> dict:
     """The closed loop's cost over the cost of its physics, measured in one process.
 
     For each of ``runs`` runs of the reference stack (``fixed-speed``, ``duration`` s, no plots):
     the loop's wall time per simulated second over the time of 1000 raw engine steps of the same
     model (:meth:`~flatslip.core.interfaces.Backend.raw_step_time`: MuJoCo's ``mj_step`` from the
-    ``home`` keyframe, best of 5), timed right after the run. The ratio does not depend on how
-    fast the machine is today, which absolute real-time factors do (up to 3x between these
-    machines): 10 means the loop costs ten times its physics.
+    ``home`` keyframe, PyBullet's ``stepSimulation`` from the same standing pose, best of 5),
+    timed right after the run. The ratio does not depend on how fast the machine is today,
+    which absolute real-time factors do (up to 3x between these machines): 10 means the loop
+    costs ten times its physics.
 
     Returns:
         ``{"ratio": median over runs, "runs": [{"loop_s_per_sim_s", "raw_1000_steps_s", "ratio",
-        "layers_per_sim_s": {layer: s of compute per simulated s}}], "backend", "duration_s"}``.
+        "layers_per_sim_s": {layer: s of compute per simulated s}}], "backend", "scenario",
+        "duration_s"}``.
     """
-    from flatslip.core.api import build_stack, load_robot, load_scenario, run_scenario
+    from flatslip.core.api import load_robot, load_scenario, run_scenario
 
     scenario = load_scenario("fixed-speed").with_overrides(duration=duration)
     robot = load_robot()
     rows = []
     for _ in range(runs):
         _, metrics, _ = run_scenario(scenario, {"backend": backend}, plots=False, model=robot)
-        sim = metrics["duration_s"]
-        engine = build_stack({"backend": backend}, robot, kinds=("backend",))["backend"]
-        try:
-            raw = engine.raw_step_time(1000, 5)
-        finally:
-            engine.close()
-        if raw is None:
-            raise InvalidInputError(f"backend {backend!r} cannot time its engine alone (raw_step_time)")
-        loop = metrics["wall_time_s"] / sim
-        layers = {k: v["total_s"] / sim for k, v in metrics["timing"]["layers"].items() if v.get("total_s")}
-        layers["runner (outside the layers)"] = (metrics["timing"]["loop"].get("outside_layers_s") or 0.0) / sim
-        rows.append({"loop_s_per_sim_s": loop, "raw_1000_steps_s": raw, "ratio": loop / raw,
-                     "layers_per_sim_s": layers})
-    return {"backend": backend, "duration_s": duration, "ratio": float(np.median([r["ratio"] for r in rows])),
-            "runs": rows}
+        raw = raw_physics_time({"backend": backend}, robot)
+        rows.append(ratio_row(metrics["wall_time_s"], metrics["duration_s"], metrics["timing"], raw))
+    return {"backend": backend, "scenario": scenario.name, "duration_s": duration,
+            "ratio": float(np.median([r["ratio"] for r in rows])), "runs": rows}
 
 
 def ratio_summary(result: dict) -> str:
-    """The loop/physics ratio and each layer's share of it, as a markdown table."""
+    """The loop/physics ratio and each layer's share of it, as a markdown table (the layers of
+    the run whose ratio is the median)."""
     raw = float(np.median([r["raw_1000_steps_s"] for r in result["runs"]]))
     best = min(result["runs"], key=lambda r: abs(r["ratio"] - result["ratio"]))
-    lines = [f"loop/physics ratio ({result['backend']}, fixed-speed, {result['duration_s']:g} s, median of "
-             f"{len(result['runs'])}): {result['ratio']:.1f}  (1000 raw steps: {1e3 * raw:.1f} ms; runs: "
-             + ", ".join(f"{r['ratio']:.1f}" for r in result["runs"]) + ")",
+    lines = [f"loop/physics ratio ({result['backend']}, {result.get('scenario', 'fixed-speed')}, "
+             f"{result['duration_s']:g} s, median of {len(result['runs'])}): {result['ratio']:.1f}  "
+             f"(1000 raw steps: {1e3 * raw:.1f} ms; runs: " + ", ".join(f"{r['ratio']:.1f}" for r in result["runs"]) + ")",
              "", "The layers nest: the stack tick holds the planners and the MPC, the controller tick holds the "
              "stack tick and the WBC.", "",
              "| layer | s per simulated s | in units of 1000 raw steps |", "| --- | --- | --- |"]

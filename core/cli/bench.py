@@ -63,6 +63,9 @@ def add_parser(subparsers) -> None:
                    help="simulated time of the run that records QPs, s (default: 2; 0 skips the comparison)")
     p.add_argument("--qp-problems", type=int, default=300,
                    help="recorded problems kept per QP plugin, spread evenly over the run (default: 300)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed runs; the loop/physics ratio is their median and the table is the median run's "
+                        "(default: 3)")
     p.add_argument("--raw", action="store_true", help="also store every raw per-call time in the JSON")
     p.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU core (Linux)")
     p.set_defaults(func=cmd_bench)
@@ -278,10 +281,16 @@ def record_run_qps(scenario, names: dict, duration: float, registry=None,
 
 
 def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 300, raw: bool = False,
-          registry=None, options: dict | None = None) -> tuple[dict, dict[str, list[RecordedQP]]]:
+          registry=None, options: dict | None = None,
+          repeats: int = 3) -> tuple[dict, dict[str, list[RecordedQP]]]:
     """The full bench; returns (JSON-able figures, recorded problems per QP plugin).
 
-    Figures: ``backend``, ``scenario``, ``plugins``, ``duration_s``, ``control_ticks``,
+    ``repeats`` timed runs, each followed by 1000 raw engine steps of a fresh backend of the
+    same stack (:func:`flatslip.core.benchmark.raw_physics_time`). Figures: ``loop_physics``
+    (the loop/physics ratio of every run and their median, with each layer's time per
+    simulated second: :func:`flatslip.core.benchmark.loop_physics_ratio`'s format; the rest
+    of the figures are those of the run whose ratio is the median),
+    ``backend``, ``scenario``, ``plugins``, ``duration_s``, ``control_ticks``,
     ``fell``, ``error``, ``plugin_options`` (``options``: ``{kind: {option: value}}``), ``timing``
     (:func:`~flatslip.core.runtime.telemetry.layer_summary`),
     ``cpu`` (the loop's process CPU time and sim time / CPU time: the real-time factor the
@@ -289,20 +298,36 @@ def bench(scenario, names: dict, qp_duration: float = 2.0, qp_problems: int = 30
     "solvers": compare_solvers(...)}}``),
     ``machine`` (load average and CPU affinity at the start), and ``raw_timings_s`` with ``raw``.
     """
+    from flatslip.core.benchmark import ratio_row, raw_physics_time
     from flatslip.core.runtime.session import DEFAULTS
     from flatslip.core.runtime.telemetry import layer_summary
+    from flatslip.models import load_robot
 
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise InvalidInputError(f"--repeats must be an integer >= 1, got {repeats!r}")
     names = {**DEFAULTS, **names}
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    cpu: dict = {}
-    result = timed_run(scenario, names, registry, cpu_time=cpu, options=options)
+    robot = load_robot()
+    runs = []
+    for _ in range(repeats):
+        cpu: dict = {}
+        result = timed_run(scenario, names, registry, cpu_time=cpu, options=options)
+        summary = layer_summary(result.timings, result.sim_time, result.wall_time)
+        physics = raw_physics_time(names, robot, {"backend": (options or {}).get("backend") or {}})
+        row = ratio_row(result.wall_time, result.sim_time, summary, physics) if result.sim_time > 0 else None
+        runs.append((row, result, summary, cpu))
+    ratios = [r[0]["ratio"] for r in runs if r[0] is not None]
+    median = float(np.median(ratios)) if ratios else None
+    row, result, summary, cpu = min(runs, key=lambda r: abs(r[0]["ratio"] - median) if r[0] is not None else math.inf)
     figures: dict = {
+        "loop_physics": {"backend": names["backend"], "scenario": scenario.name, "duration_s": result.sim_time,
+                         "ratio": median, "runs": [r[0] for r in runs if r[0] is not None]},
         "backend": names["backend"], "scenario": scenario.name,
         "plugins": {k: names[k] for k in DEFAULTS if k != "backend"},
         "plugin_options": {k: dict(v) for k, v in (options or {}).items() if v},
         "duration_s": result.sim_time, "control_ticks": len(result.log.t),
         "fell": result.fell, "error": result.error,
-        "timing": layer_summary(result.timings, result.sim_time, result.wall_time),
+        "timing": summary,
         "cpu": {"loop_cpu_time_s": cpu["loop_s"],
                 "cpu_realtime_factor": result.sim_time / cpu["loop_s"] if cpu["loop_s"] > 0 else None},
         "machine": {"loadavg_1_5_15": list(load) if load else None,
@@ -380,7 +405,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise InvalidInputError(f"--out {str(out)!r} cannot be created: {exc}") from None
     t0 = time.perf_counter()
-    figures, groups = bench(scenario, names, args.qp_duration, args.qp_problems, raw=args.raw, options=options)
+    if args.repeats < 1:
+        raise InvalidInputError(f"--repeats must be a positive integer, got {args.repeats}")
+    figures, groups = bench(scenario, names, args.qp_duration, args.qp_problems, raw=args.raw, options=options,
+                            repeats=args.repeats)
     plugins = ", ".join(f"{k}={v}" for k, v in figures["plugins"].items())
     if figures["plugin_options"]:
         plugins += "; options " + ", ".join(f"{k}.{o}={v!r}" for k, opts in figures["plugin_options"].items()
@@ -389,6 +417,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
           f"({figures['control_ticks']} control ticks); {plugins}")
     if figures["fell"] or figures["error"]:
         print(f"  note: the run {'fell' if figures['fell'] else 'failed'}: {figures['error'] or ''}")
+    if figures["loop_physics"]["runs"]:
+        from flatslip.core.benchmark import ratio_summary
+
+        print(ratio_summary(figures["loop_physics"]))
+        print()
     print(format_table(figures["timing"]))
     load = figures["machine"]["loadavg_1_5_15"]
     print(f"on CPU time: {figures['cpu']['cpu_realtime_factor']:.2f}x real time "

@@ -65,8 +65,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--executor", choices=EXECUTORS, default="process",
                    help="process: a local process pool (default); dask: an existing Dask cluster at --address; "
                         "serial: in this process")
-    p.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: os.cpu_count()); "
-                                                               "a Dask cluster uses its own workers")
+    p.add_argument("--jobs", "-j", "--workers", type=int, default=None, dest="workers",
+                   help="runs at once: processes of the local pool (default: the cores this process may use); "
+                        "a Dask cluster uses its own workers")
     p.add_argument("--address", default=None, help="Dask scheduler address, tcp://HOST:PORT (with --executor dask)")
     p.add_argument("--out", default=None, help="output folder (default: runs/sweep-<scenario>-<time>); "
                                                "reuse it to resume an interrupted sweep")

@@ -391,7 +391,29 @@ class RunResult:
 
 def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
     """Why the simulator state ``state`` has diverged, or None (thresholds in the module)."""
-    # Every tick: the time tested on its own rather than appended as a list (the same verdict).
+    # Every tick: a quick verdict on Python floats, and numpy's arithmetic (which the messages
+    # quote) only for a state that may have diverged. A state passes the quick test only when
+    # every check below passes with margin: the thresholds are far from any state it accepts.
+    try:
+        x, y, z = state.base_pos.tolist()
+        vx, vy, vz = state.base_lin_vel.tolist()
+        wx, wy, wz = state.base_ang_vel.tolist()
+        qd = state.qd.tolist()
+        rest = state.base_quat.tolist() + state.q.tolist()
+        t = state.t
+    except (AttributeError, ValueError, TypeError):
+        return _divergence(state, gravity)
+    total = x + y + z + vx + vy + vz + wx + wy + wz + t + sum(qd) + sum(rest)
+    # A finite sum means every value is finite (an inf or a NaN makes it inf or NaN).
+    if (math.isfinite(total) and 0.5 * (vx * vx + vy * vy + vz * vz) + gravity * z < 0.5 * DIVERGENCE_SPECIFIC_ENERGY
+            and wx * wx + wy * wy + wz * wz < 0.25 * DIVERGENCE_ANG_VEL ** 2
+            and max(qd) < 0.5 * DIVERGENCE_JOINT_VEL and -min(qd) < 0.5 * DIVERGENCE_JOINT_VEL):
+        return None
+    return _divergence(state, gravity)
+
+
+def _divergence(state: RobotState, gravity: float) -> str | None:
+    """:func:`check_divergence`'s full test, with numpy's arithmetic for its messages."""
     flat = np.concatenate((state.base_pos, state.base_quat, state.base_lin_vel, state.base_ang_vel, state.q,
                            state.qd)).astype(float, copy=False)
     if not (np.isfinite(flat).all() and math.isfinite(state.t)):
@@ -530,6 +552,17 @@ def _sensor_model(perturbations: Perturbations | None):
     return SensorModel(perturbations.sensor_noise, perturbations.sensor_seed)
 
 
+def _with_expected_contact(m: Measurement, expected: np.ndarray | None) -> Measurement:
+    """``dataclasses.replace(m, expected_contact=expected)``, without its per-field __init__ (every tick)."""
+    fields = getattr(m, "__dict__", None)
+    if type(m) is not Measurement or fields is None:
+        return replace(m, expected_contact=expected)
+    out = object.__new__(Measurement)
+    vars(out).update(fields)
+    vars(out)["expected_contact"] = expected
+    return out
+
+
 def _expected_contact(controller: Controller) -> np.ndarray | None:
     try:
         value = controller.expected_contact
@@ -659,7 +692,7 @@ class _RunLoop:
     # -- steps --------------------------------------------------------------------------------
     def estimate_from(self, raw: Measurement, t: float) -> EstimatedState | None:
         """The estimate the controller sees for measurement ``raw``, or None after a fatal event."""
-        m = replace(raw, expected_contact=_expected_contact(self.controller))
+        m = _with_expected_contact(raw, _expected_contact(self.controller))
         if self.sensors is not None:
             m = self.sensors.apply(m)
         t0 = time.perf_counter()
