@@ -313,6 +313,12 @@ class MujocoBackend(Backend):
         for foot, g in enumerate(self._foot_geoms):
             self._geom_role[g] = foot
         self._is_floor = [g in self._floor_geoms for g in range(self.m.ngeom)]
+        self._foot_index = np.array(self._foot_bodies, dtype=np.intp)
+        # Every contact has 3 force components (normal, 2 tangents) when every geom has
+        # condim 3 and no explicit pair sets another: then a contact's force in its frame is
+        # efc_force[efc_address:+3] (mj_contactForce's copy for an elliptic cone), read here
+        # without a call per contact.
+        self._condim3 = self.m.npair == 0 and bool(np.all(self.m.geom_condim == 3))
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body > 0:
@@ -410,7 +416,7 @@ class MujocoBackend(Backend):
 
     def foot_positions(self) -> np.ndarray:
         self._forward()
-        return self._xpos[self._foot_bodies]  # fancy indexing copies
+        return self._xpos[self._foot_index]  # fancy indexing copies
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
@@ -462,9 +468,10 @@ class MujocoBackend(Backend):
         role, is_floor = self._geom_role, self._is_floor
         buf = self._contact_buf
         forces = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # left x, y, z, right x, y, z
-        frames = None
+        frames = efc = None
         for i in range(ncon):
-            if active[i] < 0:
+            a = active[i]
+            if a < 0:
                 continue
             g1, g2 = geoms[i]
             floor1 = is_floor[g1]
@@ -473,14 +480,19 @@ class MujocoBackend(Backend):
             foot = role[g2 if floor1 else g1]
             if foot < 0:
                 continue
-            mujoco.mj_contactForce(m, d, i, buf)
+            if self._condim3:
+                if efc is None:
+                    efc = d.efc_force.tolist()
+                fn, f1, f2 = efc[a], efc[a + 1], efc[a + 2]
+            else:
+                mujoco.mj_contactForce(m, d, i, buf)
+                fn, f1, f2 = buf[0], buf[1], buf[2]
             if foot == 2:
-                if buf[0] > 0.0:
+                if fn > 0.0:
                     self._contacts.other_ground_contact = True
                 continue
             # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
             # force acts on geom2 along the normal.
-            fn, f1, f2 = buf[0], buf[1], buf[2]
             if frames is None:
                 frames = con.frame.tolist()
             fr = frames[i]

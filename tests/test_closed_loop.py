@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import closed_loop, shared_run
 
 from flatslip.core.analysis import criteria as C
 from flatslip.core.analysis import metrics as M
@@ -36,11 +37,13 @@ def _flights(log: dict) -> list[tuple[int, int]]:
     return [(i, j) for i, j in spans if t[j - 1] - t[i] >= 0.03]
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("scenario", SCENARIOS)
+#: One run per scenario and backend, shared by every test that judges it (tests/conftest.py).
+RUNS = [pytest.param(s, b, marks=shared_run(s, b), id=f"{s}-{b}") for s in SCENARIOS for b in BACKENDS]
+
+
+@pytest.mark.parametrize("scenario, backend", RUNS)
 def test_scenario_passes_its_criteria(backend, scenario):
-    sc = load_scenario(scenario)
-    status, metrics, log = run_scenario(sc, {"backend": backend}, plots=False)
+    sc, (status, metrics, log) = closed_loop(scenario, backend)
     assert metrics["error"] is None, metrics["error"]
     failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
     assert not failed, f"{backend}/{scenario}: " + "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
@@ -66,10 +69,10 @@ def test_scenario_passes_its_criteria_on_drake(scenario):
         assert len(log["pushes"]) == 1
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", [pytest.param(b, marks=shared_run("fixed-speed", b)) for b in BACKENDS])
 def test_fixed_speed_from_raw_arrays(backend):
     """0.6 m/s at apex 0.41 m, recomputed from log arrays: flight speed, apex, alternation."""
-    status, metrics, log = run_scenario(load_scenario("fixed-speed"), {"backend": backend}, plots=False)
+    _, (status, metrics, log) = closed_loop("fixed-speed", backend)
     assert status == 0 and not metrics["fell"]
     t, vel, pos, contact = log["t"], log["com_vel"], log["com_pos"], log["contact"]
     flights = [(i, j) for i, j in _flights(log) if t[i] >= t[-1] - 5.0]
@@ -95,13 +98,14 @@ def test_slow_running_stage(backend):
     assert np.mean([abs(log["com_vel"][i:j, 0].mean() - 0.3) for i, j in flights]) < 0.05
 
 
+@shared_run("fixed-speed", "mujoco")
 def test_torques_stay_within_limits_and_only_joints_act():
-    """The logged torques respect the model's limits (the runner applies nothing else)."""
+    """The logged torques respect the model's limits (the runner applies nothing else), over the
+    whole fixed-speed run."""
     from flatslip.models import load_robot
 
     robot = load_robot()
-    sc = load_scenario("fixed-speed").with_overrides(duration=2.0)
-    _, _, log = run_scenario(sc, {"backend": "mujoco"}, plots=False)
+    _, (_, _, log) = closed_loop("fixed-speed", "mujoco")
     assert np.all(np.abs(log["tau"]) <= robot.torque_limits + 1e-9)
     assert log["pushes"].shape == (0, 4)
 
