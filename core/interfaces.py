@@ -286,6 +286,9 @@ class ContactAccumulator:
         return reading
 
 
+#: Gravity (3,), m/s², world frame (measure()'s delta velocity; one array, not one per call).
+_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
+
 #: Largest fraction of the base's own mass a negative ``payload_mass`` may remove
 #: (:meth:`Backend.check_payload`).
 MAX_BASE_MASS_REMOVED: float = 0.5
@@ -484,7 +487,7 @@ class Backend(Component):
             delta, interval = np.zeros(3), 0.0
         else:
             interval = t - previous[0]
-            delta = v - previous[1] - np.array([0.0, 0.0, -GRAVITY]) * interval
+            delta = v - previous[1] - _GRAVITY_VECTOR * interval
         self._imu_previous = (t, v)
         imu = self.imu_reading()
         gyro, accel = (None, None) if imu is None else imu

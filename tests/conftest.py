@@ -19,28 +19,39 @@ import functools
 import pytest
 
 #: Test-id prefixes of the slowest tests, slowest first (measured with ``pytest -n 2
-#: --durations=80`` on the 2-core development machine). Tests not listed keep their collection
-#: order after these.
+#: --durations=80`` on the 2-core development machine, 17 Dec 2026: 20-220 s each on a loaded
+#: machine). Tests not listed keep their collection order after these.
 SLOW_FIRST: tuple[str, ...] = (
-    "tests/test_envelope.py",
-    "tests/test_closed_loop.py::test_scenario_passes_its_criteria_on_drake",
-    "tests/test_closed_loop.py::test_scenario_passes_its_criteria",
+    "tests/test_kinematic_kf.py::test_closed_loop_on_estimated_states",
+    "tests/test_closed_loop.py::test_scenario_passes_its_criteria[",
+    "tests/test_sweep.py",
+    "tests/test_compare.py",
+    "tests/test_srb_loop.py::test_fixed_speed_20s",
+    "tests/test_envelope.py::test_ramp_to_1_5",
+    "tests/test_leg_kinematics.py::test_fixed_speed_passes_with_leg_kinematics",
     "tests/test_closed_loop.py::test_alternative_plugins_run_the_robot",
-    "tests/test_srb_loop.py",
-    "tests/test_closed_loop.py",
+    "tests/test_envelope.py",
     "tests/test_example_plugin.py",
-    "tests/test_packaging.py",
-    "tests/test_kinematic_kf.py",
+    "tests/test_closed_loop.py",
+    "tests/test_locomotion.py::test_a_normal_fixed_speed_run",
+    "tests/test_srb_loop.py",
     "tests/test_leg_kinematics.py",
     "tests/test_hopping.py",
-    "tests/test_sweep.py",
-    "tests/test_drake_backend.py",
+    "tests/test_cli_new_plugin.py",
     "tests/test_cli_run.py",
-    "tests/test_compare.py",
+    "tests/test_conformance.py",
+    "tests/test_cli_misc.py",
+    "tests/test_drake_backend.py",
+    "tests/test_packaging.py",
     "tests/test_faults.py",
     "tests/test_replay.py",
     "tests/test_bench.py",
 )
+
+#: Modules whose module-scoped fixtures run the robot or a sweep for tens of seconds: all their
+#: tests go to one worker (an ``xdist_group``), so that the fixture runs once, not once per worker.
+ONE_WORKER_MODULES: tuple[str, ...] = ("tests/test_sweep.py", "tests/test_compare.py", "tests/test_hopping.py",
+                                       "tests/test_example_plugin.py", "tests/test_bench.py")
 
 
 def _rank(nodeid: str) -> int:
@@ -53,6 +64,10 @@ def _rank(nodeid: str) -> int:
 def pytest_collection_modifyitems(session, config, items):
     # A stable sort: within a rank the collection order (and so the parametrisation order) stays.
     items.sort(key=lambda item: _rank(item.nodeid))
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        if module in ONE_WORKER_MODULES:
+            item.add_marker(pytest.mark.xdist_group(module.rsplit("/", 1)[-1].removesuffix(".py")))
 
 
 @functools.cache
