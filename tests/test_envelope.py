@@ -98,7 +98,7 @@ def test_lateral_velocity_gain_follows_the_stance_time_above_0_6():
 
     def offset(speed, vy=0.2):
         rule.reset(lateral_reference=0.0)
-        return rule.place(0.0, vy, 0.0, 0.0, GaitCommand(speed, 0.41), foot=0)
+        return rule.place(0.0, vy, 0.0, np.zeros(3), GaitCommand(speed, 0.41), foot=0)
 
     assert offset(0.3) == pytest.approx(0.25 * 0.2) == pytest.approx(offset(0.6))
     assert offset(1.5) == pytest.approx(0.8 * 0.25 * 0.2) == pytest.approx(offset(1.7))
