@@ -373,3 +373,30 @@ def test_a_push_that_never_lands_is_an_event():
     (event,) = result.events
     assert (event.layer, event.kind, event.fatal) == ("runner", "push_not_applied", False)
     assert "stance" in event.message and result.error is None
+
+
+def test_a_signal_during_a_tick_is_raised_between_ticks():
+    """SIGINT (and flatslip run's SIGTERM handler) only record the interrupt while the loop
+    runs: raised inside a numba kernel's call it would surface as a SystemError, reported as a
+    plugin failure (exit 3) instead of an interrupt (130)."""
+    import os
+    import signal
+
+    from flatslip.core.runtime.runner import _interrupts_at_tick_boundaries
+
+    def on_sigterm(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        with _interrupts_at_tick_boundaries() as pending:
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # handlers run between bytecodes: give them some
+                if len(pending) == 2:
+                    break
+        assert [e.args for e in pending] == [(), ("SIGTERM",)]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGTERM) is on_sigterm
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -77,8 +77,12 @@ so a caller can write the log while the run goes on (``flatslip run`` does, atom
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import numbers
+import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -615,6 +619,43 @@ def simulate(
                     perturbations, on_flush, flush_interval, ground).run(initial_state)
 
 
+
+@contextlib.contextmanager
+def _interrupts_at_tick_boundaries():
+    """Defer SIGINT and a Python-level SIGTERM handler to the next control-tick boundary.
+
+    Why: Python runs a signal handler at whatever bytecode comes next, and that can be inside a
+    numba kernel's call (flatslip.core.numerics.jit). The dispatcher then returns a result with
+    the ``KeyboardInterrupt`` pending, and Python turns it into a ``SystemError`` that a layer's
+    error handling reports as a plugin failure (exit 3 instead of 130). Here the handlers only
+    record the interrupt; the loop raises it between ticks, where the log holds whole ticks.
+    Yields the list of pending ``KeyboardInterrupt`` exceptions (empty until a signal arrives).
+    Outside the main thread, or when SIGINT has a custom handler, nothing is changed.
+    """
+    pending: list[KeyboardInterrupt] = []
+    installed: list[tuple[int, object]] = []
+    if threading.current_thread() is threading.main_thread():
+        def defer(signum, frame, previous):
+            if signum == signal.SIGINT:
+                pending.append(KeyboardInterrupt())
+                return
+            try:  # the caller's SIGTERM handler (flatslip run raises KeyboardInterrupt("SIGTERM"))
+                previous(signum, frame)
+            except KeyboardInterrupt as exc:
+                pending.append(exc)
+
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous = signal.getsignal(signum)
+            if (signum == signal.SIGINT and previous is signal.default_int_handler) or (
+                    signum == signal.SIGTERM and callable(previous)):
+                signal.signal(signum, functools.partial(defer, previous=previous))
+                installed.append((signum, previous))
+    try:
+        yield pending
+    finally:
+        for signum, previous in installed:
+            signal.signal(signum, previous)
+
 class _RunLoop:
     """One closed-loop run of :func:`simulate`, in named steps: :meth:`start` (reset the backend,
     the estimator and the controller), then per control tick :meth:`tick` (the controller's
@@ -825,29 +866,34 @@ class _RunLoop:
             next_flush = measurement.t + self.flush_interval
             last_progress = time.perf_counter()
             tick_index = 0
-            while estimate is not None and tick_index < self.n_ticks:
-                tick_index += 1
-                ticked = self.tick(measurement, estimate)
-                if ticked is None:
-                    break
-                measurement = self.step(*ticked)
-                if measurement is None:
-                    break
-                estimate = self.estimate_from(measurement, measurement.t)
-                if estimate is None:
-                    break
-                if on_flush is not None and measurement.t >= next_flush - 1e-9:
-                    next_flush += self.flush_interval
-                    try:
-                        on_flush(self.result())
-                    except Exception as exc:  # noqa: BLE001 - a failed flush must not lose the run
-                        self.add(RunEvent(measurement.t, "runner", "flush_failed", f"{type(exc).__name__}: {exc}",
-                                          False))
-                if progress is not None and time.perf_counter() - last_progress > 0.5:
-                    progress(measurement.t, self.duration)
-                    last_progress = time.perf_counter()
-            else:
-                self.complete = estimate is not None
+            with _interrupts_at_tick_boundaries() as pending:
+                while estimate is not None and tick_index < self.n_ticks:
+                    if pending:
+                        raise pending[0]
+                    tick_index += 1
+                    ticked = self.tick(measurement, estimate)
+                    if ticked is None:
+                        break
+                    measurement = self.step(*ticked)
+                    if measurement is None:
+                        break
+                    estimate = self.estimate_from(measurement, measurement.t)
+                    if estimate is None:
+                        break
+                    if on_flush is not None and measurement.t >= next_flush - 1e-9:
+                        next_flush += self.flush_interval
+                        try:
+                            on_flush(self.result())
+                        except Exception as exc:  # noqa: BLE001 - a failed flush must not lose the run
+                            self.add(RunEvent(measurement.t, "runner", "flush_failed", f"{type(exc).__name__}: {exc}",
+                                              False))
+                    if progress is not None and time.perf_counter() - last_progress > 0.5:
+                        progress(measurement.t, self.duration)
+                        last_progress = time.perf_counter()
+                else:
+                    self.complete = estimate is not None
+                if pending:
+                    raise pending[0]
         except KeyboardInterrupt as exc:
             self.interrupted = True
             why = f"KeyboardInterrupt: {exc}" if str(exc) else "KeyboardInterrupt"
