@@ -33,6 +33,21 @@ from flatslip.core.interfaces import KINDS
 NAME_FLAGS = {k: "--" + k.replace("_", "-") for k in KINDS}
 
 
+def add_command_arguments(parser) -> None:
+    """The constant gait-command flags of run and template (``--speed``, ``--lateral-speed``,
+    ``--yaw-rate``, ``--heading``, ``--apex``): each replaces the scenario's schedule."""
+    parser.add_argument("--speed", type=float, default=None,
+                   help="constant forward speed command, m/s, negative runs backward (replaces the schedule)")
+    parser.add_argument("--lateral-speed", type=float, default=None,
+                   help="constant lateral speed command, m/s, positive to the left of the heading (replaces the schedule)")
+    parser.add_argument("--yaw-rate", type=float, default=None,
+                   help="constant yaw rate command, rad/s, positive turns left (replaces the scenario's yaw rate or "
+                        "heading; not with --heading)")
+    parser.add_argument("--heading", type=float, default=None,
+                   help="constant heading command, rad (replaces the scenario's yaw rate or heading; not with --yaw-rate)")
+    parser.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
+
+
 def add_name_arguments(p: argparse.ArgumentParser, kinds=KINDS) -> None:
     """``--backend``, ``--wbc``, ... for ``kinds``; default None so that a stack file can name them."""
     from flatslip.core.runtime.session import DEFAULTS

@@ -35,7 +35,7 @@ from pathlib import Path
 
 from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
 from flatslip.core.cli._progress import frame_progress, progress_line
-from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
+from flatslip.core.cli._stack import add_command_arguments, add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.session import (
     EXIT_STATUS,
@@ -63,16 +63,7 @@ def add_parser(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
-    p.add_argument("--speed", type=float, default=None,
-                   help="constant forward speed command, m/s, negative runs backward (replaces the schedule)")
-    p.add_argument("--lateral-speed", type=float, default=None,
-                   help="constant lateral speed command, m/s, positive to the left of the heading (replaces the schedule)")
-    p.add_argument("--yaw-rate", type=float, default=None,
-                   help="constant yaw rate command, rad/s, positive turns left (replaces the scenario's yaw rate or "
-                        "heading; not with --heading)")
-    p.add_argument("--heading", type=float, default=None,
-                   help="constant heading command, rad (replaces the scenario's yaw rate or heading; not with --yaw-rate)")
-    p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
+    add_command_arguments(p)
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     p.add_argument("--model", default=None, metavar="NAME|PATH",
                    help="robot model: a shipped model name, a robot.toml or a folder holding one "

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from flatslip.core.cli._outputs import add_overwrite_argument, prepare_out
-from flatslip.core.cli._stack import add_name_arguments, add_option_arguments, check_stack, stack_from_args
+from flatslip.core.cli._stack import add_command_arguments, add_name_arguments, add_option_arguments, check_stack, stack_from_args
 from flatslip.core.errors import FlatslipError
 
 #: The layers the template runs (no WBC, estimator or simulator backend: the SRB model is the plant).
@@ -45,16 +45,7 @@ def add_parser(subparsers) -> None:
                     "single-rigid-body simulator (massless legs, point feet).",
     )
     p.add_argument("--scenario", default="fixed-speed", help="built-in scenario name or a .toml file (default: fixed-speed)")
-    p.add_argument("--speed", type=float, default=None,
-                   help="constant forward speed command, m/s, negative runs backward (replaces the schedule)")
-    p.add_argument("--lateral-speed", type=float, default=None,
-                   help="constant lateral speed command, m/s, positive to the left of the heading (replaces the schedule)")
-    p.add_argument("--yaw-rate", type=float, default=None,
-                   help="constant yaw rate command, rad/s, positive turns left (replaces the scenario's yaw rate or "
-                        "heading; not with --heading)")
-    p.add_argument("--heading", type=float, default=None,
-                   help="constant heading command, rad (replaces the scenario's yaw rate or heading; not with --yaw-rate)")
-    p.add_argument("--apex", type=float, default=None, help="apex CoM height command, m")
+    add_command_arguments(p)
     p.add_argument("--duration", type=float, default=None, help="simulated time, s")
     add_name_arguments(p, PLANNING_KINDS)
     add_option_arguments(p)
