@@ -277,6 +277,44 @@ def test_runs_are_deterministic_across_processes(tmp_path, backend):
         assert comparable(r) == comparable(serial[0])
 
 
+def test_runs_sharing_a_trunk_are_grouped_by_everything_but_the_push():
+    from flatslip.core.analysis.sweep import group_by_trunk
+
+    spec = SweepSpec(SCENARIO, REF, ("mujoco", "pybullet"),
+                     parse_vary(["impulse=3,16", "direction=left,down", "friction=0.5,0.9"]))
+    groups = group_by_trunk(spec.runs())
+    # one trunk per backend and friction; the 4 pushes of each branch off it
+    assert sorted(len(g) for g in groups) == [4, 4, 4, 4]
+    for g in groups:
+        assert len({(r["backend"], r["params"]["friction"]) for r in g}) == 1
+        assert len({(r["params"]["impulse"], r["params"]["direction"]) for r in g}) == 4
+    unpushed = SweepSpec(SCENARIO, REF, ("mujoco",), parse_vary(["friction=0.5,0.9"]))
+    assert [len(g) for g in group_by_trunk(unpushed.runs())] == [1, 1]  # nothing to share
+
+
+@pytest.mark.parametrize("backend, impulses", [("mujoco", "3,30"), ("pybullet", "3")])
+def test_fork_executor_gives_the_fresh_runs_bit_for_bit(backend, impulses):
+    """The fork executor runs the unpushed trunk once and forks each run at its push: every record
+    (log digest included) equals a run from its start; a push that never lands in the trunk (due
+    at 1.55 s of 1.6 s) is run afresh, and a branch that falls (30 N·s sideways in stance) stops."""
+    from flatslip.core.analysis.sweep import iter_results
+
+    spec = SweepSpec(SCENARIO.with_overrides(duration=1.6), REF, (backend,),
+                     parse_vary([f"impulse={impulses}", "direction=left", "phase=stance", "push_time=1.0,1.55"]))
+    runs = spec.runs()
+    serial = {r["run_id"]: r for r in iter_results(runs, "serial")}
+    forked = {r["run_id"]: r for r in iter_results(runs, "fork", workers=2)}
+    assert set(forked) == set(serial) == {r["run_id"] for r in runs}
+    for run_id, r in serial.items():
+        assert comparable(forked[run_id]) == comparable(r), run_id
+    assert os.getpid() not in {r["pid"] for r in forked.values()}
+    landed = [r for r in serial.values() if r["params"]["push_time"] == 1.0]
+    assert landed and all(r["push_applied_t"] is not None and r["log_digest"] for r in landed)
+    assert all(r.get("push_applied_t") is None for r in serial.values() if r["params"]["push_time"] == 1.55)
+    if backend == "mujoco":
+        assert any(r["fell"] for r in landed) and any(r["survived"] for r in landed)
+
+
 def test_friction_and_payload_sweep_serial(tmp_path):
     """Non-impulse perturbations reach the backend: on ice (μ = 0.1) the robot slips and falls."""
     from flatslip.core.analysis.sweep import run_sweep

@@ -13,7 +13,7 @@ Command
                    [--sample N] [--seed S]
                    [--backend mujoco pybullet] [--wbc tsc_qp placo_dynamics] [--mpc ...]
                    [--stance-planner ...] [--foothold-planner ...] [--estimator ...]
-                   [--executor process|dask|serial] [--jobs N] [--address tcp://HOST:PORT]
+                   [--executor fork|process|dask|serial] [--jobs N] [--address tcp://HOST:PORT]
                    [--out DIR] [--max-runs N] [--report-only] [--no-plots] [--quiet]
 
 Example (impulse direction x phase on MuJoCo, 4 workers)::
@@ -99,6 +99,11 @@ Definitions
   push never landed (its phase did not come before the end) and that survived is not an
   impulse test and is left out of the cells (counted in ``pushes_not_applied``).
 
+Executors: ``fork`` (the default on POSIX) runs the trajectory shared by the runs that differ
+only in their push once and forks a process per run at its push (:func:`execute_group`); the
+records equal ``process``'s (every run from its start, in a fresh process) bit for bit.
+``dask`` and ``serial``: see :func:`iter_results`.
+
 Exit status: 0 the sweep is complete (falls are results, not failures); 1 incomplete
 (``--max-runs``; rerun to finish); 2 bad input (nothing run); 3 the executor failed (the runs
 finished so far are stored); 130 interrupted by SIGINT or SIGTERM (the finished runs are
@@ -107,6 +112,7 @@ stored; rerun to finish).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import inspect
@@ -115,6 +121,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import socket
 import sys
 import time
@@ -612,17 +619,9 @@ def _push_landing(log: dict) -> dict:
             "push_phase_elapsed_s": _clean_float(t_push - float(t[start])), "push_fraction_realised": realised}
 
 
-def execute_run(run: dict) -> dict:
-    """Run one sweep point and return its result record (never raises for a failed run).
-
-    A record holds the run's definition (``run_id``, ``backend``, ``plugins``, ``params``,
-    ``stack``), its outcome (``survived``, ``status``, ``fell``, ``fall_time_s``,
-    ``fall_reason``, ``error``, ``n_stances``, ``duration_s``, ``flight_vx_error_mps``,
-    ``max_lateral_drift_m``), where the push landed (``push_applied_t``,
-    ``push_phase_observed``, ``push_phase_elapsed_s``, ``push_fraction_realised``: the fraction
-    of the phase's estimated duration, from the runner), ``log_digest`` and the volatile
-    ``wall_time_s``, ``host``, ``pid``.
-    """
+def _prepare(run: dict) -> tuple:
+    """What :func:`run_scenario` needs for ``run``: (scenario with the swept push, the push or
+    None, component names, keyword arguments, the record's definition fields)."""
     from flatslip.core.runtime.session import run_scenario
 
     params = run["params"]
@@ -647,27 +646,175 @@ def execute_run(run: dict) -> dict:
         kwargs["options"] = options
     record = {"run_id": run["run_id"], "stack": stack_label(run["plugins"], options), "backend": run["backend"],
               "plugins": run["plugins"], "params": params, **({"options": options} if options else {})}
+    return scenario, push, names, kwargs, record
+
+
+def _outcome(record: dict, status: int, metrics: dict, log: dict, pushed: bool) -> dict:
+    """``record`` with a finished run's outcome (raises :class:`RunInterrupted` for an interrupted one)."""
+    if status in (130, 143):  # the runner caught SIGINT/SIGTERM: not a result, do not store it
+        raise RunInterrupted(f"run {record['run_id']} was interrupted")
+    record.update({
+        "status": int(status), "survived": status == 0, "fell": bool(metrics.get("fell")),
+        "fall_time_s": metrics.get("fall_time_s"), "fall_reason": metrics.get("fall_reason"),
+        "error": metrics.get("error"), "n_stances": metrics.get("n_stances"),
+        "duration_s": metrics.get("duration_s"), "flight_vx_error_mps": metrics.get("flight_vx_error_mps"),
+        "max_lateral_drift_m": metrics.get("max_lateral_drift_m"),
+        **(_push_landing(log) if pushed else {}),
+        "log_digest": log_digest(log),
+    })
+    return record
+
+
+def _failed(record: dict, exc: BaseException) -> dict:
+    record.update({"status": 3, "survived": False, "fell": False, "fall_time_s": None, "fall_reason": None,
+                   "error": f"{type(exc).__name__}: {exc}", "log_digest": None})
+    return record
+
+
+def _finish(record: dict, wall0: float) -> dict:
+    record.update({"wall_time_s": time.perf_counter() - wall0, "host": socket.gethostname(), "pid": os.getpid()})
+    return to_jsonable(record, nonfinite_as_none=True)
+
+
+def execute_run(run: dict) -> dict:
+    """Run one sweep point and return its result record (never raises for a failed run).
+
+    A record holds the run's definition (``run_id``, ``backend``, ``plugins``, ``params``,
+    ``stack``), its outcome (``survived``, ``status``, ``fell``, ``fall_time_s``,
+    ``fall_reason``, ``error``, ``n_stances``, ``duration_s``, ``flight_vx_error_mps``,
+    ``max_lateral_drift_m``), where the push landed (``push_applied_t``,
+    ``push_phase_observed``, ``push_phase_elapsed_s``, ``push_fraction_realised``: the fraction
+    of the phase's estimated duration, from the runner), ``log_digest`` and the volatile
+    ``wall_time_s``, ``host``, ``pid``.
+    """
+    from flatslip.core.runtime.session import run_scenario
+
+    scenario, push, names, kwargs, record = _prepare(run)
     wall0 = time.perf_counter()
     try:
         status, metrics, log = run_scenario(scenario, names, out=None, plots=False, **kwargs)
-        if status in (130, 143):  # the runner caught SIGINT/SIGTERM: not a result, do not store it
-            raise RunInterrupted(f"run {run['run_id']} was interrupted")
-        record.update({
-            "status": int(status), "survived": status == 0, "fell": bool(metrics.get("fell")),
-            "fall_time_s": metrics.get("fall_time_s"), "fall_reason": metrics.get("fall_reason"),
-            "error": metrics.get("error"), "n_stances": metrics.get("n_stances"),
-            "duration_s": metrics.get("duration_s"), "flight_vx_error_mps": metrics.get("flight_vx_error_mps"),
-            "max_lateral_drift_m": metrics.get("max_lateral_drift_m"),
-            **(_push_landing(log) if push is not None else {}),
-            "log_digest": log_digest(log),
-        })
+        _outcome(record, status, metrics, log, push is not None)
     except InvalidInputError:
         raise  # bad input fails every run alike: stop the sweep rather than store it as results
     except Exception as exc:  # noqa: BLE001 - a run that cannot even start is a failed run, not a failed sweep
-        record.update({"status": 3, "survived": False, "fell": False, "fall_time_s": None, "fall_reason": None,
-                       "error": f"{type(exc).__name__}: {exc}", "log_digest": None})
-    record.update({"wall_time_s": time.perf_counter() - wall0, "host": socket.gethostname(), "pid": os.getpid()})
-    return to_jsonable(record, nonfinite_as_none=True)
+        _failed(record, exc)
+    return _finish(record, wall0)
+
+
+def trunk_key(run: dict) -> str:
+    """The runs with equal keys follow one trajectory until their pushes land: everything of
+    their definition but the push axes (and the push time, which a trunk does not need) is equal."""
+    key = {"scenario": run["scenario"].as_dict(), "backend": run["backend"], "plugins": run["plugins"],
+           "options": run.get("options") or {}, "params": {n: v for n, v in run["params"].items() if not AXES[n].push}}
+    return json.dumps(key, sort_keys=True, default=str)
+
+
+def group_by_trunk(runs: list[dict]) -> list[list[dict]]:
+    """``runs`` in groups that share a trunk (:func:`trunk_key`), in first-appearance order; runs
+    without a swept push are groups of one."""
+    groups: dict[str, list[dict]] = {}
+    for run in runs:
+        key = trunk_key(run) if build_push(run["params"]) is not None else run["run_id"]
+        groups.setdefault(key, []).append(run)
+    return list(groups.values())
+
+
+def execute_group(runs: list[dict], spool: str, branches: int = 1) -> int:
+    """Run a group of runs that share a trunk (:func:`group_by_trunk`), forking at each push.
+
+    The trunk is the runs' scenario without its push, run once. When a run's push is due, the
+    process forks (:class:`~flatslip.core.runtime.runner.PushBranches`): the child applies that
+    push, finishes the run exactly as :func:`execute_run` would have from the start (the same
+    log, bit for bit: ``tests/test_sweep.py`` compares them), writes its record to
+    ``spool/<run_id>.json`` and exits; at most ``branches`` children run at once while the trunk
+    waits. Runs whose push never landed in the trunk (it fell or ended first) are then run
+    afresh. Records are JSON files so that the caller can stream them as they appear.
+
+    Returns the number of records written. POSIX only (``os.fork``).
+    """
+    from flatslip.core.runtime.runner import PushBranches
+    from flatslip.core.runtime.session import run_scenario
+
+    spool_dir = Path(spool)
+    prepared = [_prepare(run) for run in runs]
+    pushes = tuple(p[1] for p in prepared)
+    if len(runs) == 1 or any(p is None for p in pushes):
+        for run in runs:
+            _write_record(spool_dir, execute_run(run))
+        return len(runs)
+    trunk_scenario = replace(prepared[0][0], pushes=())
+    children: dict[int, int] = {}  # pid -> run index
+    forked: set[int] = set()
+    branch: list[int] = []  # in a child: the index of its run
+    wall0 = [time.perf_counter()]
+
+    def reap() -> None:
+        pid, _ = os.waitpid(-1, 0)
+        i = children.pop(pid, None)
+        if i is not None and not (spool_dir / f"{runs[i]['run_id']}.json").exists():
+            forked.discard(i)  # a child that died without its record: run it afresh below
+
+    def fork(i: int) -> bool:
+        while len(children) >= max(1, branches):
+            reap()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            children.clear()  # the siblings are the trunk's, not this branch's
+            branch.append(i)
+            wall0[0] = time.perf_counter()
+            return True
+        children[pid] = i
+        forked.add(i)
+        return False
+
+    def kill_children(signum, frame):  # SIGTERM from the pool: the branches go with the trunk
+        for pid in list(children):
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGTERM)
+        os._exit(143)
+
+    previous = signal.signal(signal.SIGTERM, kill_children)
+    try:
+        try:
+            status, metrics, log = run_scenario(trunk_scenario, prepared[0][2], out=None, plots=False,
+                                                branches=PushBranches(pushes, fork), **prepared[0][3])
+            error = None
+        except Exception as exc:  # noqa: BLE001
+            if not branch:
+                raise
+            status = metrics = log = None
+            error = exc
+        if branch:  # a child: its own run's record, then leave without the parent's cleanup
+            code = 0
+            i = branch[0]
+            record = prepared[i][4]
+            try:
+                if error is not None:
+                    _failed(record, error)
+                else:
+                    _outcome(record, status, metrics, log, True)
+                _write_record(spool_dir, _finish(record, wall0[0]))
+            except BaseException:  # noqa: BLE001 - the parent reruns a run without a record
+                code = 1
+            os._exit(code)
+        while children:
+            reap()
+    finally:
+        if not branch:
+            signal.signal(signal.SIGTERM, previous)
+    for i, run in enumerate(runs):
+        if i not in forked:  # its push never landed in the trunk, or its branch failed
+            _write_record(spool_dir, execute_run(run))
+    return len(runs)
+
+
+def _write_record(spool: Path, record: dict) -> None:
+    """``record`` as ``spool/<run_id>.json``, renamed into place whole so a reader never sees half of it."""
+    tmp = spool / f".{record['run_id']}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(record, sort_keys=True), encoding="utf-8")
+    os.replace(tmp, spool / f"{record['run_id']}.json")
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -736,18 +883,29 @@ class ResultStore:
 # --------------------------------------------------------------------------------------------
 
 
-EXECUTORS: tuple[str, ...] = ("process", "dask", "serial")
+#: ``fork`` (the default where ``os.fork`` exists) shares each trunk between its runs
+#: (:func:`execute_group`); ``process`` runs every run from the start in its own process.
+EXECUTORS: tuple[str, ...] = ("fork", "process", "dask", "serial")
 
 
-def iter_results(runs: list[dict], executor: str = "process", workers: int | None = None,
+def default_executor() -> str:
+    """``fork`` where the OS has ``os.fork``, else ``process``."""
+    return "fork" if hasattr(os, "fork") else "process"
+
+
+def iter_results(runs: list[dict], executor: str | None = None, workers: int | None = None,
                  address: str | None = None) -> Iterator[dict]:
     """Execute ``runs`` and yield their records as they finish (in completion order).
 
     Args:
-        executor: ``"process"`` (a local process pool of ``workers`` processes, default
-            :func:`available_cores`), ``"dask"`` (an existing Dask ``distributed`` scheduler at
-            ``address``) or ``"serial"`` (in this process, one after the other).
+        executor: ``"fork"`` (a local pool that runs each shared trunk once and forks a process
+            per run at its push, :func:`execute_group`; ``workers`` processes compute at once),
+            ``"process"`` (a local process pool of ``workers`` processes, default
+            :func:`available_cores`, every run from its start), ``"dask"`` (an existing Dask
+            ``distributed`` scheduler at ``address``) or ``"serial"`` (in this process, one after
+            the other). None: :func:`default_executor`.
     """
+    executor = default_executor() if executor is None else executor
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     if not runs:
@@ -755,8 +913,10 @@ def iter_results(runs: list[dict], executor: str = "process", workers: int | Non
     if executor == "serial":
         for run in runs:
             yield execute_run(run)
-    elif executor == "process":
+    elif executor == "process" or (executor == "fork" and not hasattr(os, "fork")):
         yield from _iter_process(runs, workers)
+    elif executor == "fork":
+        yield from _iter_fork(runs, workers)
     else:
         yield from _iter_dask(runs, address)
 
@@ -792,6 +952,50 @@ def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
         raise
+    pool.shutdown(wait=True)
+
+
+def _iter_fork(runs: list[dict], workers: int | None) -> Iterator[dict]:
+    import concurrent.futures as cf
+    import multiprocessing
+    import shutil
+    import tempfile
+
+    n = max(1, min(workers or available_cores(), len(runs)))
+    groups = group_by_trunk(runs)
+    # The trunks go to a pool of fresh interpreters (as in _iter_process); each forks its
+    # branches. n processes compute at once: a trunk waits while its branches run.
+    pools = max(1, min(n, len(groups)))
+    branches = max(1, n // pools)
+    spool = tempfile.mkdtemp(prefix="flatslip-sweep-")
+    pool = cf.ProcessPoolExecutor(max_workers=pools, mp_context=multiprocessing.get_context("spawn"))
+    seen: set[str] = set()
+
+    def new_records() -> Iterator[dict]:
+        for name in sorted(os.listdir(spool)):
+            if name.endswith(".json") and name not in seen:
+                seen.add(name)
+                yield json.loads(Path(spool, name).read_text(encoding="utf-8"))
+
+    try:
+        futures = [pool.submit(execute_group, g, spool, branches) for g in groups]
+        while True:
+            yield from new_records()
+            running = [f for f in futures if not f.done()]
+            for f in futures:
+                if f.done():
+                    f.result()  # a group's failure (bad input) is the sweep's
+            if not running:
+                yield from new_records()
+                break
+            cf.wait(running, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()  # execute_group's SIGTERM handler takes its branches with it
+        raise
+    finally:
+        shutil.rmtree(spool, ignore_errors=True)
     pool.shutdown(wait=True)
 
 
@@ -888,7 +1092,7 @@ class SweepOutcome:
         return len(self.records) == self.total
 
 
-def run_sweep(spec: SweepSpec, out: Path, executor: str = "process", workers: int | None = None,
+def run_sweep(spec: SweepSpec, out: Path, executor: str | None = None, workers: int | None = None,
               address: str | None = None, max_runs: int | None = None, progress: bool = True,
               report: bool = True, plots: bool = True,
               on_record: Callable[[dict], None] | None = None) -> SweepOutcome:
@@ -902,6 +1106,7 @@ def run_sweep(spec: SweepSpec, out: Path, executor: str = "process", workers: in
         raise InvalidInputError(f"--max-runs must be an integer >= 0, got {max_runs!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise InvalidInputError(f"--jobs must be an integer >= 1, got {workers!r}")
+    executor = default_executor() if executor is None else executor
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     runs = spec.runs()

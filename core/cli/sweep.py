@@ -31,7 +31,7 @@ from flatslip.core.errors import InvalidInputError
 
 def add_parser(subparsers) -> None:
     """Register the ``sweep`` subcommand."""
-    from flatslip.core.analysis.sweep import AXES, EXECUTORS
+    from flatslip.core.analysis.sweep import AXES, EXECUTORS, default_executor
     from flatslip.core.runtime.session import DEFAULTS
 
     names = ", ".join(f"{a.name} ({a.help}; {a.valid()})" for a in AXES.values())
@@ -62,9 +62,11 @@ def add_parser(subparsers) -> None:
                        help=f"{kind.replace('_', ' ')} plugin(s); several give one stack per combination "
                             f"(default: the stack file's, else {DEFAULTS[kind]})")
     add_option_arguments(p)
-    p.add_argument("--executor", choices=EXECUTORS, default="process",
-                   help="process: a local process pool (default); dask: an existing Dask cluster at --address; "
-                        "serial: in this process")
+    p.add_argument("--executor", choices=EXECUTORS, default=default_executor(),
+                   help="fork (default on POSIX): a local process pool that runs the trajectory shared by runs "
+                        "until their pushes once and forks a process per run at its push (the same results, bit "
+                        "for bit); process: a local process pool, every run from its start; dask: an existing "
+                        "Dask cluster at --address; serial: in this process")
     p.add_argument("--jobs", "-j", "--workers", type=int, default=None, dest="workers",
                    help="runs at once: processes of the local pool (default: the cores this process may use); "
                         "a Dask cluster uses its own workers")

@@ -209,6 +209,25 @@ class Push:
             raise InvalidInputError(f"Push.impulse must be 3 finite numbers (N·s, world frame), got {self.impulse!r}")
 
 
+@dataclass(frozen=True)
+class PushBranches:
+    """Pushes at which a run branches into processes instead of being pushed.
+
+    ``flatslip sweep``'s ``fork`` executor runs the trajectory that many runs share until their
+    pushes land (the *trunk*) once: when one of :attr:`pushes` is due (as a :class:`Push` of the
+    run would be), the loop calls ``fork(index)``, which forks the process. In the child
+    (``fork`` returns True) the loop applies that push, forgets the other branch pushes and runs
+    on exactly as a run with that one push would; in the parent (False) it runs on unpushed.
+
+    Attributes:
+        pushes: The branch pushes, each as a run's only push would be given.
+        fork: ``fork(index into pushes) -> bool``: True in the process that takes the push.
+    """
+
+    pushes: tuple[Push, ...]
+    fork: Callable[[int], bool]
+
+
 @dataclass
 class Perturbations:
     """Perturbations of a run other than pushes (robustness sweeps, ``flatslip sweep``).
@@ -597,6 +616,7 @@ def simulate(
     on_flush: Callable[[RunResult], None] | None = None,
     flush_interval: float = 1.0,
     ground=None,
+    branches: PushBranches | None = None,
 ) -> RunResult:
     """Run ``controller`` on ``backend`` for ``duration`` s of simulated time.
 
@@ -608,7 +628,8 @@ def simulate(
     :func:`flatslip.core.runtime.session.run_scenario`). ``on_flush(partial_result)`` is called every
     ``flush_interval`` s of simulated time. ``ground``: the simulated terrain's
     :class:`~flatslip.core.terrain.HeightMap` (None: flat floor at z = 0); the fall criterion's
-    CoM height is measured above the ground under the CoM. Plugin and simulator failures end the run with a
+    CoM height is measured above the ground under the CoM. ``branches``: pushes at which the
+    process forks (:class:`PushBranches`; ``flatslip sweep``'s fork executor). Plugin and simulator failures end the run with a
     fatal :class:`RunEvent`; a ``KeyboardInterrupt`` ends it with ``interrupted`` set; neither
     raises.
 
@@ -616,7 +637,7 @@ def simulate(
         InvalidInputError: Bad ``perturbations`` (nothing is run).
     """
     return _RunLoop(backend, estimator, controller, duration, control_period, pushes, progress, stop_on_fall,
-                    perturbations, on_flush, flush_interval, ground).run(initial_state)
+                    perturbations, on_flush, flush_interval, ground, branches).run(initial_state)
 
 
 
@@ -669,7 +690,8 @@ class _RunLoop:
 
     def __init__(self, backend: Backend, estimator: StateEstimator, controller: Controller, duration: float,
                  control_period: float, pushes: list[Push] | None, progress, stop_on_fall: bool,
-                 perturbations: Perturbations | None, on_flush, flush_interval: float, ground=None):
+                 perturbations: Perturbations | None, on_flush, flush_interval: float, ground=None,
+                 branches: PushBranches | None = None):
         self.ground = ground
         if perturbations is not None:
             perturbations.validate()
@@ -683,7 +705,11 @@ class _RunLoop:
         self.steps_per_tick = max(1, int(round(control_period / backend.dt)))
         n_delay = int(round((perturbations.actuation_delay if perturbations else 0.0) / tick_dt))
         self.queue: deque[np.ndarray] = deque(np.zeros(6) for _ in range(n_delay))
-        self.scheduler = _PushScheduler(list(pushes or []), tick_dt)
+        # Branch pushes wait in the same scheduler as the run's own: a push's landing depends only
+        # on the phases seen, never on the other pushes pending, so each lands where it would alone.
+        self.branches = branches
+        self.branch_index = {id(p): i for i, p in enumerate(branches.pushes)} if branches is not None else {}
+        self.scheduler = _PushScheduler([*(pushes or []), *(branches.pushes if branches else ())], tick_dt)
         self.log = RunLog()
         self.events: list[RunEvent] = []
         requested_delay = float(perturbations.actuation_delay) if perturbations else 0.0
@@ -813,6 +839,12 @@ class _RunLoop:
                 return None
         self.scheduler.observe(t, phase)
         for push, fraction in self.scheduler.due(t, phase):
+            if id(push) in self.branch_index:
+                if self.branches is None or not self.branches.fork(self.branch_index[id(push)]):
+                    continue  # the trunk runs on unpushed (or a branch skips the others due now)
+                # This process is the branch that takes this push: the others are not its own.
+                self.scheduler.pending = [p for p in self.scheduler.pending if id(p) not in self.branch_index]
+                self.branches = None
             # The backend's IMU feels the push in the next measurement (Backend._feel_impulse).
             self.layer = "backend"
             backend.apply_base_impulse(np.asarray(push.impulse, dtype=float))

@@ -262,7 +262,7 @@ def status_of(result) -> int:
 def run_scenario(scenario, names: dict | None = None, out: Path | None = None, progress=None,
                  plots: bool = True, registry=None, perturbations=None, seed: int | None = None,
                  model=None, flush_interval: float = 1.0, options: dict | None = None,
-                 speed_adaptation=None, strict: bool = False) -> tuple[int, dict, dict]:
+                 speed_adaptation=None, strict: bool = False, branches=None) -> tuple[int, dict, dict]:
     """Run ``scenario`` with the components ``names`` (kind -> name, defaults for missing kinds).
 
     Args:
@@ -288,6 +288,9 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
             (``SpeedAdaptation.off()`` is how its feedforward is identified).
         strict: A run that would exit 0 but failed one of the scenario's criteria gets
             :data:`STRICT_STATUS` (recorded as ``strict`` and ``status`` in metrics.json).
+        branches: Pushes at which the process forks
+            (:class:`~flatslip.core.runtime.runner.PushBranches`, ``flatslip sweep``'s fork
+            executor): each process returns its own run, judged against ``scenario``.
 
     Returns:
         (exit status, metrics dict, log arrays); exit status as in :data:`EXIT_STATUS`.
@@ -350,7 +353,7 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
         result = simulate(backend, comps["estimator"], controller, state0, scenario.duration,
                           pushes=list(scenario.pushes), progress=progress, perturbations=perturbations,
                           on_flush=flush if out is not None else None, flush_interval=flush_interval,
-                          ground=None if terrain is None else TerrainHeightMap(terrain))
+                          ground=None if terrain is None else TerrainHeightMap(terrain), branches=branches)
     finally:
         backend.close()
     log = _log_arrays(result, scenario)
