@@ -250,3 +250,7 @@ def test_loop_physics_ratio_reports_the_ratio_and_the_layers():
     assert result["ratio"] == row["ratio"] > 1.0  # the loop costs more than its physics alone
     assert {"wbc", "backend_step", "runner (outside the layers)"} <= set(row["layers_per_sim_s"])
     assert "loop/physics ratio (mujoco" in ratio_summary(result)
+    # the closed-loop figures of the benchmark's table come from the median run, not another run
+    assert result["median_run"] == 0
+    assert row["closed_loop"]["realtime_factor"] == pytest.approx(1.0 / row["loop_s_per_sim_s"], rel=1e-6)
+    assert row["closed_loop"]["timing"]["layers"]["wbc"]["calls"] == 100

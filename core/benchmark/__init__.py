@@ -9,9 +9,9 @@ measured in the same run:
   (:mod:`flatslip.core.benchmark.planners`),
 * one MPC update on problems recorded from the SRB loop (:mod:`flatslip.core.benchmark.mpc`),
 * one WBC tick of each whole-body controller (:mod:`flatslip.core.benchmark.wbc`),
-* the real-time factor of ``flatslip run`` (fixed-speed, 3 s) on each backend, with its
-  per-layer telemetry (``flatslip bench`` reports the same for any stack, and compares the QP
-  backends on recorded problems).
+* the loop/physics ratio of ``flatslip run`` (fixed-speed, 3 s, median of 3 runs) on each
+  backend, and the real-time factor and per-layer telemetry of its median run (``flatslip
+  bench`` reports the same for any stack, and compares the QP backends on recorded problems).
 
 Timings are medians and 99th percentiles of wall time on whatever the machine is doing: pin
 the process to one core (``taskset -c 0``) for steadier figures. Nothing here is asserted: speed
@@ -31,7 +31,6 @@ from flatslip.core.errors import InvalidInputError
 
 def run(quick: bool = False) -> dict:
     """All benchmarks; returns a nested dict of figures (times in ms unless named *_us)."""
-    from flatslip.core.api import load_scenario, run_scenario
     from flatslip.core.benchmark import backends as bench_backends
     from flatslip.core.benchmark import mpc as bench_mpc
     from flatslip.core.benchmark import planners as bench_planners
@@ -44,16 +43,16 @@ def run(quick: bool = False) -> dict:
         "wbc": bench_wbc.run(n_states=30 if quick else 200, repeats=2 if quick else 5),
         "closed_loop": {},
     }
-    out["loop_physics_ratio"] = {name: loop_physics_ratio(name, duration=1.5 if quick else 3.0, runs=1 if quick else 3)
-                                 for name in out["backends"]}
-    scenario = load_scenario("fixed-speed").with_overrides(duration=1.5 if quick else 3.0)
-    for backend in out["backends"]:
-        _, metrics, _ = run_scenario(scenario, {"backend": backend}, plots=False)
-        out["closed_loop"][backend] = {
-            "realtime_factor": metrics["realtime_factor"],
-            "timing_ms": metrics["timing_ms"],
-            "timing": metrics.get("timing"),  # per layer, with deadline misses (flatslip.core.runtime.telemetry)
-        }
+    out["loop_physics_ratio"] = {}
+    for name in out["backends"]:
+        result = loop_physics_ratio(name, duration=1.5 if quick else 3.0, runs=1 if quick else 3)
+        # The closed-loop figures are those of the ratio's median run: the loop is run once per
+        # repetition, not once more for them.
+        median = result["runs"][result["median_run"]]
+        out["closed_loop"][name] = median.pop("closed_loop")
+        for row in result["runs"]:
+            row.pop("closed_loop", None)
+        out["loop_physics_ratio"][name] = result
     return out
 
 
@@ -96,8 +95,9 @@ def loop_physics_ratio(backend: str = "mujoco", duration: float = 3.0, runs: int
 
     Returns:
         ``{"ratio": median over runs, "runs": [{"loop_s_per_sim_s", "raw_1000_steps_s", "ratio",
-        "layers_per_sim_s": {layer: s of compute per simulated s}}], "backend", "scenario",
-        "duration_s"}``.
+        "layers_per_sim_s": {layer: s of compute per simulated s}, "closed_loop": {"realtime_factor",
+        "timing_ms", "timing"}}], "median_run": index of the run closest to the median, "backend",
+        "scenario", "duration_s"}``.
     """
     from flatslip.core.api import load_robot, load_scenario, run_scenario
 
@@ -107,16 +107,25 @@ def loop_physics_ratio(backend: str = "mujoco", duration: float = 3.0, runs: int
     for _ in range(runs):
         _, metrics, _ = run_scenario(scenario, {"backend": backend}, plots=False, model=robot)
         raw = raw_physics_time({"backend": backend}, robot)
-        rows.append(ratio_row(metrics["wall_time_s"], metrics["duration_s"], metrics["timing"], raw))
-    return {"backend": backend, "scenario": scenario.name, "duration_s": duration,
-            "ratio": float(np.median([r["ratio"] for r in rows])), "runs": rows}
+        row = ratio_row(metrics["wall_time_s"], metrics["duration_s"], metrics["timing"], raw)
+        row["closed_loop"] = {
+            "realtime_factor": metrics["realtime_factor"],
+            "timing_ms": metrics["timing_ms"],
+            "timing": metrics.get("timing"),  # per layer, with deadline misses (flatslip.core.runtime.telemetry)
+        }
+        rows.append(row)
+    ratios = [r["ratio"] for r in rows]
+    median = float(np.median(ratios))
+    return {"backend": backend, "scenario": scenario.name, "duration_s": duration, "ratio": median, "runs": rows,
+            "median_run": min(range(len(rows)), key=lambda i: abs(ratios[i] - median))}
 
 
 def ratio_summary(result: dict) -> str:
     """The loop/physics ratio and each layer's share of it, as a markdown table (the layers of
     the run whose ratio is the median)."""
     raw = float(np.median([r["raw_1000_steps_s"] for r in result["runs"]]))
-    best = min(result["runs"], key=lambda r: abs(r["ratio"] - result["ratio"]))
+    best = result["runs"][result["median_run"]] if "median_run" in result else min(
+        result["runs"], key=lambda r: abs(r["ratio"] - result["ratio"]))
     lines = [f"loop/physics ratio ({result['backend']}, {result.get('scenario', 'fixed-speed')}, "
              f"{result['duration_s']:g} s, median of {len(result['runs'])}): {result['ratio']:.1f}  "
              f"(1000 raw steps: {1e3 * raw:.1f} ms; runs: " + ", ".join(f"{r['ratio']:.1f}" for r in result["runs"]) + ")",
@@ -153,7 +162,9 @@ def summary(results: dict) -> str:
         ratios.append(f"PyBullet step / MuJoCo step: {b['pybullet']['step_median_us'] / b['mujoco']['step_median_us']:.2f}")
     ratios.append(f"placo_dynamics tick / tsc_qp tick: "
                   f"{w['placo_dynamics']['tick']['median_us'] / w['tsc_qp']['tick']['median_us']:.2f}")
-    head = "\n\n".join(ratio_summary(r) for r in results.get("loop_physics_ratio", {}).values())
+    # MuJoCo's ratio first: it is the headline figure (issue 15), the others follow.
+    ratio_results = sorted(results.get("loop_physics_ratio", {}).values(), key=lambda r: r["backend"] != "mujoco")
+    head = "\n\n".join(ratio_summary(r) for r in ratio_results)
     return (head + "\n\n" if head else "") + "\n".join(lines) + "\n\nSame-run ratios: " + "; ".join(ratios)
 
 
