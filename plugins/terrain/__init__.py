@@ -1,1 +1,1 @@
-"""flatslip plugins.terrain: terrain providers."""
+"""flatslip plugins.terrain: terrain providers, one module each (``blind``: ``none``; ``known_map``: ``map``)."""
