@@ -207,6 +207,46 @@ def test_html_holds_the_robot_and_its_animation(html_file, log):
     assert "<title>a &lt;test&gt; run</title>" in html
 
 
+def test_html_draws_the_logs_terrain(tmp_path, log):
+    """A log with a terrain: its boxes (what the backends simulate) are in the scene, at the
+    heights the [terrain] table gives, the friction patch in its own colour; the floor plate
+    lies under them. A log without one has no terrain node (the fixture's)."""
+    from flatslip.core.terrain import floor_height, terrain_boxes, terrain_from_dict
+
+    terrain = terrain_from_dict({"steps": [{"x": 1.0, "height": 0.05}, {"x": 2.0, "height": -0.05}],
+                                 "friction_patches": [{"x_min": 2.5, "x_max": 3.0, "y_min": -0.5, "y_max": 0.5,
+                                                       "mu": 0.3}]})
+    page = R.write_html({**log, "terrain_json": np.array(terrain.to_json())}, tmp_path / "terrain.html", fps=20)
+    commands = _html_commands(page.read_text())
+    objects = {c["path"]: c for c in commands if c["type"] == "set_object" and "/flatslip/terrain/" in c["path"]}
+    poses = {c["path"]: np.array(c["matrix"]).reshape(4, 4).T for c in commands
+             if c["type"] == "set_transform" and "/flatslip/terrain/" in c["path"]}
+    assert len(objects) == len(poses) == len(terrain_boxes(terrain)) > 3
+    tops = []
+    for path, c in objects.items():
+        geometry = c["object"]["geometries"][0]
+        assert geometry["type"] == "BoxGeometry"
+        T = poses[path]
+        half = np.array([geometry["width"], geometry["height"], geometry["depth"]]) / 2
+        top = T[:3, 3] + T[:3, :3] @ np.array([0.0, 0.0, half[2]])  # centre of the top face
+        color = c["object"]["materials"][0]["color"]
+        tops.append((top, half, color))
+    # On the step (1 <= x < 2) the top is 0.05 m up; before and after it, z = 0.
+    on_step = [z for (x, _, z), half, _ in tops if x - half[0] >= 1.0 - 1e-9 and x + half[0] <= 2.0 + 1e-9]
+    assert on_step and np.allclose(on_step, 0.05, atol=1e-9)
+    level = [z for (x, _, z), half, _ in tops if x + half[0] <= 1.0 + 1e-9 or x - half[0] >= 2.0 - 1e-9]
+    assert level and np.allclose(level, 0.0, atol=1e-9)
+    colours = {col for (x, y, _), _, col in tops if 2.5 <= x <= 3.0 and abs(y) < 0.5}
+    others = {col for (x, y, _), _, col in tops if not (2.5 <= x <= 3.0)}
+    assert len(colours) == 1 and colours.isdisjoint(others)
+    plate = next(np.array(c["matrix"]).reshape(4, 4).T for c in commands
+                 if c["type"] == "set_transform" and c["path"].endswith("/flatslip/floor/plate"))
+    assert plate[2, 3] == pytest.approx(floor_height(terrain) - 0.0012)
+    # No terrain, no terrain node.
+    flat = _html_commands(R.write_html(log, tmp_path / "flat.html", fps=20).read_text())
+    assert not any("/flatslip/terrain" in c.get("path", "") for c in flat)
+
+
 def test_html_is_self_contained(html_file):
     html = html_file.read_text()
     assert "MeshCat.Viewer" in html and len(html) > 500_000  # the viewer's code is inlined

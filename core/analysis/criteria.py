@@ -55,6 +55,15 @@ Lateral speed, yaw rate and heading commands (issue 16), for every scenario that
   commanded heading is its integral and has no steps: the error counts from 1 s on;
 * **turn** (``yaw_rate`` given): the base turned through the commanded angle, within
   :data:`HEADING_TOL`; a command that turns through 2π or more is a full circle.
+* **path** (a commanded path without corners: no step of a step-interpolated heading or
+  lateral speed, :func:`path_corners`): at every sample the CoM within :data:`PATH_TOL`
+  horizontally of the commanded path, the commands integrated in the world from the CoM's
+  start (:func:`~flatslip.core.analysis.metrics.path_offset`, as the top view draws it). The
+  controller tracks velocities, not positions: the offset a corner leaves (the robot turns
+  through a heading step at up to 1 rad/s and settles a lateral step in about a second, so it
+  ends up parallel to the new line, not on it) stays for the rest of the run, so a path with
+  corners is judged by the heading and lateral criteria alone (its offset is still reported,
+  ``path_error_max_m`` in metrics.json).
 """
 
 from __future__ import annotations
@@ -98,6 +107,8 @@ RECOVERY_APEX_TOL: float = 0.03
 COMMAND_SETTLE_TIME: float = 1.5
 #: Largest |base yaw - commanded heading|, rad, once settled (issue 16).
 HEADING_TOL: float = 0.1
+#: Largest horizontal distance of the CoM from a commanded path without corners, m (issue 16).
+PATH_TOL: float = 0.1
 
 
 def command_arrays(scenario, t) -> dict[str, np.ndarray]:
@@ -107,6 +118,13 @@ def command_arrays(scenario, t) -> dict[str, np.ndarray]:
     return {"speed": np.array([c.speed for c in cmds], float),
             "lateral": np.array([c.lateral_speed for c in cmds], float),
             "heading": np.array([c.heading for c in cmds], float)}
+
+
+def scenario_command(scenario, t) -> dict[str, np.ndarray] | None:
+    """:func:`command_arrays` for a scenario with a lateral speed, a yaw rate or a heading;
+    None for straight running along +x (what :mod:`~flatslip.core.analysis.metrics` assumes
+    without a command: the log's ``cmd_vx``)."""
+    return command_arrays(scenario, t) if scenario.lateral_speed is not None or _turns(scenario) else None
 
 
 def base_yaw(log) -> np.ndarray:
@@ -204,7 +222,6 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
     """The criteria of ``scenario`` (a :class:`~flatslip.core.runtime.scenarios.Scenario`) on
     ``log`` (module docstring)."""
     out = [Criterion("no fall", not fell, bool(fell), "fell == false")]
-    phases = M.flight_phases(log)
     t = np.asarray(log["t"], float)
     t_end = float(t[-1]) if t.size else 0.0
     pushes = np.asarray(log.get("pushes", np.zeros((0, 4))), float).reshape(-1, 4)
@@ -213,6 +230,9 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
     forward = None
     if scenario.lateral_speed is not None or _turns(scenario):
         commanded = command_arrays(scenario, t)
+    # In the commanded heading frame (the recovery criterion's speeds too), apex above the ground.
+    phases = M.flight_phases(log, command=commanded)
+    if commanded is not None:
         components = flight_components(log, phases, commanded["heading"])
         forward = [c[0] for c in components]
     tracking = _tracking(scenario, phases, [float(r[0]) for r in pushes], t_end, forward)
@@ -295,7 +315,22 @@ def _command_criteria(scenario, log, phases, components, commanded, t_end: float
             out.append(Criterion(f"turned through the commanded {turned_cmd:.2f} rad{circle}",
                                  bool(abs(turned - turned_cmd) < HEADING_TOL), _num(turned), f"{turned_cmd:.2f} ± "
                                  f"{HEADING_TOL} rad"))
+    if t.size and not path_corners(scenario):
+        d = M.path_offset(log, commanded)
+        worst = float(np.max(np.abs(d)))
+        out.append(Criterion("distance from the commanded path", bool(worst < PATH_TOL), _num(worst),
+                             f"< {PATH_TOL} m"))
     return out
+
+
+def path_corners(scenario) -> list[float]:
+    """Times, s, at which the commanded path turns a corner: steps of a step-interpolated
+    heading or lateral-speed schedule (module docstring, "path")."""
+    out = []
+    for schedule in (scenario.heading, scenario.lateral_speed):
+        if schedule is not None and schedule.interpolation == "step":
+            out += schedule.change_times()
+    return sorted(out)
 
 
 def passed(criteria: list[Criterion]) -> bool:

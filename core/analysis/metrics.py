@@ -11,9 +11,23 @@ Definitions (issues "convex MPC" and "closed-loop running"):
   ``min_flight`` long (default 30 ms: shorter gaps are touchdown bounces, not flights).
 * A **stance** is a maximal interval with a foot in contact; contact gaps shorter than
   ``min_flight`` are bridged (bounces), so a bouncing touchdown counts as one stance.
+* The **forward speed** of a flight is its mean CoM velocity along the *commanded* heading
+  e(ψ) = (cos ψ, sin ψ, 0) (issue 16; ψ = 0 for the paper's runs: v_x), its **lateral speed**
+  the mean along n(ψ) = (−sin ψ, cos ψ, 0). In world axes a flight of a circle would be judged
+  against a command it is not asked to follow (0.36 m/s "error" on a correct circle).
+* The **apex** of a flight is the CoM height, at the flight's highest CoM point, above the
+  ground under the CoM there (the log's terrain, ``terrain_json``; z = 0 without one): the
+  commanded apex is a height above the ground, and over a slope or after a step the world
+  height is not (on 5° slopes the world-axis apex error read 0.050 m for 0.01 m above the
+  ground). The highest point (zero vertical velocity) rather than the largest clearance: a
+  flight that crosses a step down would otherwise gain the step's height in its last part.
 * ``flight_vx_error_mps``: mean over the flight phases whose midpoint lies in the last
-  ``window`` seconds (5 s) of |mean forward CoM speed over the flight − command at that flight|.
-* ``apex_error_m``: likewise with |max CoM height over the flight − commanded apex|.
+  ``window`` seconds (5 s) of |forward speed of the flight − command at that flight|;
+  ``flight_lateral_error_mps`` likewise with the lateral speed and command.
+* ``apex_error_m``: likewise with |flight apex − commanded apex|.
+* ``path_error_*`` (:func:`path_error`): the CoM's horizontal distance from the commanded
+  path, ∫ (v e(ψ) + v_lat n(ψ)) dt from the CoM's start (:func:`commanded_path`, what the top
+  view draws), signed positive to the left of the path's direction.
 * ``fell``: CoM below 0.2 m or base tilt above 45° at any sample (or as the runner says).
 """
 
@@ -35,9 +49,11 @@ class FlightPhase:
 
     Attributes:
         t_start, t_end: Its bounds in s.
-        mean_vx: Mean forward CoM speed over it, m/s.
-        apex: Highest CoM height in it, m.
+        mean_vx: Mean forward CoM speed over it (along the commanded heading), m/s.
+        apex: CoM height above the ground under it at its highest point, m (module docstring).
         cmd_vx: Mean commanded speed over it, m/s.
+        mean_lateral: Mean CoM velocity across the commanded heading (left positive), m/s.
+        cmd_lateral: Mean commanded lateral speed over it, m/s.
     """
 
     t_start: float
@@ -45,6 +61,8 @@ class FlightPhase:
     mean_vx: float
     apex: float
     cmd_vx: float
+    mean_lateral: float = 0.0
+    cmd_lateral: float = 0.0
 
     @property
     def t_mid(self) -> float:
@@ -83,16 +101,51 @@ def _check_log(log) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return t, pos, vel, contact
 
 
-def flight_phases(log, min_flight: float = 0.03) -> list[FlightPhase]:
-    """The run's flight phases, in time order (definitions in the module docstring)."""
+def _check_command(command, T: int) -> dict[str, np.ndarray] | None:
+    if command is None:
+        return None
+    try:
+        out = {k: np.broadcast_to(np.asarray(command[k], float), (T,)) for k in ("speed", "lateral", "heading")}
+    except KeyError as exc:
+        raise InvalidInputError(f"command is missing the array {exc.args[0]!r}; needs speed, lateral, heading "
+                                f"(each (T,), at the log times)") from None
+    except ValueError:
+        shapes = {k: np.shape(command[k]) for k in ("speed", "lateral", "heading")}
+        raise InvalidInputError(f"command arrays must have shape ({T},) (one per log sample), got {shapes}") from None
+    return out
+
+
+def flight_phases(log, min_flight: float = 0.03, command: dict | None = None) -> list[FlightPhase]:
+    """The run's flight phases, in time order (definitions in the module docstring).
+
+    Args:
+        log: The run's arrays (module docstring); with ``terrain_json`` the apex is measured
+            above that ground.
+        min_flight: Shortest contact-free interval counted as a flight, s.
+        command: The commands at the log times, ``speed``, ``lateral`` (m/s) and ``heading``
+            (rad), each (T,) (:func:`flatslip.core.analysis.criteria.command_arrays`); None:
+            straight ahead along +x (heading 0, no lateral command), the speed from ``cmd_vx``.
+    """
+    from flatslip.core.terrain import TerrainHeightMap, terrain_of_log
+
     t, pos, vel, contact = _check_log(log)
     cmd = np.asarray(log.get("cmd_vx", np.full(t.shape, np.nan)), float)
+    command = _check_command(command, t.shape[0])
+    if command is None:
+        fwd, lat, cmd_lat = vel[:, 0], vel[:, 1], np.zeros(t.shape)
+    else:
+        c, s = np.cos(command["heading"]), np.sin(command["heading"])
+        fwd, lat, cmd_lat = vel[:, 0] * c + vel[:, 1] * s, -vel[:, 0] * s + vel[:, 1] * c, command["lateral"]
+    terrain = terrain_of_log(log)
+    ground = None if terrain is None else TerrainHeightMap(terrain)
     out = []
     for i, j in _intervals(~contact.any(axis=1)):
         if j - i < 2 or t[j - 1] - t[i] < min_flight:
             continue
-        out.append(FlightPhase(float(t[i]), float(t[j - 1]), float(vel[i:j, 0].mean()), float(pos[i:j, 2].max()),
-                               float(np.mean(cmd[i:j]))))
+        top = i + int(np.argmax(pos[i:j, 2]))
+        apex = pos[top, 2] if ground is None else pos[top, 2] - float(ground.height(pos[top, 0], pos[top, 1]))
+        out.append(FlightPhase(float(t[i]), float(t[j - 1]), float(fwd[i:j].mean()), float(apex),
+                               float(np.mean(cmd[i:j])), float(lat[i:j].mean()), float(np.mean(cmd_lat[i:j]))))
     return out
 
 
@@ -126,6 +179,11 @@ def speed_error(phases: list[FlightPhase]) -> float:
     return float(np.mean([abs(p.mean_vx - p.cmd_vx) for p in phases])) if phases else float("nan")
 
 
+def lateral_speed_error(phases: list[FlightPhase]) -> float:
+    """Mean |flight lateral speed − lateral command| in m/s (nan without flights)."""
+    return float(np.mean([abs(p.mean_lateral - p.cmd_lateral) for p in phases])) if phases else float("nan")
+
+
 def apex_error(phases: list[FlightPhase], apex: float) -> float:
     """Mean |flight apex − commanded apex| in m (nan without flights)."""
     return float(np.mean([abs(p.apex - apex) for p in phases])) if phases else float("nan")
@@ -148,6 +206,116 @@ def recovery_time(phases: list[FlightPhase], t_from: float, apex: float, tol_vx:
         if all(abs(q.mean_vx - q.cmd_vx) <= tol_vx and abs(q.apex - apex) <= tol_apex for q in after[k:]):
             return p.t_end - t_from
     return float("inf")
+
+
+def commanded_path(t: np.ndarray, speed: np.ndarray, lateral: np.ndarray, heading: np.ndarray,
+                   start: np.ndarray) -> np.ndarray:
+    """The path the commands describe: ∫ (v e(ψ) + v_lat n(ψ)) dt from ``start``.
+
+    Args:
+        t: Times, s, (T,).
+        speed, lateral: Commanded forward and lateral speeds at ``t``, m/s, (T,) each.
+        heading: Commanded heading at ``t``, rad, (T,); e = (cos ψ, sin ψ), n = (-sin ψ, cos ψ).
+        start: Horizontal start point (x, y), m, (2,).
+
+    Returns:
+        Horizontal positions, m, (T, 2) (trapezoidal integration).
+    """
+    t = np.asarray(t, float)
+    c, s = np.cos(heading), np.sin(heading)
+    vel = np.stack([speed * c - lateral * s, speed * s + lateral * c], axis=1)
+    steps = 0.5 * (vel[1:] + vel[:-1]) * np.diff(t)[:, None]
+    return np.asarray(start, float)[None, :] + np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+
+
+def straight_command(log) -> dict[str, np.ndarray] | None:
+    """The commands of a run without lateral speed, yaw rate or heading, from the log alone:
+    ``cmd_vx`` along +x (None when the log has no ``cmd_vx``)."""
+    if "cmd_vx" not in log:
+        return None
+    speed = np.asarray(log["cmd_vx"], float)
+    return {"speed": speed, "lateral": np.zeros_like(speed), "heading": np.zeros_like(speed)}
+
+
+#: Half-width of the stretch of the commanded path searched for the point nearest to the CoM, s.
+PATH_WINDOW: float = 3.0
+
+
+def path_offset(log, command: dict | None = None) -> np.ndarray:
+    """The CoM's signed horizontal distance from the commanded path at every sample, m, (T,).
+
+    The commanded path is :func:`commanded_path` from the CoM's first logged position (the run
+    starts at the commanded heading and velocities, ``session.initial_state``), as the top view
+    draws it. The distance at time t is to the nearest point of the stretch of the path
+    commanded within :data:`PATH_WINDOW` (3 s) of t (a polyline with a vertex per log sample):
+    the part the robot should be on, not a
+    part that comes back near it (the end of a full circle crosses its start; a full turn
+    takes at least 2π s at the largest yaw rate, 1 rad/s). Positive when the CoM is to the left
+    of the path's direction there; where the path does not move (a zero speed command) the
+    distance is unsigned.
+
+    Args:
+        log: The run's arrays (``t``, ``com_pos``; ``cmd_vx`` when ``command`` is None).
+        command: ``speed``, ``lateral``, ``heading`` at the log times, each (T,) (as
+            :func:`flatslip.core.analysis.criteria.command_arrays` gives); None: straight ahead
+            at ``cmd_vx`` (:func:`straight_command`).
+
+    Raises:
+        InvalidInputError: Without ``command``, a log without ``cmd_vx``; arrays of wrong shapes.
+    """
+    t, pos, _, _ = _check_log(log)
+    if command is None:
+        command = straight_command(log)
+        if command is None:
+            raise InvalidInputError("path_offset: the log has no 'cmd_vx' and no command was given")
+    command = _check_command(command, t.shape[0])
+    if not t.size:
+        return np.zeros(0)
+    p = pos[:, :2]
+    ref = commanded_path(t, command["speed"], command["lateral"], command["heading"], p[0])
+    lo = np.searchsorted(t, t - PATH_WINDOW, side="left")
+    hi = np.searchsorted(t, t + PATH_WINDOW, side="right")
+    # Coarse first: the nearest of every ``stride``-th vertex (20 ms of path, 12 mm at 0.6 m/s)
+    # in the window, then the exact distance to the segments within a stride of it.
+    stride = max(1, int(round(0.02 / max(float(np.median(np.diff(t))) if t.size > 1 else 0.02, 1e-6))))
+    coarse = np.arange(0, len(ref), stride)
+    k = np.empty(len(p), dtype=int)
+    for i0 in range(0, len(p), 512):
+        i1 = min(i0 + 512, len(p))
+        j = coarse[(coarse >= lo[i0] - stride) & (coarse < hi[i1 - 1] + stride)]
+        d2 = np.sum((p[i0:i1, None, :] - ref[None, j, :]) ** 2, axis=2)
+        outside = (j[None, :] < lo[i0:i1, None] - stride) | (j[None, :] >= hi[i0:i1, None] + stride)
+        k[i0:i1] = j[np.argmin(np.where(outside, np.inf, d2), axis=1)]
+    best = np.full(len(p), np.inf)
+    side = np.zeros(len(p))
+    for shift in range(-stride, stride + 1):
+        a_idx = np.clip(k + shift, lo, np.maximum(hi - 1, lo))
+        a, b = ref[a_idx], ref[np.minimum(a_idx + 1, np.maximum(hi - 1, lo))]
+        ab = b - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        u = np.where(length2 > 0, np.einsum("ij,ij->i", p - a, ab) / np.where(length2 > 0, length2, 1.0), 0.0)
+        q = a + np.clip(u, 0.0, 1.0)[:, None] * ab
+        d = np.linalg.norm(p - q, axis=1)
+        cross = ab[:, 0] * (p - q)[:, 1] - ab[:, 1] * (p - q)[:, 0]
+        closer = d < best
+        best = np.where(closer, d, best)
+        side = np.where(closer & (length2 > 0), np.sign(cross), np.where(closer, 0.0, side))
+    return np.where(side == 0.0, best, side * best)
+
+
+def path_error(log, command: dict | None = None, window: float = 5.0) -> dict:
+    """The distance from the commanded path (:func:`path_offset`) summed up, m.
+
+    Returns:
+        ``path_error_max_m``: largest |offset| over the run; ``path_error_mean_m``: mean signed
+        offset over the last ``window`` s (positive: left of the path, inside a left turn).
+    """
+    d = path_offset(log, command)
+    t = np.asarray(log["t"], float)
+    if not d.size:
+        return {"path_error_max_m": None, "path_error_mean_m": None}
+    last = t >= t[-1] - window
+    return {"path_error_max_m": float(np.max(np.abs(d))), "path_error_mean_m": float(np.mean(d[last]))}
 
 
 def fall_time(log) -> float | None:
@@ -315,7 +483,7 @@ def estimation_error(log, robot=None) -> dict:
 
 def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = None,
                     fall_time_s: float | None = None, min_flight: float = 0.03, robot=None,
-                    estimation: bool = True) -> dict:
+                    estimation: bool = True, command: dict | None = None) -> dict:
     """The metrics of a run (see the module docstring).
 
     Args:
@@ -328,19 +496,25 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
             (default: the built-in biped).
         estimation: Include ``estimation_error`` when the log has the ``est_*`` arrays (False
             skips its pinocchio pass over the log, ~40 ms per simulated second).
+        command: The scenario's commands at the log times (``speed``, ``lateral``, ``heading``,
+            each (T,), :func:`flatslip.core.analysis.criteria.command_arrays`); the speed errors
+            are taken in its heading frame and the path from it. None: straight ahead along +x
+            at the log's ``cmd_vx``.
 
     Returns:
         A JSON-friendly dict with ``fell``, ``fall_time_s``, ``n_stances``, ``n_flights``,
-        ``alternating``, ``flight_vx_error_mps``, ``apex_error_m``, ``max_lateral_drift_m``,
-        ``max_yaw_drift_rad`` (null without ``base_quat``), ``duration_s``, and, when the log
-        has the ``est_*`` arrays, ``estimation_error`` (:func:`estimation_error`).
+        ``alternating``, ``flight_vx_error_mps``, ``flight_lateral_error_mps``,
+        ``apex_error_m``, ``path_error_max_m``, ``path_error_mean_m`` (:func:`path_error`; null
+        without ``cmd_vx`` or ``command``), ``max_lateral_drift_m``, ``max_yaw_drift_rad``
+        (null without ``base_quat``), ``duration_s``, and, when the log has the ``est_*``
+        arrays, ``estimation_error`` (:func:`estimation_error`).
     """
     t, pos, _, _ = _check_log(log)
     if fall_time_s is None and fell is None:
         fall_time_s = fall_time(log)
     if fell is None:
         fell = fall_time_s is not None
-    phases = flight_phases(log, min_flight)
+    phases = flight_phases(log, min_flight, command)
     st = stances(log, min_flight)
     t_end = float(t[-1]) if t.size else 0.0
     last = in_window(phases, t_end - window, t_end)
@@ -360,10 +534,16 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
         "n_flights": len(phases),
         "alternating": alternates(st),
         "flight_vx_error_mps": clean(speed_error(last)),
+        "flight_lateral_error_mps": clean(lateral_speed_error(last)),
         "apex_error_m": clean(apex_error(last, apex)),
         "max_lateral_drift_m": float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else 0.0,
         "max_yaw_drift_rad": yaw_drift,
     }
+    if command is not None or "cmd_vx" in log:
+        out.update(path_error(log, command, window) if t.size else {"path_error_max_m": None,
+                                                                    "path_error_mean_m": None})
+    else:
+        out.update({"path_error_max_m": None, "path_error_mean_m": None})
     if estimation and has_estimates(log) and "base_omega" in log and "q" in log:
         out["estimation_error"] = estimation_error(log, robot)
     return out

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flatslip.core.analysis.metrics import commanded_path, path_offset
 from flatslip.core.runtime.outputs import pyplot
 
 
@@ -146,35 +147,21 @@ def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
     return path
 
 
-def commanded_path(t: np.ndarray, speed: np.ndarray, lateral: np.ndarray, heading: np.ndarray,
-                   start: np.ndarray) -> np.ndarray:
-    """The path the commands describe: ∫ (v e(ψ) + v_lat n(ψ)) dt from ``start``.
-
-    Args:
-        t: Times, s, (T,).
-        speed, lateral: Commanded forward and lateral speeds at ``t``, m/s, (T,) each.
-        heading: Commanded heading at ``t``, rad, (T,); e = (cos ψ, sin ψ), n = (-sin ψ, cos ψ).
-        start: Horizontal start point (x, y), m, (2,).
-
-    Returns:
-        Horizontal positions, m, (T, 2) (trapezoidal integration).
-    """
-    t = np.asarray(t, float)
-    c, s = np.cos(heading), np.sin(heading)
-    vel = np.stack([speed * c - lateral * s, speed * s + lateral * c], axis=1)
-    steps = 0.5 * (vel[1:] + vel[:-1]) * np.diff(t)[:, None]
-    return np.asarray(start, float)[None, :] + np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
-
-
 def plot_top_view(log: dict, path: Path, command: dict | None = None, title: str = "") -> Path:
     """Top view: the CoM path, the footholds (where each foot touched down, from the simulator's
     contact flags and foot positions) and, with ``command``, the commanded path from the CoM's
     start (:func:`commanded_path`; ``command`` holds ``speed``, ``lateral`` and ``heading``
-    arrays at the log times, as :func:`flatslip.core.analysis.criteria.command_arrays` gives)."""
+    arrays at the log times, as :func:`flatslip.core.analysis.criteria.command_arrays` gives).
+
+    With ``command``, a panel below shows the CoM's signed distance from the commanded path
+    against time (:func:`~flatslip.core.analysis.metrics.path_offset`, positive to the left of
+    the path), and the top view marks where it is largest."""
     plt = pyplot()
     t, com = np.asarray(log["t"], float), np.asarray(log["com_pos"], float)
-    fig, ax = plt.subplots(figsize=(7, 6))
-    if command is not None:
+    if command is None:
+        fig, ax = plt.subplots(figsize=(7, 6))
+    else:
+        fig, (ax, ax_d) = plt.subplots(2, 1, figsize=(7, 8), gridspec_kw={"height_ratios": [3, 1]})
         ref = commanded_path(t, command["speed"], command["lateral"], command["heading"], com[0, :2])
         ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="commanded path")
     ax.plot(com[:, 0], com[:, 1], lw=1.2, label="CoM")
@@ -183,6 +170,16 @@ def plot_top_view(log: dict, path: Path, command: dict | None = None, title: str
     for foot, (name, marker) in enumerate((("left", "o"), ("right", "s"))):
         onset = np.flatnonzero(contact[1:, foot] & ~contact[:-1, foot]) + 1
         ax.plot(feet[onset, foot, 0], feet[onset, foot, 1], marker, ms=4, ls="none", label=f"{name} footholds")
+    if command is not None:
+        d = path_offset(log, command)
+        k = int(np.argmax(np.abs(d)))
+        ax.plot(com[k, 0], com[k, 1], "rx", ms=9, mew=2,
+                label=f"farthest from the commanded path: {abs(d[k]):.3f} m at {t[k]:.1f} s")
+        ax_d.axhline(0.0, color="k", ls="--", lw=1)
+        ax_d.plot(t, 100.0 * d, lw=1)
+        ax_d.plot(t[k], 100.0 * d[k], "rx", ms=8, mew=2)
+        ax_d.set_xlabel("t [s]")
+        ax_d.set_ylabel("from the path [cm]\n(+ left of it)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -30,7 +30,10 @@ as base64 msgpack commands. It needs no network (measured: the only URL in meshc
 is never fetched). meshcat builds the page in a server subprocess on 127.0.0.1 (ZeroMQ and
 Tornado on free local ports); this module starts it and kills it when the page is written.
 meshcat's cylinders lie along their local y axis and MuJoCo's along z: each cylinder carries
-a fixed +90° rotation about x.
+a fixed +90° rotation about x. A log with a terrain (``terrain_json``) gets its boxes
+(:func:`~flatslip.core.terrain.terrain_boxes`, what the backends simulate and the video
+draws) as static boxes under ``/flatslip/terrain``, the floor plate lowered under them; the
+live viewer draws them too.
 """
 
 from __future__ import annotations
@@ -419,6 +422,11 @@ def write_html(run_dir_or_log, path, fps: float = VIDEO_FPS, speed: float = 1.0,
     if path.suffix.lower() not in (".html", ".htm"):
         raise InvalidInputError(f"replay: the HTML file must end in .html, got {str(path)!r}")
     log = load_log(run_dir_or_log)
+    from flatslip.core.terrain import floor_height, terrain_boxes, terrain_of_log
+
+    terrain = terrain_of_log(log)
+    # The run's ground as the backends built it (the video draws the same boxes).
+    boxes = terrain_boxes(terrain) if terrain is not None else []
     pose = PoseModel(robot)
     geoms = []
     for g in pose.visual_geoms():
@@ -444,7 +452,8 @@ def write_html(run_dir_or_log, path, fps: float = VIDEO_FPS, speed: float = 1.0,
             node = robot_node[f"geom{k:02d}"]
             node.set_object(shape, material)
             node.set_transform(_geom_transform(pose.d, g, fix))
-        _floor(world["floor"], follow)
+        _floor(world["floor"], follow, z=floor_height(terrain) if boxes else 0.0)
+        _terrain(world["terrain"], boxes)
         # The camera sits under meshcat's y-up "rotated" node: (x, y, z) there is (x, -z, y) in
         # the world, so this is 1.8 m to the robot's left and 0.45 m up, a side view.
         vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 0.45, -1.8])
@@ -462,28 +471,47 @@ def write_html(run_dir_or_log, path, fps: float = VIDEO_FPS, speed: float = 1.0,
     if title:
         html = html.replace("<title>MeshCat</title>", f"<title>{_html_escape(title)}</title>", 1)
     meta = {"generator": "flatslip replay", "samples": int(len(log["t"])), "frames": int(len(idx)), "fps": fps,
-            "speed": speed, "t0": float(log["t"][0]), "t1": float(log["t"][-1]), "geoms": len(geoms)}
+            "speed": speed, "t0": float(log["t"][0]), "t1": float(log["t"][-1]), "geoms": len(geoms),
+            "terrain_boxes": len(boxes)}
     html = html.replace("</head>", f"<meta name=\"flatslip-replay\" content='{json.dumps(meta)}'></head>", 1)
     path.write_text(html, encoding="utf-8")
     return path
 
 
-def _floor(node, follow: np.ndarray, spacing: float = 0.5, margin: float = 3.0) -> None:
-    """A floor plate with a stripe every ``spacing`` m across and along the run's extent."""
+def _floor(node, follow: np.ndarray, spacing: float = 0.5, margin: float = 3.0, z: float = 0.0) -> None:
+    """A floor plate at height ``z`` m with a stripe every ``spacing`` m across and along the
+    run's extent."""
     import meshcat.geometry as mg
 
     lo = np.floor((follow[:, :2].min(axis=0) - margin) / spacing) * spacing
     hi = np.ceil((follow[:, :2].max(axis=0) + margin) / spacing) * spacing
     centre, extent = 0.5 * (lo + hi), hi - lo
     node["plate"].set_object(mg.Box([extent[0], extent[1], 0.002]), mg.MeshLambertMaterial(color=0x5f6b78))
-    node["plate"].set_transform(_translation(centre[0], centre[1], -0.0012))
+    node["plate"].set_transform(_translation(centre[0], centre[1], z - 0.0012))
     line = mg.MeshLambertMaterial(color=0xb8c2cc)
     for k, x in enumerate(np.arange(lo[0], hi[0] + 1e-9, spacing)):
         node[f"x{k:03d}"].set_object(mg.Box([0.01, extent[1], 0.001]), line)
-        node[f"x{k:03d}"].set_transform(_translation(x, centre[1], 0.0))
+        node[f"x{k:03d}"].set_transform(_translation(x, centre[1], z))
     for k, y in enumerate(np.arange(lo[1], hi[1] + 1e-9, spacing)):
         node[f"y{k:03d}"].set_object(mg.Box([extent[0], 0.01, 0.001]), line)
-        node[f"y{k:03d}"].set_transform(_translation(centre[0], y, 0.0))
+        node[f"y{k:03d}"].set_transform(_translation(centre[0], y, z))
+
+
+def _terrain(node, boxes) -> None:
+    """Terrain boxes (:class:`~flatslip.core.terrain.TerrainBox`) as meshcat boxes, coloured as
+    in the video (friction patches blue)."""
+    import meshcat.geometry as mg
+
+    from flatslip.core.conventions import quat_to_matrix
+
+    ground = mg.MeshLambertMaterial(color=0x8c8073)
+    patch = mg.MeshLambertMaterial(color=0x5973b3)
+    for k, box in enumerate(boxes):
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(box.quat)
+        T[:3, 3] = box.center
+        node[f"box{k:04d}"].set_object(mg.Box(list(2.0 * box.half_size)), ground if box.mu is None else patch)
+        node[f"box{k:04d}"].set_transform(T)
 
 
 def _translation(x: float, y: float, z: float) -> np.ndarray:
@@ -527,7 +555,9 @@ def view_log(run_dir_or_log, speed: float = 1.0, robot=None, loop: bool = False,
     import mujoco.viewer
 
     log = load_log(run_dir_or_log)
-    pose = PoseModel(robot)
+    from flatslip.core.terrain import terrain_of_log
+
+    pose = PoseModel(robot, terrain=terrain_of_log(log))
     threads_before = set(threading.enumerate())
     try:
         viewer = mujoco.viewer.launch_passive(pose.m, pose.d, show_left_ui=False, show_right_ui=False)

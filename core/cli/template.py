@@ -112,7 +112,10 @@ def run_template(args: argparse.Namespace) -> int:
                      "plugins": dict(names), "plugin_options": options,
                      "error": error}
     if result is not None:
-        metrics.update(compute_metrics(result.log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time))
+        from flatslip.core.analysis.criteria import scenario_command
+
+        metrics.update(compute_metrics(result.log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time,
+                                       command=scenario_command(scenario, result.log["t"])))
         sim_time = float(result.log["t"][-1]) if result.log["t"].size else 0.0
         metrics["realtime_factor"] = sim_time / result.wall_time if result.wall_time > 0 else None
         metrics["wall_time_s"] = result.wall_time

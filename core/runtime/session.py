@@ -384,7 +384,7 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
                "plugin_options": info["options"]}
     if len(log["t"]) > 1 and not partial:
         metrics.update(compute_metrics(log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time,
-                                       robot=info["robot"]))
+                                       robot=info["robot"], command=C.scenario_command(scenario, log["t"])))
     elif len(log["t"]) > 1:
         # While the run goes on only what is cheap (the log is the data): the trajectory
         # metrics cost ~0.1 s per flush on a 10 s log, 10 % of the run at one flush per second.
