@@ -71,6 +71,8 @@ def test_vary_syntax_lists_ranges_and_all():
     ("seed=1.5", ["not an integer"]),
     ("impulse", ["NAME=VALUES"]),
     ("impulse=", ["no values"]),
+    ("terrain_provider=lidar", ["terrain_provider='lidar'", "not a registered terrain plugin", "map", "none"]),
+    ("terrain_provider=mapp", ["did you mean 'map'"]),
 ])
 def test_bad_vary_values_are_named_with_what_is_valid(item, words):
     with pytest.raises(InvalidInputError) as exc:
@@ -112,6 +114,34 @@ def test_grid_runs_and_ids():
     assert [r["run_id"] for r in runs] == [r["run_id"] for r in again]
     other = SweepSpec(SCENARIO.with_overrides(duration=2.6), REF, ("mujoco",), parse_vary(VARY)).runs()
     assert not {r["run_id"] for r in other} & {r["run_id"] for r in runs}
+
+
+def test_terrain_provider_axis_chooses_the_runs_terrain_plugin(monkeypatch):
+    """``terrain_provider`` gives each run its ``terrain`` plugin (blind or the map), enters the
+    run id only when varied, and a run without it keeps the id it had before the axis existed."""
+    import flatslip.core.analysis.sweep as S
+    from flatslip.core.runtime import session
+
+    assert parse_vary(["terrain_provider=none,map"])["terrain_provider"] == ["none", "map"]
+    spec = SweepSpec(SCENARIO, REF, ("mujoco",), parse_vary(["step_height=0.03", "terrain_provider=none,map"]))
+    runs = spec.runs()
+    assert [r["params"]["terrain_provider"] for r in runs] == ["none", "map"]
+    assert len({r["run_id"] for r in runs}) == 2
+    plain = S.make_run(SCENARIO, "mujoco", REF[0], {"friction": 0.5})
+    assert plain["run_id"] == S.make_run(SCENARIO, "mujoco", REF[0], {"friction": 0.5, "terrain_provider": None})["run_id"]
+    seen = []
+
+    def fake_run(scenario, names, **kwargs):
+        seen.append((names.get("terrain"), scenario.terrain))
+        raise RuntimeError("not run")
+
+    monkeypatch.setattr(session, "run_scenario", fake_run)
+    for run in runs:
+        assert S.execute_run(run)["status"] == 3  # the fake's failure, stored as a failed run
+    assert [name for name, _ in seen] == ["none", "map"] and all(t is not None for _, t in seen)
+    seen.clear()
+    S.execute_run(plain)
+    assert seen == [(None, None)]  # not varied: the stack's default (DEFAULTS), the scenario's ground
 
 
 def test_random_sample_is_seeded_and_in_range():

@@ -287,7 +287,7 @@ def test_sweep_terrain_axes_build_one_terrain_and_keep_old_run_ids():
     key = {"format": S.RUN_FORMAT, "scenario": sc.as_dict(), "backend": "mujoco",
            "plugins": {k: DEFAULTS[k] for k in S.STACK_KINDS},
            "params": {n: (0.5 if n == "friction" else None) for n in S.AXES
-                      if n not in (*S.TERRAIN_AXES, *S.COMMAND_AXES)}}
+                      if n not in (*S.TERRAIN_AXES, *S.COMMAND_AXES, *S.COMPONENT_AXES)}}
     assert plain["run_id"] == hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     stepped = S.make_run(sc, "mujoco", {}, {"friction": 0.5, "step_height": 0.03})
     assert stepped["run_id"] != plain["run_id"]

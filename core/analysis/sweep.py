@@ -23,38 +23,42 @@ Example (impulse direction x phase on MuJoCo, 4 workers)::
 
 Perturbations (``--vary NAME=VALUES``)
 --------------------------------------
-==================  ==========================================================  ==============
-name                meaning                                                      valid values
-==================  ==========================================================  ==============
-``impulse``         magnitude of one base impulse, N·s (replaces the scenario's   > 0, <= 100
-                    own pushes when swept)
-``direction``       ``forward`` (+x), ``backward`` (-x), ``left`` (+y),          names, ``all``
-                    ``right`` (-y), ``down`` (-z), ``up`` (+z), world frame
-``phase``           gait phase the impulse lands in: ``stance``, ``flight``        names
-                    (by the controller's phase) or ``any`` (at ``push_time``)
-``phase_fraction``  fraction of that phase at which it lands (not with            [0, 1)
-                    ``phase=any``)
-``push_time``       earliest time of the impulse, s (default 1.2)                [0, duration)
-``friction``        ground friction coefficient μ (default: the model's)          (0, 5]
-``payload``         mass added to the base at its origin, kg (default 0)          [-40, 40]
-``sensor_noise``    scale of :meth:`flatslip.core.runtime.sensors.SensorNoise.default`    [0, 100]
-                    (default 1, as ``flatslip run``; 0: noise-free sensors)
-``state_noise``     scale of the noise added to the estimated state (0: none)     [0, 100]
-``delay``           actuation delay, s (rounded to control ticks; default 0)      [0, 0.1]
-``seed``            seed of the run's noise (default ``--seed``)                  integers >= 0
-``step_height``     terrain (issue 16): steps of +h and -h alternating every      (0, 0.5]
-                    metre from x = 1 m, m (replaces the scenario's terrain)
-``roughness``       terrain: rough cells of ±amplitude (0.2 m, seed ``--seed``)   (0, 0.5]
-                    from x = 0.5 m, m
-``slope``           terrain: a ramp of this angle up for 2 m from x = 1 m, 1 m     (0, 30]
-                    level, the same angle down, deg
-``lateral_speed``   constant lateral speed command, m/s (replaces the scenario's) [-0.5, 0.5]
-``yaw_rate``        constant yaw rate command, rad/s (replaces the scenario's     [-1, 1]
-                    yaw rate or heading)
-==================  ==========================================================  ==============
+====================  ==========================================================  ==============
+name                  meaning                                                      valid values
+====================  ==========================================================  ==============
+``impulse``           magnitude of one base impulse, N·s (replaces the scenario's   > 0, <= 100
+                      own pushes when swept)
+``direction``         ``forward`` (+x), ``backward`` (-x), ``left`` (+y),          names, ``all``
+                      ``right`` (-y), ``down`` (-z), ``up`` (+z), world frame
+``phase``             gait phase the impulse lands in: ``stance``, ``flight``        names
+                      (by the controller's phase) or ``any`` (at ``push_time``)
+``phase_fraction``    fraction of that phase at which it lands (not with            [0, 1)
+                      ``phase=any``)
+``push_time``         earliest time of the impulse, s (default 1.2)                [0, duration)
+``friction``          ground friction coefficient μ (default: the model's)          (0, 5]
+``payload``           mass added to the base at its origin, kg (default 0)          [-40, 40]
+``sensor_noise``      scale of :meth:`flatslip.core.runtime.sensors.SensorNoise.default`    [0, 100]
+                      (default 1, as ``flatslip run``; 0: noise-free sensors)
+``state_noise``       scale of the noise added to the estimated state (0: none)     [0, 100]
+``delay``             actuation delay, s (rounded to control ticks; default 0)      [0, 0.1]
+``seed``              seed of the run's noise (default ``--seed``)                  integers >= 0
+``step_height``       terrain (issue 16): steps of +h and -h alternating every      (0, 0.5]
+                      metre from x = 1 m, m (replaces the scenario's terrain)
+``roughness``         terrain: rough cells of ±amplitude (0.2 m, seed ``--seed``)   (0, 0.5]
+                      from x = 0.5 m, m
+``slope``             terrain: a ramp of this angle up for 2 m from x = 1 m, 1 m     (0, 30]
+                      level, the same angle down, deg
+``lateral_speed``     constant lateral speed command, m/s (replaces the scenario's) [-0.5, 0.5]
+``yaw_rate``          constant yaw rate command, rad/s (replaces the scenario's     [-1, 1]
+                      yaw rate or heading)
+``terrain_provider``  the ``terrain`` plugin, what the planners know of the        ``none``,
+                      ground: ``none`` (blind, the default) or ``map`` (the          ``map``, any
+                      scenario's or the swept terrain)                               registered
+====================  ==========================================================  ==============
 
 The terrain axes combine into one ``[terrain]`` (:func:`build_terrain`); a run with none of
-them keeps the scenario's own terrain.
+them keeps the scenario's own terrain. ``terrain_provider`` crossed with them compares blind
+and informed runs over the same ground (``--vary step_height=0.03,0.08 terrain_provider=none,map``).
 
 ``VALUES`` is a comma-separated list (``2,4,6``, ``stance,flight``) or ``LO:HI:N``, N evenly
 spaced values from LO to HI inclusive. With ``--sample N`` (random mode) the sweep draws N
@@ -168,6 +172,8 @@ class Axis:
         choices: Valid names of a ``choice`` axis.
         default: Value when the axis is not varied.
         push: True for the axes that define the swept impulse.
+        component: For a ``choice`` axis that names a plugin: its layer kind. Any registered
+            name of that kind is valid (``choices`` lists the built-in ones, for the help).
     """
 
     name: str
@@ -181,9 +187,12 @@ class Axis:
     default: object = None
     push: bool = False
     help: str = ""
+    component: str = ""
 
     def valid(self) -> str:
         """The valid values, for error messages."""
+        if self.kind == "choice" and self.component:
+            return ", ".join(self.choices) + f" or another registered {self.component} plugin"
         if self.kind == "choice":
             return ", ".join(self.choices) + (" (or all)" if self.name == "direction" else "")
         lo = "(" if self.low_open else "["
@@ -195,6 +204,15 @@ class Axis:
     def check(self, value, where: str = "") -> object:
         """``value`` converted to this axis' type, or :class:`InvalidInputError`."""
         prefix = f"{where}: " if where else ""
+        if self.kind == "choice" and self.component:
+            from flatslip.core.errors import did_you_mean
+            from flatslip.core.registry import get_registry
+
+            names = get_registry().names(self.component)
+            if value not in names:
+                raise InvalidInputError(f"{prefix}{self.name}={value!r} is not a registered {self.component} "
+                                        f"plugin{did_you_mean(str(value), names)}; valid: {', '.join(names)}")
+            return value
         if self.kind == "choice":
             if value not in self.choices:
                 raise InvalidInputError(f"{prefix}{self.name}={value!r} is not valid; valid: {self.valid()}")
@@ -241,11 +259,16 @@ AXES: dict[str, Axis] = {a.name: a for a in (
          help="constant lateral speed command (replaces the scenario's)"),
     Axis("yaw_rate", "float", "rad/s", *COMMAND_YAW_RATE_RANGE, default=None,
          help="constant yaw rate command (replaces the scenario's yaw rate or heading)"),
+    Axis("terrain_provider", "choice", choices=("none", "map"), default=None, component="terrain",
+         help="terrain plugin: what the planners know of the ground (none: blind)"),
 )}
 
 #: The terrain axes (:func:`build_terrain`); left out of a run's id when not set, so that the
 #: ids of runs on the scenario's own ground did not change when they were added.
 TERRAIN_AXES: tuple[str, ...] = ("step_height", "roughness", "slope")
+#: Axes that choose a plugin of the run's stack (axis name -> layer kind); like the terrain
+#: axes, in a run's id only when set.
+COMPONENT_AXES: dict[str, str] = {"terrain_provider": "terrain"}
 
 #: Largest number of runs a sweep may define (a typo in a grid should not queue a million runs).
 MAX_RUNS = 200_000
@@ -486,7 +509,8 @@ def make_run(scenario, backend: str, plugins: dict, params: dict, options: dict 
     options = {k: dict(v) for k, v in (options or {}).items() if v}
     # The terrain and command axes enter the id only when varied, so the ids of runs from before they
     # existed do not change.
-    key_params = {n: v for n, v in params.items() if not (n in (*TERRAIN_AXES, *COMMAND_AXES) and v is None)}
+    key_params = {n: v for n, v in params.items()
+                  if not (n in (*TERRAIN_AXES, *COMMAND_AXES, *COMPONENT_AXES) and v is None)}
     key = {"format": RUN_FORMAT, "scenario": scenario.as_dict(), "backend": backend, "plugins": plugins,
            "params": key_params}
     if options:
@@ -635,6 +659,7 @@ def _prepare(run: dict) -> tuple:
     # Swept commands replace the scenario's (as the CLI flags do).
     scenario = scenario.with_overrides(**{n: params.get(n) for n in COMMAND_AXES})
     names = {**run["plugins"], "backend": run["backend"]}
+    names.update({kind: params[axis] for axis, kind in COMPONENT_AXES.items() if params.get(axis) is not None})
     kwargs = {}
     accepted = inspect.signature(run_scenario).parameters
     if "perturbations" in accepted:
