@@ -275,6 +275,7 @@ def test_closed_loop_turning_at_a_yaw_rate(backend):
     crit, _ = _run(sc, backend)
     assert C.passed(crit), [c.as_dict() for c in crit if not c.passed]
     assert any("heading error" in c.name for c in crit) and any("turned" in c.name for c in crit)
+    assert any(c.name == "distance from the commanded path" for c in crit)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

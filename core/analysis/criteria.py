@@ -108,6 +108,9 @@ COMMAND_SETTLE_TIME: float = 1.5
 #: Largest |base yaw - commanded heading|, rad, once settled (issue 16).
 HEADING_TOL: float = 0.1
 #: Largest horizontal distance of the CoM from a commanded path without corners, m (issue 16).
+#: Measured on turn-circle (14.5 s): 0.070 m on MuJoCo, 0.075 m on PyBullet (a 4 cm sway over
+#: the first stance foot, then a circle of the commanded radius around a centre ~5 cm off);
+#: 0.1 m leaves 25 mm and is about a foot's sideways distance from the CoM (0.08 m).
 PATH_TOL: float = 0.1
 
 
