@@ -19,7 +19,8 @@ LOG_SHAPES = {
     "push_phase": (None, 2),
 }
 METRIC_KEYS = {"backend", "scenario", "plugins", "duration_s", "fell", "fall_time_s", "n_stances",
-               "flight_vx_error_mps", "apex_error_m", "max_lateral_drift_m", "max_yaw_drift_rad",
+               "flight_vx_error_mps", "flight_lateral_error_mps", "apex_error_m", "path_error_max_m",
+               "path_error_mean_m", "max_lateral_drift_m", "max_yaw_drift_rad",
                "realtime_factor", "timing_ms", "versions", "error", "criteria", "passed", "events", "status",
                "status_meaning", "complete", "partial", "perturbations", "sensor_noise", "seed", "model", "timing"}
 

@@ -359,7 +359,8 @@ class Comparison:
 #: Metrics shown in the table, with their units.
 TABLE_METRICS: tuple[tuple[str, str], ...] = (
     ("passed", ""), ("fell", ""), ("fall_time_s", "s"), ("n_stances", ""), ("flight_vx_error_mps", "m/s"),
-    ("apex_error_m", "m"), ("max_lateral_drift_m", "m"), ("max_yaw_drift_rad", "rad"), ("realtime_factor", "x"),
+    ("apex_error_m", "m"), ("path_error_max_m", "m"), ("max_lateral_drift_m", "m"), ("max_yaw_drift_rad", "rad"),
+    ("realtime_factor", "x"),
     ("wbc_failures", ""), ("mpc_failures", ""),
 )
 
