@@ -239,6 +239,11 @@ def test_html_draws_the_logs_terrain(tmp_path, log):
     colours = {col for (x, y, _), _, col in tops if 2.5 <= x <= 3.0 and abs(y) < 0.5}
     others = {col for (x, y, _), _, col in tops if not (2.5 <= x <= 3.0)}
     assert len(colours) == 1 and colours.isdisjoint(others)
+    # The floor's stripes across the terrain, on its top faces: at x = 1.5 m on the step.
+    stripes = [np.array(c["matrix"]).reshape(4, 4).T[:3, 3] for c in commands
+               if c["type"] == "set_transform" and "/flatslip/terrain_stripes/" in c["path"]]
+    on = [p for p in stripes if abs(p[0] - 1.5) < 1e-9]
+    assert on and all(p[2] == pytest.approx(0.05 + 0.0005, abs=1e-9) for p in on)
     plate = next(np.array(c["matrix"]).reshape(4, 4).T for c in commands
                  if c["type"] == "set_transform" and c["path"].endswith("/flatslip/floor/plate"))
     assert plate[2, 3] == pytest.approx(floor_height(terrain) - 0.0012)

@@ -32,8 +32,9 @@ Tornado on free local ports); this module starts it and kills it when the page i
 meshcat's cylinders lie along their local y axis and MuJoCo's along z: each cylinder carries
 a fixed +90° rotation about x. A log with a terrain (``terrain_json``) gets its boxes
 (:func:`~flatslip.core.terrain.terrain_boxes`, what the backends simulate and the video
-draws) as static boxes under ``/flatslip/terrain``, the floor plate lowered under them; the
-live viewer draws them too.
+draws) as static boxes under ``/flatslip/terrain`` (with the floor's stripes across their top
+faces, ``/flatslip/terrain_stripes``), the floor plate lowered under them; the live viewer
+draws them too.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import contextlib  # noqa: E402 - MUJOCO_GL must be set before anything below imports mujoco
 import io  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
@@ -454,6 +456,7 @@ def write_html(run_dir_or_log, path, fps: float = VIDEO_FPS, speed: float = 1.0,
             node.set_transform(_geom_transform(pose.d, g, fix))
         _floor(world["floor"], follow, z=floor_height(terrain) if boxes else 0.0)
         _terrain(world["terrain"], boxes)
+        _terrain_stripes(world["terrain_stripes"], boxes, follow)
         # The camera sits under meshcat's y-up "rotated" node: (x, y, z) there is (x, -z, y) in
         # the world, so this is 1.8 m to the robot's left and 0.45 m up, a side view.
         vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 0.45, -1.8])
@@ -512,6 +515,36 @@ def _terrain(node, boxes) -> None:
         T[:3, 3] = box.center
         node[f"box{k:04d}"].set_object(mg.Box(list(2.0 * box.half_size)), ground if box.mu is None else patch)
         node[f"box{k:04d}"].set_transform(T)
+
+
+def _terrain_stripes(node, boxes, follow: np.ndarray, spacing: float = 0.5, margin: float = 3.0) -> None:
+    """Stripes across the terrain's top faces every ``spacing`` m of x, as the floor plate has
+    (the terrain covers it): without them the page's ground moves with nothing to see and the
+    robot seems to run in place. Each lies on its box's top face, tilted with it, over the run's
+    extent along x."""
+    import meshcat.geometry as mg
+
+    from flatslip.core.conventions import quat_to_matrix
+
+    lo = math.floor((float(follow[:, 0].min()) - margin) / spacing) * spacing
+    hi = math.ceil((float(follow[:, 0].max()) + margin) / spacing) * spacing
+    line = mg.MeshLambertMaterial(color=0xb8c2cc)
+    n = 0
+    for box in boxes:
+        xs = np.arange(max(lo, math.ceil(box.x0 / spacing) * spacing), min(hi, box.x1) + 1e-9, spacing)
+        if not xs.size:
+            continue
+        R = quat_to_matrix(box.quat)
+        half = box.half_size
+        for x in xs:
+            T = np.eye(4)
+            T[:3, :3] = R
+            # Along the box's own x axis (the top face's slope) from its centre, on its top.
+            u = (x - 0.5 * (box.x0 + box.x1)) / math.cos(box.pitch)
+            T[:3, 3] = box.center + R @ np.array([u, 0.0, half[2] + 0.0005])
+            node[f"s{n:05d}"].set_object(mg.Box([0.01, 2.0 * half[1], 0.001]), line)
+            node[f"s{n:05d}"].set_transform(T)
+            n += 1
 
 
 def _translation(x: float, y: float, z: float) -> np.ndarray:
