@@ -1,9 +1,10 @@
 """Pass criteria of a run, judged on its log (never the controller's belief).
 
 Every number comes from ``log.npz`` arrays (:mod:`flatslip.core.analysis.metrics`): flight
-phases from the simulator's contact flags, their mean forward CoM speed and apex from the
-simulated CoM, the command from ``cmd_vx``, the pushes from ``pushes``. Every scenario,
-built-in or a user's TOML file, is judged on:
+phases from the simulator's contact flags, their mean forward CoM speed (along the commanded
+heading) and apex (above the ground under the CoM, from ``terrain_json``) from the simulated
+CoM, the command from ``cmd_vx`` (and the scenario's lateral, yaw-rate and heading commands),
+the pushes from ``pushes``. Every scenario, built-in or a user's TOML file, is judged on:
 
 * **no fall** (CoM below 0.2 m or tilt above 45°, :mod:`~flatslip.core.analysis.metrics`);
 * **tracking after settling**: the command schedule is cut into *holds*, the intervals where
