@@ -23,8 +23,10 @@ import pytest
 #: machine). Tests not listed keep their collection order after these.
 SLOW_FIRST: tuple[str, ...] = (
     "tests/test_kinematic_kf.py::test_closed_loop_on_estimated_states",
+    "tests/test_terrain.py::test_terrain_is_crossed",
     "tests/test_closed_loop.py::test_scenario_passes_its_criteria[",
     "tests/test_sweep.py",
+    "tests/test_cli_new_plugin.py",
     "tests/test_compare.py",
     "tests/test_srb_loop.py::test_fixed_speed_20s",
     "tests/test_envelope.py::test_ramp_to_1_5",
@@ -37,7 +39,6 @@ SLOW_FIRST: tuple[str, ...] = (
     "tests/test_srb_loop.py",
     "tests/test_leg_kinematics.py",
     "tests/test_hopping.py",
-    "tests/test_cli_new_plugin.py",
     "tests/test_cli_run.py",
     "tests/test_conformance.py",
     "tests/test_cli_misc.py",

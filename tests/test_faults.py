@@ -314,7 +314,14 @@ def _start_run(out: Path, *extra) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-P", "-m", "flatslip.core.cli", "run", "--duration", "60",
                              "--no-plots", "--quiet", "--flush-interval", "0.2", "--out", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "MUJOCO_GL": "egl"})
+                            env={**os.environ, "MUJOCO_GL": "egl"}, preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    # A job started in the background of a non-interactive shell inherits SIGINT ignored, and a
+    # Python started so never installs its KeyboardInterrupt handler: the run under test is
+    # given the disposition a user's terminal gives it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_flush(proc: subprocess.Popen, out: Path, t_min: float, timeout: float = 60.0) -> None:

@@ -388,6 +388,9 @@ def test_a_signal_during_a_tick_is_raised_between_ticks():
         raise KeyboardInterrupt("SIGTERM")
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
+    # Python's own SIGINT handler, as in an interactive session (a background job of a
+    # non-interactive shell starts with SIGINT ignored, which the context rightly leaves alone).
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with _interrupts_at_tick_boundaries() as pending:
             os.kill(os.getpid(), signal.SIGINT)
@@ -400,3 +403,4 @@ def test_a_signal_during_a_tick_is_raised_between_ticks():
         assert signal.getsignal(signal.SIGTERM) is on_sigterm
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
