@@ -20,6 +20,26 @@ import numpy as np
 from flatslip.core.errors import check_shape
 
 
+def replaced(obj, **changes):
+    """``dataclasses.replace(obj, **changes)`` for the frozen dataclasses of this module.
+
+    They have no ``__post_init__`` and no ``init=False`` fields, so the copy is the instance's
+    ``__dict__`` with ``changes`` on top: the same object ``replace`` builds, without its
+    per-field ``__init__`` (the control loop replaces a few commands per 2 ms tick). A name
+    that is not a field goes through ``dataclasses.replace``, which raises its TypeError.
+    """
+    fields = type(obj).__dict__.get("__dataclass_fields__")
+    if fields is None or not changes.keys() <= fields.keys() or "__post_init__" in type(obj).__dict__:
+        import dataclasses
+
+        return dataclasses.replace(obj, **changes)
+    out = object.__new__(type(obj))
+    state = out.__dict__
+    state.update(obj.__dict__)
+    state.update(changes)
+    return out
+
+
 @dataclass(frozen=True)
 class RobotState:
     """Full floating-base state of the robot.

@@ -24,7 +24,7 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,6 +43,7 @@ from flatslip.core.types import (
     GaitCommand,
     WBCCommand,
     WBCOutput,
+    replaced,
 )
 
 
@@ -258,9 +259,9 @@ class RunningController:
         self._swing_start = np.zeros((2, 3))
         self._swing_t0 = np.full(2, -math.inf)
         self._swing_blend = np.full(2, self.swing.blend_time)
-        self._was_stance = np.zeros(2, bool)
-        self._prev_pos: np.ndarray | None = None
-        self._prev_vel = np.zeros((2, 3))
+        self._was_stance = [False, False]
+        self._prev_pos: list[list[float]] | None = None  # the last swing references, (2, 3) as floats
+        self._prev_vel = [[0.0] * 3, [0.0] * 3]
         self._t_prev = -math.inf
         self._cmd: GaitCommand | None = None
         self.last_command: WBCCommand | None = None
@@ -340,7 +341,7 @@ class RunningController:
         self.stack.reset(centroidal, self._adapted(self._cmd))
         self.last_command = None  # expected_contact then follows the organizer's phase
         self._n_events = len(self.stack.events)
-        self._was_stance[:] = False
+        self._was_stance = [False, False]
         self._swing_start[:] = centroidal.foot_pos
         self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
         self._prev_pos, self._t_prev = None, -math.inf
@@ -420,11 +421,11 @@ class RunningController:
                 if foot == stack.next_foot and stack.foothold is not None:
                     feet[foot] = np.asarray(stack.foothold.position, float)
                 feet[foot, 2] = stack.config.swing_clearance + stack.ground_under(feet[foot])
-        return replace(command, stance=out, forces=forces, foot_pos=feet)
+        return replaced(command, stance=out, forces=forces, foot_pos=feet)
 
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
-        return replace(command, speed=command.speed + self.speed_bias)
+        return replaced(command, speed=command.speed + self.speed_bias)
 
     def _bias(self, command: GaitCommand, residual: float) -> float:
         total = self.speed_adaptation.feedforward_at(command.speed) + residual
@@ -439,7 +440,7 @@ class RunningController:
         last touchdown (SpeedAdaptation's docstring)."""
         step = self.speed_adaptation.max_command_step
         v = min(max(float(command.speed), self._governor_anchor - step), self._governor_anchor + step)
-        return command if v == command.speed else replace(command, speed=v)
+        return command if v == command.speed else replaced(command, speed=v)
 
     def _adapt_speed(self, state: CentroidalState, command: GaitCommand) -> None:
         """Update the bias after a tick (SpeedAdaptation's docstring): observe the flight, commit
@@ -513,50 +514,60 @@ class RunningController:
         impulse.
         """
         stance = np.asarray(command.stance, bool)
-        # The two feet's flags as Python bools: boolean masks and np.flatnonzero on two
-        # elements cost more than the arithmetic; the arithmetic itself is unchanged.
+        # On Python floats and bools: numpy calls on two feet and three coordinates cost more
+        # than the arithmetic, which is unchanged (the same IEEE operations on the same values;
+        # the norm's dot stays numpy's, as BLAS sums in its own order).
         in_stance = stance.tolist()
-        was_stance = self._was_stance.tolist()
+        was_stance = self._was_stance
         started = [was and not now for was, now in zip(was_stance, in_stance)]
+        t = state.t
         for i in (0, 1):
             if started[i]:
                 self._swing_start[i] = state.foot_pos[i]
-                self._swing_t0[i] = state.t
+                self._swing_t0[i] = t
                 T = self.swing.blend_time
                 fh = self.stack.foothold
                 if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
                     T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
                 self._swing_blend[i] = T
-        pos = np.array(command.foot_pos, float)
+        pos = np.asarray(command.foot_pos, float).tolist()
         swinging = [i for i in (0, 1) if not in_stance[i]]
         for i in swinging:
-            s = (state.t - self._swing_t0[i]) / self._swing_blend[i]
+            s = (t - self._swing_t0[i]) / self._swing_blend[i]
             if s < 1.0:
                 h, _, _ = min_jerk(s)
-                pos[i, :2] = self._swing_start[i, :2] + h * (pos[i, :2] - self._swing_start[i, :2])
+                (sx, sy, _), row = self._swing_start[i].tolist(), pos[i]
+                row[0], row[1] = sx + h * (row[0] - sx), sy + h * (row[1] - sy)
         if self._reach is not None and swinging:
             # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where the
             # last centroidal() forward kinematics put them (the estimate of this tick).
             joints, reach = self._reach
             r = self.dynamics.foot_radius
+            oMi = self.dynamics.data.oMi
             for i in swinging:
-                hip = self.dynamics.data.oMi[joints[i]].translation
-                d = pos[i] + np.array([0.0, 0.0, r]) - hip  # to the sphere centre
+                hx, hy, hz = oMi[joints[i]].translation.tolist()
+                px, py, pz = pos[i]
+                d = np.array([(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz])  # to the sphere centre
                 n = math.sqrt(float(d @ d))
                 if n > reach:
-                    pos[i] = hip + d * (reach / n) - np.array([0.0, 0.0, r])
-        vel = np.array(command.foot_vel, float)
-        acc = np.array(command.foot_acc, float)
-        dt = state.t - self._t_prev
+                    k = reach / n
+                    dx, dy, dz = d.tolist()
+                    pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - r]
+        vel = np.asarray(command.foot_vel, float).tolist()
+        acc = np.asarray(command.foot_acc, float).tolist()
+        dt = t - self._t_prev
         if self._prev_pos is not None and dt > 0:
+            prev_pos, prev_vel = self._prev_pos, self._prev_vel
             for i in (i for i in swinging if not started[i] and not was_stance[i]):
-                vel[i] = _clip_row((pos[i] - self._prev_pos[i]) / dt, self.swing.max_speed)
+                vel[i] = _clip_floats([(p - q) / dt for p, q in zip(pos[i], prev_pos[i])], self.swing.max_speed)
                 # The falling-flight target follows the CoM down at -g: without this feedforward
                 # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
-                acc[i] = _clip_row((vel[i] - self._prev_vel[i]) / dt, self.swing.max_acceleration)
-        self._prev_pos, self._prev_vel, self._t_prev = pos, vel, state.t
-        self._was_stance = stance.copy()
-        return replace(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+                acc[i] = _clip_floats([(p - q) / dt for p, q in zip(vel[i], prev_vel[i])],
+                                      self.swing.max_acceleration)
+        self._prev_pos, self._prev_vel, self._t_prev = pos, vel, t
+        self._was_stance = in_stance
+        pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
+        return replaced(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:
@@ -577,6 +588,13 @@ def _interp(x: float, xp: list[float], fp: list[float]) -> float:
         if out != out and fp[j] == fp[j + 1]:
             out = fp[j]
     return out
+
+
+def _clip_floats(row: list[float], limit: float) -> list[float]:
+    """:func:`_clip_row` on a list of three floats (the same arithmetic)."""
+    x, y, z = row
+    k = min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
+    return [x * k, y * k, z * k]
 
 
 def _clip_row(row: np.ndarray, limit: float) -> np.ndarray:

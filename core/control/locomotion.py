@@ -185,7 +185,7 @@ import bisect
 import functools
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -206,6 +206,7 @@ from flatslip.core.types import (
     SagittalState,
     StancePlan,
     WBCCommand,
+    replaced,
 )
 
 FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT_STANCE
@@ -488,7 +489,7 @@ class LocomotionStack:
         rise = self.ground_under(here + command.speed * step_time * e) - self.ground_under(here)
         if rise <= 0.0:
             return command
-        return replace(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
+        return replaced(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
 
     def _foothold_ground(self) -> float:
         return self.blind_level if self.foothold is None else self.ground_under(self.foothold.position)
@@ -508,6 +509,7 @@ class LocomotionStack:
         self._catch_up_rate = 0.0  # the rate beyond the command's, rad/s
         self.solution: MPCSolution | None = None
         self.solution_grid = np.zeros(1)
+        self._grid_floats = [0.0]
         self.t_solution = -math.inf
         self.t_foothold = -math.inf
         self._next_plan: tuple[tuple, StancePlan] | None = None
@@ -588,12 +590,12 @@ class LocomotionStack:
                 self._catch_up_rate = rate
             self.heading_reference = ahead + step
         self.heading_rate = (self.heading_reference - previous) / dt if dt > 0 else float(command.yaw_rate)
-        ref = replace(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
+        ref = replaced(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
         if self._t_last_tick is not None:
             # The running line moves sideways at the lateral speed and pivots with the heading
             # about the point abreast of the CoM (as the lateral rule's line does).
             c = np.asarray(state.com_pos, float)
-            _, n_old = self._axes(replace(command, heading=previous))
+            _, n_old = _running_axes(previous, math.copysign(1.0, previous))
             _, n_new = self._axes(ref)
             offset = float(c @ n_old) - (self.y_line + command.lateral_speed * dt)
             self.y_line = float(c @ n_new) - offset
@@ -609,7 +611,7 @@ class LocomotionStack:
         fh = self.foothold
         if fh is not None and math.isfinite(fh.time_to_touchdown):
             lead = min(max(fh.time_to_touchdown - (state.t - self.t_foothold), 0.0), 0.5)
-        return replace(command, heading=command.heading + command.yaw_rate * lead)
+        return replaced(command, heading=command.heading + command.yaw_rate * lead)
 
     def reset(self, state: CentroidalState, command: GaitCommand) -> None:
         """Start from ``state``: phase from the feet, running line through the CoM."""
@@ -810,7 +812,7 @@ class LocomotionStack:
             # planner would then predict a flight from a CoM that is about to land).
             contact = np.zeros(2, bool)
             contact[foot] = True
-            query = replace(state, contact=contact)
+            query = replaced(state, contact=contact)
         if in_stance_query and self.plan is not None:
             extra = {"stance_plan": self.plan,
                      "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
@@ -1060,6 +1062,7 @@ class LocomotionStack:
         self.solution = sol
         self.solution_problem = problem
         self.solution_grid = state.t + np.concatenate([[0.0], np.cumsum(problem.dt)])
+        self._grid_floats = self.solution_grid.tolist()  # for bisect in _command, every tick
         self.t_solution = state.t
 
     # -- the control tick ---------------------------------------------------------------------
@@ -1111,35 +1114,39 @@ class LocomotionStack:
         rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
                         ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
                         ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
-        return np.linalg.solve(I_world, rhs)
+        return _solve(I_world, rhs)
 
     def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
         cfg = self.config
-        sol, grid = self.solution, self.solution_grid
-        # bisect and min/max on floats: the same as np.searchsorted(side="right") and np.clip,
-        # at a tenth of their per-call cost on scalars.
-        k = min(max(bisect.bisect_right(grid, state.t) - 1, 0), len(grid) - 2)
+        sol, grid = self.solution, self._grid_floats
+        # bisect and min/max on floats (the grid as a list): the same as
+        # np.searchsorted(side="right") and np.clip, at a tenth of their per-call cost on scalars.
+        t = state.t
+        k = min(max(bisect.bisect_right(grid, t) - 1, 0), len(grid) - 2)
         forces = sol.forces[k].copy()
-        w = min(max(float((state.t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
+        w = min(max(float((t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
         x_pred = (1 - w) * sol.states[k] + w * sol.states[k + 1]
-        stance = np.zeros(2, bool)
+        # The stance flags as Python bools (numpy's bool scalars cost more than the logic).
+        in_stance = [False, False]
         foot = self.organizer.stance_foot
+        vz = float(state.com_vel[2])
         if foot is not None:
-            plan_over = self.plan is None or state.t - self.t_touchdown >= self.plan.duration
-            stance[foot] = not (plan_over and state.com_vel[2] > 0.0)
+            plan_over = self.plan is None or t - self.t_touchdown >= self.plan.duration
+            in_stance[foot] = not (plan_over and vz > 0.0)
         for i in (0, 1):  # not a boolean mask: on two rows it costs more than the loop
-            if not stance[i]:
+            if not in_stance[i]:
                 forces[i] = 0.0
-        feet = np.asarray(state.foot_pos, float).copy()
-        rising = state.com_vel[2] >= 0.0
+        stance = np.array(in_stance)
+        feet = np.array(state.foot_pos, float)
+        rising = vz >= 0.0
         for i in range(2):
-            if stance[i]:
+            if in_stance[i]:
                 feet[i] = self.stance_pos[i]
                 continue
             if i == self.next_foot and self.foothold is not None:
                 target = np.asarray(self.foothold.position, float).copy()
                 gap = state.com_pos[2] - self._touchdown_height()
-                stance_over = (self.plan is not None and state.t - self.t_touchdown >= self.plan.duration)
+                stance_over = (self.plan is not None and t - self.t_touchdown >= self.plan.duration)
                 if (self.organizer.phase == FLIGHT or stance_over) and not rising:
                     # In flight, or past the stance plan's end with the CoM falling (the stance
                     # foot could not leave the ground): come down to meet the ground.
@@ -1149,7 +1156,7 @@ class LocomotionStack:
                                                           self.ground_under(state.foot_pos[i]))
                     target[2] = max(gap, clearance)
                 other = 1 - i
-                if cfg.swing_pass_margin is not None and stance[other]:
+                if cfg.swing_pass_margin is not None and in_stance[other]:
                     # A foothold across the stance foot (the trailing foot when running
                     # sideways): pass the stance leg on this foot's own side, and cross only
                     # once ahead of it (module docstring, "Heading and lateral speed").
@@ -1191,6 +1198,18 @@ class LocomotionStack:
             base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
             base_ang_acc=self._angular_acc(x_pred, forces), foot_pos=feet,
             foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
+
+
+try:
+    # numpy's own gufunc behind np.linalg.solve for a vector right-hand side: the same LAPACK
+    # call, so the same bits, without np.linalg.solve's conversions and errstate context (three
+    # quarters of its cost on a 3x3 system, every tick). The SRB inertia is never singular.
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _umath_linalg.solve1(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - a numpy that moved its private module
+    _solve = np.linalg.solve
 
 
 def _rotate2(v: np.ndarray, angle: float) -> np.ndarray:
