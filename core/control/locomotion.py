@@ -535,6 +535,33 @@ class LocomotionStack:
         out, self.faults = self.faults, []
         return out
 
+    def _planner_call(self, layer: str, t: float, fallback: str, call, *args, count: bool = True):
+        """``call(*args)``, a planner plugin's call with its output checks, under the stack's
+        failure rules (module docstring, "Failures"): a :class:`PluginError` (a broken contract)
+        propagates; a declared failure (a :class:`FlatslipError` such as ``SolverError``) is
+        recorded as a fault at time ``t`` (s) saying what stands in (``fallback``), counted in
+        ``planner_failures`` when ``count``, and returns None; any other exception becomes a
+        :class:`PluginError` of ``layer``. Calls that succeed return the checked output (never
+        None), at the cost of one Python call (these run at events and at 30 Hz)."""
+        try:
+            return call(*args)
+        except PluginError:
+            raise
+        except FlatslipError as exc:
+            if count:
+                self.planner_failures += 1
+            self._fault(t, layer, exc, fallback)
+            return None
+        except Exception as exc:
+            raise _plugin_exception(layer, exc) from exc
+
+    def _stance_plan(self, td: SagittalState, command: GaitCommand, foot: int | None = None) -> StancePlan:
+        """The stance planner's checked plan from ``td``, for the command of a stance of ``foot``
+        (:meth:`_stance_command`; None: ``command`` as it is)."""
+        if foot is not None:
+            command = self._stance_command(command, foot)
+        return self._checked_plan(self.stance_planner.plan(td, command))
+
     def _checked_plan(self, plan) -> StancePlan:
         if not isinstance(plan, StancePlan):
             raise PluginError("stance_planner", "bad_shape",
@@ -674,15 +701,10 @@ class LocomotionStack:
             scale = self.rest_length / max(math.hypot(td.x, td.z), 1e-9)
             td = SagittalState(td.x * scale, td.z * scale, td.xd, td.zd)
         t0 = time.perf_counter()
-        try:
-            self.plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
-        except PluginError:
-            raise
-        except (SolverError, FlatslipError) as exc:
-            self.planner_failures += 1  # keep the previous plan's shape
-            self._fault(state.t, "stance_planner", exc, "the previous stance plan is kept")
-        except Exception as exc:
-            raise _plugin_exception("stance_planner", exc) from exc
+        plan = self._planner_call("stance_planner", state.t, "the previous stance plan is kept", self._stance_plan,
+                                  td, command, foot)
+        if plan is not None:
+            self.plan = plan
         self.timings.stance_planner.append(time.perf_counter() - t0)
         self._update_foothold(state, command)
 
@@ -749,16 +771,8 @@ class LocomotionStack:
         if math.hypot(td.x, td.z) >= self.rest_length:
             return  # not a compressed leg: nothing for the stance planner to plan from
         t0 = time.perf_counter()
-        try:
-            plan = self._checked_plan(self.stance_planner.plan(td, self._stance_command(command, foot)))
-        except PluginError:
-            raise
-        except (SolverError, FlatslipError) as exc:
-            self.planner_failures += 1
-            self._fault(state.t, "stance_planner", exc, "the stance plan from touchdown is kept")
-            plan = None
-        except Exception as exc:
-            raise _plugin_exception("stance_planner", exc) from exc
+        plan = self._planner_call("stance_planner", state.t, "the stance plan from touchdown is kept",
+                                  self._stance_plan, td, command, foot)
         self.timings.stance_planner.append(time.perf_counter() - t0)
         if plan is not None:
             self.plan, self.t_touchdown = plan, state.t
@@ -817,19 +831,17 @@ class LocomotionStack:
             extra = {"stance_plan": self.plan,
                      "time_to_liftoff": max(self.t_touchdown + self.plan.duration - state.t, 0.0)}
         t0 = time.perf_counter()
-        try:
-            fh_command = self._foothold_command(state, command)
-            fh = _checked_foothold(self.foothold_planner.foothold(query, fh_command, self.next_foot, **extra))
+        fh_command = self._foothold_command(state, command)
+
+        def ask(foot: int) -> Foothold:
+            fh = _checked_foothold(self.foothold_planner.foothold(query, fh_command, foot, **extra))
             if t_offset:
                 fh = Foothold(fh.position, fh.touchdown_angle, fh.time_to_touchdown + t_offset, fh.value)
-        except PluginError:
-            raise
-        except (SolverError, FlatslipError) as exc:
-            self.planner_failures += 1
-            self._fault(state.t, "foothold_planner", exc, "the previous foothold is kept")
+            return fh
+
+        fh = self._planner_call("foothold_planner", state.t, "the previous foothold is kept", ask, self.next_foot)
+        if fh is None:
             fh = self.foothold
-        except Exception as exc:
-            raise _plugin_exception("foothold_planner", exc) from exc
         self.timings.foothold_planner.append(time.perf_counter() - t0)
         if fh is None:
             return
@@ -839,19 +851,8 @@ class LocomotionStack:
             # The next foot would have to cross far over to the other side: the foot on that
             # side steps again instead (module docstring, "Lateral balance").
             other = 1 - self.next_foot
-            try:
-                alt = _checked_foothold(self.foothold_planner.foothold(query, fh_command, other, **extra))
-            except PluginError:
-                raise
-            except (SolverError, FlatslipError) as exc:
-                self.planner_failures += 1
-                self._fault(state.t, "foothold_planner", exc, "the alternating foothold is kept")
-                alt = None
-            except Exception as exc:
-                raise _plugin_exception("foothold_planner", exc) from exc
+            alt = self._planner_call("foothold_planner", state.t, "the alternating foothold is kept", ask, other)
             if alt is not None:
-                if t_offset:
-                    alt = Foothold(alt.position, alt.touchdown_angle, alt.time_to_touchdown + t_offset, alt.value)
                 self.next_foot, self._same_foot, fh = other, True, alt
                 self.same_foot_steps.append((float(state.t), other))
         self.foothold = fh
@@ -894,17 +895,13 @@ class LocomotionStack:
             self._next_plan = (key, self._next_plan_exact[1])
             return self._next_plan[1]
         t0 = time.perf_counter()
-        try:
-            plan = self._checked_plan(self.stance_planner.plan(sagittal, command))
-            self._next_plan_exact = (exact, plan)
-        except PluginError:
-            raise
-        except (SolverError, FlatslipError) as exc:
-            self._fault(self._t_last_tick or 0.0, "stance_planner", exc,
-                        "the current stance plan stands in for the predicted one")
+        plan = self._planner_call("stance_planner", self._t_last_tick or 0.0,
+                                  "the current stance plan stands in for the predicted one", self._stance_plan,
+                                  sagittal, command, count=False)
+        if plan is None:
             plan = self.plan
-        except Exception as exc:
-            raise _plugin_exception("stance_planner", exc) from exc
+        else:
+            self._next_plan_exact = (exact, plan)
         self.timings.stance_planner.append(time.perf_counter() - t0)
         self._next_plan = (key, plan)
         return plan

@@ -35,6 +35,8 @@ Failures: :meth:`DenseQP.solve` returns a :class:`QPResult` whose ``ok`` is Fals
 
 from __future__ import annotations
 
+import functools
+import math
 import time
 from dataclasses import dataclass
 
@@ -56,6 +58,15 @@ DAQP_EXITFLAGS: dict[int, str] = {
 }
 
 _DAQP_EQUALITY = 5  # daqp "sense" flag of an equality row
+
+
+@functools.cache
+def _daqp():
+    """The daqp module, imported once (an import statement per solve costs a dictionary lookup
+    and a lock)."""
+    import daqp
+
+    return daqp
 
 
 def available_solvers() -> list[str]:
@@ -149,6 +160,7 @@ class DenseQP:
         self.h[:] = 0.0
         self._sense = np.zeros(n + m, dtype=np.int32)
         self._sense[n : n + self.n_eq] = _DAQP_EQUALITY
+        self._sense_vars = self._sense[:n]
         self._fixed = np.zeros(n, dtype=bool)
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
@@ -170,25 +182,26 @@ class DenseQP:
         return result
 
     def _solve_daqp(self) -> QPResult:
-        import daqp
-
+        daqp = _daqp()
         np.copyto(self._b_lower, self.b)
         # A variable with lb == ub is an equality for daqp; as two active inequalities it
         # would make the active set degenerate.
         np.equal(self.lb, self.ub, out=self._fixed)
-        np.multiply(self._fixed, _DAQP_EQUALITY, out=self._sense[: self.n], casting="unsafe")
+        np.multiply(self._fixed, _DAQP_EQUALITY, out=self._sense_vars, casting="unsafe")
         t0 = time.perf_counter()
         x, fval, exitflag, info = daqp.solve(
             self.P, self.q, self._C, self._upper, self._lower, self._sense, **self.settings
         )
         elapsed = time.perf_counter() - t0
-        ok = exitflag > 0 and bool(np.isfinite(x).all())
-        status = DAQP_EXITFLAGS.get(int(exitflag), f"daqp exit flag {exitflag}")
+        exitflag, x = int(exitflag), np.asarray(x)
+        # A finite sum means every entry is finite (a NaN or an infinity makes it NaN or infinite);
+        # only a sum that is not finite needs the element-wise test.
+        ok = exitflag > 0 and (math.isfinite(x.sum()) or bool(np.isfinite(x).all()))
+        status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
         if not ok:
             return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), int(info.get("iterations", -1)),
-                            elapsed, int(exitflag))
-        return QPResult(np.asarray(x), True, status, "daqp", float(fval), int(info.get("iterations", -1)),
-                        elapsed, int(exitflag))
+                            elapsed, exitflag)
+        return QPResult(x, True, status, "daqp", float(fval), int(info.get("iterations", -1)), elapsed, exitflag)
 
     def _solve_qpsolvers(self) -> QPResult:
         import qpsolvers

@@ -129,6 +129,10 @@ _COMMAND_SHAPES = (("com_pos", (3,)), ("com_vel", (3,)), ("com_acc", (3,)), ("ba
                    ("foot_vel", (2, 3)), ("foot_acc", (2, 3)), ("forces", (2, 3)))
 
 
+_COMMAND_SHAPE_TUPLE = tuple(shape for _, shape in _COMMAND_SHAPES)
+_NDARRAY = {np.ndarray}
+
+
 def check_command(command: WBCCommand, owner: str, full: bool = False) -> None:
     """Raise :class:`InvalidInputError` naming the first malformed field of ``command``.
 
@@ -138,6 +142,16 @@ def check_command(command: WBCCommand, owner: str, full: bool = False) -> None:
     """
     if not isinstance(command, WBCCommand):
         raise InvalidInputError(f"{owner}: command must be a WBCCommand, got {type(command).__name__}")
+    if not full:
+        # Every tick: all ten fields ndarrays of their shapes, tested at once.
+        values = (command.com_pos, command.com_vel, command.com_acc, command.base_quat, command.base_ang_vel,
+                  command.base_ang_acc, command.foot_pos, command.foot_vel, command.foot_acc, command.forces)
+        try:
+            if (tuple([v.shape for v in values]) == _COMMAND_SHAPE_TUPLE and {type(v) for v in values} == _NDARRAY
+                    and command.stance.shape == (2,)):
+                return
+        except AttributeError:
+            pass  # not arrays: the checks below say which
     if np.shape(command.stance) != (2,):
         raise InvalidInputError(
             f"{owner}: command.stance must have shape (2,) (left, right), got {np.shape(command.stance)}")
@@ -322,6 +336,11 @@ class _Layout:
         self.feet_index = np.array(self.feet, dtype=np.int64)
         self.swing_index = np.array(self.swing, dtype=np.int64)
         self.Jc = np.zeros((3 * nc, nv))  # the stance feet's contact Jacobian, filled each tick
+        # Views made once (a slice costs as much as the arithmetic on these sizes).
+        self.P_acc = qp.P[:nv, :nv]
+        self.q_acc = qp.q[:nv]
+        self.T_t = self.T.T
+        self.Jc_t = self.Jc.T
 
 
 class TaskSpaceQP(WholeBodyController):
@@ -402,11 +421,8 @@ class TaskSpaceQP(WholeBodyController):
     def _fill_tasks(self, state: RobotState, command: WBCCommand, lay) -> None:
         """The weighted task rows T q̈ − e (CoM, base orientation, swing feet) and the cost they make."""
         dyn = self.dyn
-        qp = lay.qp
-        nv = self.nv
         T, e = lay.T, lay.e
-        qr = command.base_quat
-        R_ref = self._pin.Quaternion(qr[0], qr[1], qr[2], qr[3]).normalized().toRotationMatrix()
+        R_ref = self._pin.Quaternion(*command.base_quat.tolist()).normalized().toRotationMatrix()
         ori_log = rotation_log(R_ref @ dyn.R.T)
         # CoM task (13), stabilising sign (module docstring); base orientation in the world
         # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
@@ -416,10 +432,9 @@ class TaskSpaceQP(WholeBodyController):
                             f(command.base_ang_vel), f(state.base_ang_vel), lay.swing_index, dyn.foot_centre,
                             dyn.foot_centre_vel, dyn.J_foot, dyn.foot_drift, f(command.foot_pos), f(command.foot_vel),
                             f(command.foot_acc), self._r_offset, self._gains)
-        P_aa = qp.P[:nv, :nv]
-        np.matmul(T.T, T, out=P_aa)
+        np.matmul(lay.T_t, T, out=lay.P_acc)
         lay.P_diag += lay.acc_damping
-        np.matmul(T.T, e, out=qp.q[:nv])
+        np.matmul(lay.T_t, e, out=lay.q_acc)
         if not finite:
             check_command(command, "tsc_qp", full=True)
             check_state(state, "tsc_qp")
