@@ -468,9 +468,13 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
         parts = (s.base_pos, s.base_quat, s.base_lin_vel, s.base_ang_vel, s.q, s.qd)
         # .shape rather than np.shape (a quarter of the cost); a part without one (a list) takes
         # the diagnosis below, which accepts any valid array-like.
+        # A finite sum of the 28 values means every one is finite (a NaN or an infinity makes it
+        # NaN or infinite); only a sum that is not finite needs the element-wise test.
         if (tuple([p.shape for p in parts]) == _STATE_SHAPES and np.shape(estimate.contact) == (2,)
-                and np.isfinite(np.concatenate(parts)).all() and math.isfinite(estimate.t)):
-            return None
+                and math.isfinite(estimate.t)):
+            flat = np.concatenate(parts)
+            if math.isfinite(flat.sum()) or np.isfinite(flat).all():
+                return None
     except (TypeError, ValueError, AttributeError):
         pass  # diagnosed below
     if not isinstance(s, RobotState):
@@ -812,7 +816,7 @@ class _RunLoop:
             if tau_cmd.shape != (6,):
                 raise PluginError("controller", "bad_shape",
                                   f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")
-            if not np.all(np.isfinite(tau_cmd)):
+            if not math.isfinite(tau_cmd.sum()) and not np.all(np.isfinite(tau_cmd)):
                 raise PluginError("controller", "non_finite",
                                   f"controller returned non-finite torques {tau_cmd}; expected 6 finite values")
         except Exception as exc:  # noqa: BLE001 - any plugin failure ends the run with its log kept

@@ -84,6 +84,7 @@ Plugins may add scenarios through the ``flatslip_register_scenarios`` hook.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -187,7 +188,9 @@ class CommandSchedule:
         times, values = self.times, self.values
         if self.interpolation == "linear":
             return float(np.interp(t, times, values))
-        i = int(np.searchsorted(times, t, side="right")) - 1
+        # bisect_right is np.searchsorted(side="right") on the sorted knots, without converting
+        # the tuple to an array at every control tick.
+        i = bisect.bisect_right(times, t) - 1
         return float(values[max(i, 0)])
 
     def rate(self, t: float) -> float:
@@ -196,7 +199,7 @@ class CommandSchedule:
         times, values = self.times, self.values
         if self.interpolation != "linear" or not times[0] <= t < times[-1]:
             return 0.0
-        i = int(np.searchsorted(times, t, side="right")) - 1
+        i = bisect.bisect_right(times, t) - 1
         return float((values[i + 1] - values[i]) / (times[i + 1] - times[i]))
 
     def integral(self, t: float) -> float:
