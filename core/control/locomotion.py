@@ -725,8 +725,9 @@ class LocomotionStack:
         if previous is None:
             return False
         t0, v0 = previous
-        expected = v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)])
-        return bool(np.linalg.norm(v - expected) > self.config.disturbance_threshold)
+        jump = v - (v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)]))
+        # np.linalg.norm of a vector is sqrt(x.dot(x)): the same dot, without its dispatch (every tick).
+        return math.sqrt(jump.dot(jump)) > self.config.disturbance_threshold
 
     def _touchdown_due(self, state: CentroidalState) -> bool:
         """True in flight once the falling CoM is at or below the planned touchdown height.
@@ -756,8 +757,8 @@ class LocomotionStack:
         if previous is None:
             return False
         t0, v0, acc = previous
-        expected = v0 + acc * (state.t - t0)
-        return bool(np.linalg.norm(v - expected) > self.config.stance_disturbance_threshold)
+        jump = v - (v0 + acc * (state.t - t0))
+        return math.sqrt(jump.dot(jump)) > self.config.stance_disturbance_threshold
 
     def _replan_stance(self, state: CentroidalState, command: GaitCommand) -> None:
         """Plan the rest of the stance from the measured state (after a push in stance).

@@ -42,9 +42,39 @@ import math
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.so3 import skew  # noqa: F401 - re-exported
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState
+
+with timed_import(__name__):
+
+    @compiled("void(float64[:, :], float64[:], float64[:, :, :], float64[:, :, :], float64[:, :], float64[:, :], "
+              "float64[:, :], float64[:, :], float64[:, :, :], float64[:, :])")
+    def _rolling_contact(centre, d, J_lin, J_ang, S, drift_lin, drift_ang, point, J_contact,
+                         drift_contact):  # pragma: no cover - compiled
+        """Contact points c + d, Jacobians J_c − S J_ω and drifts drift_c − S drift_ω (S = [d]×)
+        of every foot, into ``point``, ``J_contact`` and ``drift_contact``.
+
+        d is vertical, so each row of S has at most one non-zero entry and each product S J_ω
+        is one rounded product per element: what numpy's matmul (BLAS, with or without FMA)
+        gives for it, up to the sign of a zero. Zero entries are skipped, not multiplied.
+        """
+        nv = J_lin.shape[2]
+        for i in range(centre.shape[0]):
+            for a in range(3):
+                point[i, a] = centre[i, a] + d[a]
+                for j in range(nv):
+                    acc = 0.0
+                    for k in range(3):
+                        if S[a, k] != 0.0:
+                            acc += S[a, k] * J_ang[i, k, j]
+                    J_contact[i, a, j] = J_lin[i, a, j] - acc
+                acc = 0.0
+                for k in range(3):
+                    if S[a, k] != 0.0:
+                        acc += drift_ang[i, k] * S[a, k]
+                drift_contact[i, a] = drift_lin[i, a] - acc
 
 
 def as_slice(index: np.ndarray) -> slice | np.ndarray:
@@ -137,10 +167,14 @@ class RobotDynamics:
         self.R = np.eye(3)
         self.foot_centre = np.zeros((2, 3))
         self.foot_centre_vel = np.zeros((2, 3))
-        self.J_foot = np.zeros((2, 3, self.nv))
-        self.J_foot_ang = np.zeros((2, 3, self.nv))
-        self.foot_drift = np.zeros((2, 3))
-        self.foot_ang_drift = np.zeros((2, 3))
+        # Each foot's 6-row frame Jacobian and its 6-vector classical acceleration are copied in
+        # whole (one copy each per tick); the linear and angular parts are views of them.
+        self._J6 = np.zeros((2, 6, self.nv))
+        self._acc6 = np.zeros((2, 6))
+        self.J_foot = self._J6[:, :3]
+        self.J_foot_ang = self._J6[:, 3:]
+        self.foot_drift = self._acc6[:, :3]
+        self.foot_ang_drift = self._acc6[:, 3:]
         self.contact_point = np.zeros((2, 3))
         self.J_contact = np.zeros((2, 3, self.nv))
         self.contact_drift = np.zeros((2, 3))
@@ -203,33 +237,27 @@ class RobotDynamics:
         pin = self._pin
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
-        pin.crba(m, d, q)
-        np.copyto(self.M, d.M)
+        np.copyto(self.M, pin.crba(m, d, q))
         if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
             self.M[self._lower] = self.M.T[self._lower]
         self.nle[:] = pin.nonLinearEffects(m, d, q, v)
         pin.computeJointJacobians(m, d, q)
         # Forward kinematics to the acceleration level with a = 0 gives every drift term.
-        pin.centerOfMass(m, d, q, v, self._a0)
-        self.com[:] = d.com[0]
+        self.com[:] = pin.centerOfMass(m, d, q, v, self._a0)
         self.com_vel[:] = d.vcom[0]
         self.com_drift[:] = d.acom[0]
         self.J_com[:] = pin.jacobianCenterOfMass(m, d, q, False)
         pin.updateFramePlacements(m, d)
         lwa = pin.LOCAL_WORLD_ALIGNED
+        oMf, J6, acc6 = d.oMf, self._J6, self._acc6
         for i, fid in enumerate(self.foot_frames):
-            J6 = pin.getFrameJacobian(m, d, fid, lwa)
-            acc = pin.getFrameClassicalAcceleration(m, d, fid, lwa)
-            self.foot_centre[i] = d.oMf[fid].translation
-            self.J_foot[i] = J6[:3]
-            self.J_foot_ang[i] = J6[3:]
-            self.foot_drift[i] = acc.linear
-            self.foot_ang_drift[i] = acc.angular
+            J6[i] = pin.getFrameJacobian(m, d, fid, lwa)
+            acc6[i] = pin.getFrameClassicalAcceleration(m, d, fid, lwa).vector
+            self.foot_centre[i] = oMf[fid].translation
         np.matmul(self.J_foot, v, out=self.foot_centre_vel)
-        self.contact_point[:] = self.foot_centre + self._d
         # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring).
-        np.subtract(self.J_foot, self._skew_d @ self.J_foot_ang, out=self.J_contact)
-        np.subtract(self.foot_drift, self.foot_ang_drift @ self._skew_d.T, out=self.contact_drift)
+        _rolling_contact(self.foot_centre, self._d, self.J_foot, self.J_foot_ang, self._skew_d, self.foot_drift,
+                         self.foot_ang_drift, self.contact_point, self.J_contact, self.contact_drift)
 
     # -- convenience for the closed loop ---------------------------------------------------
     # These two reuse the model's data: they replace the terms of the last update().
@@ -246,11 +274,11 @@ class RobotDynamics:
         world frame, m and m/s. The same numbers as the two calls (a test checks it)."""
         pin = self._pin
         q, v = self.to_pinocchio(state)
-        pin.centerOfMass(self.model, self.data, q, v)  # forward kinematics to the velocity level
+        com = pin.centerOfMass(self.model, self.data, q, v).copy()  # forward kinematics to the velocity level
         pin.updateFramePlacements(self.model, self.data)
         oMf = self.data.oMf
         centres = np.array([oMf[f].translation for f in self.foot_frames])
-        return self.data.com[0].copy(), self.data.vcom[0].copy(), centres, centres + self._d
+        return com, self.data.vcom[0].copy(), centres, centres + self._d
 
     def foot_points(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
         """Foot-sphere centres and ground contact points (centre − r ẑ), world, m, each (2, 3)."""
