@@ -236,6 +236,7 @@ class RunningController:
         self.extension_release = extension_release or ExtensionRelease()
         knees = [i for i, name in enumerate(robot.joint_names) if name.endswith("knee")]
         self._knee = knees if len(knees) == 2 else None
+        self._joint_lower = np.asarray(robot.joint_lower, float)  # once, not per tick
         self.swing = swing or SwingConfig()
         self.dynamics = RobotDynamics(robot)
         self._reach = self._swing_reach(robot)
@@ -393,14 +394,15 @@ class RunningController:
         if self._knee is None or state.com_vel[2] <= 0.0:
             return command
         stance = np.asarray(command.stance, bool)
-        if not stance.any():
+        in_stance = stance.tolist()
+        if not (in_stance[0] or in_stance[1]):
             return command
         cfg = self.extension_release
         q, qd = estimate.state.q, estimate.state.qd
-        lower = np.asarray(self.robot.joint_lower, float)
+        lower = self._joint_lower
         out = None
         for foot in (0, 1):
-            if not stance[foot]:
+            if not in_stance[foot]:
                 continue
             j = self._knee[foot]
             closing = min(float(qd[j]), 0.0)
