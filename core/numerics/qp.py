@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError, SolverError
+from flatslip.core.numerics.jit import compiled, timed_import
 
 #: Meaning of daqp's exit flags (daqp >= 0.5). Positive flags are successes.
 DAQP_EXITFLAGS: dict[int, str] = {
@@ -58,6 +59,18 @@ DAQP_EXITFLAGS: dict[int, str] = {
 }
 
 _DAQP_EQUALITY = 5  # daqp "sense" flag of an equality row
+
+
+with timed_import(__name__):
+
+    @compiled("void(float64[:], float64[:], float64[:], float64[:], int32[:], int32)")
+    def _daqp_rows(b, b_lower, lb, ub, sense, equality):  # pragma: no cover - compiled
+        """``b_lower[:] = b`` and ``sense[i] = equality if lb[i] == ub[i] else 0`` (copies and
+        comparisons only: what np.copyto, np.equal and np.multiply did, in one call)."""
+        for i in range(b.shape[0]):
+            b_lower[i] = b[i]
+        for i in range(lb.shape[0]):
+            sense[i] = equality if lb[i] == ub[i] else 0
 
 
 @functools.cache
@@ -161,7 +174,6 @@ class DenseQP:
         self._sense = np.zeros(n + m, dtype=np.int32)
         self._sense[n : n + self.n_eq] = _DAQP_EQUALITY
         self._sense_vars = self._sense[:n]
-        self._fixed = np.zeros(n, dtype=bool)
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
         """Solve the problem currently held in the arrays.
@@ -183,11 +195,9 @@ class DenseQP:
 
     def _solve_daqp(self) -> QPResult:
         daqp = _daqp()
-        np.copyto(self._b_lower, self.b)
-        # A variable with lb == ub is an equality for daqp; as two active inequalities it
-        # would make the active set degenerate.
-        np.equal(self.lb, self.ub, out=self._fixed)
-        np.multiply(self._fixed, _DAQP_EQUALITY, out=self._sense_vars, casting="unsafe")
+        # b into daqp's lower bounds of the equalities, and a variable with lb == ub flagged as
+        # an equality (as two active inequalities it would make the active set degenerate).
+        _daqp_rows(self.b, self._b_lower, self.lb, self.ub, self._sense_vars, _DAQP_EQUALITY)
         t0 = time.perf_counter()
         x, fval, exitflag, info = daqp.solve(
             self.P, self.q, self._C, self._upper, self._lower, self._sense, **self.settings
