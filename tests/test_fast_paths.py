@@ -265,3 +265,85 @@ def test_missing_numba_is_a_clear_import_error():
             "try:\n    import flatslip.core.numerics.slip\nexcept ImportError as exc:\n    print('ERR', exc)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout
     assert out.startswith("ERR") and "numba" in out and "pip install" in out, out
+
+
+def test_replaced_equals_dataclasses_replace():
+    import dataclasses
+
+    import pytest
+
+    from flatslip.core.types import GaitCommand, WBCCommand, replaced
+
+    cmd = GaitCommand(speed=0.6, apex_height=0.41, heading=0.2)
+    out = replaced(cmd, speed=0.7, yaw_rate=-0.1)
+    assert out == dataclasses.replace(cmd, speed=0.7, yaw_rate=-0.1) and type(out) is GaitCommand
+    assert cmd.speed == 0.6  # the original is unchanged
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.speed = 1.0  # still frozen
+    z = np.zeros((2, 3))
+    wc = WBCCommand(np.zeros(2, bool), *([np.zeros(3)] * 3), np.array([1.0, 0, 0, 0]), *([np.zeros(3)] * 2),
+                    z, z, z, z)
+    feet = np.ones((2, 3))
+    assert replaced(wc, foot_pos=feet).foot_pos is feet
+    with pytest.raises(TypeError):
+        replaced(cmd, sped=1.0)  # a misspelt field: dataclasses.replace's error
+
+
+def test_rolling_contact_kernel_equals_the_numpy_products():
+    from flatslip.core.numerics.robot_dynamics import _rolling_contact
+
+    robot = load_robot()
+    dyn = RobotDynamics(robot)
+    for state, _ in _states_and_commands(robot, 40, seed=5):
+        dyn.update(state)
+        np.testing.assert_array_equal(dyn.contact_point, dyn.foot_centre + dyn._d)
+        np.testing.assert_array_equal(dyn.J_contact, dyn.J_foot - dyn._skew_d @ dyn.J_foot_ang)
+        np.testing.assert_array_equal(dyn.contact_drift, dyn.foot_drift - dyn.foot_ang_drift @ dyn._skew_d.T)
+    # and on random Jacobians, not only the robot's
+    rng = np.random.default_rng(6)
+    for _ in range(100):
+        J_lin, J_ang = rng.standard_normal((2, 2, 3, 12))
+        drift_lin, drift_ang, centre = rng.standard_normal((3, 2, 3))
+        point, J_c, drift_c = np.zeros((2, 3)), np.zeros((2, 3, 12)), np.zeros((2, 3))
+        _rolling_contact(centre, dyn._d, J_lin, J_ang, dyn._skew_d, drift_lin, drift_ang, point, J_c, drift_c)
+        np.testing.assert_array_equal(J_c, J_lin - dyn._skew_d @ J_ang)
+        np.testing.assert_array_equal(drift_c, drift_lin - drift_ang @ dyn._skew_d.T)
+
+
+def test_clip_floats_equals_clip_row():
+    from flatslip.core.control.controller import _clip_floats, _clip_row
+
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        row = rng.standard_normal(3) * rng.choice([1e-14, 0.1, 3.0, 100.0])
+        limit = float(rng.uniform(0.5, 30.0))
+        np.testing.assert_array_equal(np.array(_clip_floats(row.tolist(), limit)), _clip_row(row, limit))
+
+
+def test_daqp_rows_equal_the_numpy_operations():
+    from flatslip.core.numerics.qp import _DAQP_EQUALITY, _daqp_rows
+
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        b = rng.standard_normal(4)
+        lb, ub = rng.standard_normal(6), rng.standard_normal(6)
+        fixed = rng.random(6) < 0.3
+        ub[fixed] = lb[fixed]
+        lb[0], ub[1] = -np.inf, np.inf
+        b_lower, sense = np.full(4, np.nan), np.full(6, 7, np.int32)
+        _daqp_rows(b, b_lower, lb, ub, sense, _DAQP_EQUALITY)
+        np.testing.assert_array_equal(b_lower, b)
+        np.testing.assert_array_equal(sense, np.equal(lb, ub) * _DAQP_EQUALITY)
+
+
+def test_schedule_lookup_equals_searchsorted():
+    from flatslip.core.runtime.scenarios import CommandSchedule
+
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        times = tuple(np.cumsum(rng.uniform(0.1, 2.0, rng.integers(1, 6))).tolist())
+        values = tuple(rng.uniform(0.0, 1.0, len(times)).tolist())
+        sched = CommandSchedule(times, values, "step", "speed")
+        for t in [*times, *rng.uniform(-1.0, times[-1] + 1.0, 5).tolist()]:
+            i = int(np.searchsorted(times, t, side="right")) - 1
+            assert sched(t) == float(values[max(i, 0)])
