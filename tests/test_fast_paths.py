@@ -317,7 +317,7 @@ def test_clip_floats_equals_clip_row():
     for _ in range(500):
         row = rng.standard_normal(3) * rng.choice([1e-14, 0.1, 3.0, 100.0])
         limit = float(rng.uniform(0.5, 30.0))
-        np.testing.assert_array_equal(np.array(_clip_floats(row.tolist(), limit)), _clip_row(row, limit))
+        np.testing.assert_array_equal(np.array(_clip_floats(*row.tolist(), limit)), _clip_row(row, limit))
 
 
 def test_daqp_rows_equal_the_numpy_operations():
@@ -347,3 +347,17 @@ def test_schedule_lookup_equals_searchsorted():
         for t in [*times, *rng.uniform(-1.0, times[-1] + 1.0, 5).tolist()]:
             i = int(np.searchsorted(times, t, side="right")) - 1
             assert sched(t) == float(values[max(i, 0)])
+
+
+def test_dot3_is_numpys_three_element_dot():
+    from flatslip.core.numerics.so3 import dot3
+
+    rng = np.random.default_rng(10)
+    X = rng.standard_normal((20000, 3)) * rng.choice([1e-6, 1e-3, 1.0, 1e3], (20000, 1))
+    Y = rng.standard_normal((20000, 3))
+    M = rng.standard_normal((500, 12))
+    for x, y in zip(X, Y):
+        assert dot3(x.tolist(), y.tolist()) == float(x @ y) == float(np.dot(x, y))
+        assert dot3(x.tolist(), x.tolist()) == float(x.dot(x))
+    for m in M:  # strided views, as the controller's state slices are
+        assert dot3(m[3:6].tolist(), m[9:12].tolist()) == float(m[3:6] @ m[9:12])

@@ -35,6 +35,7 @@ from flatslip.core.errors import InvalidInputError, PluginError, SolverError
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.robot_dynamics import RobotDynamics
+from flatslip.core.numerics.so3 import dot3
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import (
     SPEED_CORRECTION_MAX,
@@ -518,7 +519,7 @@ class RunningController:
         stance = np.asarray(command.stance, bool)
         # On Python floats and bools: numpy calls on two feet and three coordinates cost more
         # than the arithmetic, which is unchanged (the same IEEE operations on the same values;
-        # the norm's dot stays numpy's, as BLAS sums in its own order).
+        # the norm's dot as numpy's BLAS sums three terms, left to right: dot3).
         in_stance = stance.tolist()
         was_stance = self._was_stance
         started = [was and not now for was, now in zip(was_stance, in_stance)]
@@ -535,7 +536,8 @@ class RunningController:
         pos = np.asarray(command.foot_pos, float).tolist()
         swinging = [i for i in (0, 1) if not in_stance[i]]
         for i in swinging:
-            s = (t - self._swing_t0[i]) / self._swing_blend[i]
+            # A Python float: min_jerk's powers are libm's pow either way, at a tenth of the cost.
+            s = float((t - self._swing_t0[i]) / self._swing_blend[i])
             if s < 1.0:
                 h, _, _ = min_jerk(s)
                 (sx, sy, _), row = self._swing_start[i].tolist(), pos[i]
@@ -549,23 +551,26 @@ class RunningController:
             for i in swinging:
                 hx, hy, hz = oMi[joints[i]].translation.tolist()
                 px, py, pz = pos[i]
-                d = np.array([(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz])  # to the sphere centre
-                n = math.sqrt(float(d @ d))
+                d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz]  # to the sphere centre
+                n = math.sqrt(dot3(d, d))
                 if n > reach:
                     k = reach / n
-                    dx, dy, dz = d.tolist()
+                    dx, dy, dz = d
                     pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - r]
         vel = np.asarray(command.foot_vel, float).tolist()
         acc = np.asarray(command.foot_acc, float).tolist()
         dt = t - self._t_prev
         if self._prev_pos is not None and dt > 0:
             prev_pos, prev_vel = self._prev_pos, self._prev_vel
-            for i in (i for i in swinging if not started[i] and not was_stance[i]):
-                vel[i] = _clip_floats([(p - q) / dt for p, q in zip(pos[i], prev_pos[i])], self.swing.max_speed)
+            for i in swinging:
+                if started[i] or was_stance[i]:
+                    continue
+                (x, y, z), (a, b, c) = pos[i], prev_pos[i]
+                vel[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, self.swing.max_speed)
                 # The falling-flight target follows the CoM down at -g: without this feedforward
                 # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
-                acc[i] = _clip_floats([(p - q) / dt for p, q in zip(vel[i], prev_vel[i])],
-                                      self.swing.max_acceleration)
+                (x, y, z), (a, b, c) = vel[i], prev_vel[i]
+                acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, self.swing.max_acceleration)
         self._prev_pos, self._prev_vel, self._t_prev = pos, vel, t
         self._was_stance = in_stance
         pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
@@ -592,9 +597,8 @@ def _interp(x: float, xp: list[float], fp: list[float]) -> float:
     return out
 
 
-def _clip_floats(row: list[float], limit: float) -> list[float]:
-    """:func:`_clip_row` on a list of three floats (the same arithmetic)."""
-    x, y, z = row
+def _clip_floats(x: float, y: float, z: float, limit: float) -> list[float]:
+    """:func:`_clip_row` of the row (x, y, z), as a list of floats (the same arithmetic)."""
     k = min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
     return [x * k, y * k, z * k]
 

@@ -9,6 +9,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def dot3(a, b) -> float:
+    """The dot product of two 3-vectors (sequences of floats), summed left to right.
+
+    That is the sum numpy's ``a @ b`` gives for three float64 elements with the OpenBLAS it
+    ships (its ddot kernel adds short vectors in order, without FMA; tests/test_fast_paths.py
+    checks it on this machine), at a fifth of the cost of the numpy call on small arrays.
+    """
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a0 * b0 + a1 * b1) + a2 * b2
+
+
 def rotation_zyx(euler: np.ndarray) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) for Euler angles of shape (..., 3); returns (..., 3, 3)."""
     e = np.asarray(euler, dtype=float)
