@@ -193,7 +193,7 @@ from flatslip.core.conventions import quat_from_euler_zyx
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
-from flatslip.core.numerics.so3 import rotation_zyx_one
+from flatslip.core.numerics.so3 import dot3, rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
@@ -624,8 +624,9 @@ class LocomotionStack:
             c = np.asarray(state.com_pos, float)
             _, n_old = _running_axes(previous, math.copysign(1.0, previous))
             _, n_new = self._axes(ref)
-            offset = float(c @ n_old) - (self.y_line + command.lateral_speed * dt)
-            self.y_line = float(c @ n_new) - offset
+            c = c.tolist()
+            offset = dot3(c, n_old.tolist()) - (self.y_line + command.lateral_speed * dt)
+            self.y_line = dot3(c, n_new.tolist()) - offset
         self._t_last_tick = state.t
         return ref
 
@@ -1160,9 +1161,11 @@ class LocomotionStack:
                     # once ahead of it (module docstring, "Heading and lateral speed").
                     e_ax, n_ax = self._axes(command)
                     side = 1.0 if i == 0 else -1.0
-                    y_st = float(self.stance_pos[other] @ n_ax)
-                    y_t = float(target @ n_ax)
-                    ahead = float((np.asarray(state.foot_pos[i], float) - self.stance_pos[other]) @ e_ax)
+                    n_list, st = n_ax.tolist(), self.stance_pos[other].tolist()
+                    y_st = dot3(st, n_list)
+                    y_t = dot3(target.tolist(), n_list)
+                    fx, fy, fz = np.asarray(state.foot_pos[i], float).tolist()
+                    ahead = dot3((fx - st[0], fy - st[1], fz - st[2]), e_ax.tolist())
                     if ahead < cfg.swing_pass_ahead and side * (y_t - y_st) < 0.0:
                         target = target + (y_st + side * cfg.swing_pass_margin - y_t) * n_ax
                 if self.terrain is not None:
@@ -1181,8 +1184,9 @@ class LocomotionStack:
                     # tangled and the swing foot never came down).
                     _, nrm = self._axes(command)
                     side = 1.0 if i == 0 else -1.0
-                    y_i = float(target @ nrm)
-                    y_next = float(np.dot(self.foothold.position, nrm))
+                    n_list = nrm.tolist()
+                    y_i = dot3(target.tolist(), n_list)
+                    y_next = dot3(np.asarray(self.foothold.position, float).tolist(), n_list)
                     y_new = side * max(side * y_i, side * y_next + cfg.waiting_foot_margin)
                     target = target + (y_new - y_i) * nrm
             feet[i] = target
