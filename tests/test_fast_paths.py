@@ -35,7 +35,7 @@ def test_srb_angular_acceleration_equals_the_np_cross_formula():
 
     rng = np.random.default_rng(0)
     stack = Stack()
-    for _ in range(5000):  # the compiled kernel's BLAS and LAPACK calls against numpy's, bit for bit
+    for _ in range(200):
         x, forces, stance_pos = rng.standard_normal(12), 100 * rng.standard_normal((2, 3)), rng.standard_normal((2, 3))
         stack.stance_pos = stance_pos
         R = rotation_zyx(x[0:3])

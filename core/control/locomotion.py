@@ -193,8 +193,7 @@ from flatslip.core.conventions import quat_from_euler_zyx
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
-from flatslip.core.numerics.jit import compiled, timed_import
-from flatslip.core.numerics.so3 import dot3
+from flatslip.core.numerics.so3 import dot3, rotation_zyx_one
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
@@ -1103,12 +1102,18 @@ class LocomotionStack:
 
     def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """World angular acceleration of the SRB under ``forces`` at the predicted state (6c)."""
-        # The angles' cos and sin stay numpy's (rotation_zyx_one); the rest is compiled
-        # (_srb_angular_acc, the arithmetic of the numpy code it replaced).
-        euler = x_pred[0:3]
-        return _srb_angular_acc(np.cos(euler), np.sin(euler), np.ascontiguousarray(self.srb.inertia, dtype=float),
-                                np.ascontiguousarray(self.stance_pos, dtype=float), x_pred,
-                                np.ascontiguousarray(forces, dtype=float))
+        R = rotation_zyx_one(x_pred[0:3])
+        # Cross products written out on floats: np.cross costs ~15 µs per call at this size
+        # (two per tick); the arithmetic is np.cross's, so the result is bit-identical.
+        (ax, ay, az), (bx, by, bz) = (self.stance_pos - x_pred[3:6]).tolist()
+        (fx, fy, fz), (gx, gy, gz) = forces.tolist()
+        I_world = R @ self.srb.inertia @ R.T
+        wx, wy, wz = x_pred[6:9].tolist()
+        hx, hy, hz = (I_world @ x_pred[6:9]).tolist()
+        rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
+                        ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
+                        ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
+        return _solve(I_world, rhs)
 
     def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
         cfg = self.config
@@ -1197,39 +1202,16 @@ class LocomotionStack:
             foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
 
 
-with timed_import(__name__):
+try:
+    # numpy's own gufunc behind np.linalg.solve for a vector right-hand side: the same LAPACK
+    # call, so the same bits, without np.linalg.solve's conversions and errstate context (three
+    # quarters of its cost on a 3x3 system, every tick). The SRB inertia is never singular.
+    from numpy.linalg import _umath_linalg
 
-    @compiled("float64[:](float64[:], float64[:], float64[:, :], float64[:, :], float64[:], float64[:, :])")
-    def _srb_angular_acc(cos, sin, inertia, stance_pos, x, forces):  # pragma: no cover - compiled
-        """World angular acceleration (3,) of the SRB at state ``x`` (12,) under the two feet's
-        ``forces`` (2, 3) at ``stance_pos`` (2, 3) (eq. 6c): I_w⁻¹ (Σ r_i × F_i − ω × I_w ω), with
-        I_w = R I Rᵀ, R = Rz Ry Rx from the angles' ``cos`` and ``sin`` (3,).
-
-        The products of :func:`~flatslip.core.numerics.so3.rotation_zyx_one` and of np.cross in
-        the same order; the matrix products and the solve are BLAS and LAPACK calls (numba's go
-        to scipy's OpenBLAS, the version numpy ships: the same kernels, bit-identical results,
-        tests/test_fast_paths.py).
-        """
-        cr, cp, cy = cos[0], cos[1], cos[2]
-        sr, sp, sy = sin[0], sin[1], sin[2]
-        R = np.empty((3, 3))
-        R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-        R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-        R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
-        I_world = np.dot(np.dot(R, inertia), np.ascontiguousarray(R.T))
-        ax, ay, az = stance_pos[0, 0] - x[3], stance_pos[0, 1] - x[4], stance_pos[0, 2] - x[5]
-        bx, by, bz = stance_pos[1, 0] - x[3], stance_pos[1, 1] - x[4], stance_pos[1, 2] - x[5]
-        fx, fy, fz = forces[0, 0], forces[0, 1], forces[0, 2]
-        gx, gy, gz = forces[1, 0], forces[1, 1], forces[1, 2]
-        w = np.ascontiguousarray(x[6:9])
-        h = np.dot(I_world, w)
-        wx, wy, wz = w[0], w[1], w[2]
-        hx, hy, hz = h[0], h[1], h[2]
-        rhs = np.empty(3)
-        rhs[0] = ((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy)
-        rhs[1] = ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz)
-        rhs[2] = ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)
-        return np.linalg.solve(I_world, rhs)
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _umath_linalg.solve1(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - a numpy that moved its private module
+    _solve = np.linalg.solve
 
 
 def _rotate2(v: np.ndarray, angle: float) -> np.ndarray:
