@@ -361,3 +361,18 @@ def test_dot3_is_numpys_three_element_dot():
         assert dot3(x.tolist(), x.tolist()) == float(x.dot(x))
     for m in M:  # strided views, as the controller's state slices are
         assert dot3(m[3:6].tolist(), m[9:12].tolist()) == float(m[3:6] @ m[9:12])
+
+
+def test_quaternion_matrix_eigen_equals_pinocchio():
+    import pinocchio as pin
+
+    from flatslip.plugins.wbc.tsc_qp import quaternion_matrix_eigen
+
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        w, x, y, z = q.tolist()
+        np.testing.assert_array_equal(quaternion_matrix_eigen(w, x, y, z),
+                                      pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
+    np.testing.assert_array_equal(quaternion_matrix_eigen(0.0, 0.0, 0.0, 0.0),
+                                  pin.Quaternion(0.0, 0.0, 0.0, 0.0).normalized().toRotationMatrix())

@@ -191,6 +191,24 @@ def joint_acceleration_bounds(q, qd, lower, upper, deceleration: float, dt: floa
     return qdd_min, qdd_max
 
 
+def quaternion_matrix_eigen(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """``pinocchio.Quaternion(w, x, y, z).normalized().toRotationMatrix()`` on Python floats:
+    Eigen's arithmetic in Eigen's order (its vectorised squared norm pairs (x, z) and (y, w);
+    a zero or NaN norm leaves the coefficients as they are), bit for bit
+    (tests/test_fast_paths.py), without three binding calls per tick. (3, 3), world <- body."""
+    n2 = (x * x + z * z) + (y * y + w * w)
+    if n2 > 0.0:
+        n = math.sqrt(n2)
+        x, y, z, w = x / n, y / n, z / n, w / n
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    return np.array([[1.0 - (tyy + tzz), txy - twz, txz + twy],
+                     [txy + twz, 1.0 - (txx + tzz), tyz - twx],
+                     [txz - twy, tyz + twx, 1.0 - (txx + tyy)]])
+
+
 def rotation_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of a rotation matrix (the SO(3) logarithm)."""
     import pinocchio as pin
@@ -422,7 +440,7 @@ class TaskSpaceQP(WholeBodyController):
         """The weighted task rows T q̈ − e (CoM, base orientation, swing feet) and the cost they make."""
         dyn = self.dyn
         T, e = lay.T, lay.e
-        R_ref = self._pin.Quaternion(*command.base_quat.tolist()).normalized().toRotationMatrix()
+        R_ref = quaternion_matrix_eigen(*command.base_quat.tolist())
         ori_log = rotation_log(R_ref @ dyn.R.T)
         # CoM task (13), stabilising sign (module docstring); base orientation in the world
         # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
