@@ -223,7 +223,10 @@ class RobotDynamics:
         d/dt (R v_l) = R (a_l + ω_l × v_l) and d/dt (R ω_l) = R α_l.
         """
         v = self.v_pin
-        lin = self.R @ (a[0:3] + self._pin.skew(v[3:6]) @ v[0:3])
+        wx, wy, wz = v[3:6].tolist()
+        # pinocchio's skew(ω) entry for entry (exact copies and negations), without the binding call.
+        skew_w = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+        lin = self.R @ (a[0:3] + skew_w @ v[0:3])
         ang = self.R @ a[3:6]
         return lin, ang, a[self.v_index]
 
