@@ -376,3 +376,31 @@ def test_quaternion_matrix_eigen_equals_pinocchio():
                                       pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
     np.testing.assert_array_equal(quaternion_matrix_eigen(0.0, 0.0, 0.0, 0.0),
                                   pin.Quaternion(0.0, 0.0, 0.0, 0.0).normalized().toRotationMatrix())
+
+
+def test_to_pinocchio_compiled_and_float_paths_agree():
+    """The compiled conversion (float64 arrays) and the float path (anything else, here lists and
+    read-only arrays) give the same bits."""
+    from dataclasses import replace
+
+    from flatslip.core.types import RobotState
+
+    robot = load_robot()
+    dyn = RobotDynamics(robot)
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        quat = rng.normal(size=4)
+        quat *= rng.uniform(0.999, 1.001) / np.linalg.norm(quat)
+        state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
+                                base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
+        state = replace(state, base_quat=quat)
+        q1, v1 = (x.copy() for x in dyn.to_pinocchio(state))
+        R1 = dyn.R.copy()
+        frozen = {k: np.array(getattr(state, k)) for k in ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel")}
+        for a in frozen.values():
+            a.setflags(write=False)
+        for other in (replace(state, base_quat=list(quat), base_pos=list(state.base_pos)), replace(state, **frozen)):
+            q2, v2 = dyn.to_pinocchio(other)
+            np.testing.assert_array_equal(q2, q1)
+            np.testing.assert_array_equal(v2, v1)
+            np.testing.assert_array_equal(dyn.R, R1)

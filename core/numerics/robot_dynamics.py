@@ -77,6 +77,38 @@ with timed_import(__name__):
                 drift_contact[i, a] = drift_lin[i, a] - acc
 
 
+    @compiled("boolean(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], int64[:], "
+              "float64[:], float64[:], float64[:, :])")
+    def _to_pinocchio(quat, pos, lin, ang, qj, qdj, q_index, v_index, q, v, R):  # pragma: no cover - compiled
+        """:meth:`RobotDynamics.to_pinocchio`'s float arithmetic, compiled (the same operations in
+        the same order; no fastmath, so no FMA). False, with nothing written, when a shape is not
+        the documented one (the Python path then says what is wrong)."""
+        if (quat.shape[0] != 4 or pos.shape[0] != 3 or lin.shape[0] != 3 or ang.shape[0] != 3
+                or qj.shape[0] != q_index.shape[0] or qdj.shape[0] != v_index.shape[0]):
+            return False
+        w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / n, y / n, z / n, w / n
+        q[0], q[1], q[2], q[3], q[4], q[5], q[6] = pos[0], pos[1], pos[2], x, y, z, w
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        R[0, 0], R[0, 1], R[0, 2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
+        R[1, 0], R[1, 1], R[1, 2] = txy + twz, 1.0 - (txx + tzz), tyz - twx
+        R[2, 0], R[2, 1], R[2, 2] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        a, b, c = lin[0], lin[1], lin[2]
+        d, e, f = ang[0], ang[1], ang[2]
+        for k in range(3):
+            v[k] = a * R[0, k] + b * R[1, k] + c * R[2, k]
+            v[3 + k] = d * R[0, k] + e * R[1, k] + f * R[2, k]
+        for k in range(qj.shape[0]):
+            q[q_index[k]] = qj[k]
+        for k in range(qdj.shape[0]):
+            v[v_index[k]] = qdj[k]
+        return True
+
+
 def as_slice(index: np.ndarray) -> slice | np.ndarray:
     """``index`` (1-D int array) as an equivalent slice when it is a contiguous increasing
     run, else unchanged: selecting with a slice makes a view and costs a fraction of fancy
@@ -157,6 +189,8 @@ class RobotDynamics:
         self._crba_symmetric = bool(np.abs(np.tril(M_rand, -1)).max() > 0 and np.array_equal(M_rand, M_rand.T))
         self.q_pin = np.zeros(self.model.nq)
         self.v_pin = np.zeros(self.nv)
+        self._q_index64 = self.q_index.astype(np.int64)
+        self._v_index64 = self.v_index.astype(np.int64)
 
         self.M = np.zeros((self.nv, self.nv))
         self.nle = np.zeros(self.nv)
@@ -187,6 +221,12 @@ class RobotDynamics:
         computed on Python floats to stay cheap inside the control loop. Also sets :attr:`R` to
         the base rotation.
         """
+        try:  # compiled (float64 arrays of the documented shapes, the normal case)
+            if _to_pinocchio(state.base_quat, state.base_pos, state.base_lin_vel, state.base_ang_vel, state.q,
+                             state.qd, self._q_index64, self._v_index64, self.q_pin, self.v_pin, self.R):
+                return self.q_pin, self.v_pin
+        except TypeError:
+            pass  # not writable float64 arrays (lists, read-only or other dtypes): on floats below
         # On Python floats: the same IEEE operations, in the same order, as the normalisation
         # (q[3:7] /= |q|), Eigen's Quaternion::toRotationMatrix and np.matmul(v, R) on these
         # three-element vectors (checked bit for bit in tests/test_fast_paths.py), at a fraction
