@@ -259,6 +259,12 @@ class LocomotionConfig:
             None lets it cut straight across.
         swing_pass_ahead: How far ahead of the stance foot, m, along the heading, the swing
             foot may cross to its foothold.
+        rise_lookahead: Known terrain: how far beyond one nominal step ahead of a stance foot,
+            m, a step up makes that stance the one that jumps onto it
+            (:meth:`LocomotionStack._stance_command_at`; the foothold planner's clearance
+            behind a step's face); None looks one nominal step ahead only.
+        rise_edge: How much higher the ground there must be than one nominal step ahead, m,
+            to count as a step (a 10° slope rises 1.8 cm over 0.1 m).
     """
 
     horizon: float = 0.4
@@ -282,6 +288,8 @@ class LocomotionConfig:
     max_heading_acceleration: float = 2.0
     swing_pass_margin: float | None = 0.04
     swing_pass_ahead: float = 0.03
+    rise_lookahead: float | None = 0.10
+    rise_edge: float = 0.025
 
 
 class ModeOrganizer:
@@ -471,22 +479,43 @@ class LocomotionStack:
         return target
 
     def _stance_command(self, command: GaitCommand, foot: int) -> GaitCommand:
-        """The command a stance of ``foot`` is planned for: on known ground rising ahead (by the
-        ground one nominal step ahead of the stance foot), the apex raised by the rise, so
-        that the flight's apex above the next foothold's ground is the commanded one (within
-        ``COMMAND_APEX_RANGE``).
+        """The command a stance of ``foot`` is planned for (:meth:`_stance_command_at` its
+        contact point)."""
+        return self._stance_command_at(command, self.stance_pos[foot])
+
+    def _stance_command_at(self, command: GaitCommand, here: np.ndarray) -> GaitCommand:
+        """The command a stance with its foot at world ``here`` (m) is planned for: on known
+        ground rising ahead (by the ground one nominal step ahead of the stance foot), the apex
+        raised by the rise, so that the flight's apex above the next foothold's ground is the
+        commanded one (within ``COMMAND_APEX_RANGE``).
 
         Measured (0.6 m/s, +8 cm steps, MuJoCo): with the apex kept over the stance foot, the
         flight onto the step was 8 cm short of height, its touchdown came early and short, and
         the foothold past the step's edge needed a stride twice the nominal one: flights of
-        1.1, 0.08 and 1.0 m/s around each step. Blind, the command is unchanged."""
+        1.1, 0.08 and 1.0 m/s around each step. Blind, the command is unchanged.
+
+        **The stance before a step up** (decision; the paper is flat-ground only): when the
+        ground ``rise_lookahead`` beyond that nominal step lies higher than at the step by
+        more than ``rise_edge`` (an edge, not a slope), this stance is the one that jumps:
+        its apex is raised by the ground there. Otherwise the next foothold would land within
+        the foothold planner's clearance behind the step's face (10 cm, kept for the shin)
+        and be moved back, and the stance there, with the CoM already ahead of the foot,
+        turned its raised thrust forward: measured (0.6 m/s, +8 cm steps with the map, 10 s)
+        the flight onto each step was 0.95-1.18 m/s, the worst 0.573 (MuJoCo) and 0.583 m/s
+        (PyBullet) off the command; jumping one stance earlier, 0.091 and 0.093 m/s."""
         if self.terrain is None:
             return command
         e, _ = self._axes(command)
         lo = self.stance_planner.target(command)
         step_time = self.stance_planner.nominal_stance_time(command) + 2.0 * max(lo.zd, 0.0) / self.srb.gravity
-        here = self.stance_pos[foot]
-        rise = self.ground_under(here + command.speed * step_time * e) - self.ground_under(here)
+        stride = command.speed * step_time
+        rise = self.ground_under(here + stride * e) - self.ground_under(here)
+        ahead = self.config.rise_lookahead
+        if ahead is not None:
+            # A step up just beyond the next foothold: jump now (docstring).
+            far = self.ground_under(here + (stride + ahead) * e) - self.ground_under(here)
+            if far - rise > self.config.rise_edge:
+                rise = far
         if rise <= 0.0:
             return command
         return replaced(command, apex_height=min(command.apex_height + rise, COMMAND_APEX_RANGE[1]))
