@@ -184,20 +184,6 @@ def _crossed(log: dict, x: float) -> bool:
     return bool(np.max(log["com_pos"][:, 0]) > x)
 
 
-#: Largest flight-speed error (m/s) allowed per case where issue 16's 0.1 m/s target is not met
-#: yet: the measured worst flight (10 s at 0.6 m/s) rounded up, so that the tests catch a
-#: regression. Blind over +-3 cm steps on MuJoCo one flight after each step down is 0.11-0.16 m/s
-#: off; blind on rough ground one flight on MuJoCo 0.105 m/s; over +-8 cm steps with the map the
-#: flight onto each step up is 0.1-0.6 m/s fast (the stance 10 cm before the step's face, kept
-#: clear of the shin, launches the raised flight with the CoM ahead of the foot).
-TRACKING_MISSES = {
-    ("steps-3cm.toml", "mujoco"): 0.2,
-    ("rough-2cm.toml", "mujoco"): 0.15,
-    ("steps-8cm.toml", "mujoco"): 0.65,
-    ("steps-8cm.toml", "pybullet"): 0.65,
-}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["mujoco", "pybullet"])
 @pytest.mark.parametrize("path, terrain, duration, x_cross", [
@@ -210,18 +196,18 @@ TRACKING_MISSES = {
 ])
 def test_terrain_is_crossed(backend, path, terrain, duration, x_cross):
     """Issue 16's targets at 0.6 m/s: no fall over the whole run, the terrain crossed, every flight
-    from 1 s within 0.1 m/s of the command (or, for the cases in TRACKING_MISSES, within the
-    measured bound), judged from the simulator's log."""
+    from 1 s within 0.1 m/s of the command, judged from the simulator's log (the worst measured:
+    0.091 m/s blind over +-3 cm steps on MuJoCo, 0.0998 on PyBullet; 0.091 and 0.093 over
+    +-8 cm steps with the map)."""
     sc, status, metrics, log = _run(path, backend, terrain, duration)
     assert status == 0 and not metrics["fell"], metrics["fall_reason"]
     assert _crossed(log, x_cross)
     phases = M.flight_phases(log)
     assert len(phases) >= 3 * duration - 4
     worst = max(abs(p.mean_vx - 0.6) for p in phases if p.t_start >= 1.0)
-    assert worst <= TRACKING_MISSES.get((path, backend), C.TERRAIN_SPEED_TOL), worst
-    if (path, backend) not in TRACKING_MISSES:
-        failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
-        assert not failed, "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+    assert worst <= C.TERRAIN_SPEED_TOL, worst
+    failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
+    assert not failed, "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
 
 
 # -- the planners on known ground ------------------------------------------------------------
