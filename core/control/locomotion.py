@@ -263,6 +263,10 @@ class LocomotionConfig:
             m, a step up makes that stance the one that jumps onto it
             (:meth:`LocomotionStack._stance_command_at`; the foothold planner's clearance
             behind a step's face); None looks one nominal step ahead only.
+        late_touchdown_margin: How far below the planned touchdown height, m, the falling CoM
+            may come in flight before the swing foot moves on with it (a late touchdown: the
+            ground is lower than assumed; :meth:`LocomotionStack._late_touchdown`); None holds
+            the foot at its foothold.
         rise_edge: How much higher the ground there must be than one nominal step ahead, m,
             to count as a step (a 10° slope rises 1.8 cm over 0.1 m).
     """
@@ -289,6 +293,7 @@ class LocomotionConfig:
     swing_pass_margin: float | None = 0.04
     swing_pass_ahead: float = 0.03
     rise_lookahead: float | None = 0.10
+    late_touchdown_margin: float | None = 0.015
     rise_edge: float = 0.025
 
 
@@ -476,6 +481,28 @@ class LocomotionStack:
             target = target.copy()
             target[:2] = foot[:2]
             target[2] = max(target[2], highest + self.config.swing_clearance)
+        return target
+
+    def _late_touchdown(self, state: CentroidalState, target: np.ndarray, margin: float) -> np.ndarray:
+        """The swing target of a touchdown that is late: once the falling CoM is more than
+        ``margin`` (m) below the planned touchdown height over the ground assumed at the
+        foothold, the ground is lower than assumed, and the foot moves on with the CoM's
+        horizontal velocity from that instant, so that it lands at the planned touchdown angle
+        instead of under the CoM (decision; the paper is flat-ground only).
+
+        Measured (0.6 m/s blind over -3 cm steps): with the foot held at its foothold the CoM
+        fell 3 cm further, 2 cm forward, and landed with the leg nearly vertical; the stance
+        braked too little and the flight after it was 0.69-0.70 m/s."""
+        h_late = self._touchdown_height() + self._foothold_ground() - margin
+        z, vz = float(state.com_pos[2]), float(state.com_vel[2])
+        if vz >= 0.0 or z >= h_late:
+            return target
+        g = self.srb.gravity
+        # Ballistic back in time to the instant the CoM was at h_late.
+        dt = (-vz - math.sqrt(max(vz * vz - 2.0 * g * (h_late - z), 0.0))) / g
+        target = target.copy()
+        target[0] += float(state.com_vel[0]) * dt
+        target[1] += float(state.com_vel[1]) * dt
         return target
 
     def _stance_command(self, command: GaitCommand, foot: int) -> GaitCommand:
@@ -1179,6 +1206,9 @@ class LocomotionStack:
                     # In flight, or past the stance plan's end with the CoM falling (the stance
                     # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
+                    late = cfg.late_touchdown_margin
+                    if late is not None and self.organizer.phase == FLIGHT:
+                        target = self._late_touchdown(state, target, late)
                 else:
                     clearance = cfg.swing_clearance + max(self.ground_under(target),
                                                           self.ground_under(state.foot_pos[i]))
