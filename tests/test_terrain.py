@@ -299,3 +299,73 @@ def test_the_fall_from_the_log_is_judged_above_its_terrain():
     assert M.fall_time(log) is None
     step = terrain_from_dict({"steps": [{"x": 1.0, "height": 0.2}]})
     assert M.fall_time({**log, "terrain_json": np.array(step.to_json())}) == 1.0
+
+
+# -- the stack on uneven ground (decisions where the paper, flat-ground only, is silent) ------
+def _terrain_stack(terrain=None, **config):
+    from flatslip.core.control.locomotion import LocomotionConfig, LocomotionStack
+    from flatslip.core.numerics.srb import SRBParams
+    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+    from flatslip.plugins.planners.flat_slip import FlatSlipPlanner
+    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner
+
+    stance = FlatSlipPlanner()
+    stack = LocomotionStack(stance, FlatSlipValuePlanner(stance_planner=stance), SRBConvexMPC(), SRBParams(),
+                            LocomotionConfig(**config))
+    stack.set_terrain(terrain)
+    return stack
+
+
+def _nominal_step(stack, command) -> float:
+    lo = stack.stance_planner.target(command)
+    return command.speed * (stack.stance_planner.nominal_stance_time(command) + 2.0 * max(lo.zd, 0.0) / 9.81)
+
+
+def test_the_stance_before_a_step_up_jumps_onto_it():
+    """With the map, a stance whose nominal next foothold lands within ``rise_lookahead`` before a
+    step's face is planned for the apex raised by the step (the next foothold would otherwise be
+    moved back behind the face); a step further ahead, a slope, and blind running leave it."""
+    from flatslip.core.types import GaitCommand
+
+    cmd = GaitCommand(0.6, 0.41)
+    step = TerrainHeightMap(terrain_from_dict({"steps": [{"x": 1.0, "height": 0.08}]}))
+    stack = _terrain_stack(step)
+    s = _nominal_step(stack, cmd)
+    just_before = np.array([1.0 - s - 0.05, 0.0, 0.0])  # next foothold 5 cm before the face
+    assert stack._stance_command_at(cmd, just_before).apex_height == pytest.approx(0.49)
+    assert _terrain_stack(step, rise_lookahead=None)._stance_command_at(cmd, just_before) == cmd
+    assert stack._stance_command_at(cmd, np.array([1.0 - s - 0.15, 0.0, 0.0])) == cmd  # 15 cm: not yet
+    assert stack._stance_command_at(cmd, np.array([1.0 - s + 0.01, 0.0, 0.0])).apex_height == pytest.approx(0.49)
+    slope = TerrainHeightMap(terrain_from_dict({"slopes": [{"x": 1.0, "length": 2.0, "angle_deg": 10.0}]}))
+    here = np.array([1.0 - s, 0.0, 0.0])  # the slope starts at the nominal foothold: no step
+    assert _terrain_stack(slope)._stance_command_at(cmd, here) == cmd
+    assert _terrain_stack(None)._stance_command_at(cmd, just_before) == cmd
+
+
+def test_a_late_touchdown_moves_the_swing_foot_on_with_the_com():
+    """Once the falling CoM is more than ``late_touchdown_margin`` below the planned touchdown
+    height (the ground is lower than assumed), the swing target moves by the CoM's horizontal
+    velocity times the time since it crossed that height: the planned touchdown angle is kept."""
+    from flatslip.core.types import CentroidalState, Foothold
+
+    stack = _terrain_stack(None)
+    stack.foothold = Foothold(np.array([1.2, 0.05, 0.0]), 0.14, 0.05, 1.0)
+    h = 0.4 * math.cos(0.14)  # the touchdown height over the foothold's (assumed) ground
+    target = np.array([1.2, 0.05, 0.0])
+
+    def state(z, vz):
+        return CentroidalState(t=0.0, com_pos=np.array([1.1, 0.0, z]), com_vel=np.array([0.6, 0.1, vz]),
+                               euler=np.zeros(3), omega=np.zeros(3), foot_pos=np.zeros((2, 3)),
+                               contact=np.zeros(2, bool))
+
+    margin = stack.config.late_touchdown_margin
+    assert margin is not None and margin > 0.011  # flat-ground touchdowns come up to 0.011 m late
+    np.testing.assert_array_equal(stack._late_touchdown(state(h - 0.5 * margin, -0.8), target, margin), target)
+    np.testing.assert_array_equal(stack._late_touchdown(state(h - 0.02, 0.2), target, margin), target)
+    # 2 cm further down than the margin: back in time to where the falling CoM was at h - margin.
+    z, vz = h - margin - 0.02, -0.9
+    dt = np.roots([0.5 * 9.81, vz, (h - margin) - z])
+    dt = float(min(r.real for r in dt if r.real > 0))
+    moved = stack._late_touchdown(state(z, vz), target, margin)
+    np.testing.assert_allclose(moved, target + np.array([0.6, 0.1, 0.0]) * dt, atol=1e-12)
+    assert dt > 0.015
