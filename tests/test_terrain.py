@@ -197,7 +197,7 @@ def _crossed(log: dict, x: float) -> bool:
 def test_terrain_is_crossed(backend, path, terrain, duration, x_cross):
     """Issue 16's targets at 0.6 m/s: no fall over the whole run, the terrain crossed, every flight
     from 1 s within 0.1 m/s of the command, judged from the simulator's log (the worst measured:
-    0.091 m/s blind over +-3 cm steps on MuJoCo, 0.0998 on PyBullet; 0.091 and 0.093 over
+    0.090 m/s blind over +-3 cm steps on MuJoCo, 0.088 on PyBullet; 0.091 and 0.093 over
     +-8 cm steps with the map)."""
     sc, status, metrics, log = _run(path, backend, terrain, duration)
     assert status == 0 and not metrics["fell"], metrics["fall_reason"]
@@ -208,6 +208,31 @@ def test_terrain_is_crossed(backend, path, terrain, duration, x_cross):
     assert worst <= C.TERRAIN_SPEED_TOL, worst
     failed = [c for c in C.evaluate(sc, log, metrics["fell"]) if not c.passed]
     assert not failed, "; ".join(f"{c.name} = {c.value} ({c.limit})" for c in failed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mujoco", "pybullet"])
+def test_kinematic_kf_crosses_the_3cm_steps_blind(backend):
+    """The ``kinematic_kf`` estimator (the only one that does not read the simulator's state),
+    with the default sensor noise, carries the blind run over the +-3 cm steps for 10 s: it lands
+    a foot on raised ground by the impact or by the foot stopping while the CoM falls, and takes
+    each touchdown's contact height as the ground level (flat, it fell at 1.97 s on MuJoCo when
+    the first step up's touchdown went unseen). Tracking, measured: 0.106 m/s (MuJoCo), 0.084 m/s
+    (PyBullet), from the log; bounded here by 0.12 m/s."""
+    from flatslip.core.runtime.runner import Perturbations
+    from flatslip.core.runtime.scenarios import load_scenario
+    from flatslip.core.runtime.sensors import SensorNoise
+
+    sc = load_scenario(EXAMPLES / "steps-3cm.toml")
+    status, metrics, log = run_scenario(sc, {"backend": backend, "estimator": "kinematic_kf"}, plots=False,
+                                        perturbations=Perturbations(sensor_noise=SensorNoise.default()))
+    assert metrics["error"] is None, metrics["error"]
+    assert status == 0 and not metrics["fell"], metrics["fall_reason"]
+    assert _crossed(log, 5.2)
+    phases = M.flight_phases(log)
+    assert len(phases) >= 26
+    worst = max(abs(p.mean_vx - 0.6) for p in phases if p.t_start >= 1.0)
+    assert worst <= 0.12, worst
 
 
 # -- the planners on known ground ------------------------------------------------------------

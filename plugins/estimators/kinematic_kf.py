@@ -72,6 +72,21 @@ shows a foot on the ground, and the controller's ``expected_contact`` follows th
   touchdown the controller did not take up (then the foot is disarmed until it rises again);
 * ``expected_contact`` True for a foot not in stance (a start on the ground) starts a stance.
 
+Uneven ground, blind (decision; the paper is flat-ground only): the filter knows only
+``ground_height``. A touchdown detected by the rules above on that level keeps it; a foot that
+lands elsewhere sets the **ground level**, its contact height at touchdown (within
+``level_deadband`` of ``ground_height``: the flat ground), which the stance foot's height
+measurement and the next touchdown's heights then use instead of ``ground_height``. Higher
+ground is met in flight by a foot that stops while the CoM falls (it came down faster than
+``fall_speed`` and its world vertical speed is within ``stop_speed`` of zero) up to
+``step_height`` above the level: on the first +3 cm step the foot met the step near the apex
+with no impact, went unseen, and the robot fell at 1.97 s (MuJoCo). On a raised level the
+height rule is off (it would land a foot stepping down in the air) and only the impact lands a
+foot, the lower one. Measured (0.6 m/s, ±3 cm steps, default sensor noise, 10 s): no fall,
+every flight from 1 s within 0.106 m/s (MuJoCo) and 0.084 m/s (PyBullet); flat-ground runs
+array-identical. The level is re-inferred at every touchdown on raised ground, so it drifts by
+about 1 mm per stride there.
+
 Without ``expected_contact`` (None: an estimator used without a flatslip controller) a stance
 ends when the specific force drops below ``unload_accel`` (the leg is unloaded) after
 ``min_stance`` s.
@@ -126,7 +141,8 @@ class KinematicKF(StateEstimator):
         robot: The :class:`~flatslip.core.robot.RobotModel` (default: the built-in biped).
         initial_state: The robot's known start state (:class:`RobotState`); None takes the reset
             measurement's ``true_state``.
-        ground_height: Height of the flat ground, m (world z).
+        ground_height: Height of the flat ground, m (world z); other ground is inferred from
+            the touchdowns (module docstring, "Uneven ground").
         tilt_gain: k_tilt, rad/s per unit tilt error on the stride average (1/time constant).
         bias_gain: k_bias of the gyro-bias integrator, 1/s².
         accel_noise: Accelerometer-prediction noise density, m/s²/√Hz (sensor noise plus what the
@@ -147,6 +163,13 @@ class KinematicKF(StateEstimator):
         load_accel: Specific force above which a stance foot is fully trusted, m/s².
         max_tilt_correction: Bound of the velocity correction per time the tilt correction
             uses, m/s² (an impact's correction is not a tilt).
+        step_height: Uneven ground: in flight, an impact lands an armed foot up to this high
+            above the ground level of the last touchdown, m (a step up).
+        level_deadband: A touchdown's contact height within this of ``ground_height`` is the flat
+            ground, m (the contact height's scatter); beyond it that height is the ground level.
+        stop_speed, fall_speed: In flight a foot within ``step_height`` of the level lands when
+            its world vertical speed is within ``stop_speed`` of zero while the base falls
+            faster than ``fall_speed``, m/s (it met higher ground without an impact).
     """
 
     capabilities = frozenset({"deterministic"})
@@ -158,7 +181,8 @@ class KinematicKF(StateEstimator):
                  touchdown_height: float = 0.002, impact_height: float = 0.02, impact_accel: float = 8.0,
                  arm_height: float = 0.01, confirm_time: float = 0.05, unload_accel: float = 3.0,
                  min_stance: float = 0.05, trust_time: float = 0.03, load_accel: float = 3.0,
-                 max_tilt_correction: float = 20.0):
+                 max_tilt_correction: float = 20.0, step_height: float = 0.05, level_deadband: float = 0.005,
+                 stop_speed: float = 0.1, fall_speed: float = 0.5):
         if robot is None:
             from flatslip.models import load_robot
 
@@ -174,7 +198,9 @@ class KinematicKF(StateEstimator):
                   "impact_height": impact_height, "impact_accel": impact_accel,
                   "arm_height": arm_height, "confirm_time": confirm_time,
                   "unload_accel": unload_accel, "min_stance": min_stance, "trust_time": trust_time,
-                  "load_accel": load_accel, "max_tilt_correction": max_tilt_correction}
+                  "load_accel": load_accel, "max_tilt_correction": max_tilt_correction,
+                  "step_height": step_height, "level_deadband": level_deadband,
+                  "stop_speed": stop_speed, "fall_speed": fall_speed}
         for label, value in values.items():
             ok = isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
             if not ok or (value == 0 and label.endswith("noise")):
@@ -289,6 +315,11 @@ class KinematicKF(StateEstimator):
         P = np.diag([1e-6, 1e-4, 1e-6, 1e-6])
         self.P_xy, self.P_z = P.copy(), P.copy()
         height = feet[:, 2] - self._r - self.ground_height
+        #: The ground level under each foot (its last touchdown's contact height) and the one the
+        #: robot last landed on, m (uneven ground; module docstring).
+        self.foot_level = np.full(2, self.ground_height)
+        self.level = self.ground_height
+        self._foot_descent = np.zeros(2)  # the feet's recent descent speed, world, m/s (_stopped)
         self.stance = np.zeros(2, bool) if expected is None else expected.copy()
         self.armed = height > self.arm_height
         self.t_touchdown = np.full(2, -math.inf)
@@ -316,7 +347,7 @@ class KinematicKF(StateEstimator):
         roll = self._r * np.column_stack([wf[:, 1], -wf[:, 0], np.zeros(2)])  # ω × (r ẑ), (2, 3)
         f_world = R @ accel
         self._predict(f_world, roll, dt)
-        self._update_contacts(t, rel, accel, f_world, expected)
+        self._update_contacts(t, rel, accel, f_world, expected, v_legs)
         trust = self._stance_trust(t, accel)
         self._propagate_covariance(trust, dt)
         self._correct_with_legs(rel, v_legs, trust, dt)
@@ -354,11 +385,19 @@ class KinematicKF(StateEstimator):
         x[2:4] += np.where(self.stance[:, None], roll, 0.0) * dt
 
     def _update_contacts(self, t: float, rel: np.ndarray, accel: np.ndarray, f_world: np.ndarray,
-                         expected: np.ndarray | None) -> None:
+                         expected: np.ndarray | None, v_legs: np.ndarray | None = None) -> None:
         """3. Contact (module docstring): touchdowns from heights and impacts, lift-offs from the
         controller's release."""
-        height = self.x[0, 2] + rel[:, 2] - self._r - self.ground_height
+        height = self.x[0, 2] + rel[:, 2] - self._r - self.level
         self.armed |= height > self.arm_height
+        flat = self.level == self.ground_height
+        flight = not self.stance.any()
+        lowest = int(np.argmin(height))  # one impact lands one foot: the lower one
+        self._descent = self._foot_descent.copy()  # before this tick's speeds (_stopped)
+        if v_legs is not None:
+            # A foot's descent speed: its fastest recent one, relaxing over about 10 ms.
+            vz_feet = self.x[1, 2] - v_legs[:, 2]
+            self._foot_descent = np.minimum(vz_feet, 0.8 * self._foot_descent + 0.2 * vz_feet)
         for i in range(2):
             if self.stance[i]:
                 if expected is not None:
@@ -372,14 +411,42 @@ class KinematicKF(StateEstimator):
                     self.stance[i] = False
                     self.armed[i] = False
             else:
-                landed = self.armed[i] and (height[i] <= self.touchdown_height or (
-                    height[i] <= self.impact_height and f_world[2] > self.impact_accel))
-                if landed or (expected is not None and expected[i] and not self._expected_prev[i]):
+                impact = f_world[2] > self.impact_accel
+                # On the flat ground's level the height rule usually fires first; on a raised
+                # level it would land a foot stepping down in the air, so there only an impact
+                # lands it; and in flight a foot that stops while the CoM falls lands up to
+                # step_height above the level (higher ground met without an impact).
+                on_level = self.armed[i] and ((flat and height[i] <= self.touchdown_height)
+                                              or (height[i] <= self.impact_height and impact
+                                                  and (flat or i == lowest)))
+                raised = (self.armed[i] and not on_level and flight and height[i] <= self.step_height
+                          and self._stopped(i, v_legs))
+                if on_level or raised or (expected is not None and expected[i] and not self._expected_prev[i]):
                     self.stance[i] = True
                     self.t_touchdown[i] = t
+                    # The ground level from this contact height, except on the flat ground's
+                    # level where a touchdown of the flat rules keeps it (the height is not
+                    # observable otherwise: a start 1 cm off would keep a level 1 cm off).
+                    z = float(self.x[0, 2] + rel[i, 2] - self._r)
+                    if not (flat and not raised) and abs(z - self.ground_height) > self.level_deadband:
+                        self.foot_level[i] = z
+                    else:
+                        self.foot_level[i] = self.ground_height
+                    self.level = float(self.foot_level[i])
                     self.confirmed[i] = bool(expected is not None and expected[i])
         if expected is not None:
             self._expected_prev = expected.copy()
+
+    def _stopped(self, i: int, v_legs: np.ndarray | None) -> bool:
+        """Foot ``i`` has stopped on something while the CoM falls: it was coming down faster
+        than ``fall_speed`` (a landing swing foot follows the CoM down) and its world vertical
+        speed (base velocity minus the stationary-foot base velocity of its leg) is now within
+        ``stop_speed`` of zero. Measured (MuJoCo, blind +3 cm step): the foot met the step near
+        the apex with no impact, and the leg folded under the falling CoM. (The foot that waits
+        for its turn is stationary too, but never came down.)"""
+        if v_legs is None:
+            return False
+        return self._descent[i] < -self.fall_speed and abs(float(self.x[1, 2] - v_legs[i, 2])) < self.stop_speed
 
     def _stance_trust(self, t: float, accel: np.ndarray) -> np.ndarray:
         """Trust in each stance foot, (2,) in [0, 1] (0 in swing).
@@ -424,7 +491,7 @@ class KinematicKF(StateEstimator):
         self.P_xy = self._correct(self.P_xy, H_xy, noise, y[:, :2], slice(0, 2))
         if len(stance):
             noise = np.concatenate([noise, np.full(len(stance), self.ground_noise ** 2)])
-            y = np.concatenate([y[:, 2], np.full(len(stance), self.ground_height + self._r)])
+            y = np.concatenate([y[:, 2], self.foot_level[stance] + self._r])
         else:
             y = y[:, 2]
         self.P_z = self._correct(self.P_z, H_z, noise, y[:, None], slice(2, 3))
