@@ -61,4 +61,20 @@ def warm_up_time() -> dict[str, float]:
     return dict(_IMPORT_SECONDS)
 
 
-__all__ = ["compiled", "timed_import", "warm_up_time"]
+def _lapack_potrf():
+    """LAPACK's ``dpotrf`` for compiled code (numba's own binding to scipy's LAPACK, the library
+    ``scipy.linalg.lapack`` calls). ``np.linalg.cholesky`` inside numba factors the upper
+    triangle; numpy's factors the lower one, and the two round differently, so kernels that must
+    give numpy's bits call ``dpotrf`` with ``uplo='L'`` through this."""
+    from numba import types
+    from numba.np.linalg import ensure_lapack
+
+    ensure_lapack()
+    return types.ExternalFunction(
+        "numba_xxpotrf", types.intc(types.char, types.char, types.intp, types.CPointer(types.float64), types.intp))
+
+
+#: ``dpotrf(kind, uplo, n, a, lda) -> info`` callable from compiled code (see :func:`_lapack_potrf`).
+lapack_potrf = _lapack_potrf()
+
+__all__ = ["compiled", "lapack_potrf", "timed_import", "warm_up_time"]

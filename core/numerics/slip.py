@@ -590,6 +590,17 @@ with timed_import(__name__):
         return pv, acc
 
 
+
+#: The compiled passive stance and its Hermite sampling, for other compiled code (the stance
+#: planner's V_S kernel calls them without a Python round trip): ``passive_stance_kernel(x, z, xd,
+#: zd, dt, t_max, t_end, k/m, l0, g, 2.0) -> (t (K,), states (K, 4), accelerations (K, 2), exit
+#: code into the reasons of simulate_passive_stance: 0 lift-off, 1 immediate, 2 time, 3 fell, 4
+#: end)``, ``hermite_sample_kernel(t, states, accelerations, times, duration, k, l0, m, g) ->
+#: (states (n, 4), accelerations (n, 2))`` (:meth:`PassiveStance.sample`).
+passive_stance_kernel = _passive_kernel
+hermite_sample_kernel = _hermite_kernel
+
+
 # --------------------------------------------------------------------------------------
 # Passive periodic gait
 # --------------------------------------------------------------------------------------

@@ -85,6 +85,7 @@ from scipy.linalg import lapack as _lapack
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
+from flatslip.core.numerics.jit import compiled, lapack_potrf, timed_import
 from flatslip.core.numerics.slip import (
     FixedPoint,
     PassiveStance,
@@ -92,8 +93,10 @@ from flatslip.core.numerics.slip import (
     check_speed,
     flat_inputs,
     ground_force,
+    hermite_sample_kernel,
     liftoff_vertical_speed,
     passive_fixed_point,
+    passive_stance_kernel,
     simulate_passive_stance,
 )
 from flatslip.core.types import GaitCommand, SagittalState, StancePlan
@@ -325,6 +328,21 @@ class FlatSlipPlanner(StancePlanner):
         self._ineq_h_unit = np.concatenate(h_unit)
         self._eye = np.eye(nb.null.shape[1])
         self._sense = np.zeros(self._ineq_G.shape[0], dtype=np.intc)
+        # The constant arguments of _value_kernel, C-contiguous (copies: the values are the same),
+        # and the buffers it writes (R, r, γ_p, Rf⁻¹, v*, Gv, hv, γ; reused by every solve, so a
+        # planner is not to be shared between threads).
+        c = np.ascontiguousarray
+        terminal = np.array([(a, o, sw) for a, o, sw in self._terminal_terms], dtype=float).reshape(-1, 3)
+        self._kernel_args = (
+            c(nb.fit_s), c(nb.fit_pinv), c(nb.gram[0]), c(nb.gram[1]), c(nb.gram[2]), c(self.q1),
+            np.array(self._running_axes, dtype=np.int64), terminal, c(nb.d1[-1]), c(nb.quad_b[0]),
+            c(nb.quad_b[2]), c(nb.quad_w), self.hip_torque_weight, c(nb.eq_pinv), c(nb.null), c(self._ineq_G),
+            c(self._ineq_GZ), c(self._ineq_h_unit), self.min_liftoff_speed, int(self._n_rows), 2.0, 4.0,
+        )
+        n_var, n_null, n_ineq = 2 * nc, nb.null.shape[1], self._ineq_G.shape[0]
+        self._kernel_buffers = (np.zeros((self._n_rows, n_var)), np.zeros(self._n_rows), np.zeros(n_var),
+                                np.zeros((n_null, n_null)), np.zeros(n_null), np.zeros((n_ineq, n_null)),
+                                np.zeros(n_ineq), np.zeros(n_var))
 
     @staticmethod
     def _weights(name: str, w) -> np.ndarray:
@@ -435,6 +453,31 @@ class FlatSlipPlanner(StancePlanner):
         return touchdown
 
     def _solve(self, touchdown: SagittalState, command: GaitCommand) -> _Solution:
+        """The stance QP from ``touchdown``: the compiled path (:func:`_value_kernel`), the same
+        bits as :meth:`_solve_reference`."""
+        touchdown = self._check_state(touchdown)
+        target = self.target(command)
+        a0 = _passive_acc(touchdown, self.params)
+        self._check_initial_force(a0)
+        t_nom = self.nominal_stance_time(command)
+        p = self.params
+        # The reference's test of a grazing touchdown (FlatSlipPlanner.reference), in Python's hypot.
+        at_touchdown = math.hypot(touchdown.x, touchdown.z) >= p.rest_length * (1 - 1e-6)
+        buf = self._kernel_buffers
+        T, fallback, violated, value = _value_kernel(
+            touchdown.x, touchdown.z, touchdown.xd, touchdown.zd, a0[0], a0[1], target.x, target.xd, target.z,
+            target.zd, float(t_nom), at_touchdown, self.dt, p.stiffness / p.mass, p.stiffness, p.rest_length, p.mass,
+            p.gravity, *self._kernel_args, *buf)
+        R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma = buf
+        status = "unconstrained"
+        if violated:
+            v, status = self._solve_constrained(touchdown, command, Gv, hv, v_star)
+            value = _finish_into(gamma_p, self._kernel_args[14], Rf_inv, np.ascontiguousarray(v, dtype=float), R, r,
+                                 gamma)
+        return _Solution(gamma.reshape(2, self.basis.n + 1).copy(), T, float(value), fallback, target, status)
+
+    def _solve_reference(self, touchdown: SagittalState, command: GaitCommand) -> _Solution:
+        """:meth:`_solve` in numpy (the reference the compiled path is checked against)."""
         touchdown = self._check_state(touchdown)
         target = self.target(command)
         ref, fallback = self.reference(touchdown, command)
@@ -533,6 +576,18 @@ class FlatSlipPlanner(StancePlanner):
                               v_star: np.ndarray) -> tuple[np.ndarray, str]:
         """The ground-force and lift-off inequalities G γ >= h (G independent of T), in
         v = Rf w: (G Z Rf⁻¹) v >= h - G γ_p; DAQP only when v* violates one. Returns (v, status)."""
+        self._check_initial_force(a0)
+        h = self._ineq_h_unit * (T * T)
+        h[-1] = self.min_liftoff_speed * T
+        Gv = self._ineq_GZ @ Rf_inv
+        hv = h - self._ineq_G @ gamma_p
+        if not np.any(Gv @ v_star < hv - 1e-12 * (1.0 + np.abs(hv))):
+            return v_star, "unconstrained"
+        return self._solve_constrained(touchdown, command, Gv, hv, v_star)
+
+    def _check_initial_force(self, a0: tuple[float, float]) -> None:
+        """Raise :class:`SolverError` when the ground force at the start (the passive
+        acceleration ``a0``, m/s²) is outside the friction pyramid."""
         m, g = self.params.mass, self.params.gravity
         a0x, a0z = a0
         if self.friction:
@@ -542,12 +597,10 @@ class FlatSlipPlanner(StancePlanner):
                     f"flat_slip: the ground force at the initial state ({f0x:.2f}, {f0z:.2f}) N is already "
                     f"outside the friction pyramid (mu = {self.mu}); no plan from this state is executable"
                 )
-        h = self._ineq_h_unit * (T * T)
-        h[-1] = self.min_liftoff_speed * T
-        Gv = self._ineq_GZ @ Rf_inv
-        hv = h - self._ineq_G @ gamma_p
-        if not np.any(Gv @ v_star < hv - 1e-12 * (1.0 + np.abs(hv))):
-            return v_star, "unconstrained"
+
+    def _solve_constrained(self, touchdown: SagittalState, command: GaitCommand, Gv: np.ndarray, hv: np.ndarray,
+                           v_star: np.ndarray) -> tuple[np.ndarray, str]:
+        """DAQP on min ‖v − v*‖² s.t. Gv v >= hv (rows normalised). Returns (v, "optimal")."""
         norms = np.sqrt(np.einsum("ij,ij->i", Gv, Gv))
         norms[norms == 0] = 1.0
         A = Gv / norms[:, None]
@@ -629,6 +682,167 @@ def _qr_reduced(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.linalg.qr(a)
     # C order as numpy returns it, so that products with Q take the same BLAS path.
     return np.ascontiguousarray(q), np.triu(qr[:n])
+
+
+
+# --------------------------------------------------------------------------------------
+# Compiled V_S: the cost rows, the equality reduction and the inequality test in one call
+# --------------------------------------------------------------------------------------
+# The foothold search evaluates V_S 8-9 times per search, and each evaluation was ~60 numpy
+# calls on arrays of 10-40 entries: the interpreter, not the arithmetic, was the cost.
+# _value_kernel does what _fit_reference, _cost_rows, _reduce_equalities and the test of
+# _enforce_inequalities do, operation for operation: element-wise IEEE operations in the same
+# order (no fastmath), matrix products through BLAS (numba's ``@`` calls the dgemm/dgemv of
+# scipy's OpenBLAS, the same routines numpy calls, with the operands in the same memory layout),
+# QR through geqrf/orgqr, the inverse through gesv with the identity (as np.linalg.inv), the
+# Cholesky factor through potrf on the lower triangle (as np.linalg.cholesky), and T**2, T**4
+# through libm's pow as Python's ``**`` does. tests/test_fast_paths.py checks the bits against
+# the Python methods, which stay as the reference.
+_F1 = "float64[::1]"
+_F2 = "float64[:, ::1]"
+
+with timed_import(__name__):
+
+    @compiled(f"{_F2}({_F2})")
+    def _cholesky_t(m):  # pragma: no cover - compiled
+        """``np.linalg.cholesky(m).T`` (upper factor, C order): dpotrf('L') on m's Fortran copy."""
+        n = m.shape[0]
+        a = np.ascontiguousarray(m.T)  # C order of mᵀ: m in Fortran order, as numpy hands it over
+        info = lapack_potrf(ord("d"), ord("L"), n, a.ctypes, n)
+        if info != 0:
+            a[:, :] = np.nan
+        # Fortran's lower triangle is the C view's upper one: L[i, j] = a[j, i].
+        for i in range(n):
+            for j in range(i):
+                a[i, j] = 0.0
+        return a
+
+    @compiled(f"float64({_F1}, {_F2}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1})")
+    def _finish_into(gamma_p, null, Rf_inv, v, R, r, gamma):  # pragma: no cover - compiled
+        """γ = γ_p + Z (Rf⁻¹ v) into ``gamma``; returns V_S = ‖R γ − r‖² (the end of
+        FlatSlipPlanner._solve)."""
+        gamma[:] = gamma_p + null @ (Rf_inv @ v)
+        res = R @ gamma - r
+        return res @ res
+
+    @compiled(f"Tuple((float64, boolean, boolean, float64))"
+              f"(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+              f"boolean, float64, float64, float64, float64, float64, float64, "
+              f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
+              f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
+              f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1})")
+    def _value_kernel(x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, at_touchdown, dt, c_spring, k, l0, m, g,
+                      fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                      eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                      R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma):  # pragma: no cover - compiled
+        """One V_S (see above). (x0, z0, xd0, zd0): the state at the start, (a0x, a0z) its passive
+        acceleration, (tx, txd, tz, tzd) the lift-off target, ``t_nom`` the nominal stance time,
+        ``at_touchdown`` whether the state is a touchdown (l = l0), ``c_spring`` = k/m (the
+        integrator's), ``terminal`` rows (axis, order, √q2), ``running`` the axes with a running
+        cost; the rest are the planner's constant matrices; ``two`` and ``four`` are 2.0 and 4.0
+        passed at run time, so that pow(T, 2) stays libm's pow, as Python's ``T**2`` (LLVM folds a
+        constant exponent into a product). Writes R, r, γ_p, Rf⁻¹, v*, Gv, hv and (when no
+        inequality is violated: v = v*) γ into the buffers after ``four``.
+
+        Returns (T, fallback, violated, V_S): V_S is NaN when ``violated`` (DAQP's turn).
+        """
+        # FlatSlipPlanner.reference: the passive stance, or the fallback of fixed duration.
+        ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 3.0 * t_nom, np.nan, c_spring, l0, g, two)
+        valid = code <= 1 and st[st.shape[0] - 1, 3] > 0.0
+        fallback = False
+        if not (valid and (ts[ts.shape[0] - 1] >= 0.25 * t_nom or not at_touchdown)):
+            ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 1.0, t_nom, c_spring, l0, g, two)
+            fallback = True
+        T = ts[ts.shape[0] - 1]
+        samples, acc = hermite_sample_kernel(ts, st, accs, fit_s * T, T, k, l0, m, g)
+        nc = g0.shape[0]
+        y_d = np.array([tx, txd, 0.0, tz, tzd, -g])
+        T2 = math.pow(T, two)
+        T4 = math.pow(T, four)
+        # _fit_reference: rhs = [x; T ẋ; T² ẍ] samples, coefficients = fit_pinv @ rhs.
+        ns = samples.shape[0]
+        rhs = np.empty((3 * ns, 2))
+        TT = T * T
+        for i in range(ns):
+            rhs[i, 0] = samples[i, 0]
+            rhs[i, 1] = samples[i, 1]
+            rhs[ns + i, 0] = T * samples[i, 2]
+            rhs[ns + i, 1] = T * samples[i, 3]
+            rhs[2 * ns + i, 0] = TT * acc[i, 0]
+            rhs[2 * ns + i, 1] = TT * acc[i, 1]
+        c_ref2 = fit_pinv @ rhs
+        c_ref = np.ascontiguousarray(c_ref2.T).reshape(-1)
+        # _cost_rows
+        R[:, :] = 0.0
+        r[:] = 0.0
+        row = 0
+        for axis in running:
+            w0, w1, w2 = q1[3 * axis], q1[3 * axis + 1], q1[3 * axis + 2]
+            lt_c = _cholesky_t(T * (w0 * g0 + (w1 / T2) * g1 + (w2 / T4) * g2))
+            lt = np.ascontiguousarray(lt_c.T).T  # numpy's layout: the transpose of a C-order L
+            R[row:row + nc, axis * nc:(axis + 1) * nc] = lt
+            r[row:row + nc] = lt @ np.ascontiguousarray(c_ref[axis * nc:(axis + 1) * nc])
+            row += nc
+        for j in range(terminal.shape[0]):
+            axis = int(terminal[j, 0])
+            order = int(terminal[j, 1])
+            sw = terminal[j, 2]
+            if order == 0:
+                R[row, axis * nc + nc - 1] = sw
+            else:
+                R[row, axis * nc:(axis + 1) * nc] = (sw / T) * d1_last
+            r[row] = sw * y_d[3 * axis + order]
+            row += 1
+        if hip_w > 0:
+            ref_q = qb0 @ c_ref2
+            acc_q = (qb2 @ c_ref2) / T2
+            nq = quad_w.shape[0]
+            sw = np.sqrt(hip_w * T * quad_w) * m
+            jx = np.empty((nq, nc))
+            jz = np.empty((nq, nc))
+            u2r = np.empty(nq)
+            for i in range(nq):
+                xr, zr = ref_q[i, 0], ref_q[i, 1]
+                xddr, zddr = acc_q[i, 0], acc_q[i, 1]
+                u2r[i] = m * (xr * (zddr + g) - zr * xddr)
+                ax = sw[i] * (zddr + g)
+                bx = sw[i] * zr / T2
+                az = sw[i] * xr / T2
+                bz = sw[i] * xddr
+                for c in range(nc):
+                    jx[i, c] = ax * qb0[i, c] - bx * qb2[i, c]
+                    jz[i, c] = az * qb2[i, c] - bz * qb0[i, c]
+            R[row:row + nq, :nc] = jx
+            R[row:row + nq, nc:] = jz
+            rx = jx @ np.ascontiguousarray(c_ref[:nc])
+            rz = jz @ np.ascontiguousarray(c_ref[nc:])
+            for i in range(nq):
+                r[row + i] = rx[i] + rz[i] - (sw[i] / m) * u2r[i]
+            row += nq
+        # _reduce_equalities
+        e_vec = np.array([x0, T * xd0, T * T * a0x, z0, T * zd0, T * T * a0z, 0.0, -g * T * T])
+        gamma_p[:] = eq_pinv @ e_vec
+        RZ = R @ null
+        rt = r - R @ gamma_p
+        Qf, Rf = np.linalg.qr(RZ)
+        Qf = np.ascontiguousarray(Qf)
+        Rf_inv[:, :] = np.linalg.solve(np.triu(Rf), np.eye(Rf.shape[0]))
+        v_star[:] = Qf.T @ rt
+        # The test of _enforce_inequalities (the friction check of the initial force is Python's).
+        h = ineq_h_unit * TT
+        h[-1] = eps * T
+        Gv[:, :] = ineq_GZ @ Rf_inv
+        hv[:] = h - ineq_G @ gamma_p
+        gv = Gv @ v_star
+        violated = False
+        for i in range(hv.shape[0]):
+            if gv[i] < hv[i] - 1e-12 * (1.0 + abs(hv[i])):
+                violated = True
+        if violated:
+            return T, fallback, True, np.nan
+        value = _finish_into(gamma_p, null, Rf_inv, v_star, R, r, gamma)
+        return T, fallback, False, value
+
 
 
 def _passive_acc(state: SagittalState, p: SlipParams) -> tuple[float, float]:
