@@ -67,3 +67,38 @@ def test_compiled_stance_value_equals_the_numpy_reference(options):
     if planner.friction:
         # Both QP paths (DAQP and the unconstrained optimum) and the fallback reference were compared.
         assert seen["optimal"] > 0 and seen["unconstrained"] > 0 and seen["fallback"] > 0, seen
+
+
+@pytest.fixture(scope="module")
+def mpc_problems():
+    """MPC problems of a 1 s reduced-order run of the reference stack, in stance and in flight,
+    plus each with the linearisation points of its first pass moved (a lateral offset, a roll)."""
+    from flatslip.core.benchmark.mpc import record_problems
+
+    return record_problems(1.0)
+
+
+def test_compiled_mpc_pass_equals_the_numpy_reference(mpc_problems):
+    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+
+    fast, ref = SRBConvexMPC(), SRBConvexMPC()
+    rng = np.random.default_rng(3)
+    assert len(mpc_problems) > 20
+    for problem in mpc_problems:
+        path = np.vstack([problem.x0, problem.x_ref])
+        lin = 0.5 * (path[:-1] + path[1:])
+        lin[:, 0:3] += 0.05 * rng.standard_normal(lin[:, 0:3].shape)
+        lin[:, 3:6] += 0.02 * rng.standard_normal(lin[:, 3:6].shape)
+        for a, b in zip(fast._solve_once(problem, lin[:, 0:3], lin[:, 3:6]),
+                        ref._solve_once_reference(problem, lin[:, 0:3], lin[:, 3:6])):
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b)
+            else:
+                assert a == b
+        # The whole update (three passes) against one made of reference passes.
+        ref._solve_once = ref._solve_once_reference
+        sa, sb = fast.solve(problem), ref.solve(problem)
+        del ref._solve_once
+        np.testing.assert_array_equal(sa.forces, sb.forces)
+        np.testing.assert_array_equal(sa.states, sb.states)
+        assert (sa.ok, sa.status) == (sb.ok, sb.status)

@@ -50,6 +50,7 @@ qpsolvers backend by name with ``solver=``).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -57,7 +58,9 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.qp import DenseQP, available_solvers
+from flatslip.core.numerics.so3 import euler_rate_inverse, rotation_zyx
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -74,6 +77,152 @@ Q_DEFAULT = Q_TABLE_II.copy()
 Q_DEFAULT[8] = 10.0
 #: Table II force weights (f_x, f_y, f_z) per foot, read in kN⁻² (see the module docstring).
 R_TABLE_II = np.array([0.1, 0.1, 0.5], dtype=float)
+#: The gravity of condense()'s SRB model (SRBParams' default), m/s².
+_GRAVITY = SRBParams().gravity
+
+
+# -- compiled condensing and QP assembly ---------------------------------------------------------
+# One MPC update is three condense + assemble passes of ~40 numpy calls on arrays of 3-18 rows
+# each: the interpreter, not the arithmetic, was the cost. _condense_kernel does what
+# linearize, discretize, SRBConvexMPC.condense and the cost assembly of _solve_once do, operation
+# for operation: element-wise IEEE operations in the same order (no fastmath), the batched
+# products of numpy as per-step products through BLAS (numba's ``@`` calls the dgemm/dgemv of
+# scipy's OpenBLAS, the same routines numpy calls, with the operands in the same layout), dt**2
+# as numpy's square (dt * dt) and Python's ``**`` through libm's pow. The trigonometric terms
+# (rotation_zyx, euler_rate_inverse) stay numpy's. tests/test_fast_paths_planning.py checks the
+# bits against condense() and the numpy assembly, which stay as the reference.
+_F1 = "float64[::1]"
+_F2 = "float64[:, ::1]"
+_F3 = "float64[:, :, ::1]"
+_I1 = "int64[::1]"
+
+with timed_import(__name__):
+
+    @compiled(f"Tuple(({_F2}, {_F2}))({_F3}, {_F3}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
+              f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1})")
+    def _condense_kernel(e_inv, rot, lin_pos, feet, dt, x0, x_ref, steps, feet_of, inertia_inv, mass, gravity,
+                         Q, R, weight, force_unit, two, P, q):  # pragma: no cover - compiled
+        """Condensed prediction and QP cost of one pass (see above).
+
+        Args: e_inv, rot: E(Θ)⁻¹ and R(Θ) of the linearisation points (n, 3, 3); lin_pos (n, 3);
+        feet (n, 2, 3); dt (n,); x0 (12,); x_ref (n, 12); steps, feet_of: the (step, foot) of
+        each stance-force block (m,); inertia_inv: the body inertia's inverse (3, 3); Q (12,),
+        R (3,): the weights; weight: m g (the QP's force unit); force_unit: R's force unit;
+        two: 2.0 at run time (Python's ``**`` through libm's pow). P (3m, 3m), q (3m,): written.
+
+        Returns (free (n, 12), S (12 n, 3 m)), S in N⁻¹ (unscaled forces).
+        """
+        n = dt.shape[0]
+        m = steps.shape[0]
+        # linearize
+        A = np.zeros((n, NX, NX))
+        B = np.zeros((n, NX, 6))
+        inv_mass = 1.0 / mass
+        for k in range(n):
+            for i in range(3):
+                for j in range(3):
+                    A[k, i, 6 + j] = e_inv[k, i, j]
+            A[k, 3, 9] = 1.0
+            A[k, 4, 10] = 1.0
+            A[k, 5, 11] = 1.0
+            Rk = rot[k]
+            iw_inv = (Rk @ inertia_inv) @ Rk.T
+            sk = np.zeros((3, 3))
+            for foot in range(2):
+                lx = feet[k, foot, 0] - lin_pos[k, 0]
+                ly = feet[k, foot, 1] - lin_pos[k, 1]
+                lz = feet[k, foot, 2] - lin_pos[k, 2]
+                sk[0, 1] = -lz
+                sk[0, 2] = ly
+                sk[1, 0] = lz
+                sk[1, 2] = -lx
+                sk[2, 0] = -ly
+                sk[2, 1] = lx
+                blk = iw_inv @ sk
+                for i in range(3):
+                    for j in range(3):
+                        B[k, 6 + i, 3 * foot + j] = blk[i, j]
+                B[k, 9, 3 * foot] = inv_mass
+                B[k, 10, 3 * foot + 1] = inv_mass
+                B[k, 11, 3 * foot + 2] = inv_mass
+        g_c = np.zeros(NX)
+        g_c[11] = -gravity
+        # discretize
+        A_d = np.empty((n, NX, NX))
+        B_d = np.empty((n, NX, 6))
+        g_d = np.empty((n, NX))
+        for k in range(n):
+            h = dt[k]
+            hh = 0.5 * (h * h)
+            for i in range(NX):
+                for j in range(NX):
+                    A_d[k, i, j] = (1.0 if i == j else 0.0) + A[k, i, j] * h
+            AB = A[k] @ B[k]
+            for i in range(NX):
+                for j in range(6):
+                    B_d[k, i, j] = B[k, i, j] * h + AB[i, j] * hh
+            Ag = A[k] @ g_c
+            for i in range(NX):
+                g_d[k, i] = g_c[i] * h + Ag[i] * hh
+        # condense: D_k = Σ_{i<=k} (A_d,i − I), free = x0 + D x0 + G + D G − Σ D g_d
+        D = np.empty((n, NX, NX))
+        G = np.empty((n, NX))
+        DG = np.empty((n, NX))
+        free = np.empty((n, NX))
+        for k in range(n):
+            for i in range(NX):
+                for j in range(NX):
+                    d = A_d[k, i, j] - (1.0 if i == j else 0.0)
+                    D[k, i, j] = d if k == 0 else D[k - 1, i, j] + d
+                G[k, i] = g_d[k, i] if k == 0 else G[k - 1, i] + g_d[k, i]
+            Dg = D[k] @ np.ascontiguousarray(g_d[k])
+            for i in range(NX):
+                DG[k, i] = Dg[i] if k == 0 else DG[k - 1, i] + Dg[i]
+        for k in range(n):
+            Dx = D[k] @ x0
+            DGk = D[k] @ np.ascontiguousarray(G[k])
+            for i in range(NX):
+                free[k, i] = x0[i] + Dx[i] + G[k, i] + DGk[i] - DG[k, i]
+        S = np.zeros((n * NX, 3 * m))
+        if m == 0:
+            return free, S
+        # Block (k, a) of S: (I + D_k − D_j(a)) B_a for j(a) <= k.
+        B_cat = np.empty((NX, 3 * m))
+        DjB_cat = np.empty((NX, 3 * m))
+        for a in range(m):
+            j = steps[a]
+            f = feet_of[a]
+            B_act = np.ascontiguousarray(B_d[j, :, 3 * f:3 * f + 3])
+            DjB = D[j] @ B_act
+            for i in range(NX):
+                for c in range(3):
+                    B_cat[i, 3 * a + c] = B_act[i, c]
+                    DjB_cat[i, 3 * a + c] = DjB[i, c]
+        for k in range(n):
+            DB = D[k] @ B_cat
+            for i in range(NX):
+                for a in range(m):
+                    mask = 1.0 if steps[a] <= k else 0.0
+                    for c in range(3):
+                        col = 3 * a + c
+                        S[k * NX + i, col] = (B_cat[i, col] + DB[i, col] - DjB_cat[i, col]) * mask
+        # The cost of _solve_once, forces in body weights.
+        Ss = S * weight
+        QS = np.empty_like(Ss)
+        e0 = np.empty(n * NX)
+        for k in range(n):
+            for i in range(NX):
+                row = k * NX + i
+                e0[row] = free[k, i] - x_ref[k, i]
+                for col in range(3 * m):
+                    QS[row, col] = Q[i] * Ss[row, col]
+        P[:, :] = Ss.T @ QS
+        scale = math.pow(weight / force_unit, two)
+        for a in range(m):
+            for c in range(3):
+                P[3 * a + c, 3 * a + c] += R[c] * scale
+        q[:] = QS.T @ e0
+        return free, S
 
 
 class SRBConvexMPC(MPC):
@@ -110,6 +259,10 @@ class SRBConvexMPC(MPC):
         self.relinearize = int(relinearize)
         self.solver = solver
         self._qps: dict[int, DenseQP] = {}
+        self._bounds_key: dict[int, tuple] = {}  # per QP size: (mu, fz_max, weight, fz_min) last written
+        self._inertia_cache: tuple[bytes, np.ndarray] | None = None
+        self._Q = np.ascontiguousarray(self.Q, dtype=float)
+        self._R = np.ascontiguousarray(self.R, dtype=float)
         self._previous: tuple[np.ndarray, np.ndarray] | None = None  # (step start times, forces)
         #: Linearisation points (euler (n, 3), p (n, 3)) of the last solve, for inspection.
         self.last_linearization: tuple[np.ndarray, np.ndarray] | None = None
@@ -184,6 +337,57 @@ class SRBConvexMPC(MPC):
         return qp
 
     def _solve_once(self, problem: MPCProblem, lin_euler, lin_pos):
+        """One condense + QP pass about the linearisation points (compiled: :func:`_condense_kernel`,
+        the bits of :meth:`_solve_once_reference`)."""
+        dt = np.asarray(problem.dt, dtype=float)
+        n = dt.shape[0]
+        contact = np.asarray(problem.contact, dtype=bool)
+        steps, feet = np.nonzero(contact)
+        m = steps.shape[0]
+        forces = np.zeros((n, 2, 3))
+        weight = problem.mass * 9.81
+        c = np.ascontiguousarray
+        if m == 0:
+            free, _, _ = self.condense(problem, lin_euler, lin_pos)
+            return forces, free, True, "optimal (no stance in horizon)"
+        qp = self._qp(m)
+        free, S = _condense_kernel(
+            c(euler_rate_inverse(lin_euler)), c(rotation_zyx(lin_euler)), c(lin_pos, dtype=float),
+            c(problem.foot_pos, dtype=float).reshape(n, 2, 3), dt, c(problem.x0, dtype=float),
+            c(problem.x_ref, dtype=float), steps.astype(np.int64), feet.astype(np.int64),
+            self._inertia_inv(problem.inertia), float(problem.mass), _GRAVITY, self._Q, self._R, weight,
+            self.force_unit, 2.0, qp.P, qp.q)
+        self._fill_bounds(qp, m, float(problem.mu), problem.fz_max / weight, weight)
+        result = qp.solve()
+        if not result.ok:
+            return None, None, False, f"{result.solver}: {result.status}"
+        U = result.x * weight
+        forces[steps, feet] = U.reshape(m, 3)
+        states = free + (S @ U).reshape(n, NX)
+        return forces, states, True, result.status
+
+    def _inertia_inv(self, inertia) -> np.ndarray:
+        """np.linalg.inv of the body inertia (3, 3), kept for the last inertia seen."""
+        inertia = np.asarray(inertia, dtype=float)
+        key = inertia.tobytes()
+        if self._inertia_cache is None or self._inertia_cache[0] != key:
+            self._inertia_cache = (key, np.ascontiguousarray(np.linalg.inv(inertia)))
+        return self._inertia_cache[1]
+
+    def _fill_bounds(self, qp: DenseQP, m: int, mu: float, fz_max: float, weight: float) -> None:
+        """The friction-pyramid rows' μ and the force bounds (in body weights) of the QP for m
+        stance-force blocks; written again only when μ, f_z,max or the weight change."""
+        key = (mu, fz_max, weight, self.fz_min)
+        if self._bounds_key.get(m) == key:
+            return
+        # Friction pyramid rows carry μ in the f_z column.
+        qp.G[np.arange(4 * m), np.repeat(3 * np.arange(m) + 2, 4)] = -mu
+        qp.lb[:] = np.tile([-mu * fz_max, -mu * fz_max, max(self.fz_min, 0.0) / weight], m)
+        qp.ub[:] = np.tile([mu * fz_max, mu * fz_max, fz_max], m)
+        self._bounds_key[m] = key
+
+    def _solve_once_reference(self, problem: MPCProblem, lin_euler, lin_pos):
+        """:meth:`_solve_once` in numpy (the reference the compiled path is checked against)."""
         free, S, active = self.condense(problem, lin_euler, lin_pos)
         n = free.shape[0]
         m = active.shape[0]
@@ -206,6 +410,7 @@ class SRBConvexMPC(MPC):
         fz_max = problem.fz_max / weight
         qp.lb[:] = np.tile([-mu * fz_max, -mu * fz_max, max(self.fz_min, 0.0) / weight], m)
         qp.ub[:] = np.tile([mu * fz_max, mu * fz_max, fz_max], m)
+        self._bounds_key.pop(m, None)
         result = qp.solve()
         if not result.ok:
             return None, None, False, f"{result.solver}: {result.status}"
