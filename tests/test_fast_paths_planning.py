@@ -102,3 +102,23 @@ def test_compiled_mpc_pass_equals_the_numpy_reference(mpc_problems):
         np.testing.assert_array_equal(sa.forces, sb.forces)
         np.testing.assert_array_equal(sa.states, sb.states)
         assert (sa.ok, sa.status) == (sb.ok, sb.status)
+
+
+@pytest.mark.parametrize("degree", [9, 6])
+def test_compiled_plan_evaluation_equals_the_numpy_reference(degree):
+    planner = FlatSlipPlanner(degree=degree)
+    rng = np.random.default_rng(5)
+    command = GaitCommand(0.6, 0.41)
+    for td in _touchdowns(planner, command, rng, 40):
+        try:
+            sol = planner._solve(td, command)
+        except SolverError:
+            continue
+        T = sol.duration
+        # Node times inside, at the ends of and outside [0, T] (clipped), and one at a time.
+        t = np.concatenate([[0.0, T, -0.01, T + 0.02], rng.uniform(0.0, T, 40), np.linspace(0.0, T, 51)])
+        for a, b in zip(planner._eval(sol.gamma, T, t), planner._eval_reference(sol.gamma, T, t)):
+            np.testing.assert_array_equal(a, b)
+        for ti in t[:10]:
+            for a, b in zip(planner._eval(sol.gamma, T, [ti]), planner._eval_reference(sol.gamma, T, [ti])):
+                np.testing.assert_array_equal(a, b)

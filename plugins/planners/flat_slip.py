@@ -339,6 +339,8 @@ class FlatSlipPlanner(StancePlanner):
             c(nb.quad_b[2]), c(nb.quad_w), self.hip_torque_weight, c(nb.eq_pinv), c(nb.null), c(self._ineq_G),
             c(self._ineq_GZ), c(self._ineq_h_unit), self.min_liftoff_speed, int(self._n_rows), 2.0, 4.0,
         )
+        binoms = tuple(np.array(_bernstein_terms(d)[2], dtype=float) for d in (nb.n, nb.n - 1, nb.n - 2))
+        self._eval_args = (*binoms, c(nb.d1), c(nb.d2), 2.0)
         n_var, n_null, n_ineq = 2 * nc, nb.null.shape[1], self._ineq_G.shape[0]
         self._kernel_buffers = (np.zeros((self._n_rows, n_var)), np.zeros(self._n_rows), np.zeros(n_var),
                                 np.zeros((n_null, n_null)), np.zeros(n_null), np.zeros((n_ineq, n_null)),
@@ -646,6 +648,16 @@ class FlatSlipPlanner(StancePlanner):
         )
 
     def _eval(self, gamma: np.ndarray, T: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and accelerations (k, 2) of the plan ``gamma`` (2, n+1) of
+        duration ``T`` at times ``t`` (k,), s: compiled (:func:`_eval_kernel`), the bits of
+        :meth:`_eval_reference`."""
+        out = _eval_kernel(np.ascontiguousarray(gamma, dtype=float), float(T),
+                           np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1)),
+                           *self._eval_args)
+        return out[0], out[1], out[2]
+
+    def _eval_reference(self, gamma: np.ndarray, T: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_eval` in numpy."""
         n = self.basis.n
         s = np.clip(np.atleast_1d(np.asarray(t, dtype=float)) / T, 0.0, 1.0)
         b0 = bernstein(n, s)
@@ -702,6 +714,36 @@ _F1 = "float64[::1]"
 _F2 = "float64[:, ::1]"
 
 with timed_import(__name__):
+
+    @compiled(f"float64[:, :, ::1]({_F2}, float64, {_F1}, {_F1}, {_F1}, {_F1}, {_F2}, {_F2}, float64)")
+    def _eval_kernel(gamma, T, t, binom0, binom1, binom2, d1, d2, two):  # pragma: no cover - compiled
+        """FlatSlipPlanner._eval_reference: (3, k, 2) = positions, velocities, accelerations at
+        ``t`` (k,) of the plan ``gamma`` (2, n+1) of duration ``T``. The Bernstein terms as in
+        :func:`bernstein` ((C(n, i) s^i) (1 - s)^(n-i), libm's pow), the products through BLAS
+        in numpy's layouts (γᵀ is a transposed view), T**2 through libm's pow."""
+        k = t.shape[0]
+        n = binom0.shape[0] - 1
+        s = np.empty(k)
+        for j in range(k):
+            s[j] = min(max(t[j] / T, 0.0), 1.0)
+        b0 = np.empty((k, n + 1))
+        b1 = np.empty((k, n))
+        b2 = np.empty((k, n - 1))
+        for j in range(k):
+            sj = s[j]
+            rj = 1.0 - sj
+            for i in range(n + 1):
+                b0[j, i] = binom0[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - i))
+            for i in range(n):
+                b1[j, i] = binom1[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 1 - i))
+            for i in range(n - 1):
+                b2[j, i] = binom2[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 2 - i))
+        gt = gamma.T
+        out = np.empty((3, k, 2))
+        out[0] = b0 @ gt
+        out[1] = ((b1 @ d1) @ gt) / T
+        out[2] = ((b2 @ d2) @ gt) / math.pow(T, two)
+        return out
 
     @compiled(f"{_F2}({_F2})")
     def _cholesky_t(m):  # pragma: no cover - compiled
