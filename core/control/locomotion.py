@@ -1055,9 +1055,17 @@ class LocomotionStack:
         foot_pos = np.zeros((n, 2, 3))
         foot_pos[:] = np.asarray(state.foot_pos, float)
         g = self.srb.gravity
-        for k in range(n):
+        # The references on Python floats: per node the element-wise operations of the 3-vector
+        # numpy expressions they replace, in the same order (the "+ 0.0" of the zero components
+        # included; a 3-element np.dot is the sequential sum of its products), so the same bits at a
+        # fraction of the cost of ~15 small-array calls per node.
+        e0, e1, e2 = e.tolist()
+        n0, n1, n2 = nrm.tolist()
+        lat = command.lateral_speed
+        y_ref = self._y_ref
+        t_state = state.t
+        for k, t in enumerate(t_nodes.tolist()):
             s = segs[seg_of[k]]
-            t = t_nodes[k]
             if s.foot is not None:
                 try:
                     pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
@@ -1065,24 +1073,31 @@ class LocomotionStack:
                     raise _plugin_exception("stance_planner", exc) from exc
                 pos2 = checked_array("stance_planner", "evaluate() position", pos2, (2,))
                 vel2 = checked_array("stance_planner", "evaluate() velocity", vel2, (2,))
-                p = s.foot_pos + pos2[0] * e + np.array([0.0, 0.0, pos2[1]])
-                v = vel2[0] * e + np.array([0.0, 0.0, vel2[1]])
+                a, z = pos2.tolist()
+                f0, f1, f2 = s.foot_pos.tolist()
+                p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
+                a, z = vel2.tolist()
+                v0, v1, v2 = a * e0 + 0.0, a * e1 + 0.0, a * e2 + z
                 contact[k, s.foot] = True
                 foot_pos[k, s.foot] = s.foot_pos
             else:
                 tau = t - s.t0
-                p = s.start[:3] + s.start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
-                v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
-            p = p - np.dot(p, nrm) * nrm + (self._y_ref + command.lateral_speed * (t - state.t)) * nrm
-            v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
-            turn = command.yaw_rate * (t - state.t)
+                s0, s1, s2, u0, u1, u2 = s.start.tolist()
+                p0, p1, p2 = (s0 + u0 * tau) + 0.0, (s1 + u1 * tau) + 0.0, (s2 + u2 * tau) + -0.5 * g * tau * tau
+                v0, v1, v2 = u0 + 0.0, u1 + 0.0, u2 + -g * tau
+            d = p0 * n0 + p1 * n1 + p2 * n2
+            c = y_ref + lat * (t - t_state)
+            p0, p1, p2 = (p0 - d * n0) + c * n0, (p1 - d * n1) + c * n1, (p2 - d * n2) + c * n2
+            d = v0 * n0 + v1 * n1 + v2 * n2
+            v0, v1, v2 = (v0 - d * n0) + lat * n0, (v1 - d * n1) + lat * n1, (v2 - d * n2) + lat * n2
+            turn = command.yaw_rate * (t - t_state)
+            x_ref[k, 3:6] = (p0, p1, p2)
+            x_ref[k, 9:12] = (v0, v1, v2)
             if turn != 0.0:
                 # Turning: the path ahead curves. A point reached after turning by Δψ lies along
                 # the chord, Δψ/2 off the heading; the velocity there points Δψ off it.
-                p[:2] = c_now + _rotate2(p[:2] - c_now, 0.5 * turn)
-                v[:2] = _rotate2(v[:2], turn)
-            x_ref[k, 3:6] = p
-            x_ref[k, 9:12] = v
+                x_ref[k, 3:5] = c_now + _rotate2(x_ref[k, 3:5] - c_now, 0.5 * turn)
+                x_ref[k, 9:11] = _rotate2(x_ref[k, 9:11], turn)
             x_ref[k, 2] = yaw_now + turn
             x_ref[k, 8] = command.yaw_rate
         x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
