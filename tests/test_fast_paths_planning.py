@@ -122,3 +122,81 @@ def test_compiled_plan_evaluation_equals_the_numpy_reference(degree):
         for ti in t[:10]:
             for a, b in zip(planner._eval(sol.gamma, T, [ti]), planner._eval_reference(sol.gamma, T, [ti])):
                 np.testing.assert_array_equal(a, b)
+
+
+def _references_numpy(stack, state, command, segs, seg_of, t_nodes):
+    """The per-node MPC references of LocomotionStack.build_problem as they were written with
+    numpy 3-vectors (the reference of the float version)."""
+    from flatslip.core.control.locomotion import _rotate2
+
+    e, nrm = stack._axes(command)
+    yaw0 = float(state.euler[2])
+    yaw_now = yaw0 + math.remainder(float(command.heading) - yaw0, 2.0 * math.pi)
+    c_now = np.asarray(state.com_pos, float)[:2]
+    n = len(t_nodes)
+    x_ref = np.zeros((n, 12))
+    g = stack.srb.gravity
+    for k in range(n):
+        s = segs[seg_of[k]]
+        t = t_nodes[k]
+        if s.foot is not None:
+            pos2, vel2, _ = stack.stance_planner.evaluate(s.plan, t - s.t_td)
+            p = s.foot_pos + pos2[0] * e + np.array([0.0, 0.0, pos2[1]])
+            v = vel2[0] * e + np.array([0.0, 0.0, vel2[1]])
+        else:
+            tau = t - s.t0
+            p = s.start[:3] + s.start[3:] * tau + np.array([0.0, 0.0, -0.5 * g * tau * tau])
+            v = s.start[3:] + np.array([0.0, 0.0, -g * tau])
+        p = p - np.dot(p, nrm) * nrm + (stack._y_ref + command.lateral_speed * (t - state.t)) * nrm
+        v = v - np.dot(v, nrm) * nrm + command.lateral_speed * nrm
+        turn = command.yaw_rate * (t - state.t)
+        if turn != 0.0:
+            p[:2] = c_now + _rotate2(p[:2] - c_now, 0.5 * turn)
+            v[:2] = _rotate2(v[:2], turn)
+        x_ref[k, 3:6] = p
+        x_ref[k, 9:12] = v
+        x_ref[k, 2] = yaw_now + turn
+        x_ref[k, 8] = command.yaw_rate
+    return x_ref
+
+
+@pytest.mark.parametrize("overrides", [{}, {"yaw_rate": 0.4, "lateral_speed": 0.2}])
+def test_mpc_references_on_floats_equal_the_numpy_vectors(overrides):
+    from flatslip.core import api
+    from flatslip.core.control.locomotion import build_locomotion_stack
+    from flatslip.core.numerics.srb import run_reduced_order
+
+    robot = api.load_robot()
+    comps = api.build_stack({}, robot, kinds=("stance_planner", "foothold_planner", "mpc"))
+    stack = build_locomotion_stack(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"])
+    build, segments = stack.build_problem, stack._segments
+    seen = {"stance": 0, "flight": 0}
+    last = {}
+
+    def recording_segments(state, command):
+        last["segs"] = segments(state, command)
+        return last["segs"]
+
+    def checked_build(state, command):
+        problem = build(state, command)
+        segs = last["segs"]
+        # The node -> segment map and node times as build_problem made them.
+        t_end = state.t + stack.config.horizon
+        t_nodes, seg_of = [], []
+        for i, s in enumerate(segs):
+            a, b = s.t0, min(s.t1, t_end)
+            if b - a <= 1e-6:
+                continue
+            k = max(1, int(math.ceil((b - a) / stack.config.mpc_dt - 1e-9)))
+            t_nodes.extend(np.linspace(a, b, k + 1)[1:])
+            seg_of.extend([i] * k)
+        np.testing.assert_array_equal(problem.x_ref, _references_numpy(stack, state, command, segs, seg_of,
+                                                                      np.asarray(t_nodes)))
+        seen["stance" if segs[0].foot is not None else "flight"] += 1
+        return problem
+
+    stack._segments = recording_segments
+    stack.build_problem = checked_build
+    scenario = api.load_scenario("fixed-speed").with_overrides(duration=1.0, **overrides)
+    run_reduced_order(scenario, stack)
+    assert seen["stance"] > 5 and seen["flight"] > 5, seen
