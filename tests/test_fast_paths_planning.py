@@ -200,3 +200,15 @@ def test_mpc_references_on_floats_equal_the_numpy_vectors(overrides):
     scenario = api.load_scenario("fixed-speed").with_overrides(duration=1.0, **overrides)
     run_reduced_order(scenario, stack)
     assert seen["stance"] > 5 and seen["flight"] > 5, seen
+
+
+def test_polynomial_roots_equal_np_roots():
+    from flatslip.core.control.locomotion import _polynomial_roots
+
+    rng = np.random.default_rng(8)
+    for _ in range(500):
+        # The leg-length quartic's coefficients (time_to_leg_length), and random ones.
+        g, a0, a1, b0, b1 = 9.81, *rng.uniform(-0.4, 0.4, 2), *rng.uniform(0.0, 0.6, 1), rng.uniform(-1.5, 1.5)
+        for coeffs in ([0.25 * g * g, -g * b1, a1 * a1 + b1 * b1 - g * b0, 2.0 * (a0 * a1 + b0 * b1),
+                        a0 * a0 + b0 * b0 - 0.16], list(rng.standard_normal(5)), [1.0, 2.0, 0.0]):
+            np.testing.assert_array_equal(_polynomial_roots(coeffs), np.roots(coeffs))

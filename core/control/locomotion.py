@@ -1338,7 +1338,7 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
         return x * x + z * z - length * length, 2.0 * (x * a1 + z * (b1 - g * tau))
 
     best = None
-    for r in np.roots(coeffs):
+    for r in _polynomial_roots(coeffs):
         if abs(r.imag) > 1e-6 * (1.0 + abs(r.real)):
             continue
         tau = float(r.real)
@@ -1356,6 +1356,18 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
             best = tau
     return best
 
+
+def _polynomial_roots(coeffs: list[float]) -> np.ndarray:
+    """``np.roots(coeffs)``: the eigenvalues of the same companion matrix through the same
+    ``np.linalg.eigvals`` call (so the same roots, bit for bit), without np.roots' generic
+    trimming, which cost twice the eigenvalue solve of this quartic. Leading or trailing zero
+    coefficients (np.roots strips them) go to np.roots."""
+    if coeffs[0] == 0.0 or coeffs[-1] == 0.0:
+        return np.roots(coeffs)
+    p = np.asarray(coeffs, dtype=float)
+    a = np.diag(np.ones(p.shape[0] - 2), -1)
+    a[0, :] = -p[1:] / p[0]
+    return np.linalg.eigvals(a)
 
 def checked_array(layer: str, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """:func:`~flatslip.core.errors.check_output` with a fast path for the normal case: a float64
