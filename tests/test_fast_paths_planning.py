@@ -96,9 +96,9 @@ def test_compiled_mpc_pass_equals_the_numpy_reference(mpc_problems):
             else:
                 assert a == b
         # The whole update (three passes) against one made of reference passes.
-        ref._solve_once = ref._solve_once_reference
+        ref._pass = lambda prep, lin_euler, lin_pos: ref._solve_once_reference(prep[0], lin_euler, lin_pos)
         sa, sb = fast.solve(problem), ref.solve(problem)
-        del ref._solve_once
+        del ref._pass
         np.testing.assert_array_equal(sa.forces, sb.forces)
         np.testing.assert_array_equal(sa.states, sb.states)
         assert (sa.ok, sa.status) == (sb.ok, sb.status)

@@ -60,7 +60,6 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
 from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.qp import DenseQP, available_solvers
-from flatslip.core.numerics.so3 import euler_rate_inverse, rotation_zyx
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -88,9 +87,10 @@ _GRAVITY = SRBParams().gravity
 # for operation: element-wise IEEE operations in the same order (no fastmath), the batched
 # products of numpy as per-step products through BLAS (numba's ``@`` calls the dgemm/dgemv of
 # scipy's OpenBLAS, the same routines numpy calls, with the operands in the same layout), dt**2
-# as numpy's square (dt * dt) and Python's ``**`` through libm's pow. The trigonometric terms
-# (rotation_zyx, euler_rate_inverse) stay numpy's. tests/test_fast_paths_planning.py checks the
-# bits against condense() and the numpy assembly, which stay as the reference.
+# as numpy's square (dt * dt), Python's ``**`` through libm's pow, and the terms of rotation_zyx
+# and euler_rate_inverse from libm's cos and sin (numpy's float64 cos and sin gave the same bits
+# on 400,000 angles here). tests/test_fast_paths_planning.py checks the bits against condense()
+# and the numpy assembly, which stay as the reference.
 _F1 = "float64[::1]"
 _F2 = "float64[:, ::1]"
 _F3 = "float64[:, :, ::1]"
@@ -98,13 +98,14 @@ _I1 = "int64[::1]"
 
 with timed_import(__name__):
 
-    @compiled(f"Tuple(({_F2}, {_F2}))({_F3}, {_F3}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
+    @compiled(f"Tuple(({_F2}, {_F2}))({_F2}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
               f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1})")
-    def _condense_kernel(e_inv, rot, lin_pos, feet, dt, x0, x_ref, steps, feet_of, inertia_inv, mass, gravity,
+    def _condense_kernel(lin_euler, lin_pos, feet, dt, x0, x_ref, steps, feet_of, inertia_inv, mass, gravity,
                          Q, R, weight, force_unit, two, P, q):  # pragma: no cover - compiled
         """Condensed prediction and QP cost of one pass (see above).
 
-        Args: e_inv, rot: E(Θ)⁻¹ and R(Θ) of the linearisation points (n, 3, 3); lin_pos (n, 3);
+        Args: lin_euler (n, 3), lin_pos (n, 3): the linearisation points (R(Θ) and E(Θ)⁻¹ as
+        rotation_zyx and euler_rate_inverse make them: libm's cos and sin, numpy's here too);
         feet (n, 2, 3); dt (n,); x0 (12,); x_ref (n, 12); steps, feet_of: the (step, foot) of
         each stance-force block (m,); inertia_inv: the body inertia's inverse (3, 3); Q (12,),
         R (3,): the weights; weight: m g (the QP's force unit); force_unit: R's force unit;
@@ -118,14 +119,32 @@ with timed_import(__name__):
         A = np.zeros((n, NX, NX))
         B = np.zeros((n, NX, 6))
         inv_mass = 1.0 / mass
+        Rk = np.empty((3, 3))
         for k in range(n):
-            for i in range(3):
-                for j in range(3):
-                    A[k, i, 6 + j] = e_inv[k, i, j]
+            cr, sr = math.cos(lin_euler[k, 0]), math.sin(lin_euler[k, 0])
+            cp, sp = math.cos(lin_euler[k, 1]), math.sin(lin_euler[k, 1])
+            cy, sy = math.cos(lin_euler[k, 2]), math.sin(lin_euler[k, 2])
+            # euler_rate_inverse
+            A[k, 0, 6] = cy / cp
+            A[k, 0, 7] = sy / cp
+            A[k, 1, 6] = -sy
+            A[k, 1, 7] = cy
+            A[k, 2, 6] = cy * sp / cp
+            A[k, 2, 7] = sy * sp / cp
+            A[k, 2, 8] = 1.0
             A[k, 3, 9] = 1.0
             A[k, 4, 10] = 1.0
             A[k, 5, 11] = 1.0
-            Rk = rot[k]
+            # rotation_zyx
+            Rk[0, 0] = cy * cp
+            Rk[0, 1] = cy * sp * sr - sy * cr
+            Rk[0, 2] = cy * sp * cr + sy * sr
+            Rk[1, 0] = sy * cp
+            Rk[1, 1] = sy * sp * sr + cy * cr
+            Rk[1, 2] = sy * sp * cr - cy * sr
+            Rk[2, 0] = -sp
+            Rk[2, 1] = cp * sr
+            Rk[2, 2] = cp * cr
             iw_inv = (Rk @ inertia_inv) @ Rk.T
             sk = np.zeros((3, 3))
             for foot in range(2):
@@ -339,24 +358,32 @@ class SRBConvexMPC(MPC):
     def _solve_once(self, problem: MPCProblem, lin_euler, lin_pos):
         """One condense + QP pass about the linearisation points (compiled: :func:`_condense_kernel`,
         the bits of :meth:`_solve_once_reference`)."""
-        dt = np.asarray(problem.dt, dtype=float)
+        return self._pass(self._prepare(problem), lin_euler, lin_pos)
+
+    def _prepare(self, problem: MPCProblem) -> tuple:
+        """What every pass of one update reads from the problem, as the kernel takes it."""
+        c = np.ascontiguousarray
+        dt = c(problem.dt, dtype=float)
         n = dt.shape[0]
-        contact = np.asarray(problem.contact, dtype=bool)
-        steps, feet = np.nonzero(contact)
+        steps, feet = np.nonzero(np.asarray(problem.contact, dtype=bool))
+        weight = problem.mass * 9.81
+        return (problem, n, steps, feet, c(problem.foot_pos, dtype=float).reshape(n, 2, 3), dt,
+                c(problem.x0, dtype=float), c(problem.x_ref, dtype=float), steps.astype(np.int64),
+                feet.astype(np.int64), self._inertia_inv(problem.inertia), float(problem.mass), weight)
+
+    def _pass(self, prep: tuple, lin_euler, lin_pos):
+        """:meth:`_solve_once` on a problem prepared by :meth:`_prepare`."""
+        problem, n, steps, feet, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, weight = prep
         m = steps.shape[0]
         forces = np.zeros((n, 2, 3))
-        weight = problem.mass * 9.81
-        c = np.ascontiguousarray
         if m == 0:
             free, _, _ = self.condense(problem, lin_euler, lin_pos)
             return forces, free, True, "optimal (no stance in horizon)"
         qp = self._qp(m)
-        free, S = _condense_kernel(
-            c(euler_rate_inverse(lin_euler)), c(rotation_zyx(lin_euler)), c(lin_pos, dtype=float),
-            c(problem.foot_pos, dtype=float).reshape(n, 2, 3), dt, c(problem.x0, dtype=float),
-            c(problem.x_ref, dtype=float), steps.astype(np.int64), feet.astype(np.int64),
-            self._inertia_inv(problem.inertia), float(problem.mass), _GRAVITY, self._Q, self._R, weight,
-            self.force_unit, 2.0, qp.P, qp.q)
+        c = np.ascontiguousarray
+        free, S = _condense_kernel(c(lin_euler, dtype=float), c(lin_pos, dtype=float), foot_pos, dt, x0, x_ref,
+                                   steps64, feet64, inertia_inv, mass, _GRAVITY, self._Q, self._R, weight,
+                                   self.force_unit, 2.0, qp.P, qp.q)
         self._fill_bounds(qp, m, float(problem.mu), problem.fz_max / weight, weight)
         result = qp.solve()
         if not result.ok:
@@ -431,8 +458,9 @@ class SRBConvexMPC(MPC):
         forces = states = None
         ok, status = False, ""
         self.last_qp_count = 0
+        prep = self._prepare(problem)  # the problem's arrays, once for all passes
         for it in range(1 + max(self.relinearize, 0)):
-            f_it, s_it, ok_it, status_it = self._solve_once(problem, lin[:, 0:3], lin[:, 3:6])
+            f_it, s_it, ok_it, status_it = self._pass(prep, lin[:, 0:3], lin[:, 3:6])
             self.last_qp_count += 1
             if not ok_it:
                 ok, status = False, status_it
