@@ -212,3 +212,27 @@ def test_polynomial_roots_equal_np_roots():
         for coeffs in ([0.25 * g * g, -g * b1, a1 * a1 + b1 * b1 - g * b0, 2.0 * (a0 * a1 + b0 * b1),
                         a0 * a0 + b0 * b0 - 0.16], list(rng.standard_normal(5)), [1.0, 2.0, 0.0]):
             np.testing.assert_array_equal(_polynomial_roots(coeffs), np.roots(coeffs))
+
+
+def test_a_replaced_reference_is_used_by_the_numpy_path():
+    """The kernel integrates the passive reference itself; a planner whose ``reference`` is
+    replaced (an instance attribute or a subclass) solves on the numpy path with it."""
+    planner = FlatSlipPlanner()
+    command = GaitCommand(0.6, 0.41)
+    td = _touchdowns(planner, command, np.random.default_rng(1), 1)[0]
+    calls = []
+
+    def reference(touchdown, cmd):
+        calls.append(touchdown)
+        return FlatSlipPlanner.reference(planner, touchdown, cmd)
+
+    expected = planner.value(td, command)
+    planner.reference = reference
+    assert planner.value(td, command) == expected and len(calls) == 1
+
+    class Shifted(FlatSlipPlanner):
+        def reference(self, touchdown, cmd):
+            calls.append(touchdown)
+            return super().reference(touchdown, cmd)
+
+    assert Shifted().value(td, command) == expected and len(calls) == 2

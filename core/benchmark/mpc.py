@@ -7,7 +7,8 @@ MPC problem the stack built, in stance and in flight, on the event-aligned 0.4 s
 * ``update``: one full :meth:`SRBConvexMPC.solve` as used in the loop (three QPs: two
   re-linearisations about the previous solution's predicted path);
 * ``single_pass``: the same with ``relinearize=0`` (one QP);
-* ``condense``: the vectorised condensing alone (linearise, discretise, build S);
+* ``condense``: the numpy condensing alone (:meth:`SRBConvexMPC.condense`: linearise, discretise,
+  build S; an update runs the compiled equivalent, with the QP cost assembly, in each pass);
 * ``qp_solve``: DAQP's own solve time inside an update (from :class:`flatslip.core.numerics.qp.QPResult`).
 
 Run with ``python -m flatslip.core.benchmark.mpc`` (one core; pin it with ``taskset -c 0``).

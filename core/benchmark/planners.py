@@ -1,7 +1,9 @@
 """Benchmark of the SLIP planners (``python -m flatslip.core.benchmark.planners``).
 
 Reports median and p99 wall time of: one passive-stance integration, one stance-planner QP
-solve (reference and fit done beforehand), one V_S evaluation (simulation + fit + QP), one
+solve (reference done beforehand: this times flat_slip's numpy reference path, which runs when
+its ``reference`` is replaced; the compiled path integrates the reference inside its kernel), one
+V_S evaluation (simulation + fit + QP, compiled), one
 full plan (with the sampled trajectory and inputs), and one full foothold search in flight
 (bounded Brent over V_S), over touchdown states and flight states spread around the
 nominal 0.6 m/s gait. Run on one otherwise idle core for figures comparable to the README.

@@ -1369,6 +1369,7 @@ def _polynomial_roots(coeffs: list[float]) -> np.ndarray:
     a[0, :] = -p[1:] / p[0]
     return np.linalg.eigvals(a)
 
+
 def checked_array(layer: str, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """:func:`~flatslip.core.errors.check_output` with a fast path for the normal case: a float64
     array of ``shape`` whose entries sum to a finite number (a NaN or an infinity anywhere makes

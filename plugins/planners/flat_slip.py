@@ -456,7 +456,10 @@ class FlatSlipPlanner(StancePlanner):
 
     def _solve(self, touchdown: SagittalState, command: GaitCommand) -> _Solution:
         """The stance QP from ``touchdown``: the compiled path (:func:`_value_kernel`), the same
-        bits as :meth:`_solve_reference`."""
+        bits as :meth:`_solve_reference`, which runs instead when :meth:`reference` is replaced
+        (the kernel integrates the passive reference itself)."""
+        if "reference" in self.__dict__ or type(self).reference is not FlatSlipPlanner.reference:
+            return self._solve_reference(touchdown, command)
         touchdown = self._check_state(touchdown)
         target = self.target(command)
         a0 = _passive_acc(touchdown, self.params)
