@@ -74,7 +74,23 @@ def _lapack_potrf():
         "numba_xxpotrf", types.intc(types.char, types.char, types.intp, types.CPointer(types.float64), types.intp))
 
 
+def _lapack_gesv():
+    """LAPACK's ``dgesv`` for compiled code, through numba's binding (see :func:`_lapack_potrf`).
+    ``np.linalg.solve`` in numba calls the same routine, but its generic checks and copies took
+    6 s of the first compilation here, against well under one for the bare call."""
+    from numba import types
+    from numba.np.linalg import F_INT_nbtype, F_INT_nptype, ensure_lapack
+
+    ensure_lapack()
+    sig = types.intc(types.char, types.intp, types.intp, types.CPointer(types.float64), types.intp,
+                     types.CPointer(F_INT_nbtype), types.CPointer(types.float64), types.intp)
+    return types.ExternalFunction("numba_xgesv", sig), F_INT_nptype
+
+
 #: ``dpotrf(kind, uplo, n, a, lda) -> info`` callable from compiled code (see :func:`_lapack_potrf`).
 lapack_potrf = _lapack_potrf()
+#: ``dgesv(kind, n, nrhs, a, lda, ipiv, b, ldb) -> info`` callable from compiled code, and the
+#: numpy integer type of its pivots (``ipiv``) (see :func:`_lapack_gesv`).
+lapack_gesv, lapack_int = _lapack_gesv()
 
-__all__ = ["compiled", "lapack_potrf", "timed_import", "warm_up_time"]
+__all__ = ["compiled", "lapack_gesv", "lapack_int", "lapack_potrf", "timed_import", "warm_up_time"]

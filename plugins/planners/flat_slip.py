@@ -85,7 +85,7 @@ from scipy.linalg import lapack as _lapack
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
-from flatslip.core.numerics.jit import compiled, lapack_potrf, timed_import
+from flatslip.core.numerics.jit import compiled, lapack_gesv, lapack_int, lapack_potrf, timed_import
 from flatslip.core.numerics.slip import (
     FixedPoint,
     PassiveStance,
@@ -744,8 +744,14 @@ with timed_import(__name__):
         gt = gamma.T
         out = np.empty((3, k, 2))
         out[0] = b0 @ gt
-        out[1] = ((b1 @ d1) @ gt) / T
-        out[2] = ((b2 @ d2) @ gt) / math.pow(T, two)
+        vel = (b1 @ d1) @ gt
+        acc = (b2 @ d2) @ gt
+        T2 = math.pow(T, two)
+        # Explicit loops rather than array expressions: the same operations, less to compile.
+        for j in range(k):
+            for c in range(2):
+                out[1, j, c] = vel[j, c] / T
+                out[2, j, c] = acc[j, c] / T2
         return out
 
     @compiled(f"{_F2}({_F2})")
@@ -766,8 +772,12 @@ with timed_import(__name__):
     def _finish_into(gamma_p, null, Rf_inv, v, R, r, gamma):  # pragma: no cover - compiled
         """γ = γ_p + Z (Rf⁻¹ v) into ``gamma``; returns V_S = ‖R γ − r‖² (the end of
         FlatSlipPlanner._solve)."""
-        gamma[:] = gamma_p + null @ (Rf_inv @ v)
-        res = R @ gamma - r
+        w = null @ (Rf_inv @ v)
+        for i in range(gamma.shape[0]):
+            gamma[i] = gamma_p[i] + w[i]
+        res = R @ gamma
+        for i in range(res.shape[0]):
+            res[i] = res[i] - r[i]
         return res @ res
 
     @compiled(f"Tuple((float64, boolean, boolean, float64))"
@@ -799,9 +809,14 @@ with timed_import(__name__):
             ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 1.0, t_nom, c_spring, l0, g, two)
             fallback = True
         T = ts[ts.shape[0] - 1]
-        samples, acc = hermite_sample_kernel(ts, st, accs, fit_s * T, T, k, l0, m, g)
+        # Array expressions are written as loops below (the same operations): less to compile.
+        fit_t = np.empty(fit_s.shape[0])
+        for i in range(fit_s.shape[0]):
+            fit_t[i] = fit_s[i] * T
+        samples, acc = hermite_sample_kernel(ts, st, accs, fit_t, T, k, l0, m, g)
         nc = g0.shape[0]
-        y_d = np.array([tx, txd, 0.0, tz, tzd, -g])
+        y_d = np.empty(6)
+        y_d[0], y_d[1], y_d[2], y_d[3], y_d[4], y_d[5] = tx, txd, 0.0, tz, tzd, -g
         T2 = math.pow(T, two)
         T4 = math.pow(T, four)
         # _fit_reference: rhs = [x; T ẋ; T² ẍ] samples, coefficients = fit_pinv @ rhs.
@@ -816,17 +831,28 @@ with timed_import(__name__):
             rhs[2 * ns + i, 0] = TT * acc[i, 0]
             rhs[2 * ns + i, 1] = TT * acc[i, 1]
         c_ref2 = fit_pinv @ rhs
-        c_ref = np.ascontiguousarray(c_ref2.T).reshape(-1)
+        c_ref = np.empty(2 * nc)  # x coefficients, then z
+        for i in range(nc):
+            c_ref[i] = c_ref2[i, 0]
+            c_ref[nc + i] = c_ref2[i, 1]
+        M = np.empty((nc, nc))
         # _cost_rows
         R[:, :] = 0.0
         r[:] = 0.0
         row = 0
         for axis in running:
             w0, w1, w2 = q1[3 * axis], q1[3 * axis + 1], q1[3 * axis + 2]
-            lt_c = _cholesky_t(T * (w0 * g0 + (w1 / T2) * g1 + (w2 / T4) * g2))
+            c1, c2 = w1 / T2, w2 / T4
+            for i in range(nc):
+                for j in range(nc):
+                    M[i, j] = T * (w0 * g0[i, j] + c1 * g1[i, j] + c2 * g2[i, j])
+            lt_c = _cholesky_t(M)
             lt = np.ascontiguousarray(lt_c.T).T  # numpy's layout: the transpose of a C-order L
             R[row:row + nc, axis * nc:(axis + 1) * nc] = lt
-            r[row:row + nc] = lt @ np.ascontiguousarray(c_ref[axis * nc:(axis + 1) * nc])
+            seg = np.empty(nc)
+            for i in range(nc):
+                seg[i] = c_ref[axis * nc + i]
+            r[row:row + nc] = lt @ seg
             row += nc
         for j in range(terminal.shape[0]):
             axis = int(terminal[j, 0])
@@ -835,14 +861,21 @@ with timed_import(__name__):
             if order == 0:
                 R[row, axis * nc + nc - 1] = sw
             else:
-                R[row, axis * nc:(axis + 1) * nc] = (sw / T) * d1_last
+                f = sw / T
+                for c in range(nc):
+                    R[row, axis * nc + c] = f * d1_last[c]
             r[row] = sw * y_d[3 * axis + order]
             row += 1
         if hip_w > 0:
             ref_q = qb0 @ c_ref2
-            acc_q = (qb2 @ c_ref2) / T2
+            acc_q = qb2 @ c_ref2
             nq = quad_w.shape[0]
-            sw = np.sqrt(hip_w * T * quad_w) * m
+            sw = np.empty(nq)
+            hT = hip_w * T
+            for i in range(nq):
+                acc_q[i, 0] = acc_q[i, 0] / T2
+                acc_q[i, 1] = acc_q[i, 1] / T2
+                sw[i] = math.sqrt(hT * quad_w[i]) * m
             jx = np.empty((nq, nc))
             jz = np.empty((nq, nc))
             u2r = np.empty(nq)
@@ -859,25 +892,46 @@ with timed_import(__name__):
                     jz[i, c] = az * qb2[i, c] - bz * qb0[i, c]
             R[row:row + nq, :nc] = jx
             R[row:row + nq, nc:] = jz
-            rx = jx @ np.ascontiguousarray(c_ref[:nc])
-            rz = jz @ np.ascontiguousarray(c_ref[nc:])
+            cx = np.empty(nc)
+            cz = np.empty(nc)
+            for c in range(nc):
+                cx[c] = c_ref[c]
+                cz[c] = c_ref[nc + c]
+            rx = jx @ cx
+            rz = jz @ cz
             for i in range(nq):
                 r[row + i] = rx[i] + rz[i] - (sw[i] / m) * u2r[i]
             row += nq
         # _reduce_equalities
-        e_vec = np.array([x0, T * xd0, T * T * a0x, z0, T * zd0, T * T * a0z, 0.0, -g * T * T])
+        e_vec = np.empty(8)
+        e_vec[0], e_vec[1], e_vec[2], e_vec[3] = x0, T * xd0, T * T * a0x, z0
+        e_vec[4], e_vec[5], e_vec[6], e_vec[7] = T * zd0, T * T * a0z, 0.0, -g * T * T
         gamma_p[:] = eq_pinv @ e_vec
         RZ = R @ null
-        rt = r - R @ gamma_p
-        Qf, Rf = np.linalg.qr(RZ)
+        rt = R @ gamma_p
+        for i in range(rt.shape[0]):
+            rt[i] = r[i] - rt[i]
+        Qf, Rf = np.linalg.qr(RZ)  # Rf is upper triangular, as np.triu of LAPACK's factor
         Qf = np.ascontiguousarray(Qf)
-        Rf_inv[:, :] = np.linalg.solve(np.triu(Rf), np.eye(Rf.shape[0]))
+        # Rf⁻¹ as np.linalg.inv makes it: dgesv(Rf, I) on Rf's Fortran copy.
+        nn = Rf.shape[0]
+        a = np.ascontiguousarray(Rf.T)  # C order of Rfᵀ: Rf in Fortran order
+        x = np.zeros((nn, nn))  # I (the same in either order); dgesv overwrites it with Rf⁻¹ in Fortran order
+        for i in range(nn):
+            x[i, i] = 1.0
+        ipiv = np.empty(nn, dtype=lapack_int)
+        info = lapack_gesv(ord("d"), nn, nn, a.ctypes, nn, ipiv.ctypes, x.ctypes, nn)
+        for i in range(nn):
+            for j in range(nn):
+                Rf_inv[i, j] = x[j, i] if info == 0 else np.nan
         v_star[:] = Qf.T @ rt
         # The test of _enforce_inequalities (the friction check of the initial force is Python's).
-        h = ineq_h_unit * TT
-        h[-1] = eps * T
         Gv[:, :] = ineq_GZ @ Rf_inv
-        hv[:] = h - ineq_G @ gamma_p
+        Gg = ineq_G @ gamma_p
+        ni = hv.shape[0]
+        for i in range(ni):
+            h_i = eps * T if i == ni - 1 else ineq_h_unit[i] * TT
+            hv[i] = h_i - Gg[i]
         gv = Gv @ v_star
         violated = False
         for i in range(hv.shape[0]):
