@@ -227,8 +227,15 @@ def test_a_replaced_reference_is_used_by_the_numpy_path():
         return FlatSlipPlanner.reference(planner, touchdown, cmd)
 
     expected = planner.value(td, command)
+    original = planner.reference
     planner.reference = reference
     assert planner.value(td, command) == expected and len(calls) == 1
+    # Put back as an instance attribute (as the planner benchmark does): the compiled path again.
+    planner.reference = original
+    solve_reference = planner._solve_reference
+    planner._solve_reference = lambda *a: pytest.fail("the numpy path ran with the original reference")
+    assert planner.value(td, command) == expected
+    planner._solve_reference = solve_reference
 
     class Shifted(FlatSlipPlanner):
         def reference(self, touchdown, cmd):

@@ -458,7 +458,8 @@ class FlatSlipPlanner(StancePlanner):
         """The stance QP from ``touchdown``: the compiled path (:func:`_value_kernel`), the same
         bits as :meth:`_solve_reference`, which runs instead when :meth:`reference` is replaced
         (the kernel integrates the passive reference itself)."""
-        if "reference" in self.__dict__ or type(self).reference is not FlatSlipPlanner.reference:
+        reference = self.reference
+        if getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self:
             return self._solve_reference(touchdown, command)
         touchdown = self._check_state(touchdown)
         target = self.target(command)
