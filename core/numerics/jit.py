@@ -87,10 +87,28 @@ def _lapack_gesv():
     return types.ExternalFunction("numba_xgesv", sig), F_INT_nptype
 
 
+def _lapack_qr():
+    """LAPACK's ``dgeqrf`` and ``dorgqr`` for compiled code, through numba's bindings (the calls
+    numba's ``np.linalg.qr`` makes, without its generic code, which took 1.5 s to compile)."""
+    from numba import types
+    from numba.np.linalg import ensure_lapack
+
+    ensure_lapack()
+    p = types.CPointer(types.float64)
+    geqrf = types.ExternalFunction("numba_ez_geqrf", types.intc(types.char, types.intp, types.intp, p, types.intp, p))
+    orgqr = types.ExternalFunction("numba_ez_xxgqr",
+                                   types.intc(types.char, types.intp, types.intp, types.intp, p, types.intp, p))
+    return geqrf, orgqr
+
+
 #: ``dpotrf(kind, uplo, n, a, lda) -> info`` callable from compiled code (see :func:`_lapack_potrf`).
 lapack_potrf = _lapack_potrf()
 #: ``dgesv(kind, n, nrhs, a, lda, ipiv, b, ldb) -> info`` callable from compiled code, and the
 #: numpy integer type of its pivots (``ipiv``) (see :func:`_lapack_gesv`).
 lapack_gesv, lapack_int = _lapack_gesv()
+#: ``dgeqrf(kind, m, n, a, lda, tau) -> info`` and ``dorgqr(kind, m, n, k, a, lda, tau) -> info``
+#: callable from compiled code (see :func:`_lapack_qr`).
+lapack_geqrf, lapack_orgqr = _lapack_qr()
 
-__all__ = ["compiled", "lapack_gesv", "lapack_int", "lapack_potrf", "timed_import", "warm_up_time"]
+__all__ = ["compiled", "lapack_geqrf", "lapack_gesv", "lapack_int", "lapack_orgqr", "lapack_potrf", "timed_import",
+           "warm_up_time"]

@@ -85,7 +85,15 @@ from scipy.linalg import lapack as _lapack
 from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
-from flatslip.core.numerics.jit import compiled, lapack_gesv, lapack_int, lapack_potrf, timed_import
+from flatslip.core.numerics.jit import (
+    compiled,
+    lapack_geqrf,
+    lapack_gesv,
+    lapack_int,
+    lapack_orgqr,
+    lapack_potrf,
+    timed_import,
+)
 from flatslip.core.numerics.slip import (
     FixedPoint,
     PassiveStance,
@@ -912,11 +920,20 @@ with timed_import(__name__):
         rt = R @ gamma_p
         for i in range(rt.shape[0]):
             rt[i] = r[i] - rt[i]
-        Qf, Rf = np.linalg.qr(RZ)  # Rf is upper triangular, as np.triu of LAPACK's factor
-        Qf = np.ascontiguousarray(Qf)
+        # Reduced QR as _qr_reduced makes it: dgeqrf, then dorgqr, on RZ's Fortran copy.
+        mm, nn = RZ.shape
+        qf = np.ascontiguousarray(RZ.T)  # C order of RZᵀ: RZ in Fortran order
+        tau = np.empty(nn)
+        lapack_geqrf(ord("d"), mm, nn, qf.ctypes, mm, tau.ctypes)
+        a = np.zeros((nn, nn))  # Rf in Fortran order (Rf[j, i] = qf[i, j], j <= i), for dgesv below
+        for i in range(nn):
+            for j in range(i + 1):
+                a[i, j] = qf[i, j]
+        info = lapack_orgqr(ord("d"), mm, nn, nn, qf.ctypes, mm, tau.ctypes)
+        Qf = np.ascontiguousarray(qf.T)  # Q (mm, nn) in C order, as _qr_reduced returns it
+        if info != 0:
+            Qf[:, :] = np.nan
         # Rf⁻¹ as np.linalg.inv makes it: dgesv(Rf, I) on Rf's Fortran copy.
-        nn = Rf.shape[0]
-        a = np.ascontiguousarray(Rf.T)  # C order of Rfᵀ: Rf in Fortran order
         x = np.zeros((nn, nn))  # I (the same in either order); dgesv overwrites it with Rf⁻¹ in Fortran order
         for i in range(nn):
             x[i, i] = 1.0
