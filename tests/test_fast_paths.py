@@ -404,3 +404,28 @@ def test_to_pinocchio_compiled_and_float_paths_agree():
             np.testing.assert_array_equal(q2, q1)
             np.testing.assert_array_equal(v2, v1)
             np.testing.assert_array_equal(dyn.R, R1)
+
+
+def test_a_long_kernel_import_says_it_is_compiling(monkeypatch, capsys):
+    """With an empty cache the first import compiles for tens of seconds before any output:
+    past NOTICE_AFTER s one line on stderr says so, once per process; a quick import is silent."""
+    import time
+
+    from flatslip.core.numerics import jit
+
+    notice = jit._CompileNotice()
+    monkeypatch.setattr(jit, "_notice", notice)
+    monkeypatch.setattr(jit, "NOTICE_AFTER", 0.05)
+    monkeypatch.setattr(jit, "_IMPORT_SECONDS", {})  # the process's real figures stay as they are
+    with jit.timed_import("test.quick"):
+        pass
+    time.sleep(0.15)
+    assert capsys.readouterr().err == "" and not notice.printed
+    with jit.timed_import("test.slow"):
+        time.sleep(0.3)
+    err = capsys.readouterr().err
+    assert "compiling the controller's numba kernels" in err and err.count("\n") == 1
+    with jit.timed_import("test.slow_again"):
+        time.sleep(0.3)
+    assert capsys.readouterr().err == ""  # once per process
+    assert jit.warm_up_time()["test.slow"] >= 0.3

@@ -20,6 +20,8 @@ that says how to install it, rather than falling back silently to slow code.
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
 
 try:
@@ -50,10 +52,50 @@ class timed_import:
 
     def __enter__(self) -> timed_import:
         self._t0 = time.perf_counter()
+        _notice.start()
         return self
 
     def __exit__(self, *exc) -> None:
+        _notice.stop()
         _IMPORT_SECONDS[self.name] = _IMPORT_SECONDS.get(self.name, 0.0) + time.perf_counter() - self._t0
+
+
+class _CompileNotice:
+    """One line on stderr when importing kernels takes longer than :data:`NOTICE_AFTER` s.
+
+    Why: with an empty cache the first import compiles for tens of seconds (README, "Compiled
+    kernels") before a command prints anything, which looks like a hang. A warm import (about
+    1 s) stays silent. The line is printed once per process, from a timer thread, so that it
+    appears while the compilation runs.
+    """
+
+    def __init__(self) -> None:
+        self._timer: threading.Timer | None = None
+        self._depth = 0
+        self.printed = False
+
+    def start(self) -> None:
+        self._depth += 1
+        if self._depth == 1 and not self.printed and self._timer is None:
+            self._timer = threading.Timer(NOTICE_AFTER, self._print)
+            self._timer.daemon = True
+            self._timer.start()
+
+    def stop(self) -> None:
+        self._depth = max(0, self._depth - 1)
+        if self._depth == 0 and self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _print(self) -> None:
+        self.printed = True
+        print("flatslip: compiling the controller's numba kernels (the first import on this machine takes "
+              "up to a minute; they are cached for later runs)...", file=sys.stderr, flush=True)
+
+
+#: Seconds of kernel import after which :class:`_CompileNotice` says that kernels are compiling.
+NOTICE_AFTER: float = 3.0
+_notice = _CompileNotice()
 
 
 def warm_up_time() -> dict[str, float]:
