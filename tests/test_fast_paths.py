@@ -227,23 +227,15 @@ def test_to_pinocchio_on_floats_matches_eigen_and_numpy_bit_for_bit():
     """RobotDynamics.to_pinocchio's float arithmetic against pinocchio's quaternion rotation and
     np.matmul (what it replaced), exactly, on random (slightly off-unit) states."""
     import math
-    from dataclasses import replace
 
     import pinocchio as pin
 
     from flatslip.core.numerics.robot_dynamics import RobotDynamics
-    from flatslip.core.types import RobotState
     from flatslip.models import load_robot
 
     robot = load_robot()
     dyn = RobotDynamics(robot)
-    rng = np.random.default_rng(3)
-    for _ in range(300):
-        quat = rng.normal(size=4)
-        quat *= rng.uniform(0.999, 1.001) / np.linalg.norm(quat)
-        state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
-                                base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
-        state = replace(state, base_quat=quat)  # make() normalises; the estimate may be off-unit
+    for state in _random_states(np.random.default_rng(3), 300):
         q, v = dyn.to_pinocchio(state)
         q_ref = np.zeros(7)
         q_ref[0:3], q_ref[3:6], q_ref[6] = state.base_pos, state.base_quat[1:4], state.base_quat[0]
@@ -383,23 +375,16 @@ def test_to_pinocchio_compiled_and_float_paths_agree():
     read-only arrays) give the same bits."""
     from dataclasses import replace
 
-    from flatslip.core.types import RobotState
 
     robot = load_robot()
     dyn = RobotDynamics(robot)
-    rng = np.random.default_rng(12)
-    for _ in range(200):
-        quat = rng.normal(size=4)
-        quat *= rng.uniform(0.999, 1.001) / np.linalg.norm(quat)
-        state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
-                                base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
-        state = replace(state, base_quat=quat)
+    for state in _random_states(np.random.default_rng(12), 200):
         q1, v1 = (x.copy() for x in dyn.to_pinocchio(state))
         R1 = dyn.R.copy()
         frozen = {k: np.array(getattr(state, k)) for k in ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel")}
         for a in frozen.values():
             a.setflags(write=False)
-        for other in (replace(state, base_quat=list(quat), base_pos=list(state.base_pos)), replace(state, **frozen)):
+        for other in (replace(state, base_quat=list(state.base_quat), base_pos=list(state.base_pos)), replace(state, **frozen)):
             q2, v2 = dyn.to_pinocchio(other)
             np.testing.assert_array_equal(q2, q1)
             np.testing.assert_array_equal(v2, v1)
@@ -429,3 +414,18 @@ def test_a_long_kernel_import_says_it_is_compiling(monkeypatch, capsys):
         time.sleep(0.3)
     assert capsys.readouterr().err == ""  # once per process
     assert jit.warm_up_time()["test.slow"] >= 0.3
+
+
+def _random_states(rng, n: int):
+    """``n`` random robot states whose base quaternion is off unit length by up to 0.1 % (an
+    estimate's may be; ``RobotState.make`` would normalise it)."""
+    from dataclasses import replace
+
+    from flatslip.core.types import RobotState
+
+    for _ in range(n):
+        quat = rng.normal(size=4)
+        quat *= rng.uniform(0.999, 1.001) / np.linalg.norm(quat)
+        state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
+                                base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
+        yield replace(state, base_quat=quat)
