@@ -77,7 +77,7 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
-from flatslip.core.types import ContactReading, RobotState
+from flatslip.core.types import ContactReading, RobotState, built
 
 try:
     import mujoco
@@ -319,6 +319,9 @@ class MujocoBackend(Backend):
         # efc_force[efc_address:+3] (mj_contactForce's copy for an elliptic cone), read here
         # without a call per contact.
         self._condim3 = self.m.npair == 0 and bool(np.all(self.m.geom_condim == 3))
+        self._tau_buf = np.empty(6)
+        self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
+                               and self._actuator.tolist() == list(range(6)))
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body > 0:
@@ -382,7 +385,8 @@ class MujocoBackend(Backend):
         omega = np.empty(3)
         mujoco.mju_rotVecQuat(omega, self._base_omega_local, quat)
         qpos, qvel = self._qpos, self._qvel
-        return RobotState(
+        return built(
+            RobotState,
             t=float(self.d.time),
             base_pos=self._base_pos_view.copy(),
             base_quat=quat,
@@ -427,9 +431,12 @@ class MujocoBackend(Backend):
             raise InvalidInputError(f"MujocoBackend.step: n must be a positive integer, got {n!r}")
         # np.minimum/np.maximum are np.clip's arithmetic (tau is finite here), without its
         # dispatch layers: this runs every control tick.
-        tau = np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max)
+        # Into one buffer (the clipped torques are not kept): no new array per tick.
+        tau = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._tau_buf), self._tau_max, out=self._tau_buf)
         m, d = self.m, self.d
-        if self._actuator is not None:
+        if self._ctrl_in_order:
+            np.divide(tau, self._gear, out=self._ctrl)  # the actuators are ctrl[0:6] in joint order
+        elif self._actuator is not None:
             self._ctrl[self._actuator] = tau / self._gear
         else:
             self._qfrc_applied[self._jv] = tau
@@ -438,7 +445,9 @@ class MujocoBackend(Backend):
             self._read_contacts()
         self._fwd_dirty = True
         self._record_accelerometer()
-        if not math.isfinite(self._qpos.sum() + self._qvel.sum()):
+        # A finite sum means every value is finite; Python's sum of the floats (a quarter of
+        # two ndarray.sum calls) overflows only where numpy's would too, beyond 1e308.
+        if not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
             raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
                                   f"(warnings: {self.warnings()})")
 

@@ -84,7 +84,16 @@ def detect_fall(com_z: float, base_quat: np.ndarray, other_ground_contact: bool 
     """
     if com_z < FALL_COM_HEIGHT:
         return f"CoM height {com_z:.3f} m below {FALL_COM_HEIGHT} m"
-    tilt = tilt_angle(base_quat)
+    # Every tick: a quick verdict on Python floats for a base far from the limit (cos of the
+    # tilt above cos(FALL_TILT) by 1e-9, a thousand times the rounding of this arithmetic), and
+    # tilt_angle's exact arccos for anything nearer, as before.
+    try:
+        w, x, y, z = base_quat.tolist()
+        n2 = w * w + x * x + y * y + z * z
+        upright = n2 > 0.0 and 1.0 - 2.0 * (x * x + y * y) / n2 > math.cos(FALL_TILT) + 1e-9
+    except (AttributeError, ValueError, TypeError):
+        upright = False  # not a (4,) array: tilt_angle converts it, or says what is wrong
+    tilt = 0.0 if upright else tilt_angle(base_quat)
     if tilt > FALL_TILT:
         return f"base tilt {math.degrees(tilt):.1f} deg above {math.degrees(FALL_TILT):.0f} deg"
     if other_ground_contact:

@@ -31,6 +31,7 @@ from flatslip.core.types import (
     StancePlan,
     WBCCommand,
     WBCOutput,
+    built,
 )
 
 if TYPE_CHECKING:
@@ -272,14 +273,18 @@ class ContactAccumulator:
     def reading(self) -> ContactReading:
         """The reading since the previous one; the next maximum starts from the force now acting."""
         f, m = self._f, self._max
-        fn = np.array((f[2], f[5]))
-        reading = ContactReading(
-            in_contact=fn > self.threshold,
+        lz, rz = f[2], f[5]
+        threshold = self.threshold
+        ml, mr = m
+        # On floats, what np.maximum(max, fn) and fn > threshold give element by element: NaN
+        # on either side stays NaN, a tie keeps the first (the sign of a zero), NaN is no contact.
+        reading = built(
+            ContactReading,
+            in_contact=np.array((lz > threshold, rz > threshold)),
             forces=np.array(f).reshape(2, 3),
-            max_normal_force=np.maximum(np.array(m), fn),
+            max_normal_force=np.array((ml if (ml >= lz or ml != ml) else lz, mr if (mr >= rz or mr != mr) else rz)),
             other_ground_contact=bool(self.other_ground_contact),
         )
-        lz, rz = f[2], f[5]
         # np.maximum(fn, 0.0): NaN stays NaN, -0.0 against 0.0 keeps the first.
         self._max = [lz if (lz >= 0.0 or lz != lz) else 0.0, rz if (rz >= 0.0 or rz != rz) else 0.0]
         self.other_ground_contact = False
@@ -499,10 +504,11 @@ class Backend(Component):
 
                 mass = float(self.total_mass or self.robot.total_mass)
                 accel = accel + quat_to_matrix(state.base_quat).T @ (impulse / (mass * interval))
-        return Measurement(t=state.t, true_state=state, contact=self.contacts(),
-                           imu_delta_velocity=delta, imu_interval=interval,
-                           imu_gyro=gyro, imu_accel=accel,
-                           joint_pos=np.array(state.q, dtype=float), joint_vel=np.array(state.qd, dtype=float))
+        return built(Measurement, t=state.t, true_state=state, contact=self.contacts(),
+                     imu_delta_velocity=delta, imu_interval=interval,
+                     imu_gyro=gyro, imu_accel=accel,
+                     joint_pos=np.array(state.q, dtype=float), joint_vel=np.array(state.qd, dtype=float),
+                     expected_contact=None)
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The ideal IMU on the base origin, axes along the base frame: (gyro, accel), or None.

@@ -40,6 +40,23 @@ def replaced(obj, **changes):
     return out
 
 
+def built(cls, **values):
+    """``cls(**values)`` for the frozen dataclasses of this module, every field given.
+
+    The same object the constructor builds (its ``__dict__`` is ``values``), without the
+    per-field ``object.__setattr__`` of a frozen ``__init__`` (1.6 µs for a Measurement; the
+    backends build a state, a contact reading and a measurement every 2 ms tick). Anything
+    else (a missing or unknown field, a class with ``__post_init__``) goes to the constructor,
+    which applies the defaults or raises its TypeError.
+    """
+    fields = cls.__dict__.get("__dataclass_fields__")
+    if fields is None or values.keys() != fields.keys() or "__post_init__" in cls.__dict__:
+        return cls(**values)
+    out = object.__new__(cls)
+    out.__dict__.update(values)
+    return out
+
+
 @dataclass(frozen=True)
 class RobotState:
     """Full floating-base state of the robot.

@@ -473,7 +473,8 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
         if (tuple([p.shape for p in parts]) == _STATE_SHAPES and np.shape(estimate.contact) == (2,)
                 and math.isfinite(estimate.t)):
             flat = np.concatenate(parts)
-            if math.isfinite(flat.sum()) or np.isfinite(flat).all():
+            # Python's sum of the floats: a third of ndarray.sum on 28 values.
+            if math.isfinite(sum(flat.tolist())) or np.isfinite(flat).all():
                 return None
     except (TypeError, ValueError, AttributeError):
         pass  # diagnosed below

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.types import Measurement
+from flatslip.core.types import Measurement, replaced
 
 _DEG = math.pi / 180.0
 _G0 = 9.80665  # m/s² per g, the datasheets' unit
@@ -302,7 +302,7 @@ class SensorModel:
             # walks all fields, ~2 µs, and apply runs every control tick).
             self._derived_for, self._is_off, self._encoder_step = n, n.is_off, n.encoder_step
         if self._is_off:
-            return dataclasses.replace(measurement)
+            return replaced(measurement)
         root_dt = math.sqrt(dt)
         changes: dict[str, np.ndarray] = {}
         if measurement.imu_gyro is not None:
@@ -318,7 +318,7 @@ class SensorModel:
             changes["joint_pos"] = q if step == 0.0 else step * np.rint(q / step)
         if measurement.joint_vel is not None:
             changes["joint_vel"] = _vector(measurement.joint_vel, 6, "joint_vel") + n.joint_vel_noise * xi[12:18]
-        return dataclasses.replace(measurement, **changes)
+        return replaced(measurement, **changes)
 
 
 def _vector(value, size: int, name: str) -> np.ndarray:
