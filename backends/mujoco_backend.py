@@ -425,7 +425,7 @@ class MujocoBackend(Backend):
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
         if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
-                and math.isfinite(tau.sum())):
+                and math.isfinite(sum(tau.tolist()))):
             tau = check_shape("tau", tau, (6,), "MujocoBackend.step")  # converts, or says what is wrong
         if (type(n) is not int or n < 1) and (int(n) != n or n < 1):
             raise InvalidInputError(f"MujocoBackend.step: n must be a positive integer, got {n!r}")

@@ -74,7 +74,7 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
-from flatslip.core.types import ContactReading, RobotState
+from flatslip.core.types import ContactReading, RobotState, built
 
 #: The pybullet module, imported by the first PyBulletBackend (_import_pybullet): registering the
 #: backend must not load PyBullet, whose import prints a build banner on every command.
@@ -403,7 +403,8 @@ class PyBulletBackend(Backend):
         omega = np.asarray(omega)
         v = np.asarray(v_com) + _cross(omega, offset)
         js = pb.getJointStates(body, self._joints, physicsClientId=cid)
-        return RobotState(
+        return built(
+            RobotState,
             t=self._t,
             base_pos=pos,
             base_quat=quat_xyzw_to_wxyz(orn),
@@ -420,7 +421,8 @@ class PyBulletBackend(Backend):
         p = np.vstack([pos_i] + [s[0] for s in links])
         v = np.vstack([v_i] + [s[6] for s in links])
         m = self._masses
-        return m @ p / m.sum(), m @ v / m.sum()
+        total = m.sum()  # one sum for both (the same value)
+        return m @ p / total, m @ v / total
 
     def foot_positions(self) -> np.ndarray:
         links = self._link_states()
@@ -430,7 +432,7 @@ class PyBulletBackend(Backend):
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
         if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
-                and math.isfinite(tau.sum())):
+                and math.isfinite(sum(tau.tolist()))):
             tau = check_shape("tau", tau, (6,), "PyBulletBackend.step")  # converts, or says what is wrong
         if (type(n) is not int or n < 1) and (int(n) != n or n < 1):
             raise InvalidInputError(f"PyBulletBackend.step: n must be a positive integer, got {n!r}")

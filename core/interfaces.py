@@ -293,6 +293,7 @@ class ContactAccumulator:
 
 #: Gravity (3,), m/s², world frame (measure()'s delta velocity; one array, not one per call).
 _GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
+_GRAVITY_LIST = _GRAVITY_VECTOR.tolist()
 
 #: Largest fraction of the base's own mass a negative ``payload_mass`` may remove
 #: (:meth:`Backend.check_payload`).
@@ -332,7 +333,7 @@ class Backend(Component):
     # What the IMU still has to feel (Backend._feel_impulse) and the previous delta-velocity
     # sample (measure()); per instance once set.
     _imu_impulse: np.ndarray | None = None
-    _imu_previous: tuple[float, np.ndarray] | None = None
+    _imu_previous: tuple[float, list[float] | np.ndarray] | None = None
 
     robot: RobotModel
     dt: float
@@ -490,10 +491,18 @@ class Backend(Component):
         previous = self._imu_previous
         if previous is None or t < previous[0]:
             delta, interval = np.zeros(3), 0.0
+        elif v.shape == (3,) and type(previous[1]) is list:
+            # (v - v_prev) - g·interval element by element on Python floats: the same IEEE
+            # operations in the same order as the numpy expression below, without its three
+            # temporary arrays (every tick).
+            interval = t - previous[0]
+            (vx, vy, vz), (px, py, pz) = v.tolist(), previous[1]
+            gx, gy, gz = _GRAVITY_LIST
+            delta = np.array(((vx - px) - gx * interval, (vy - py) - gy * interval, (vz - pz) - gz * interval))
         else:
             interval = t - previous[0]
-            delta = v - previous[1] - _GRAVITY_VECTOR * interval
-        self._imu_previous = (t, v)
+            delta = v - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
+        self._imu_previous = (t, v.tolist() if v.shape == (3,) else v)
         imu = self.imu_reading()
         gyro, accel = (None, None) if imu is None else imu
         impulse = self._imu_impulse

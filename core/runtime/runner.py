@@ -817,7 +817,8 @@ class _RunLoop:
             if tau_cmd.shape != (6,):
                 raise PluginError("controller", "bad_shape",
                                   f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")
-            if not math.isfinite(tau_cmd.sum()) and not np.all(np.isfinite(tau_cmd)):
+            # Python's sum of the six floats: a quarter of ndarray.sum (the element-wise test decides).
+            if not math.isfinite(sum(tau_cmd.tolist())) and not np.all(np.isfinite(tau_cmd)):
                 raise PluginError("controller", "non_finite",
                                   f"controller returned non-finite torques {tau_cmd}; expected 6 finite values")
         except Exception as exc:  # noqa: BLE001 - any plugin failure ends the run with its log kept
