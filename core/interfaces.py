@@ -264,10 +264,12 @@ class ContactAccumulator:
         """:meth:`record` with the six force components as numbers (left x, y, z, right x, y, z)."""
         self._f = [lx, ly, lz, rx, ry, rz]
         m = self._max
-        # np.maximum's rule, NaN included: a NaN force or maximum stays NaN.
-        if lz > m[0] or lz != lz:
+        # np.maximum(max, fz)'s rule: a NaN on either side stays NaN, a tie (a signed zero)
+        # gives the second operand.
+        ml, mr = m
+        if not (ml > lz or ml != ml):
             m[0] = lz
-        if rz > m[1] or rz != rz:
+        if not (mr > rz or mr != mr):
             m[1] = rz
 
     def reading(self) -> ContactReading:
@@ -277,16 +279,17 @@ class ContactAccumulator:
         threshold = self.threshold
         ml, mr = m
         # On floats, what np.maximum(max, fn) and fn > threshold give element by element: NaN
-        # on either side stays NaN, a tie keeps the first (the sign of a zero), NaN is no contact.
+        # on either side stays NaN, a tie gives the second operand (the sign of a zero), NaN
+        # is no contact.
         reading = built(
             ContactReading,
             in_contact=np.array((lz > threshold, rz > threshold)),
             forces=np.array(f).reshape(2, 3),
-            max_normal_force=np.array((ml if (ml >= lz or ml != ml) else lz, mr if (mr >= rz or mr != mr) else rz)),
+            max_normal_force=np.array((ml if (ml > lz or ml != ml) else lz, mr if (mr > rz or mr != mr) else rz)),
             other_ground_contact=bool(self.other_ground_contact),
         )
-        # np.maximum(fn, 0.0): NaN stays NaN, -0.0 against 0.0 keeps the first.
-        self._max = [lz if (lz >= 0.0 or lz != lz) else 0.0, rz if (rz >= 0.0 or rz != rz) else 0.0]
+        # np.maximum(fn, 0.0): NaN stays NaN, -0.0 against 0.0 gives the second (0.0).
+        self._max = [lz if (lz > 0.0 or lz != lz) else 0.0, rz if (rz > 0.0 or rz != rz) else 0.0]
         self.other_ground_contact = False
         return reading
 

@@ -429,3 +429,90 @@ def _random_states(rng, n: int):
         state = RobotState.make(base_pos=rng.normal(size=3), base_quat=quat, base_lin_vel=rng.normal(size=3),
                                 base_ang_vel=rng.normal(size=3), q=rng.normal(size=6), qd=rng.normal(size=6))
         yield replace(state, base_quat=quat)
+
+
+def test_built_is_the_constructor():
+    """types.built gives the object the constructor gives (equal fields, same class), and hands a
+    missing or unknown field to the constructor (its default, or its TypeError)."""
+    import pytest
+
+    from flatslip.core.types import ContactReading, Measurement, RobotState, built
+
+    values = dict(t=0.5, base_pos=np.ones(3), base_quat=np.array([1.0, 0.0, 0.0, 0.0]), base_lin_vel=np.zeros(3),
+                  base_ang_vel=np.zeros(3), q=np.arange(6.0), qd=-np.arange(6.0))
+    fast, slow = built(RobotState, **values), RobotState(**values)
+    assert type(fast) is RobotState and vars(fast).keys() == vars(slow).keys()
+    assert all(getattr(fast, k) is getattr(slow, k) for k in values)
+    with pytest.raises(AttributeError):
+        fast.t = 1.0  # still frozen
+    reading = built(ContactReading, in_contact=np.zeros(2, bool), forces=np.zeros((2, 3)),
+                    max_normal_force=np.zeros(2))  # a default: through the constructor
+    assert reading.other_ground_contact is False
+    m = built(Measurement, t=0.0, true_state=fast, contact=reading)
+    assert m.expected_contact is None and m.imu_interval == 0.0
+    with pytest.raises(TypeError):
+        built(RobotState, **values, extra=1)
+
+
+def test_contact_reading_floats_match_numpy():
+    """ContactAccumulator's float rules are the numpy code they replace (np.maximum of the
+    maxima at every record, at every reading and for the next baseline, and the threshold),
+    NaN and signed zeros included: a tie of signed zeros gives np.maximum's second operand."""
+    from flatslip.core.interfaces import ContactAccumulator
+
+    rng = np.random.default_rng(5)
+    specials = [0.0, -0.0, np.nan, np.inf, -np.inf, 1.0, 2.0]
+    for _ in range(1000):
+        acc = ContactAccumulator(1.0)
+        max_normal = np.zeros(2)  # the numpy reference
+        for _ in range(int(rng.integers(1, 6))):
+            for _ in range(int(rng.integers(1, 4))):
+                f = [float(rng.choice(specials)) if rng.random() < 0.4 else float(rng.normal(0.0, 3.0))
+                     for _ in range(6)]
+                acc.record_feet(*f)
+                forces = np.array(f).reshape(2, 3)
+                np.maximum(max_normal, forces[:, 2], out=max_normal)
+            r = acc.reading()
+            fn = forces[:, 2]
+            expected = np.maximum(max_normal, fn)
+            np.testing.assert_array_equal(r.max_normal_force, expected)
+            np.testing.assert_array_equal(np.signbit(r.max_normal_force), np.signbit(expected))
+            np.testing.assert_array_equal(r.in_contact, fn > 1.0)
+            np.testing.assert_array_equal(r.forces, forces)
+            assert r.in_contact.dtype == bool
+            max_normal = np.maximum(fn, 0.0)
+            np.testing.assert_array_equal(np.signbit(acc._max), np.signbit(max_normal))
+            np.testing.assert_array_equal(acc._max, max_normal)
+
+
+def test_measure_delta_velocity_floats_match_numpy():
+    """Backend.measure's delta velocity on floats is (v - v_prev) - g·dt as numpy computes it."""
+    from flatslip.core.interfaces import _GRAVITY_VECTOR
+
+    rng = np.random.default_rng(9)
+    for _ in range(5000):
+        v, p = rng.normal(0.0, 3.0, 3), rng.normal(0.0, 3.0, 3)
+        interval = float(rng.uniform(1e-4, 1e-2))
+        (vx, vy, vz), (px, py, pz) = v.tolist(), p.tolist()
+        gx, gy, gz = _GRAVITY_VECTOR.tolist()
+        fast = np.array(((vx - px) - gx * interval, (vy - py) - gy * interval, (vz - pz) - gz * interval))
+        np.testing.assert_array_equal(fast, v - p - _GRAVITY_VECTOR * interval)
+
+
+def test_detect_fall_quick_verdict_matches_tilt_angle():
+    """detect_fall's float verdict for an upright base agrees with tilt_angle's arccos, also for
+    quaternions a hair either side of the limit and unnormalised ones."""
+    import math
+
+    from flatslip.core.conventions import tilt_angle
+    from flatslip.core.events import FALL_TILT, detect_fall
+
+    rng = np.random.default_rng(3)
+    for k in range(20000):
+        axis = rng.normal(size=3)
+        axis[2] = 0.0 if k % 2 else axis[2]
+        axis /= np.linalg.norm(axis)
+        angle = FALL_TILT + rng.normal(0.0, 1e-9 if k % 3 == 0 else 0.3)
+        q = np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis]) * rng.uniform(0.5, 2.0)
+        reason = detect_fall(1.0, q)
+        assert (reason is not None) == (tilt_angle(q) > FALL_TILT), (q, reason)
