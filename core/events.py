@@ -85,7 +85,7 @@ def detect_fall(com_z: float, base_quat: np.ndarray, other_ground_contact: bool 
     if com_z < FALL_COM_HEIGHT:
         return f"CoM height {com_z:.3f} m below {FALL_COM_HEIGHT} m"
     # Every tick: a quick verdict on Python floats for a base far from the limit (cos of the
-    # tilt above cos(FALL_TILT) by 1e-9, a thousand times the rounding of this arithmetic), and
+    # tilt above cos(FALL_TILT) by 1e-9, millions of times the rounding of this arithmetic), and
     # tilt_angle's exact arccos for anything nearer, as before.
     try:
         w, x, y, z = base_quat.tolist()
