@@ -418,8 +418,10 @@ class PyBulletBackend(Backend):
         pos_i = self._base_pose()[0]
         v_i = self._base_twist()[0]
         links = self._link_states()
-        p = np.vstack([pos_i] + [s[0] for s in links])
-        v = np.vstack([v_i] + [s[6] for s in links])
+        # np.array of the rows is np.vstack's array (the same C-ordered float64 values) without
+        # its per-row atleast_2d.
+        p = np.array([pos_i, *[s[0] for s in links]])
+        v = np.array([v_i, *[s[6] for s in links]])
         m = self._masses
         total = m.sum()  # one sum for both (the same value)
         return m @ p / total, m @ v / total
