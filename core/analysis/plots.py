@@ -13,6 +13,13 @@ from flatslip.core.analysis.metrics import commanded_path, path_offset
 from flatslip.core.runtime.outputs import pyplot
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` at the figures' one resolution, close it; ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
+    plt.close(fig)
+    return path
+
 def _flight_spans(ax, t: np.ndarray, phase: np.ndarray) -> None:
     flight = phase == 0
     edges = np.flatnonzero(np.diff(flight.astype(int)))
@@ -41,10 +48,7 @@ def plot_velocity_height(log: dict, path: Path, title: str = "") -> Path:
     a2.set_xlabel("t [s]")
     if title:
         a1.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_command_tracking(log: dict, path: Path, title: str = "", command: dict | None = None) -> Path:
@@ -80,10 +84,7 @@ def plot_command_tracking(log: dict, path: Path, title: str = "", command: dict 
         axes[0].legend()
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_push(log: dict, path: Path, lateral: bool, window: tuple[float, float] = (-1.0, 3.0), title: str = "") -> Path:
@@ -110,10 +111,7 @@ def plot_push(log: dict, path: Path, lateral: bool, window: tuple[float, float] 
     axes[-1].set_xlabel("t [s]")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
@@ -141,10 +139,7 @@ def plot_estimation(log: dict, path: Path, robot=None, title: str = "") -> Path:
     axes[3].set_xlabel("t [s]")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_top_view(log: dict, path: Path, command: dict | None = None, title: str = "") -> Path:
@@ -186,7 +181,4 @@ def plot_top_view(log: dict, path: Path, command: dict | None = None, title: str
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # keeps every axis label inside
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)

@@ -318,25 +318,24 @@ class PassiveStance:
 
 
 def _rk4_step(x, z, xd, zd, h, c, l0, g):
-    """One RK4 step of the passive stance; c = k/m. Scalar floats (fast path)."""
-    sqrt = math.sqrt
-    l = sqrt(x * x + z * z)
+    """One RK4 step of the passive stance; c = k/m. Scalar floats; compiled as :func:`_rk4_kernel`."""
+    l = math.sqrt(x * x + z * z)
     a = c * (l0 - l) / l
     k1x, k1z, k1u, k1w = xd, zd, a * x, a * z - g
     hh = 0.5 * h
     x2 = x + hh * k1x
     z2 = z + hh * k1z
-    l = sqrt(x2 * x2 + z2 * z2)
+    l = math.sqrt(x2 * x2 + z2 * z2)
     a = c * (l0 - l) / l
     k2x, k2z, k2u, k2w = xd + hh * k1u, zd + hh * k1w, a * x2, a * z2 - g
     x3 = x + hh * k2x
     z3 = z + hh * k2z
-    l = sqrt(x3 * x3 + z3 * z3)
+    l = math.sqrt(x3 * x3 + z3 * z3)
     a = c * (l0 - l) / l
     k3x, k3z, k3u, k3w = xd + hh * k2u, zd + hh * k2w, a * x3, a * z3 - g
     x4 = x + h * k3x
     z4 = z + h * k3z
-    l = sqrt(x4 * x4 + z4 * z4)
+    l = math.sqrt(x4 * x4 + z4 * z4)
     a = c * (l0 - l) / l
     k4x, k4z, k4u, k4w = xd + h * k3u, zd + h * k3w, a * x4, a * z4 - g
     h6 = h / 6.0
@@ -395,35 +394,9 @@ _REASONS = (("liftoff", True), ("immediate", True), ("time", False), ("fell", Fa
 
 with timed_import(__name__):
 
-    @compiled("UniTuple(float64, 4)(float64, float64, float64, float64, float64, float64, float64, float64)")
-    def _rk4_kernel(x, z, xd, zd, h, c, l0, g):  # pragma: no cover - compiled
-        """:func:`_rk4_step`, compiled (same operations in the same order)."""
-        l = math.sqrt(x * x + z * z)
-        a = c * (l0 - l) / l
-        k1x, k1z, k1u, k1w = xd, zd, a * x, a * z - g
-        hh = 0.5 * h
-        x2 = x + hh * k1x
-        z2 = z + hh * k1z
-        l = math.sqrt(x2 * x2 + z2 * z2)
-        a = c * (l0 - l) / l
-        k2x, k2z, k2u, k2w = xd + hh * k1u, zd + hh * k1w, a * x2, a * z2 - g
-        x3 = x + hh * k2x
-        z3 = z + hh * k2z
-        l = math.sqrt(x3 * x3 + z3 * z3)
-        a = c * (l0 - l) / l
-        k3x, k3z, k3u, k3w = xd + hh * k2u, zd + hh * k2w, a * x3, a * z3 - g
-        x4 = x + h * k3x
-        z4 = z + h * k3z
-        l = math.sqrt(x4 * x4 + z4 * z4)
-        a = c * (l0 - l) / l
-        k4x, k4z, k4u, k4w = xd + h * k3u, zd + h * k3w, a * x4, a * z4 - g
-        h6 = h / 6.0
-        return (
-            x + h6 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
-            z + h6 * (k1z + 2.0 * k2z + 2.0 * k3z + k4z),
-            xd + h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u),
-            zd + h6 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w),
-        )
+    # The same function, compiled: one definition of the step for the kernels and the tests.
+    _rk4_kernel = compiled("UniTuple(float64, 4)(float64, float64, float64, float64, float64, float64, float64, "
+                           "float64)")(_rk4_step)
 
     @compiled("Tuple((float64[::1], float64[:, ::1], float64[:, ::1], int64))"
               "(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64)")
