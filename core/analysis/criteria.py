@@ -109,10 +109,11 @@ COMMAND_SETTLE_TIME: float = 1.5
 #: Largest |base yaw - commanded heading|, rad, once settled (issue 16).
 HEADING_TOL: float = 0.1
 #: Largest horizontal distance of the CoM from a commanded path without corners, m (issue 16).
-#: Measured on turn-circle (14.5 s): 0.070 m on MuJoCo, 0.075 m on PyBullet (a 4 cm sway over
-#: the first stance foot, then a circle of the commanded radius around a centre ~5 cm off);
-#: 0.1 m leaves 25 mm and is about a foot's sideways distance from the CoM (0.08 m).
-PATH_TOL: float = 0.1
+#: Measured on turn-circle and examples/scenarios/circle.toml (14.5 s): 0.070 m on MuJoCo,
+#: 0.075 m on PyBullet (a 4 cm sway over the first stance foot, then a circle of the commanded
+#: radius around a centre ~5 cm off: the offset drifts from -3 to +7 cm over the lap, as the top
+#: view shows); 0.09 m is that worst with 15 mm (20 %) to spare, so a larger drift fails.
+PATH_TOL: float = 0.09
 
 
 def command_arrays(scenario, t) -> dict[str, np.ndarray]:
