@@ -96,6 +96,7 @@ TERRAIN_GEOM_PREFIX = "flatslip_terrain_"
 TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
+_SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
 
 class MujocoBackend(Backend):
@@ -320,6 +321,13 @@ class MujocoBackend(Backend):
         # without a call per contact.
         self._condim3 = self.m.npair == 0 and bool(np.all(self.m.geom_condim == 3))
         self._tau_buf = np.empty(6)
+        # The joints' qpos/qvel as views when they are contiguous and in canonical order.
+        self._q_view = self._qd_view = None
+        jq, jv = self._jq.tolist(), self._jv.tolist()
+        if jq == list(range(jq[0], jq[0] + len(jq))):
+            self._q_view = self._qpos[jq[0]:jq[0] + len(jq)]
+        if jv == list(range(jv[0], jv[0] + len(jv))):
+            self._qd_view = self._qvel[jv[0]:jv[0] + len(jv)]
         self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
                                and self._actuator.tolist() == list(range(6)))
 
@@ -384,16 +392,17 @@ class MujocoBackend(Backend):
         quat = self._base_quat_view.copy()
         omega = np.empty(3)
         mujoco.mju_rotVecQuat(omega, self._base_omega_local, quat)
-        qpos, qvel = self._qpos, self._qvel
         return built(
             RobotState,
-            t=float(self.d.time),
+            t=self.d.time,  # a Python float already
             base_pos=self._base_pos_view.copy(),
             base_quat=quat,
             base_lin_vel=self._base_vel_view.copy(),
             base_ang_vel=omega,
-            q=qpos[self._jq],  # fancy indexing copies
-            qd=qvel[self._jv],
+            # A copy of the joints' slice when the MJCF lists them in canonical order (the
+            # shipped model), fancy indexing (which copies) otherwise: the same values.
+            q=self._q_view.copy() if self._q_view is not None else self._qpos[self._jq],
+            qd=self._qd_view.copy() if self._qd_view is not None else self._qvel[self._jv],
         )
 
     def _forward(self) -> None:
@@ -440,9 +449,23 @@ class MujocoBackend(Backend):
             self._ctrl[self._actuator] = tau / self._gear
         else:
             self._qfrc_applied[self._jv] = tau
-        for _ in range(int(n)):
-            mujoco.mj_step(m, d)
-            self._read_contacts()
+        n = int(n)
+        if n > 1:
+            # The sensors (the IMU's, whose accelerometer makes mj_step run its post-constraint
+            # RNE) are read after the last step only: the steps before it skip their evaluation.
+            # Sensors feed nothing back into the dynamics, so the state and the last step's
+            # readings are the same bits (checked: closed-loop logs array-identical).
+            opt = m.opt
+            flags = opt.disableflags
+            opt.disableflags = flags | _SENSOR_OFF
+            try:
+                for _ in range(n - 1):
+                    mujoco.mj_step(m, d)
+                    self._read_contacts()
+            finally:
+                opt.disableflags = flags
+        mujoco.mj_step(m, d)
+        self._read_contacts()
         self._fwd_dirty = True
         self._record_accelerometer()
         # A finite sum means every value is finite; Python's sum of the floats (a quarter of

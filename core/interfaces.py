@@ -281,10 +281,12 @@ class ContactAccumulator:
         # On floats, what np.maximum(max, fn) and fn > threshold give element by element: NaN
         # on either side stays NaN, a tie gives the second operand (the sign of a zero), NaN
         # is no contact.
+        forces = np.array(f)
+        forces.shape = (2, 3)  # in place: a third of reshape()'s cost (every tick)
         reading = built(
             ContactReading,
             in_contact=np.array((lz > threshold, rz > threshold)),
-            forces=np.array(f).reshape(2, 3),
+            forces=forces,
             max_normal_force=np.array((ml if (ml > lz or ml != ml) else lz, mr if (mr > rz or mr != mr) else rz)),
             other_ground_contact=bool(self.other_ground_contact),
         )
@@ -297,6 +299,13 @@ class ContactAccumulator:
 #: Gravity (3,), m/s², world frame (measure()'s delta velocity; one array, not one per call).
 _GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
 _GRAVITY_LIST = _GRAVITY_VECTOR.tolist()
+
+
+
+def _float_copy(x) -> np.ndarray:
+    """``np.array(x, dtype=float)``: ``x.copy()`` for a float64 array (half the cost, every tick)."""
+    return x.copy() if type(x) is np.ndarray and x.dtype == np.float64 else np.array(x, dtype=float)
+
 
 #: Largest fraction of the base's own mass a negative ``payload_mass`` may remove
 #: (:meth:`Backend.check_payload`).
@@ -490,22 +499,28 @@ class Backend(Component):
         measure.
         """
         state = self.get_state()
-        t, v = float(state.t), np.array(state.base_lin_vel, dtype=float)
+        t, v = float(state.t), state.base_lin_vel
+        # The velocity as Python floats when it is the documented float64 (3,) array (every
+        # tick; the array itself is not kept, so it needs no copy), else a float copy.
+        if not (type(v) is np.ndarray and v.dtype == np.float64):
+            v = np.array(v, dtype=float)
+        if v.shape == (3,):
+            v = v.tolist()
         previous = self._imu_previous
         if previous is None or t < previous[0]:
             delta, interval = np.zeros(3), 0.0
-        elif v.shape == (3,) and type(previous[1]) is list:
+        elif type(v) is list and type(previous[1]) is list:
             # (v - v_prev) - g·interval element by element on Python floats: the same IEEE
             # operations in the same order as the numpy expression below, without its three
             # temporary arrays (every tick).
             interval = t - previous[0]
-            (vx, vy, vz), (px, py, pz) = v.tolist(), previous[1]
+            (vx, vy, vz), (px, py, pz) = v, previous[1]
             gx, gy, gz = _GRAVITY_LIST
             delta = np.array(((vx - px) - gx * interval, (vy - py) - gy * interval, (vz - pz) - gz * interval))
         else:
             interval = t - previous[0]
-            delta = v - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
-        self._imu_previous = (t, v.tolist() if v.shape == (3,) else v)
+            delta = np.asarray(v) - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
+        self._imu_previous = (t, v)
         imu = self.imu_reading()
         gyro, accel = (None, None) if imu is None else imu
         impulse = self._imu_impulse
@@ -519,7 +534,7 @@ class Backend(Component):
         return built(Measurement, t=state.t, true_state=state, contact=self.contacts(),
                      imu_delta_velocity=delta, imu_interval=interval,
                      imu_gyro=gyro, imu_accel=accel,
-                     joint_pos=np.array(state.q, dtype=float), joint_vel=np.array(state.qd, dtype=float),
+                     joint_pos=_float_copy(state.q), joint_vel=_float_copy(state.qd),
                      expected_contact=None)
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray] | None:

@@ -499,6 +499,17 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
     return None
 
 
+def _has_state_shapes(estimate: EstimatedState) -> bool:
+    """The documented shapes of :func:`check_estimate`'s fast path (arrays whose finiteness is
+    known), and a finite time."""
+    s = estimate.state
+    try:
+        return (tuple([p.shape for p in (s.base_pos, s.base_quat, s.base_lin_vel, s.base_ang_vel, s.q, s.qd)])
+                == _STATE_SHAPES and estimate.contact.shape == (2,) and math.isfinite(estimate.t))
+    except (AttributeError, TypeError):
+        return False
+
+
 def perturb_estimate(estimate: EstimatedState, scale: float, rng: np.random.Generator) -> EstimatedState:
     """``estimate`` with white Gaussian noise of ``scale`` · :data:`STATE_NOISE_SIGMA`."""
     sig = {k: scale * v for k, v in STATE_NOISE_SIGMA.items()}
@@ -596,6 +607,8 @@ def _expected_contact(controller: Controller) -> np.ndarray | None:
         value = controller.expected_contact
     except Exception:  # noqa: BLE001 - a controller without a phase yet expects nothing
         return None
+    if type(value) is np.ndarray and value.dtype == np.bool_:
+        return value.copy()  # np.asarray(value, dtype=bool).copy() at half the cost (every tick)
     return None if value is None else np.asarray(value, dtype=bool).copy()
 
 
@@ -731,6 +744,8 @@ class _RunLoop:
         self.complete = False
         self.n_ticks = int(round(duration / tick_dt))
         self.layer = "backend"
+        #: The last simulator state check_divergence found finite (estimate_from's shortcut).
+        self.finite_state: RobotState | None = None
         self.wall0 = time.perf_counter()
 
     # -- records ------------------------------------------------------------------------------
@@ -775,7 +790,10 @@ class _RunLoop:
             return None
         finally:
             self.est_times.append(time.perf_counter() - t0)
-        bad = check_estimate(est)
+        # An estimate that passes the simulator's own state through (ground_truth) was checked
+        # finite with it (check_divergence in step()): only its shapes are left to check.
+        bad = None if (type(est) is EstimatedState and est.state is self.finite_state
+                       and _has_state_shapes(est)) else check_estimate(est)
         if bad is not None:
             self.add(RunEvent(t, "estimator", bad[0], bad[1], True))
             return None
@@ -844,7 +862,7 @@ class _RunLoop:
             if self.stop_on_fall:
                 return None
         self.scheduler.observe(t, phase)
-        for push, fraction in self.scheduler.due(t, phase):
+        for push, fraction in self.scheduler.due(t, phase) if self.scheduler.pending else ():
             if id(push) in self.branch_index:
                 if self.branches is None or not self.branches.fork(self.branch_index[id(push)]):
                     continue  # the trunk runs on unpushed (or a branch skips the others due now)
@@ -878,6 +896,8 @@ class _RunLoop:
             self.add(RunEvent(float(new_truth.t) if math.isfinite(new_truth.t) else t, "backend", "diverged",
                               diverged, True))
             return None
+        if type(new_truth) is RobotState:
+            self.finite_state = new_truth  # every value finite (check_divergence)
         return measurement
 
     def finish(self) -> RunResult:

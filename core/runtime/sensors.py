@@ -19,7 +19,8 @@ velocity, times) is passed through unchanged. A field the backend left as None s
 
 The random stream is drawn in a fixed order (biases at :meth:`SensorModel.reset`, then per
 measurement 3 gyro, 3 accelerometer, 6 encoder and 6 velocity standard normals, whatever the
-configuration), so one seed gives the same underlying draws for every noise level:
+configuration; ideal sensors owe theirs and draw them before the next noisy measurement's),
+so one seed gives the same underlying draws for every noise level:
 ``SensorNoise.scaled(k)`` with the same seed scales each noise sample by exactly k.
 
 Example::
@@ -281,6 +282,7 @@ class SensorModel:
         self.gyro_bias = n.gyro_bias_sigma * self._rng.standard_normal(3)
         self.accel_bias = n.accel_bias_sigma * self._rng.standard_normal(3)
         self._t_prev: float | None = None
+        self._owed = 0  # normals of ideal measurements not drawn yet (apply)
 
     def apply(self, measurement: Measurement) -> Measurement:
         """The measurement as the noisy sensors report it (a new object; the input is untouched).
@@ -295,14 +297,22 @@ class SensorModel:
         dt = self.dt if self._t_prev is None or not t > self._t_prev else t - self._t_prev
         self._t_prev = t
         n, rng = self.noise, self._rng
-        # Always draw all 18 normals, so the stream does not depend on which fields exist.
-        xi = rng.standard_normal(18)
         if n is not self._derived_for:
             # SensorNoise is frozen: its derived values change only with the object (is_off
             # walks all fields, ~2 µs, and apply runs every control tick).
             self._derived_for, self._is_off, self._encoder_step = n, n.is_off, n.encoder_step
         if self._is_off:
+            # The 18 normals of this measurement are owed, not drawn (a quarter of an ideal
+            # tick's cost): they are drawn, all at once, before the next noisy measurement's,
+            # which sees the stream it would have seen (one call drawing k values consumes the
+            # generator exactly as k calls drawing one each).
+            self._owed += 18
             return replaced(measurement)
+        if self._owed:
+            rng.standard_normal(self._owed)
+            self._owed = 0
+        # Always draw all 18 normals, so the stream does not depend on which fields exist.
+        xi = rng.standard_normal(18)
         root_dt = math.sqrt(dt)
         changes: dict[str, np.ndarray] = {}
         if measurement.imu_gyro is not None:

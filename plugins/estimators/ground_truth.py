@@ -11,7 +11,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
-from flatslip.core.types import EstimatedState, Measurement
+from flatslip.core.types import EstimatedState, Measurement, built
 
 
 class GroundTruthEstimator(StateEstimator):
@@ -36,7 +36,8 @@ class GroundTruthEstimator(StateEstimator):
                 "full Measurement; use an estimator that reads the sensors, e.g. kinematic_kf"
             )
         contact = np.asarray(measurement.contact.max_normal_force) > self.contact_threshold
-        return EstimatedState(t=measurement.t, state=measurement.true_state, contact=contact)
+        # built(): the constructor's object without its frozen per-field __init__ (every tick).
+        return built(EstimatedState, t=measurement.t, state=measurement.true_state, contact=contact)
 
 
 @hookimpl
