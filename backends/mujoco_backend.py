@@ -77,7 +77,7 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
-from flatslip.core.types import ContactReading, RobotState, built
+from flatslip.core.types import ContactReading, RobotState, maker
 
 try:
     import mujoco
@@ -97,6 +97,7 @@ TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
 _SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+_new_state = maker(RobotState)
 
 
 class MujocoBackend(Backend):
@@ -392,8 +393,7 @@ class MujocoBackend(Backend):
         quat = self._base_quat_view.copy()
         omega = np.empty(3)
         mujoco.mju_rotVecQuat(omega, self._base_omega_local, quat)
-        return built(
-            RobotState,
+        return _new_state(
             t=self.d.time,  # a Python float already
             base_pos=self._base_pos_view.copy(),
             base_quat=quat,

@@ -74,7 +74,7 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
-from flatslip.core.types import ContactReading, RobotState, built
+from flatslip.core.types import ContactReading, RobotState, maker
 
 #: The pybullet module, imported by the first PyBulletBackend (_import_pybullet): registering the
 #: backend must not load PyBullet, whose import prints a build banner on every command.
@@ -125,6 +125,7 @@ TERRAIN_MARGIN = 1e-4
 PLANE_FRICTION = 1.0
 _HOLD_MAX_FORCE = 1e6  # N: far above anything 33.5 N·m joints or gravity can produce
 _GRAVITY_VEC = np.array([0.0, 0.0, -GRAVITY])
+_new_state = maker(RobotState)
 
 
 def _qmul_xyzw(a, b) -> np.ndarray:
@@ -403,8 +404,7 @@ class PyBulletBackend(Backend):
         omega = np.asarray(omega)
         v = np.asarray(v_com) + _cross(omega, offset)
         js = pb.getJointStates(body, self._joints, physicsClientId=cid)
-        return built(
-            RobotState,
+        return _new_state(
             t=self._t,
             base_pos=pos,
             base_quat=quat_xyzw_to_wxyz(orn),

@@ -31,11 +31,13 @@ from flatslip.core.types import (
     StancePlan,
     WBCCommand,
     WBCOutput,
-    built,
+    maker,
 )
 
 if TYPE_CHECKING:
     from flatslip.core.numerics.slip import SlipParams
+
+_new_reading, _new_measurement = maker(ContactReading), maker(Measurement)
 
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
 KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator", "terrain")
@@ -283,8 +285,7 @@ class ContactAccumulator:
         # is no contact.
         forces = np.array(f)
         forces.shape = (2, 3)  # in place: a third of reshape()'s cost (every tick)
-        reading = built(
-            ContactReading,
+        reading = _new_reading(
             in_contact=np.array((lz > threshold, rz > threshold)),
             forces=forces,
             max_normal_force=np.array((ml if (ml > lz or ml != ml) else lz, mr if (mr > rz or mr != mr) else rz)),
@@ -531,7 +532,7 @@ class Backend(Component):
 
                 mass = float(self.total_mass or self.robot.total_mass)
                 accel = accel + quat_to_matrix(state.base_quat).T @ (impulse / (mass * interval))
-        return built(Measurement, t=state.t, true_state=state, contact=self.contacts(),
+        return _new_measurement(t=state.t, true_state=state, contact=self.contacts(),
                      imu_delta_velocity=delta, imu_interval=interval,
                      imu_gyro=gyro, imu_accel=accel,
                      joint_pos=_float_copy(state.q), joint_vel=_float_copy(state.qd),

@@ -12,6 +12,7 @@ Conventions shared by every layer and backend (see also :mod:`flatslip.core.conv
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -55,6 +56,26 @@ def built(cls, **values):
     out = object.__new__(cls)
     out.__dict__.update(values)
     return out
+
+
+def maker(cls):
+    """A fast ``built(cls, **values)`` for code that always names every field: the same object,
+    with :func:`built`'s checks of the class done once, here, instead of at every call (they cost
+    more than the object; the backends build a state, a contact reading and a measurement every
+    2 ms tick). A class the checks refuse gets :func:`built` itself, which applies the defaults or
+    raises. The caller must name every field (tests/test_types.py compares with the constructor).
+    """
+    if cls.__dict__.get("__dataclass_fields__") is None or "__post_init__" in cls.__dict__:
+        return functools.partial(built, cls)
+    new = object.__new__
+
+    def make(**values):
+        out = new(cls)
+        out.__dict__.update(values)
+        return out
+
+    make.__doc__ = f"``built({cls.__name__}, **values)`` (flatslip.core.types.maker)"
+    return make
 
 
 @dataclass(frozen=True)

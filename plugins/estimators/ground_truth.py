@@ -11,7 +11,9 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
-from flatslip.core.types import EstimatedState, Measurement, built
+from flatslip.core.types import EstimatedState, Measurement, maker
+
+_new_estimate = maker(EstimatedState)
 
 
 class GroundTruthEstimator(StateEstimator):
@@ -36,8 +38,8 @@ class GroundTruthEstimator(StateEstimator):
                 "full Measurement; use an estimator that reads the sensors, e.g. kinematic_kf"
             )
         contact = np.asarray(measurement.contact.max_normal_force) > self.contact_threshold
-        # built(): the constructor's object without its frozen per-field __init__ (every tick).
-        return built(EstimatedState, t=measurement.t, state=measurement.true_state, contact=contact)
+        # maker(): the constructor's object without its frozen per-field __init__ (every tick).
+        return _new_estimate(t=measurement.t, state=measurement.true_state, contact=contact)
 
 
 @hookimpl
