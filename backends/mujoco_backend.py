@@ -96,7 +96,6 @@ TERRAIN_GEOM_PREFIX = "flatslip_terrain_"
 TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
-_SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 _new_state = maker(RobotState)
 
 
@@ -449,23 +448,9 @@ class MujocoBackend(Backend):
             self._ctrl[self._actuator] = tau / self._gear
         else:
             self._qfrc_applied[self._jv] = tau
-        n = int(n)
-        if n > 1:
-            # The sensors (the IMU's, whose accelerometer makes mj_step run its post-constraint
-            # RNE) are read after the last step only: the steps before it skip their evaluation.
-            # Sensors feed nothing back into the dynamics, so the state and the last step's
-            # readings are the same bits (checked: closed-loop logs array-identical).
-            opt = m.opt
-            flags = opt.disableflags
-            opt.disableflags = flags | _SENSOR_OFF
-            try:
-                for _ in range(n - 1):
-                    mujoco.mj_step(m, d)
-                    self._read_contacts()
-            finally:
-                opt.disableflags = flags
-        mujoco.mj_step(m, d)
-        self._read_contacts()
+        for _ in range(int(n)):
+            mujoco.mj_step(m, d)
+            self._read_contacts()
         self._fwd_dirty = True
         self._record_accelerometer()
         # A finite sum means every value is finite; Python's sum of the floats (a quarter of

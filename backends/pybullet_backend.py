@@ -68,7 +68,7 @@ from importlib import metadata
 
 import numpy as np
 
-from flatslip.core.conventions import quat_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
+from flatslip.core.conventions import quat_to_matrix, quat_wxyz_to_xyzw
 from flatslip.core.errors import FlatslipError, InvalidInputError, SimulationError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
@@ -125,29 +125,37 @@ TERRAIN_MARGIN = 1e-4
 PLANE_FRICTION = 1.0
 _HOLD_MAX_FORCE = 1e6  # N: far above anything 33.5 N·m joints or gravity can produce
 _GRAVITY_VEC = np.array([0.0, 0.0, -GRAVITY])
+_GRAVITY_LIST = _GRAVITY_VEC.tolist()
 _new_state = maker(RobotState)
 
 
-def _qmul_xyzw(a, b) -> np.ndarray:
+def _qmul(a, b) -> tuple[float, float, float, float]:
     # Hamilton product in PyBullet's (x, y, z, w) order, in double precision: PyBullet's own
-    # multiplyTransforms works in single precision (errors of 1e-8).
+    # multiplyTransforms works in single precision (errors of 1e-8). As Python floats: the
+    # per-tick callers build one array of the result, or none.
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
 
 
-def _rotate_xyzw(q, v) -> np.ndarray:
+def _qmul_xyzw(a, b) -> np.ndarray:
+    return np.array(_qmul(a, b))
+
+
+def _rotate(q, v) -> tuple[float, float, float]:
     # v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z); scalar code because np.cross on
     # 3-vectors costs ~15 us, more than a physics step.
     x, y, z, w = q
     vx, vy, vz = v
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    return np.array([vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx])
+    return vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx
+
+
+def _rotate_xyzw(q, v) -> np.ndarray:
+    return np.array(_rotate(q, v))
 
 
 def _cross(a, b) -> np.ndarray:
@@ -266,6 +274,9 @@ class PyBulletBackend(Backend):
         # The link-to-CoM offset expressed in the inertial frame: R_local^T p_local.
         self._local_offset = _rotate_xyzw(self._local_orn_conj, self._local_pos)
         self._origin_at_com = not np.any(self._local_offset)
+        # The same as Python floats (get_state's scalar arithmetic, every tick).
+        self._local_offset_f = tuple(self._local_offset.tolist())
+        self._local_orn_conj_f = tuple(self._local_orn_conj.tolist())
         self._masses = np.array([pb.getDynamicsInfo(body, k, physicsClientId=cid)[0]
                                  for k in range(-1, self._n_links)])
         self._all_links = list(range(self._n_links))
@@ -386,30 +397,27 @@ class PyBulletBackend(Backend):
         orn_i = self._base_pose()[1]
         omega = self._base_twist()[1]
         # Rᵀx is x rotated by the conjugate of the link quaternion; scalar code, as in get_state.
-        x, y, z, w = _qmul_xyzw(orn_i, self._local_orn_conj)
+        x, y, z, w = _qmul(orn_i, self._local_orn_conj_f)
         conj = (-x, -y, -z, w)
         return _rotate_xyzw(conj, omega), _rotate_xyzw(conj, self._accel_world)
 
-    def _base_link_pose(self):
-        pos_i, orn_i = self._base_pose()
-        pos_i = np.asarray(pos_i)
-        # Offset of the link origin from the base CoM, in the world: -R_i (R_local^T p_local).
-        offset = -_rotate_xyzw(orn_i, self._local_offset)
-        return pos_i + offset, _qmul_xyzw(orn_i, self._local_orn_conj), offset
-
     def get_state(self) -> RobotState:
-        cid, body = self._cid, self._body
-        pos, orn, offset = self._base_link_pose()
-        v_com, omega = self._base_twist()
-        omega = np.asarray(omega)
-        v = np.asarray(v_com) + _cross(omega, offset)
-        js = pb.getJointStates(body, self._joints, physicsClientId=cid)
+        # The URDF link frame from PyBullet's inertial frame (module docstring), on Python
+        # floats: one array per field instead of one per intermediate (every tick).
+        (px, py, pz), orn_i = self._base_pose()
+        rx, ry, rz = _rotate(orn_i, self._local_offset_f)
+        ox, oy, oz = -rx, -ry, -rz  # the link origin from the base CoM, world frame
+        x, y, z, w = _qmul(orn_i, self._local_orn_conj_f)
+        (vx, vy, vz), omega = self._base_twist()
+        wx, wy, wz = omega
+        js = pb.getJointStates(self._body, self._joints, physicsClientId=self._cid)
         return _new_state(
             t=self._t,
-            base_pos=pos,
-            base_quat=quat_xyzw_to_wxyz(orn),
-            base_lin_vel=v,
-            base_ang_vel=omega,
+            base_pos=np.array((px + ox, py + oy, pz + oz)),
+            base_quat=np.array((w, x, y, z)),
+            # v_com + ω × offset
+            base_lin_vel=np.array((vx + (wy * oz - wz * oy), vy + (wz * ox - wx * oz), vz + (wx * oy - wy * ox))),
+            base_ang_vel=np.array(omega),
             q=np.array([s[0] for s in js]),
             qd=np.array([s[1] for s in js]),
         )
@@ -449,7 +457,11 @@ class PyBulletBackend(Backend):
             self._forget_cache()
             self._t += self.dt
             self._read_contacts()
-        self._accel_world = (self._base_origin_velocity() - v_before) / self.dt - _GRAVITY_VEC
+        # (v - v_before) / dt - g on Python floats: numpy's element-wise IEEE operations, without
+        # its temporaries.
+        (ax, ay, az), (bx, by, bz), dt = self._base_origin_velocity().tolist(), v_before.tolist(), self.dt
+        gx, gy, gz = _GRAVITY_LIST
+        self._accel_world = np.array(((ax - bx) / dt - gx, (ay - by) / dt - gy, (az - bz) / dt - gz))
         pos = self._base_pose()[0]
         if not math.isfinite(sum(pos)):
             raise SimulationError(f"PyBulletBackend: the simulation diverged at t = {self._t:.4f} s")
