@@ -97,6 +97,9 @@ TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
 _new_state = maker(RobotState)
+#: Contacts covered by the backend's views of ``d.contact`` (_bind_contact_views); a step with
+#: more reads the wrapper.
+_CONTACT_VIEW_SIZE = 64
 
 
 class MujocoBackend(Backend):
@@ -140,6 +143,7 @@ class MujocoBackend(Backend):
         self._fwd_dirty = True
         self._contacts = ContactAccumulator(self.contact_threshold)
         self._contact_buf = np.zeros(6)
+        self._contact_views = None  # _bind_contact_views
         self.set_ground_friction(robot.mu if friction is None else friction)
         #: Total simulated mass, kg (the model's plus the payload).
         self.total_mass = float(self.m.body_subtreemass[self._base_body])
@@ -477,11 +481,14 @@ class MujocoBackend(Backend):
             self._contacts.record_feet(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             return
         m, d = self.m, self.d
-        con = d.contact
+        views = self._contact_views
+        if views is None or ncon > views[3]:
+            views = self._bind_contact_views(ncon)
+        geom_view, address_view, frame_view = views[0], views[1], views[2]
         # One read of each contact array, then plain floats: element-wise access and
         # 3-vector numpy arithmetic cost more than the physics step itself.
-        geoms = con.geom.tolist()
-        active = con.efc_address.tolist()
+        geoms = geom_view[:ncon].tolist()
+        active = address_view[:ncon].tolist()
         role, is_floor = self._geom_role, self._is_floor
         buf = self._contact_buf
         forces = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # left x, y, z, right x, y, z
@@ -511,13 +518,40 @@ class MujocoBackend(Backend):
             # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
             # force acts on geom2 along the normal.
             if frames is None:
-                frames = con.frame.tolist()
+                frames = frame_view[:ncon].tolist()
             fr = frames[i]
             sign = 1.0 if floor1 else -1.0
             o = 3 * foot
             for k in range(3):
                 forces[o + k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
         self._contacts.record_feet(*forces)
+
+    def _bind_contact_views(self, ncon: int):
+        """(geom, efc_address and frame of the first contacts, how many they cover): views of
+        ``d.contact``'s fields that stay valid from step to step, or the current wrapper's arrays
+        when ``ncon`` exceeds what the views cover.
+
+        Every access to ``d.contact`` or one of its fields builds a new wrapper (a few µs a
+        physics step, more than the rest of the reading). MuJoCo keeps the contacts at the
+        start of ``d.arena``, which never moves for a given MjData (``mj_clearEfc`` sets
+        ``d->contact = d->arena`` before each collision pass), so views of the first
+        :data:`_CONTACT_VIEW_SIZE` contacts, taken once, read the same memory as the wrapper of
+        any later step (tests/test_mujoco_backend.py checks them against it step by step).
+        """
+        con = self.d.contact
+        geom, address, frame = con.geom, con.efc_address, con.frame
+        if self._contact_views is None:
+            size = min(_CONTACT_VIEW_SIZE, int(self.d.narena) // int(geom.strides[0]))
+            if ncon <= size:
+                strided = np.lib.stride_tricks.as_strided
+                self._contact_views = views = (
+                    strided(geom, (size, 2), geom.strides, writeable=False),
+                    strided(address, (size,), address.strides, writeable=False),
+                    strided(frame, (size, 9), frame.strides, writeable=False),
+                    size,
+                )
+                return views
+        return geom, address, frame, ncon
 
     def contacts(self) -> ContactReading:
         return self._contacts.reading()
@@ -612,6 +646,7 @@ class MujocoBackend(Backend):
         return best
 
     def close(self) -> None:
+        self._contact_views = None  # views into d's arena: gone with it
         self.d = None
         self.m = None
 
