@@ -467,13 +467,15 @@ class MujocoBackend(Backend):
         # The accelerometer as the last mj_step (or mj_forward) computed it, in world axes:
         # its site axes are those of the state it was evaluated at, which mj_step leaves in
         # site_xmat; a later mj_forward overwrites both.
-        self._accel_world = self._imu_xmat @ self._accel_view
+        # ndarray.dot: the same BLAS product as @ (the same bits: tests/test_mujoco_backend.py),
+        # without the matmul ufunc's dispatch (a third of its cost on a 3x3, every tick).
+        self._accel_world = self._imu_xmat.dot(self._accel_view)
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo's gyro (now) and accelerometer (over the last step); see the module docstring."""
         self._forward()
         # site_xmat is current: _forward() just ran.
-        return self._gyro_view.copy(), self._imu_xmat.T @ self._accel_world
+        return self._gyro_view.copy(), self._imu_xmat.T.dot(self._accel_world)  # @'s bits (as above)
 
     def _read_contacts(self) -> None:
         ncon = self.d.ncon

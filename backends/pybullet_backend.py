@@ -432,7 +432,7 @@ class PyBulletBackend(Backend):
         v = np.array([v_i, *[s[6] for s in links]])
         m = self._masses
         total = m.sum()  # one sum for both (the same value)
-        return m @ p / total, m @ v / total
+        return m.dot(p) / total, m.dot(v) / total  # @'s BLAS product and bits, without its dispatch
 
     def foot_positions(self) -> np.ndarray:
         links = self._link_states()

@@ -293,6 +293,15 @@ _SHAPES = {"com_pos": (3,), "com_vel": (3,), "base_pos": (3,), "base_quat": (4,)
            "est_q": (6,), "est_qd": (6,), "est_contact": (2,)}
 
 
+_FLOAT, _BOOL = np.dtype(float), np.dtype(bool)
+
+
+def _as_float(x) -> np.ndarray:
+    """``np.asarray(x, float)``: ``x`` itself when it is a float64 array already (the log's rows,
+    every tick), without asarray's argument parsing."""
+    return x if type(x) is np.ndarray and x.dtype is _FLOAT else np.asarray(x, float)
+
+
 @dataclass
 class RunLog:
     """Arrays sampled at the control rate (module docstring, "Log arrays")."""
@@ -333,8 +342,9 @@ class RunLog:
         self.base_vel.append(state.base_lin_vel)
         self.q.append(state.q)
         self.qd.append(state.qd)
-        self.tau.append(np.asarray(tau, dtype=float))
-        self.contact.append(np.asarray(contact, dtype=bool))
+        self.tau.append(_as_float(tau))
+        self.contact.append(contact if type(contact) is np.ndarray and contact.dtype is _BOOL
+                            else np.asarray(contact, dtype=bool))
         self.foot_pos.append(foot_pos)
         self.cmd_vx.append(cmd_vx)
         self.phase.append(phase)
@@ -344,13 +354,14 @@ class RunLog:
             self.est_contact.append(np.zeros(2, bool))
             return
         s = estimate.state
-        self.est_base_pos.append(np.asarray(s.base_pos, float))
-        self.est_base_quat.append(np.asarray(s.base_quat, float))
-        self.est_base_lin_vel.append(np.asarray(s.base_lin_vel, float))
-        self.est_base_ang_vel.append(np.asarray(s.base_ang_vel, float))
-        self.est_q.append(np.asarray(s.q, float))
-        self.est_qd.append(np.asarray(s.qd, float))
-        self.est_contact.append(np.asarray(estimate.contact, bool))
+        self.est_base_pos.append(_as_float(s.base_pos))
+        self.est_base_quat.append(_as_float(s.base_quat))
+        self.est_base_lin_vel.append(_as_float(s.base_lin_vel))
+        self.est_base_ang_vel.append(_as_float(s.base_ang_vel))
+        self.est_q.append(_as_float(s.q))
+        self.est_qd.append(_as_float(s.qd))
+        c = estimate.contact
+        self.est_contact.append(c if type(c) is np.ndarray and c.dtype is _BOOL else np.asarray(c, bool))
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The log as numpy arrays with the documented shapes.
