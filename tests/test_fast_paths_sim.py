@@ -1,0 +1,178 @@
+"""The simulator step, the measurement and the runner's fast paths give the numbers of the plain
+code they replace (issue 15): exact equality, since each keeps the same arithmetic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatslip.core.types import ContactReading, EstimatedState, Measurement, RobotState, maker
+
+
+def _state(rng) -> RobotState:
+    quat = rng.normal(size=4)
+    return RobotState(t=float(rng.uniform(0, 5)), base_pos=rng.normal(size=3), base_quat=quat / np.linalg.norm(quat),
+                      base_lin_vel=rng.normal(size=3), base_ang_vel=rng.normal(size=3) * 3,
+                      q=rng.normal(size=6), qd=rng.normal(size=6))
+
+
+def test_maker_is_the_constructor():
+    """types.maker(cls)(**fields) is the object cls(**fields) is: same class, same field objects,
+    still frozen."""
+    rng = np.random.default_rng(0)
+    s = _state(rng)
+    values = {k: getattr(s, k) for k in vars(s)}
+    fast, slow = maker(RobotState)(**values), RobotState(**values)
+    assert type(fast) is RobotState and fast.__dict__.keys() == slow.__dict__.keys()
+    assert all(getattr(fast, k) is getattr(slow, k) for k in values)
+    with pytest.raises(AttributeError):
+        fast.t = 1.0
+    reading = maker(ContactReading)(in_contact=np.zeros(2, bool), forces=np.zeros((2, 3)),
+                                    max_normal_force=np.zeros(2), other_ground_contact=True)
+    assert reading.other_ground_contact is True and reading == reading
+    est = maker(EstimatedState)(t=1.0, state=fast, contact=np.ones(2, bool))
+    assert est.state is fast and type(est) is EstimatedState
+
+
+def test_ndarray_dot_is_matmul_bit_for_bit():
+    """The backends' ndarray.dot is @'s product: a 3x3 (as the IMU site matrix is stored, and
+    transposed) times a 3-vector, and masses (13,) times link points (13, 3)."""
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        m, a = rng.normal(size=9).reshape(3, 3), rng.normal(size=3) * 10
+        assert m.dot(a).tolist() == (m @ a).tolist()
+        assert m.T.dot(a).tolist() == (m.T @ a).tolist()
+        w, p = rng.uniform(0.05, 7.0, 13), rng.normal(size=(13, 3))
+        assert w.dot(p).tolist() == (w @ p).tolist()
+
+
+def test_ideal_sensors_owe_their_draws_and_the_noisy_stream_is_unchanged():
+    """A SensorModel that is ideal for a while and then noisy reports, from then on, exactly what
+    a model noisy from the start reports (the owed normals are drawn first)."""
+    from dataclasses import replace
+
+    from flatslip.core.runtime.sensors import SensorModel, SensorNoise
+
+    noisy = replace(SensorNoise.default(), gyro_bias_sigma=0.0, accel_bias_sigma=0.0)  # the same (zero) biases
+    rng = np.random.default_rng(2)
+    measurements = []
+    for k in range(12):
+        s = replace(_state(rng), t=0.002 * k)
+        contact = ContactReading(in_contact=np.zeros(2, bool), forces=np.zeros((2, 3)), max_normal_force=np.zeros(2))
+        measurements.append(Measurement(t=s.t, true_state=s, contact=contact, imu_gyro=rng.normal(size=3),
+                                        imu_accel=rng.normal(size=3), joint_pos=rng.normal(size=6),
+                                        joint_vel=rng.normal(size=6)))
+    always, switched = SensorModel(noisy, seed=7), SensorModel(SensorNoise.off(), seed=7)
+    for k, m in enumerate(measurements):
+        if k == 5:
+            switched.noise = noisy
+        a, b = always.apply(m), switched.apply(m)
+        if k < 5:
+            assert b.imu_gyro is m.imu_gyro and b.joint_pos is m.joint_pos  # ideal: passed through
+        else:
+            for name in ("imu_gyro", "imu_accel", "joint_pos", "joint_vel"):
+                np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+
+
+def test_mujoco_contact_views_read_what_the_wrapper_reads():
+    """The MuJoCo backend's views of d.contact (taken once) hold, after every physics step of a
+    drop, a landing and a fall onto other links, the geoms, efc addresses and frames of the
+    contacts as a fresh d.contact wrapper gives them."""
+    pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    backend = MujocoBackend(robot)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height + 0.05], q=robot.nominal_q,
+                                  base_quat=[0.98, 0.0, 0.2, 0.0]))
+    tau = np.zeros(6)
+    seen = 0
+    for _ in range(900):
+        backend.step(tau, 1)
+        d = backend.d
+        if d.ncon:
+            views = backend._contact_views
+            assert views is not None
+            con = d.contact
+            n = d.ncon
+            np.testing.assert_array_equal(views[0][:n], con.geom)
+            np.testing.assert_array_equal(views[1][:n], con.efc_address)
+            np.testing.assert_array_equal(views[2][:n], con.frame)
+            seen = max(seen, n)
+    assert seen >= 2  # both feet (and more) were on the ground at once
+
+
+def test_pybullet_state_floats_match_the_array_code():
+    """PyBulletBackend.get_state's scalar arithmetic gives the bits of the array code it replaced
+    (link pose from the inertial frame, v_com + ω × offset), for a base CoM off its origin."""
+    pytest.importorskip("pybullet")
+    from flatslip.backends.pybullet_backend import PyBulletBackend, _cross, _qmul_xyzw, _rotate_xyzw
+    from flatslip.core.conventions import quat_xyzw_to_wxyz
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    backend = PyBulletBackend(robot)
+    rng = np.random.default_rng(4)
+    try:
+        for _ in range(20):
+            backend.reset(replace_q(_state(rng), robot))
+            backend.step(rng.uniform(-5, 5, 6), 2)
+            offset_local = rng.normal(size=3) * 0.05  # as if the base CoM were off its origin
+            backend._local_offset, backend._local_offset_f = offset_local, tuple(offset_local.tolist())
+            pos_i, orn_i = backend._base_pose()
+            offset = -_rotate_xyzw(orn_i, offset_local)
+            v_com, omega = backend._base_twist()
+            s = backend.get_state()
+            np.testing.assert_array_equal(s.base_pos, np.asarray(pos_i) + offset)
+            np.testing.assert_array_equal(s.base_quat, quat_xyzw_to_wxyz(_qmul_xyzw(orn_i, backend._local_orn_conj)))
+            np.testing.assert_array_equal(s.base_lin_vel, np.asarray(v_com) + _cross(np.asarray(omega), offset))
+            np.testing.assert_array_equal(s.base_ang_vel, np.asarray(omega))
+    finally:
+        backend.close()
+
+
+def replace_q(state: RobotState, robot) -> RobotState:
+    """``state`` standing clear of the ground with the nominal joints (a valid reset)."""
+    from dataclasses import replace
+
+    return replace(state, base_pos=np.array([0.0, 0.0, 1.0]), q=np.asarray(robot.nominal_q, float))
+
+
+def test_runner_still_refuses_a_passed_through_state_with_a_bad_contact():
+    """The runner's shortcut for an estimate that passes the simulator's checked state through
+    still checks the estimate's shapes: a contact of the wrong shape ends the run."""
+    pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.core.interfaces import StateEstimator
+    from flatslip.core.runtime.runner import simulate
+    from flatslip.models import load_robot
+
+    class Bad(StateEstimator):
+        def __init__(self):
+            self.calls = 0
+
+        def update(self, m):
+            self.calls += 1
+            contact = np.zeros(2, bool) if self.calls < 3 else np.zeros(3, bool)
+            return EstimatedState(t=m.t, state=m.true_state, contact=contact)
+
+    class Still:
+        phase, expected_contact, command_speed, timings = 0, None, 0.0, {}
+
+        def reset(self, estimate):
+            pass
+
+        def tick(self, estimate):
+            return np.zeros(6)
+
+        def drain_faults(self):
+            return []
+
+    robot = load_robot()
+    backend = MujocoBackend(robot)
+    state = RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height], q=robot.nominal_q)
+    result = simulate(backend, Bad(), Still(), state, 0.05, stop_on_fall=False)
+    fatal = result.fatal_event
+    assert fatal is not None and fatal.layer == "estimator" and fatal.kind == "bad_shape"
+    assert len(result.log.t) == 2  # the first two estimates were fine, the third was refused
