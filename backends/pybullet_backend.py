@@ -386,11 +386,18 @@ class PyBulletBackend(Backend):
 
     def _base_origin_velocity(self) -> np.ndarray:
         """World-frame velocity of the base link origin (PyBullet reports the base CoM's)."""
+        return np.array(self._base_origin_velocity_floats())
+
+    def _base_origin_velocity_floats(self) -> tuple[float, float, float]:
+        """:meth:`_base_origin_velocity` as Python floats: v_com + ω × (the link origin from the
+        CoM), the array code's operations in its order."""
         v_com, omega = self._base_twist()
         if self._origin_at_com:
-            return np.array(v_com)  # the shipped model: one call instead of two (runs every step)
-        orn_i = self._base_pose()[1]
-        return np.asarray(v_com) + _cross(omega, -_rotate_xyzw(orn_i, self._local_offset))
+            return v_com  # the shipped model: one call instead of two (runs every step)
+        rx, ry, rz = _rotate(self._base_pose()[1], self._local_offset_f)
+        ox, oy, oz = -rx, -ry, -rz
+        (vx, vy, vz), (wx, wy, wz) = v_com, omega
+        return vx + (wy * oz - wz * oy), vy + (wz * ox - wx * oz), vz + (wx * oy - wy * ox)
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray]:
         """Gyro (now) and accelerometer (over the last step) from the base state; see the module docstring."""
@@ -451,7 +458,7 @@ class PyBulletBackend(Backend):
         cid, body, joints, torque = self._cid, self._body, self._joints, pb.TORQUE_CONTROL
         for k in range(int(n)):
             if k == n - 1:
-                v_before = self._base_origin_velocity()
+                v_before = self._base_origin_velocity_floats()
             pb.setJointMotorControlArray(body, joints, torque, forces=forces, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
             self._forget_cache()
@@ -459,7 +466,7 @@ class PyBulletBackend(Backend):
             self._read_contacts()
         # (v - v_before) / dt - g on Python floats: numpy's element-wise IEEE operations, without
         # its temporaries.
-        (ax, ay, az), (bx, by, bz), dt = self._base_origin_velocity().tolist(), v_before.tolist(), self.dt
+        (ax, ay, az), (bx, by, bz), dt = self._base_origin_velocity_floats(), v_before, self.dt
         gx, gy, gz = _GRAVITY_LIST
         self._accel_world = np.array(((ax - bx) / dt - gx, (ay - by) / dt - gy, (az - bz) / dt - gz))
         pos = self._base_pose()[0]

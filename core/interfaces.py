@@ -39,6 +39,20 @@ if TYPE_CHECKING:
 
 _new_reading, _new_measurement = maker(ContactReading), maker(Measurement)
 
+
+def _foot_flags() -> tuple[np.ndarray, ...]:
+    flags = []
+    for left, right in ((False, False), (True, False), (False, True), (True, True)):
+        a = np.array((left, right))
+        a.flags.writeable = False
+        flags.append(a)
+    return tuple(flags)
+
+
+#: The four (2,) bool arrays (left, right), indexed by left + 2 * right: a copy of one is
+#: ``np.array((left, right))`` at half the cost (contact flags, every tick).
+_FOOT_FLAGS = _foot_flags()
+
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
 KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator", "terrain")
 
@@ -286,7 +300,7 @@ class ContactAccumulator:
         forces = np.array(f)
         forces.shape = (2, 3)  # in place: a third of reshape()'s cost (every tick)
         reading = _new_reading(
-            in_contact=np.array((lz > threshold, rz > threshold)),
+            in_contact=_FOOT_FLAGS[(lz > threshold) + 2 * (rz > threshold)].copy(),
             forces=forces,
             max_normal_force=np.array((ml if (ml > lz or ml != ml) else lz, mr if (mr > rz or mr != mr) else rz)),
             other_ground_contact=bool(self.other_ground_contact),

@@ -842,7 +842,7 @@ class _RunLoop:
         contact = measurement.contact if measurement.contact is not None else backend.contacts()
         t = truth.t
         try:
-            tau_cmd = np.asarray(controller.tick(estimate), dtype=float)
+            tau_cmd = _as_float(controller.tick(estimate))
             if tau_cmd.shape != (6,):
                 raise PluginError("controller", "bad_shape",
                                   f"controller returned torques of shape {tau_cmd.shape}; expected (6,)")

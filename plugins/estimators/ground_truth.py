@@ -14,6 +14,8 @@ from flatslip.core.interfaces import StateEstimator
 from flatslip.core.types import EstimatedState, Measurement, maker
 
 _new_estimate = maker(EstimatedState)
+#: (left, right) contact flags by left + 2 * right.
+_FLAGS = tuple(np.array(f) for f in ((False, False), (True, False), (False, True), (True, True)))
 
 
 class GroundTruthEstimator(StateEstimator):
@@ -37,7 +39,14 @@ class GroundTruthEstimator(StateEstimator):
                 "ground_truth passes the simulator's state through, so it needs Backend.measure()'s "
                 "full Measurement; use an estimator that reads the sensors, e.g. kinematic_kf"
             )
-        contact = np.asarray(measurement.contact.max_normal_force) > self.contact_threshold
+        threshold, max_normal = self.contact_threshold, measurement.contact.max_normal_force
+        if type(max_normal) is np.ndarray and max_normal.shape == (2,):
+            # The comparison on Python floats (the same verdicts, NaN none) and one of the four
+            # flag arrays copied: a third of numpy's compare with a scalar (every tick).
+            left, right = max_normal.tolist()
+            contact = _FLAGS[(left > threshold) + 2 * (right > threshold)].copy()
+        else:
+            contact = np.asarray(max_normal) > threshold
         # maker(): the constructor's object without its frozen per-field __init__ (every tick).
         return _new_estimate(t=measurement.t, state=measurement.true_state, contact=contact)
 
