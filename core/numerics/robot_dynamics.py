@@ -47,6 +47,19 @@ from flatslip.core.numerics.so3 import skew  # noqa: F401 - re-exported
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState
 
+#: Length of the fixed part of a row of :attr:`RobotDynamics.feet` before its Jacobians.
+FOOT_ROW_BASE = 18
+
+
+def foot_slots(nv: int) -> dict[str, slice]:
+    """Layout of one row (one foot) of :attr:`RobotDynamics.feet`, length 18 + 9 nv: the
+    entries of each term (matrices row-major: J_foot_6 (6, nv), J_contact (3, nv))."""
+    b = FOOT_ROW_BASE
+    return {"centre": slice(0, 3), "centre_vel": slice(3, 6), "contact_point": slice(6, 9),
+            "contact_drift": slice(9, 12), "drift": slice(12, 15), "ang_drift": slice(15, 18),
+            "J6": slice(b, b + 6 * nv), "J_contact": slice(b + 6 * nv, b + 9 * nv)}
+
+
 with timed_import(__name__):
 
     @compiled("void(float64[:, :], float64[:], float64[:, :, :], float64[:, :, :], float64[:, :], float64[:, :], "
@@ -76,6 +89,53 @@ with timed_import(__name__):
                         acc += drift_ang[i, k] * S[a, k]
                 drift_contact[i, a] = drift_lin[i, a] - acc
 
+
+    @compiled("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
+              "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :])")
+    def _collect(com, vcom, acom, centre0, centre1, J6_0, J6_1, acc6_0, acc6_1, v, d, S, com3,
+                 feet):  # pragma: no cover - compiled
+        """The foot and CoM terms of one :meth:`RobotDynamics.update`, from what pinocchio left
+        (its returned arrays and views of its data), into the packed buffers ``com3`` (3, 3) =
+        (com, com_vel, com_drift) and ``feet`` (2, 18 + 9 nv) (layout: :func:`foot_slots`).
+
+        Copies, except the foot-centre velocities J_foot v (a sum in index order: numpy's BLAS
+        sums in its own order, so these may differ from ``J_foot @ v`` in the last bit) and the
+        rolling contact of :func:`_rolling_contact` (the same one-product-per-element arithmetic).
+        """
+        nv = v.shape[0]
+        for a in range(3):
+            com3[0, a] = com[a]
+            com3[1, a] = vcom[a]
+            com3[2, a] = acom[a]
+        for i in range(2):
+            J6 = J6_0 if i == 0 else J6_1
+            acc6 = acc6_0 if i == 0 else acc6_1
+            row = feet[i]
+            for a in range(3):
+                row[a] = centre0[a] if i == 0 else centre1[a]
+            for r in range(6):
+                row[12 + r] = acc6[r]
+                for j in range(nv):
+                    row[18 + r * nv + j] = J6[r, j]
+            base_jc = 18 + 6 * nv
+            for a in range(3):
+                acc = 0.0
+                for j in range(nv):
+                    acc += J6[a, j] * v[j]
+                row[3 + a] = acc
+                row[6 + a] = row[a] + d[a]
+                # J_c - S J_w and drift_c - S drift_w, S = [d]x: _rolling_contact's arithmetic.
+                for j in range(nv):
+                    acc = 0.0
+                    for k in range(3):
+                        if S[a, k] != 0.0:
+                            acc += S[a, k] * J6[3 + k, j]
+                    row[base_jc + a * nv + j] = J6[a, j] - acc
+                acc = 0.0
+                for k in range(3):
+                    if S[a, k] != 0.0:
+                        acc += acc6[3 + k] * S[a, k]
+                row[9 + a] = acc6[a] - acc
 
     @compiled("boolean(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], int64[:], "
               "float64[:], float64[:], float64[:, :])")
@@ -144,6 +204,12 @@ class RobotDynamics:
         J_foot_ang: Foot angular-velocity (world) Jacobians (2, 3, 12).
         contact_point: Lowest points of the foot spheres, m, (2, 3).
         J_contact: Rolling-contact Jacobians (2, 3, 12). contact_drift: their drifts (2, 3).
+        com3: (3, 3) rows com, com_vel, com_drift (those three are its views).
+        feet: (2, 18 + 9·12) the per-foot terms packed, one row per foot (the foot attributes
+            are views of it; layout :func:`foot_slots`), for compiled consumers.
+
+    M, nle and J_com are views of pinocchio's data (no copy per tick); the methods below
+    (:meth:`com_state` and co.) do not touch them.
     """
 
     def __init__(self, robot: RobotModel):
@@ -192,26 +258,48 @@ class RobotDynamics:
         self._q_index64 = self.q_index.astype(np.int64)
         self._v_index64 = self.v_index.astype(np.int64)
 
-        self.M = np.zeros((self.nv, self.nv))
-        self.nle = np.zeros(self.nv)
-        self.com = np.zeros(3)
-        self.com_vel = np.zeros(3)
-        self.J_com = np.zeros((3, self.nv))
-        self.com_drift = np.zeros(3)
+        # M, nle and J_com are pinocchio's own buffers (views of its data, written in place by
+        # crba, nonLinearEffects and jacobianCenterOfMass, which only update() calls): read
+        # without a copy. The other terms are packed in two buffers, so that one compiled call
+        # (_collect) fills them and one argument hands them to a compiled controller.
+        d = self.data
+        self.M = d.M
+        self.nle = d.nle
+        self.J_com = d.Jcom
+        self._views_ok = self._pinocchio_views_ok()
+        self._com_views = (d.vcom[0], d.acom[0])
+        self._centre_views = tuple(d.oMf[f].translation for f in self.foot_frames)
+        self.com3 = np.zeros((3, 3))  # rows: com, com_vel, com_drift
+        self.com, self.com_vel, self.com_drift = self.com3
         self.R = np.eye(3)
-        self.foot_centre = np.zeros((2, 3))
-        self.foot_centre_vel = np.zeros((2, 3))
-        # Each foot's 6-row frame Jacobian and its 6-vector classical acceleration are copied in
-        # whole (one copy each per tick); the linear and angular parts are views of them.
-        self._J6 = np.zeros((2, 6, self.nv))
-        self._acc6 = np.zeros((2, 6))
-        self.J_foot = self._J6[:, :3]
-        self.J_foot_ang = self._J6[:, 3:]
+        nv = self.nv
+        self.feet = np.zeros((2, FOOT_ROW_BASE + 9 * nv))  # one row per foot, layout: foot_slots()
+        f = self.feet
+        self.foot_centre = f[:, 0:3]
+        self.foot_centre_vel = f[:, 3:6]
+        self.contact_point = f[:, 6:9]
+        self.contact_drift = f[:, 9:12]
+        self._acc6 = f[:, 12:18]
         self.foot_drift = self._acc6[:, :3]
         self.foot_ang_drift = self._acc6[:, 3:]
-        self.contact_point = np.zeros((2, 3))
-        self.J_contact = np.zeros((2, 3, self.nv))
-        self.contact_drift = np.zeros((2, 3))
+        self._J6 = f[:, FOOT_ROW_BASE : FOOT_ROW_BASE + 6 * nv].reshape(2, 6, nv)
+        self.J_foot = self._J6[:, :3]
+        self.J_foot_ang = self._J6[:, 3:]
+        self.J_contact = f[:, FOOT_ROW_BASE + 6 * nv :].reshape(2, 3, nv)
+        if not (np.shares_memory(self._J6, f) and np.shares_memory(self.J_contact, f)):  # pragma: no cover
+            raise RuntimeError("RobotDynamics: the packed foot buffer's views are copies")
+
+    def _pinocchio_views_ok(self) -> bool:
+        """Whether this pinocchio writes M, nle and Jcom in place into the arrays its data
+        attributes return, so views made once see every later call (checked at one random
+        configuration; otherwise update() copies, as with other versions)."""
+        pin, m, d = self._pin, self.model, self.data
+        q = pin.randomConfiguration(m, -np.ones(m.nq), np.ones(m.nq))
+        v = np.linspace(-1.0, 1.0, m.nv)
+        M, nle = pin.crba(m, d, q).copy(), pin.nonLinearEffects(m, d, q, v).copy()
+        J = pin.jacobianCenterOfMass(m, d, q, False).copy()
+        return bool(np.array_equal(self.M, M) and np.array_equal(self.nle, nle) and np.array_equal(self.J_com, J)
+                    and np.any(M != 0.0) and np.any(nle != 0.0))
 
     # -- conversions -----------------------------------------------------------------------
     def to_pinocchio(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
@@ -280,27 +368,28 @@ class RobotDynamics:
         pin = self._pin
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
-        np.copyto(self.M, pin.crba(m, d, q))
+        M = pin.crba(m, d, q)
+        nle = pin.nonLinearEffects(m, d, q, v)
+        if not self._views_ok:  # pragma: no cover - a pinocchio whose attributes are copies
+            self.M, self.nle = M.copy(), nle.copy()
         if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
             self.M[self._lower] = self.M.T[self._lower]
-        self.nle[:] = pin.nonLinearEffects(m, d, q, v)
         pin.computeJointJacobians(m, d, q)
-        # Forward kinematics to the acceleration level with a = 0 gives every drift term.
-        self.com[:] = pin.centerOfMass(m, d, q, v, self._a0)
-        self.com_vel[:] = d.vcom[0]
-        self.com_drift[:] = d.acom[0]
-        self.J_com[:] = pin.jacobianCenterOfMass(m, d, q, False)
+        # Forward kinematics to the acceleration level with a = 0 gives every drift term. The
+        # CoM is its returned copy: jacobianCenterOfMass below recomputes data.com[0] its own way.
+        com = pin.centerOfMass(m, d, q, v, self._a0)
+        J_com = pin.jacobianCenterOfMass(m, d, q, False)
+        if not self._views_ok:  # pragma: no cover
+            self.J_com = J_com.copy()
         pin.updateFramePlacements(m, d)
         lwa = pin.LOCAL_WORLD_ALIGNED
-        oMf, J6, acc6 = d.oMf, self._J6, self._acc6
-        for i, fid in enumerate(self.foot_frames):
-            J6[i] = pin.getFrameJacobian(m, d, fid, lwa)
-            acc6[i] = pin.getFrameClassicalAcceleration(m, d, fid, lwa).vector
-            self.foot_centre[i] = oMf[fid].translation
-        np.matmul(self.J_foot, v, out=self.foot_centre_vel)
-        # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring).
-        _rolling_contact(self.foot_centre, self._d, self.J_foot, self.J_foot_ang, self._skew_d, self.foot_drift,
-                         self.foot_ang_drift, self.contact_point, self.J_contact, self.contact_drift)
+        f0, f1 = self.foot_frames
+        # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring), with the
+        # copies, in one compiled call.
+        _collect(com, *self._com_views, *self._centre_views, pin.getFrameJacobian(m, d, f0, lwa),
+                 pin.getFrameJacobian(m, d, f1, lwa), pin.getFrameClassicalAcceleration(m, d, f0, lwa).vector,
+                 pin.getFrameClassicalAcceleration(m, d, f1, lwa).vector, v, self._d, self._skew_d, self.com3,
+                 self.feet)
 
     # -- convenience for the closed loop ---------------------------------------------------
     # These two reuse the model's data: they replace the terms of the last update().
