@@ -59,6 +59,7 @@ DAQP_EXITFLAGS: dict[int, str] = {
 }
 
 _DAQP_EQUALITY = 5  # daqp "sense" flag of an equality row
+_new = object.__new__
 
 
 with timed_import(__name__):
@@ -71,6 +72,14 @@ with timed_import(__name__):
             b_lower[i] = b[i]
         for i in range(lb.shape[0]):
             sense[i] = equality if lb[i] == ub[i] else 0
+
+    @compiled("boolean(float64[:])")
+    def _all_finite(x):  # pragma: no cover - compiled
+        """Whether every entry of ``x`` is finite."""
+        for i in range(x.shape[0]):
+            if not math.isfinite(x[i]):
+                return False
+        return True
 
 
 @functools.cache
@@ -174,6 +183,12 @@ class DenseQP:
         self._sense = np.zeros(n + m, dtype=np.int32)
         self._sense[n : n + self.n_eq] = _DAQP_EQUALITY
         self._sense_vars = self._sense[:n]
+        #: The daqp-layout buffers (P, q, C, upper, lower, sense) (module docstring), for code that
+        #: fills the whole problem at once (a compiled assembly); the named views above share them.
+        self.daqp_buffers = (self.P, self.q, self._C, self._upper, self._lower, self._sense)
+        #: Set by code that has already written ``b`` into daqp's lower bounds and the variables'
+        #: equality flags (what :meth:`solve` would do first); :meth:`solve` clears it.
+        self.rows_prepared = False
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
         """Solve the problem currently held in the arrays.
@@ -197,21 +212,30 @@ class DenseQP:
         daqp = _daqp()
         # b into daqp's lower bounds of the equalities, and a variable with lb == ub flagged as
         # an equality (as two active inequalities it would make the active set degenerate).
-        _daqp_rows(self.b, self._b_lower, self.lb, self.ub, self._sense_vars, _DAQP_EQUALITY)
+        if self.rows_prepared:
+            self.rows_prepared = False
+        else:
+            _daqp_rows(self.b, self._b_lower, self.lb, self.ub, self._sense_vars, _DAQP_EQUALITY)
         t0 = time.perf_counter()
-        x, fval, exitflag, info = daqp.solve(
-            self.P, self.q, self._C, self._upper, self._lower, self._sense, **self.settings
-        )
+        if self.settings:
+            x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense,
+                                                 **self.settings)
+        else:  # the same call without an empty **{} (a solve per 2 ms tick)
+            x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense)
         elapsed = time.perf_counter() - t0
-        exitflag, x = int(exitflag), np.asarray(x)
-        # A finite sum means every entry is finite (a NaN or an infinity makes it NaN or infinite);
-        # only a sum that is not finite needs the element-wise test.
-        ok = exitflag > 0 and (math.isfinite(x.sum()) or bool(np.isfinite(x).all()))
+        exitflag = int(exitflag)
+        x = np.asarray(x, dtype=np.float64)
+        ok = exitflag > 0 and _all_finite(x)
         status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
         if not ok:
             return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), int(info.get("iterations", -1)),
                             elapsed, exitflag)
-        return QPResult(x, True, status, "daqp", float(fval), int(info.get("iterations", -1)), elapsed, exitflag)
+        # The object QPResult(...) builds, without the frozen constructor's per-field
+        # object.__setattr__ (1 µs of a 2 ms tick's solve; tests/test_fast_paths.py compares them).
+        result = _new(QPResult)
+        result.__dict__.update(x=x, ok=True, status=status, solver="daqp", objective=float(fval),
+                               iterations=int(info.get("iterations", -1)), solve_time=elapsed, exitflag=exitflag)
+        return result
 
     def _solve_qpsolvers(self) -> QPResult:
         import qpsolvers

@@ -62,7 +62,7 @@ from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
-from flatslip.core.types import RobotState, WBCCommand, WBCOutput
+from flatslip.core.types import RobotState, WBCCommand, WBCOutput, replaced
 
 
 @dataclass(frozen=True)
@@ -217,32 +217,128 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 
 
 # -- compiled assembly ------------------------------------------------------------------------
-# The per-tick copies and element-wise arithmetic of the QP, compiled (flatslip.core.numerics.jit):
-# each kernel does the operations of the numpy code it replaced, element by element and in the
-# same order (no fastmath), so the QP is the same to the bit. The matrix products (T^T T, T^T e,
-# M a) stay numpy's: BLAS sums in its own order (with FMA), which a loop would not reproduce.
-_A1, _A2, _A3, _I1 = "float64[:]", "float64[:, :]", "float64[:, :, :]", "int64[:]"
+# One compiled call assembles the whole QP (tasks, cost, dynamics, contact, torque and joint-limit
+# rows) into the DenseQP's own buffers, and one turns the solution into the output: the Python
+# left per tick is the pinocchio calls, the orientation log (pinocchio's log3) and daqp. Products
+# (TᵀT, Tᵀe, M a, J_cᵀ F, R v) are sums in index order (no fastmath, so no FMA); numpy's BLAS
+# sums in its own order, so the QP and the torques may differ from the numpy formulation in
+# the last bit (tests/test_fast_paths.py compares them). That buys most of the speed-up: each
+# numpy product costs about a microsecond of call overhead for a few hundred flops.
+_A1, _A2, _I1 = "float64[:]", "float64[:, :]", "int64[:]"
+_new = object.__new__
+
+#: Entries of TaskSpaceQP._consts (the constants of the compiled calls).
+_C_GAINS, _C_ROFF, _C_TAU, _C_QLO, _C_QUP, _C_DAMP = 0, 9, 12, 18, 24, 30
+_C_SCALARS = 42  # w_force, joint_limit_deceleration, control_dt
+#: Entries of _Layout.ints: nc, n_swing, feet (2), swing (2), then the joints' columns.
+_I_JOINTS = 6
 
 with timed_import(__name__):
 
-    @compiled(f"boolean({_A2}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, "
-              f"{_A1}, {_I1}, {_A2}, {_A2}, {_A3}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1})")
-    def _task_rows(T, e, J_com, com_drift, com, com_vel, com_pos_ref, com_vel_ref, com_acc_ref, R, ori_log,
-                   ang_acc_ref, ang_vel_ref, omega, swing, foot_centre, foot_centre_vel, J_foot, foot_drift,
-                   foot_pos_ref, foot_vel_ref, foot_acc_ref, r_offset, gains):  # pragma: no cover - compiled
-        """The weighted task rows T, e of :meth:`TaskSpaceQP._fill_tasks`; True when all are finite.
+    @compiled(f"boolean({_A1}, {_A2}, {_A2})")
+    def _orientation_error(quat, R, out):  # pragma: no cover - compiled
+        """R_ref Rᵀ into ``out`` (3, 3), R_ref the rotation of the unit-normalised quaternion
+        ``quat`` (w, x, y, z) (Eigen's toRotationMatrix arithmetic, see
+        :func:`quaternion_matrix_eigen`); False, nothing written, when ``quat`` is not (4,)."""
+        if quat.shape[0] != 4:
+            return False
+        w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+        n2 = (x * x + z * z) + (y * y + w * w)
+        if n2 > 0.0:
+            n = math.sqrt(n2)
+            x, y, z, w = x / n, y / n, z / n, w / n
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        r = ((1.0 - (tyy + tzz), txy - twz, txz + twy),
+             (txy + twz, 1.0 - (txx + tzz), tyz - twx),
+             (txz - twy, tyz + twx, 1.0 - (txx + tyy)))
+        for i in range(3):
+            ri = r[i]
+            for j in range(3):
+                out[i, j] = ri[0] * R[j, 0] + ri[1] * R[j, 1] + ri[2] * R[j, 2]
+        return True
 
-        ``gains`` = (√w_com, com_kp, com_kd, √w_orientation, orientation_kp, orientation_kd,
-        √w_swing, swing_kp, swing_kd).
+    @compiled(f"void({_A2}, {_A1})")
+    def _rotation_log(R, out):  # pragma: no cover - compiled
+        """The SO(3) logarithm: rotation vector θ a (3,) of the rotation matrix R, θ in [0, π].
+
+        What :func:`rotation_log` (pinocchio's log3) returns, to rounding (tests/test_fast_paths.py),
+        inside the compiled assembly, where pinocchio cannot be called. θ = atan2(sin θ, cos θ)
+        with sin θ a = vee(R − Rᵀ)/2 and cos θ = (tr R − 1)/2, accurate at every angle; the axis
+        comes from vee(R − Rᵀ) while cos θ ≥ 0, else from the symmetric part R + Rᵀ = 2 cos θ I +
+        2 (1 − cos θ) a aᵀ, whose largest diagonal entry gives a well-conditioned component
+        (vee(R − Rᵀ) vanishes at π and loses its digits near it).
         """
-        w, kp, kd = gains[0], gains[1], gains[2]
-        nv = T.shape[1]
+        wx = 0.5 * (R[2, 1] - R[1, 2])
+        wy = 0.5 * (R[0, 2] - R[2, 0])
+        wz = 0.5 * (R[1, 0] - R[0, 1])
+        s = math.sqrt(wx * wx + wy * wy + wz * wz)
+        c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+        theta = math.atan2(s, c)
+        if c >= 0.0:
+            k = theta / s if s > 0.0 else 1.0  # θ/sin θ -> 1 as θ -> 0
+            out[0], out[1], out[2] = k * wx, k * wy, k * wz
+            return
+        one_c = 1.0 - c
+        i = 0
+        if R[1, 1] > R[i, i]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        ai = math.sqrt(max((R[i, i] - c) / one_c, 0.0))
+        w = (wx, wy, wz)
+        if w[i] < 0.0:  # the axis along sin θ a (θ ≤ π); at π exactly both signs are the same rotation
+            ai = -ai
+        for j in range(3):
+            out[j] = ai if j == i else (R[i, j] + R[j, i]) / (2.0 * one_c * ai)
+        for j in range(3):
+            out[j] *= theta
+
+    @compiled(f"int64({_A2}, {_A1}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
+              f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, {_A2}, {_A1}, {_A2}, {_A1}, {_A1}, "
+              f"int32[:], {_A2}, {_A1}, boolean, boolean)")
+    def _assemble(M, nle, J_com, com3, R, feet, quat_ref, com_pos, com_vel, com_acc, ang_vel_ref, ang_acc_ref,
+                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, P, qv, C, upper, lower, sense,
+                  T, e, fixed_base, joint_limits):  # pragma: no cover - compiled
+        """The QP of :class:`TaskSpaceQP` at one tick, into the DenseQP buffers ``P``, ``qv``,
+        ``C`` = [A; G], ``upper``/``lower`` = [ub | b | h] / [lb | b | h_lower] and the
+        variables' ``sense`` (daqp's layout, :mod:`flatslip.core.numerics.qp`), with the weighted
+        task rows in ``T``, ``e``.
+
+        Returns 0, or 1 when a command or state array has the wrong shape (nothing is solved;
+        the caller's check says which), or 2 when a task row is not finite.
+        Terms: :class:`~flatslip.core.numerics.robot_dynamics.RobotDynamics` (``feet`` rows:
+        :func:`~flatslip.core.numerics.robot_dynamics.foot_slots`); constants ``c`` and indices
+        ``ints``: see :data:`_C_GAINS` and :data:`_I_JOINTS`.
+        """
+        nv = M.shape[0]
+        if (quat_ref.shape[0] != 4 or com_pos.shape[0] != 3 or com_vel.shape[0] != 3 or com_acc.shape[0] != 3
+                or ang_vel_ref.shape[0] != 3 or ang_acc_ref.shape[0] != 3 or omega.shape[0] != 3 or foot_pos.shape[0] != 2
+                or foot_pos.shape[1] != 3 or foot_vel.shape[0] != 2 or foot_vel.shape[1] != 3
+                or foot_acc.shape[0] != 2 or foot_acc.shape[1] != 3 or forces.shape[0] != 2 or forces.shape[1] != 3
+                or qj.shape[0] != nv - 6 or qdj.shape[0] != nv - 6):
+            return 1
+        R_err = np.empty((3, 3))  # R_ref Rᵀ, its logarithm the orientation error
+        _orientation_error(quat_ref, R, R_err)
+        ori_log = np.empty(3)
+        _rotation_log(R_err, ori_log)
+        nc, ns = ints[0], ints[1]
+        nf = 3 * nc
+        n = nv + nf
+        n_eq = 6 + nf
+        nj = nv - 6
+        jc0 = 18 + 6 * nv  # the contact Jacobian's entries in a row of feet
+        # Tasks: CoM (13), stabilising sign (module docstring); base orientation in the world
+        # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
+        w, kp, kd = c[0], c[1], c[2]
         for a in range(3):
-            cmd = com_acc_ref[a] + kp * (com_pos_ref[a] - com[a]) + kd * (com_vel_ref[a] - com_vel[a])
+            cmd = com_acc[a] + kp * (com_pos[a] - com3[0, a]) + kd * (com_vel[a] - com3[1, a])
             for j in range(nv):
                 T[a, j] = w * J_com[a, j]
-            e[a] = w * (com_drift[a] - cmd)
-        w, kp, kd = gains[3], gains[4], gains[5]
+            e[a] = w * (com3[2, a] - cmd)
+        w, kp, kd = c[3], c[4], c[5]
         for a in range(3):
             cmd = ang_acc_ref[a] + kp * ori_log[a] + kd * (ang_vel_ref[a] - omega[a])
             for j in range(nv):
@@ -250,68 +346,120 @@ with timed_import(__name__):
             for j in range(3):
                 T[3 + a, 3 + j] = w * R[a, j]
             e[3 + a] = -w * cmd
-        w, kp, kd = gains[6], gains[7], gains[8]
-        for k in range(swing.shape[0]):
-            i = swing[k]
+        w, kp, kd = c[6], c[7], c[8]
+        for k in range(ns):
+            i = ints[4 + k]
+            row = feet[i]
             for a in range(3):
-                point = foot_centre[i, a] + r_offset[a]
-                cmd = foot_acc_ref[i, a] + kp * (foot_pos_ref[i, a] - point) + kd * (foot_vel_ref[i, a]
-                                                                                    - foot_centre_vel[i, a])
+                point = row[a] + c[_C_ROFF + a]
+                cmd = foot_acc[i, a] + kp * (foot_pos[i, a] - point) + kd * (foot_vel[i, a] - row[3 + a])
                 r = 6 + 3 * k + a
                 for j in range(nv):
-                    T[r, j] = w * J_foot[i, a, j]
-                e[r] = w * (foot_drift[i, a] - cmd)
-        for r in range(T.shape[0]):
+                    T[r, j] = w * row[18 + a * nv + j]
+                e[r] = w * (row[12 + a] - cmd)
+        m = 6 + 3 * ns
+        for r in range(m):
             if not math.isfinite(e[r]):
-                return False
+                return 2
             for j in range(nv):
                 if not math.isfinite(T[r, j]):
-                    return False
-        return True
-
-    @compiled(f"void({_A2}, {_A1}, {_A2}, {_A1}, {_A1}, {_A1}, {_A2}, {_A2}, {_A1}, {_A3}, {_A2}, {_I1}, {_I1}, "
-              f"{_A1}, {_A2}, float64, boolean)")
-    def _dynamics_rows(A, b, G, h, h_lower, q, Jc, M, nle, J_contact, contact_drift, feet, jsel, tau_max, forces,
-                       w_force, fixed_base):  # pragma: no cover - compiled
-        """The equality, torque-limit and force-reference rows of :meth:`TaskSpaceQP._fill_dynamics`
-        (copies and negations only), with the stance feet's contact Jacobian into ``Jc``."""
-        nv = M.shape[0]
-        nc = feet.shape[0]
-        nj = jsel.shape[0]
-        tr = 4 * nc
+                    return 2
+        # Cost on the accelerations: TᵀT (upper triangle, mirrored: exactly symmetric) plus the
+        # damping diagonal, and Tᵀe; the force block of P (w_force I) is constant.
+        for i in range(nv):
+            for j in range(i, nv):
+                acc = 0.0
+                for r in range(m):
+                    acc += T[r, i] * T[r, j]
+                P[i, j] = acc
+                P[j, i] = acc
+            P[i, i] += c[_C_DAMP + i]
+            acc = 0.0
+            for r in range(m):
+                acc += T[r, i] * e[r]
+            qv[i] = acc
+        # Floating-base rows of (15): M_b a - J_c,bᵀ F = -nle_b (or a_base = 0 on a fixed base).
         for r in range(6):
             for j in range(nv):
-                A[r, j] = (1.0 if r == j else 0.0) if fixed_base else M[r, j]
-            b[r] = 0.0 if fixed_base else -nle[r]
+                C[r, j] = (1.0 if r == j else 0.0) if fixed_base else M[r, j]
+            b = 0.0 if fixed_base else -nle[r]
+            upper[n + r] = b
+            lower[n + r] = b
+        # Torque rows (18e): -τ̄ - nle_j <= M_j a - J_c,jᵀ F <= τ̄ - nle_j.
+        tr = n_eq + 4 * nc
         for r in range(nj):
+            jr = ints[_I_JOINTS + r]
             for j in range(nv):
-                G[tr + r, j] = M[jsel[r], j]
-            h[tr + r] = tau_max[r] - nle[jsel[r]]
-            h_lower[tr + r] = -tau_max[r] - nle[jsel[r]]
+                C[tr + r, j] = M[jr, j]
+            upper[n + tr + r] = c[_C_TAU + r] - nle[jr]
+            lower[n + tr + r] = -c[_C_TAU + r] - nle[jr]
+        # Stance feet: rolling contact (16) J_c a = -drift_c, and the force columns.
+        w_force = c[_C_SCALARS]
         for k in range(nc):
-            f = feet[k]
+            row = feet[ints[2 + k]]
             for a in range(3):
-                c = 3 * k + a
-                for j in range(nv):
-                    Jc[c, j] = J_contact[f, a, j]
+                cc = 3 * k + a
                 for r in range(6):
-                    A[r, nv + c] = 0.0 if fixed_base else -J_contact[f, a, r]
+                    C[r, nv + cc] = 0.0 if fixed_base else -row[jc0 + a * nv + r]
                 for j in range(nv):
-                    A[6 + c, j] = J_contact[f, a, j]
-                b[6 + c] = -contact_drift[f, a]
+                    C[6 + cc, j] = row[jc0 + a * nv + j]
+                upper[n + 6 + cc] = -row[9 + a]
+                lower[n + 6 + cc] = -row[9 + a]
                 for r in range(nj):
-                    G[tr + r, nv + c] = -J_contact[f, a, jsel[r]]
-                q[nv + c] = forces[f, a] * -w_force
+                    C[tr + r, nv + cc] = -row[jc0 + a * nv + ints[_I_JOINTS + r]]
+                qv[nv + cc] = forces[ints[2 + k], a] * -w_force
+        # Joint position limits as acceleration bounds (joint_acceleration_bounds).
+        if joint_limits:
+            dec, dt = c[_C_SCALARS + 1], c[_C_SCALARS + 2]
+            for k in range(nj):
+                up = math.sqrt(2.0 * dec * max(c[_C_QUP + k] - qj[k], 0.0))
+                down = math.sqrt(2.0 * dec * max(qj[k] - c[_C_QLO + k], 0.0))
+                col = ints[_I_JOINTS + k]
+                upper[col] = -dec if qj[k] > c[_C_QUP + k] else (up - qdj[k]) / dt
+                lower[col] = dec if qj[k] < c[_C_QLO + k] else (-down - qdj[k]) / dt
+        # daqp flags a variable with lb == ub as an equality (DenseQP._solve_daqp does it too).
+        for i in range(n):
+            sense[i] = 5 if lower[i] == upper[i] else 0
+        return 0
 
-    @compiled(f"void({_A1}, {_A1}, {_A1}, {_A1}, float64, float64, {_A1}, {_A1}, {_I1})")
-    def _joint_bounds_into(q, qd, lower, upper, deceleration, dt, lb, ub, jsel):  # pragma: no cover - compiled
-        """:func:`joint_acceleration_bounds` written into the variable bounds ``lb``, ``ub`` at
-        the joints' columns ``jsel``."""
-        for k in range(q.shape[0]):
-            up = math.sqrt(2.0 * deceleration * max(upper[k] - q[k], 0.0))
-            down = math.sqrt(2.0 * deceleration * max(q[k] - lower[k], 0.0))
-            ub[jsel[k]] = -deceleration if q[k] > upper[k] else (up - qd[k]) / dt
-            lb[jsel[k]] = deceleration if q[k] < lower[k] else (-down - qd[k]) / dt
+    @compiled(f"void({_A1}, {_A2}, {_A1}, {_A2}, {_I1}, {_A1}, {_A1}, {_A2}, {_A1})")
+    def _output_into(x, M, nle, feet, ints, c, v, R, out):  # pragma: no cover - compiled
+        """Torques (19) τ = (M a + nle - J_cᵀ F)_joints clipped to ±τ̄, and the accelerations in
+        flatslip's conventions (RobotDynamics.acc_to_world), from the solution ``x`` = [a, F],
+        into ``out`` (24,) = [τ (6) | base_lin_acc (3) | base_ang_acc (3) | qdd (6) | forces (2, 3)]."""
+        nv = M.shape[0]
+        nj = nv - 6
+        nc = ints[0]
+        jc0 = 18 + 6 * nv
+        for r in range(nj):
+            jr = ints[_I_JOINTS + r]
+            acc = 0.0
+            for j in range(nv):
+                acc += M[jr, j] * x[j]
+            t = acc + nle[jr]
+            acc = 0.0
+            for k in range(nc):
+                row = feet[ints[2 + k]]
+                for a in range(3):
+                    acc += row[jc0 + a * nv + jr] * x[nv + 3 * k + a]
+            t = t - acc
+            lim = c[_C_TAU + r]
+            out[r] = min(max(t, -lim), lim)
+            out[12 + r] = x[jr]
+        # d/dt (R v_l) = R (a_l + ω_l × v_l) and d/dt (R ω_l) = R α_l.
+        wx, wy, wz = v[3], v[4], v[5]
+        l0 = x[0] + (wy * v[2] - wz * v[1])
+        l1 = x[1] + (wz * v[0] - wx * v[2])
+        l2 = x[2] + (wx * v[1] - wy * v[0])
+        for i in range(3):
+            out[6 + i] = R[i, 0] * l0 + R[i, 1] * l1 + R[i, 2] * l2
+            out[9 + i] = R[i, 0] * x[3] + R[i, 1] * x[4] + R[i, 2] * x[5]
+        for i in range(6):
+            out[18 + i] = 0.0
+        for k in range(nc):
+            f = ints[2 + k]
+            for a in range(3):
+                out[18 + 3 * f + a] = x[nv + 3 * k + a]
 
 
 class _Layout:
@@ -343,22 +491,15 @@ class _Layout:
         self.force_cols = slice(nv, n)
         idx = np.arange(nf)
         qp.P[nv + idx, nv + idx] = settings.w_force
-        # Accelerations' damping sits on the diagonal and is added to the task Hessian each tick.
-        self.acc_damping = np.concatenate([np.full(6, settings.w_base_acc), np.full(nv - 6, settings.w_joint_acc)])
-        self.diag = np.arange(nv)
-        # A writable view of the first nv diagonal entries of P (the accelerations' block).
-        self.P_diag = np.lib.stride_tricks.as_strided(qp.P, shape=(nv,), strides=((n + 1) * qp.P.itemsize,))
         n_task = 6 + 3 * len(self.swing)
         self.T = np.zeros((n_task, nv))  # stacked √w-scaled task Jacobians
         self.e = np.zeros(n_task)  # √w-scaled (drift − commanded acceleration)
-        self.feet_index = np.array(self.feet, dtype=np.int64)
-        self.swing_index = np.array(self.swing, dtype=np.int64)
-        self.Jc = np.zeros((3 * nc, nv))  # the stance feet's contact Jacobian, filled each tick
-        # Views made once (a slice costs as much as the arithmetic on these sizes).
-        self.P_acc = qp.P[:nv, :nv]
-        self.q_acc = qp.q[:nv]
-        self.T_t = self.T.T
-        self.Jc_t = self.Jc.T
+        # The compiled calls' indices (_I_JOINTS): nc, n_swing, feet, swing, the joints' columns.
+        self.ints = np.zeros(_I_JOINTS + nv - 6, dtype=np.int64)
+        self.ints[0], self.ints[1] = nc, len(self.swing)
+        self.ints[2 : 2 + nc] = self.feet
+        self.ints[4 : 4 + len(self.swing)] = self.swing
+        self.buffers = qp.daqp_buffers
 
 
 class TaskSpaceQP(WholeBodyController):
@@ -408,13 +549,19 @@ class TaskSpaceQP(WholeBodyController):
         self._q_upper = np.array(robot.joint_upper, dtype=float)
         self._jsel = self.dyn.v_select  # a slice for the reference model: views, not copies
         self._jindex = np.asarray(self.dyn.v_index, dtype=np.int64)
-        self._neg_tau_max = -self._tau_max
-        self._base_selector = np.eye(6, nv)
+        for lay in self._layouts.values():
+            lay.ints[_I_JOINTS:] = self._jindex
         s = self.settings
         self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
         self._gains = np.array([self._sw["w_com"], s.com_kp, s.com_kd, self._sw["w_orientation"], s.orientation_kp,
                                 s.orientation_kd, self._sw["w_swing"], s.swing_kp, s.swing_kd])
         self._r_offset = np.array([0.0, 0.0, -robot.foot_radius])
+        # The compiled calls' constants, at the offsets _C_GAINS ... _C_SCALARS.
+        damping = np.concatenate([np.full(6, s.w_base_acc), np.full(nv - 6, s.w_joint_acc)])
+        self._consts = np.concatenate([self._gains, self._r_offset, self._tau_max, self._q_lower, self._q_upper,
+                                       damping, [s.w_force, s.joint_limit_deceleration, s.control_dt]])
+        if self._consts.shape != (_C_SCALARS + 3,):
+            raise InvalidInputError(f"tsc_qp: the robot has {nv - 6} joints; this controller's layout is for 6")
         self._tau_prev = np.zeros(len(robot.joint_names))
         import pinocchio
 
@@ -423,85 +570,75 @@ class TaskSpaceQP(WholeBodyController):
 
     # -- one tick ----------------------------------------------------------------------------
     def compute(self, state: RobotState, command: WBCCommand) -> WBCOutput:
-        check_command(command, "tsc_qp")
-        if not isinstance(state, RobotState):
+        if type(command) is not WBCCommand:
+            check_command(command, "tsc_qp")
+        if type(state) is not RobotState:
             check_state(state, "tsc_qp")
-        self.dyn.update(state)
-        lay = self._layouts[(bool(command.stance[0]), bool(command.stance[1]))]
-        self._fill_tasks(state, command, lay)
-        Jc = self._fill_dynamics(command, lay)
+        dyn = self.dyn
+        dyn.update(state)
+        try:
+            lay = self._layouts[tuple(command.stance.tolist())]
+        except (KeyError, TypeError, AttributeError):
+            check_command(command, "tsc_qp")
+            lay = self._layouts[(bool(command.stance[0]), bool(command.stance[1]))]
+        self._assemble(state, command, lay)
         result, limits_relaxed = self._solve(state, lay)
         self.last_result = result
         if not result.ok:
             return self._fallback(result.status)
-        return self._output(result, lay, Jc, limits_relaxed)
+        return self._output(result, lay, limits_relaxed)
 
-    def _fill_tasks(self, state: RobotState, command: WBCCommand, lay) -> None:
-        """The weighted task rows T q̈ − e (CoM, base orientation, swing feet) and the cost they make."""
+    def _assemble(self, state: RobotState, command: WBCCommand, lay, retry: bool = True) -> None:
+        """The whole QP of this tick into ``lay``'s buffers (:func:`_assemble`); a malformed
+        command or state is reported by name (:func:`check_command`, :func:`check_state`)."""
         dyn = self.dyn
-        T, e = lay.T, lay.e
-        R_ref = quaternion_matrix_eigen(*command.base_quat.tolist())
-        ori_log = rotation_log(R_ref @ dyn.R.T)
-        # CoM task (13), stabilising sign (module docstring); base orientation in the world
-        # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
-        f = _f64
-        finite = _task_rows(T, e, dyn.J_com, dyn.com_drift, dyn.com, dyn.com_vel, f(command.com_pos),
-                            f(command.com_vel), f(command.com_acc), dyn.R, ori_log, f(command.base_ang_acc),
-                            f(command.base_ang_vel), f(state.base_ang_vel), lay.swing_index, dyn.foot_centre,
-                            dyn.foot_centre_vel, dyn.J_foot, dyn.foot_drift, f(command.foot_pos), f(command.foot_vel),
-                            f(command.foot_acc), self._r_offset, self._gains)
-        np.matmul(lay.T_t, T, out=lay.P_acc)
-        lay.P_diag += lay.acc_damping
-        np.matmul(lay.T_t, e, out=lay.q_acc)
-        if not finite:
+        try:
+            P, q, C, upper, lower, sense = lay.buffers
+            code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.com3, dyn.R, dyn.feet, command.base_quat, command.com_pos,
+                             command.com_vel, command.com_acc, command.base_ang_vel, command.base_ang_acc,
+                             command.foot_pos, command.foot_vel, command.foot_acc, command.forces, state.base_ang_vel,
+                             state.q, state.qd, self._consts, lay.ints, P, q, C, upper, lower, sense, lay.T, lay.e,
+                             self.fixed_base, self.settings.joint_limits)
+            # A complete assembly wrote the variables' equality flags and b's lower bounds too.
+            lay.qp.rows_prepared = code == 0
+        except TypeError:  # not writable float64 arrays of the right dimensions
+            code = 1
+        if code:
+            # Say what is wrong (a shape, a type, a NaN); if all is well-formed after all (e.g.
+            # lists or integer arrays), assemble from float64 copies.
             check_command(command, "tsc_qp", full=True)
             check_state(state, "tsc_qp")
-
-    def _fill_dynamics(self, command: WBCCommand, lay) -> np.ndarray | None:
-        """The floating-base and stance-foot equalities, the torque-limit rows and the force
-        reference; returns the stance feet's contact Jacobian (3 n_c, 12), or None in flight."""
-        dyn = self.dyn
-        qp = lay.qp
-        _dynamics_rows(qp.A, qp.b, qp.G, qp.h, qp.h_lower, qp.q, lay.Jc, dyn.M, dyn.nle, dyn.J_contact,
-                       dyn.contact_drift, lay.feet_index, self._jindex, self._tau_max, _f64(command.forces),
-                       self.settings.w_force, self.fixed_base)
-        return lay.Jc if lay.nc else None
+            if code == 1:
+                if not retry:  # pragma: no cover - the checks above passed, so the copies are well-formed
+                    raise InvalidInputError("tsc_qp: the command or state arrays cannot be read as float64 arrays")
+                self._assemble(_as_float_state(state), _as_float_command(command), lay, retry=False)
 
     def _solve(self, state: RobotState, lay):
         """Solve with the joint-limit bounds, and without them if that is infeasible; returns
         (the solver's result, whether the limits were relaxed)."""
-        s = self.settings
         qp = lay.qp
-        if s.joint_limits:
-            _joint_bounds_into(_f64(state.q), _f64(state.qd), self._q_lower, self._q_upper, s.joint_limit_deceleration,
-                               s.control_dt, qp.lb, qp.ub, self._jindex)
         result = qp.solve()
-        if not result.ok and s.joint_limits:
+        if not result.ok and self.settings.joint_limits:
             qp.lb[self._jsel] = -np.inf
             qp.ub[self._jsel] = np.inf
             result = qp.solve()
             return result, result.ok
         return result, False
 
-    def _output(self, result, lay, Jc: np.ndarray | None, limits_relaxed: bool) -> WBCOutput:
+    def _output(self, result, lay, limits_relaxed: bool) -> WBCOutput:
         """Torques (19) from the solution, clipped to the limits, with the accelerations and forces."""
         dyn = self.dyn
-        nv = self.nv
-        x = result.x
-        a = x[:nv]
-        forces = np.zeros((2, 3))
-        tau_full = dyn.M @ a + dyn.nle
-        if lay.nc:
-            F = x[nv:]
-            tau_full -= Jc.T @ F
-            forces[lay.feet_select] = F.reshape(lay.nc, 3)
-        # np.clip's own definition, without its Python-level dispatch.
-        tau = np.minimum(np.maximum(tau_full[self._jsel], self._neg_tau_max), self._tau_max)
+        out = np.empty(24)
+        _output_into(result.x, dyn.M, dyn.nle, dyn.feet, lay.ints, self._consts, dyn.v_pin, dyn.R, out)
+        tau = out[0:6]
         self._tau_prev = tau
-        lin, ang, qdd = dyn.acc_to_world(a)
         status = "optimal (joint limits relaxed)" if limits_relaxed else result.status
-        return WBCOutput(tau=tau, base_lin_acc=lin, base_ang_acc=ang, qdd=qdd, forces=forces,
-                         ok=True, status=status)
+        # WBCOutput(...) without the frozen constructor's per-field object.__setattr__ (the same
+        # object; tests/test_fast_paths.py compares them).
+        output = _new(WBCOutput)
+        output.__dict__.update(tau=tau, base_lin_acc=out[6:9], base_ang_acc=out[9:12], qdd=out[12:18],
+                               forces=out[18:24].reshape(2, 3), ok=True, status=status)
+        return output
 
     def _fallback(self, status: str) -> WBCOutput:
         return WBCOutput(
@@ -513,6 +650,16 @@ class TaskSpaceQP(WholeBodyController):
             ok=False,
             status=f"{status}; holding the previous tick's torques",
         )
+
+
+def _as_float_state(state: RobotState) -> RobotState:
+    """``state`` with writable float64 arrays (the compiled calls' argument types)."""
+    return replaced(state, **{k: _f64(getattr(state, k)) for k in ("base_ang_vel", "q", "qd")})
+
+
+def _as_float_command(command: WBCCommand) -> WBCCommand:
+    """``command`` with writable float64 arrays (the compiled calls' argument types)."""
+    return replaced(command, **{name: _f64(getattr(command, name)) for name, _ in _COMMAND_SHAPES})
 
 
 def factory(robot: RobotModel, **options) -> TaskSpaceQP:
