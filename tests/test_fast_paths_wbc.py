@@ -1,0 +1,239 @@
+"""The compiled whole-body-control tick gives the numbers of the straightforward numpy code.
+
+``tsc_qp`` assembles its QP and its output in two compiled calls, and
+:meth:`RobotDynamics.update` packs the terms it reads from pinocchio in one. The reference
+here is the formulation written with numpy and pinocchio calls, as the module docstring of
+:mod:`flatslip.plugins.wbc.tsc_qp` states it. Copies are compared exactly; sums of products are
+compared to 1e-12 relative (the compiled sums run in index order, numpy's BLAS in its own), and
+the QP solutions to what that perturbation of an ill-conditioned QP allows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from flatslip.core.benchmark.wbc import _states_and_commands
+from flatslip.core.errors import InvalidInputError
+from flatslip.core.numerics.qp import DenseQP, QPResult, solve_qp
+from flatslip.core.numerics.robot_dynamics import RobotDynamics, foot_slots
+from flatslip.core.types import WBCCommand, WBCOutput
+from flatslip.models import load_robot
+from flatslip.plugins.wbc.tsc_qp import TaskSpaceQP, _rotation_log, joint_acceleration_bounds, rotation_log
+
+ROBOT = load_robot()
+
+
+@pytest.fixture(scope="module")
+def cases():
+    return _states_and_commands(ROBOT, 48, seed=21)
+
+
+def _numpy_terms(dyn: RobotDynamics, state):
+    """RobotDynamics.update's terms from the plain pinocchio calls and numpy (the reference)."""
+    m, d = dyn.model, dyn.model.createData()
+    q, v = (x.copy() for x in dyn.to_pinocchio(state))
+    M = pin.crba(m, d, q).copy()
+    M = np.triu(M) + np.triu(M, 1).T
+    nle = pin.nonLinearEffects(m, d, q, v).copy()
+    pin.computeJointJacobians(m, d, q)
+    com = pin.centerOfMass(m, d, q, v, np.zeros(dyn.nv)).copy()
+    out = {"M": M, "nle": nle, "com": com, "com_vel": d.vcom[0].copy(), "com_drift": d.acom[0].copy(),
+           "J_com": pin.jacobianCenterOfMass(m, d, q, False).copy()}
+    pin.updateFramePlacements(m, d)
+    lwa = pin.LOCAL_WORLD_ALIGNED
+    J6 = np.array([pin.getFrameJacobian(m, d, f, lwa) for f in dyn.foot_frames])
+    acc6 = np.array([pin.getFrameClassicalAcceleration(m, d, f, lwa).vector for f in dyn.foot_frames])
+    centre = np.array([d.oMf[f].translation for f in dyn.foot_frames])
+    S = dyn._skew_d
+    out.update(foot_centre=centre, foot_centre_vel=J6[:, :3] @ v, J_foot=J6[:, :3], J_foot_ang=J6[:, 3:],
+               foot_drift=acc6[:, :3], foot_ang_drift=acc6[:, 3:], contact_point=centre + dyn._d,
+               J_contact=J6[:, :3] - S @ J6[:, 3:], contact_drift=acc6[:, :3] - acc6[:, 3:] @ S.T)
+    return out, v
+
+
+def test_robot_dynamics_update_equals_the_pinocchio_calls(cases):
+    dyn = RobotDynamics(ROBOT)
+    for state, _ in cases:
+        dyn.update(state)
+        ref, _ = _numpy_terms(dyn, state)
+        for name, value in ref.items():
+            if name == "foot_centre_vel":  # J v: a sum in index order against BLAS's
+                np.testing.assert_allclose(getattr(dyn, name), value, rtol=1e-13, atol=1e-14, err_msg=name)
+            else:
+                np.testing.assert_array_equal(getattr(dyn, name), value, err_msg=name)
+    # the packed rows are the attributes, at the documented slots
+    slots = foot_slots(dyn.nv)
+    for i in range(2):
+        row = dyn.feet[i]
+        np.testing.assert_array_equal(row[slots["centre"]], dyn.foot_centre[i])
+        np.testing.assert_array_equal(row[slots["J6"]].reshape(6, dyn.nv), dyn._J6[i])
+        np.testing.assert_array_equal(row[slots["J_contact"]].reshape(3, dyn.nv), dyn.J_contact[i])
+    np.testing.assert_array_equal(dyn.com3, np.array([dyn.com, dyn.com_vel, dyn.com_drift]))
+
+
+def _numpy_qp(wbc: TaskSpaceQP, state, command):
+    """The QP of the tsc_qp module docstring, built with numpy from the RobotDynamics terms."""
+    dyn, s = wbc.dyn, wbc.settings
+    dyn.update(state)
+    stance = tuple(bool(x) for x in command.stance)
+    feet = [i for i in range(2) if stance[i]]
+    swing = [i for i in range(2) if not stance[i]]
+    nv, nc = dyn.nv, len(feet)
+    n = nv + 3 * nc
+    R_ref = pin.Quaternion(*command.base_quat).normalized().toRotationMatrix()
+    rows, rhs = [], []
+    cmd = command.com_acc + s.com_kp * (command.com_pos - dyn.com) + s.com_kd * (command.com_vel - dyn.com_vel)
+    rows.append(math.sqrt(s.w_com) * dyn.J_com)
+    rhs.append(math.sqrt(s.w_com) * (dyn.com_drift - cmd))
+    cmd = (command.base_ang_acc + s.orientation_kp * rotation_log(R_ref @ dyn.R.T)
+           + s.orientation_kd * (command.base_ang_vel - state.base_ang_vel))
+    J_ori = np.zeros((3, nv))
+    J_ori[:, 3:6] = dyn.R
+    rows.append(math.sqrt(s.w_orientation) * J_ori)
+    rhs.append(-math.sqrt(s.w_orientation) * cmd)
+    for i in swing:
+        point = dyn.foot_centre[i] - np.array([0.0, 0.0, ROBOT.foot_radius])
+        cmd = (command.foot_acc[i] + s.swing_kp * (command.foot_pos[i] - point)
+               + s.swing_kd * (command.foot_vel[i] - dyn.foot_centre_vel[i]))
+        rows.append(math.sqrt(s.w_swing) * dyn.J_foot[i])
+        rhs.append(math.sqrt(s.w_swing) * (dyn.foot_drift[i] - cmd))
+    T, e = np.vstack(rows), np.concatenate(rhs)
+    P = np.zeros((n, n))
+    P[:nv, :nv] = T.T @ T + np.diag(np.r_[np.full(6, s.w_base_acc), np.full(nv - 6, s.w_joint_acc)])
+    P[nv:, nv:] = s.w_force * np.eye(3 * nc)
+    q = np.zeros(n)
+    q[:nv] = T.T @ e
+    q[nv:] = -s.w_force * command.forces[feet].reshape(-1)
+    Jc = dyn.J_contact[feet].reshape(3 * nc, nv)
+    A = np.zeros((6 + 3 * nc, n))
+    A[:6, :nv] = dyn.M[:6]
+    A[:6, nv:] = -Jc[:, :6].T
+    A[6:, :nv] = Jc
+    b = np.r_[-dyn.nle[:6], -dyn.contact_drift[feet].reshape(-1)]
+    friction = np.zeros((4 * nc, n))
+    for k in range(nc):
+        c = nv + 3 * k
+        friction[4 * k:4 * k + 4, c:c + 3] = [[1, 0, -s.mu], [-1, 0, -s.mu], [0, 1, -s.mu], [0, -1, -s.mu]]
+    jsel = dyn.v_index
+    torque = np.hstack([dyn.M[jsel], -Jc[:, jsel].T])
+    G = np.vstack([friction, torque])
+    h = np.r_[np.zeros(4 * nc), ROBOT.torque_limits - dyn.nle[jsel]]
+    h_lower = np.r_[np.full(4 * nc, -np.inf), -ROBOT.torque_limits - dyn.nle[jsel]]
+    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+    lb[nv + 2::3], ub[nv + 2::3] = 0.0, s.fz_max
+    lo, hi = joint_acceleration_bounds(state.q, state.qd, ROBOT.joint_lower, ROBOT.joint_upper,
+                                       s.joint_limit_deceleration, s.control_dt)
+    lb[jsel], ub[jsel] = lo, hi
+    return {"P": P, "q": q, "A": A, "b": b, "G": G, "h": h, "h_lower": h_lower, "lb": lb, "ub": ub}, feet
+
+
+def _close(actual, expected, name, rtol=1e-12):
+    scale = max(float(np.abs(expected[np.isfinite(expected)]).max(initial=0.0)), 1.0)
+    np.testing.assert_array_equal(np.isfinite(actual), np.isfinite(expected), err_msg=name)
+    np.testing.assert_allclose(actual, expected, rtol=0.0, atol=rtol * scale, err_msg=name)
+
+
+def test_compiled_qp_and_output_equal_the_numpy_formulation(cases):
+    wbc = TaskSpaceQP(ROBOT)
+    for state, command in cases:
+        ref, feet = _numpy_qp(wbc, state, command)
+        out = wbc.compute(state, command)
+        assert out.ok, out.status
+        qp = wbc._layouts[tuple(bool(x) for x in command.stance)].qp
+        for name, value in ref.items():
+            _close(getattr(qp, name), value, name)
+        np.testing.assert_array_equal(qp.P, qp.P.T)
+        # the output from this solution, with numpy
+        dyn, nv, x = wbc.dyn, wbc.nv, wbc.last_result.x
+        a, F = x[:nv], x[nv:]
+        Jc = dyn.J_contact[feet].reshape(-1, nv)
+        tau = np.clip((dyn.M @ a + dyn.nle - Jc.T @ F)[dyn.v_index], -ROBOT.torque_limits, ROBOT.torque_limits)
+        lin, ang, qdd = dyn.acc_to_world(a)
+        forces = np.zeros((2, 3))
+        forces[feet] = F.reshape(-1, 3)
+        for name, value in (("tau", tau), ("base_lin_acc", lin), ("base_ang_acc", ang), ("qdd", qdd),
+                            ("forces", forces)):
+            _close(getattr(out, name), value, name)
+        # and the solution of the numpy QP, to what a last-bit change of this QP allows (its
+        # Hessian's condition number is about 1e13: the swing weight 1e6 against 1e-7 damping)
+        sol = solve_qp(ref["P"], ref["q"], ref["G"], ref["h"], ref["A"], ref["b"], ref["lb"], ref["ub"])
+        assert sol.ok
+        np.testing.assert_allclose(x, sol.x, rtol=0.0, atol=1e-5 * max(1.0, np.abs(sol.x).max()))
+
+
+def test_compiled_rotation_log_equals_pinocchio_log3():
+    rng = np.random.default_rng(22)
+    for kind in ("any", "small", "tiny", "near pi"):
+        for _ in range(500):
+            axis = rng.standard_normal(3)
+            axis /= np.linalg.norm(axis)
+            theta = {"any": rng.uniform(0.0, np.pi), "small": 10 ** rng.uniform(-8, -1),
+                     "tiny": 10 ** rng.uniform(-300, -9), "near pi": np.pi - 10 ** rng.uniform(-9, -1)}[kind]
+            R = pin.exp3(theta * axis)
+            out = np.zeros(3)
+            _rotation_log(R, out)
+            # log3's acos loses digits where ours does not: both within 1e-10 of θ a.
+            np.testing.assert_allclose(out, rotation_log(R), rtol=0.0, atol=1e-10, err_msg=kind)
+            np.testing.assert_allclose(out, theta * axis, rtol=0.0, atol=1e-14 if kind != "near pi" else 1e-8)
+    out = np.zeros(3)
+    _rotation_log(pin.exp3(np.array([0.0, np.pi, 0.0])), out)  # at π, ±a are the same rotation
+    np.testing.assert_allclose(np.abs(out), [0.0, np.pi, 0.0], atol=1e-12)
+    _rotation_log(np.eye(3), out)
+    np.testing.assert_array_equal(out, np.zeros(3))
+
+
+def test_fast_results_are_the_dataclasses(cases):
+    """The DenseQP result and the WBC output skip the frozen constructors: the same objects."""
+    wbc = TaskSpaceQP(ROBOT)
+    state, command = cases[0]
+    out = wbc.compute(state, command)
+    assert type(out) is WBCOutput and set(vars(out)) == {f.name for f in dataclasses.fields(WBCOutput)}
+    assert dataclasses.replace(out).status == out.status
+    res = wbc.last_result
+    assert type(res) is QPResult and set(vars(res)) == {f.name for f in dataclasses.fields(QPResult)}
+    again = QPResult(**vars(res))
+    assert all(np.array_equal(getattr(again, k), getattr(res, k)) for k in vars(res))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.ok = False
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.ok = False
+
+
+def test_rows_prepared_is_used_once():
+    qp = DenseQP(2, 1, 0)
+    qp.P[:] = np.eye(2)
+    qp.A[:] = [[1.0, 1.0]]
+    qp.b[:] = 1.0
+    qp.rows_prepared = True  # claims b's lower bound is written: it is not (-inf), so only b <= ... holds
+    assert qp.solve().ok and not qp.rows_prepared
+    res = qp.solve()  # the flag is cleared: this solve writes the rows itself
+    np.testing.assert_allclose(res.x, [0.5, 0.5], atol=1e-12)
+
+
+def test_malformed_inputs_still_name_the_field(cases):
+    """The compiled assembly rejects wrong types and shapes; the checks then say which field."""
+    wbc = TaskSpaceQP(ROBOT)
+    state, command = cases[1]
+    fields = {f.name: getattr(command, f.name) for f in dataclasses.fields(WBCCommand)}
+    with pytest.raises(InvalidInputError, match="base_quat"):
+        wbc.compute(state, WBCCommand(**{**fields, "base_quat": np.zeros(3)}))
+    with pytest.raises(InvalidInputError, match="forces"):
+        wbc.compute(state, WBCCommand(**{**fields, "forces": np.zeros(6)}))
+    with pytest.raises(InvalidInputError, match="foot_vel"):
+        wbc.compute(state, WBCCommand(**{**fields, "foot_vel": np.full((2, 3), np.inf)}))
+    with pytest.raises(InvalidInputError, match="stance"):
+        wbc.compute(state, WBCCommand(**{**fields, "stance": np.array([True, False, True])}))
+    # well-formed but not float64 arrays (lists, integers, read-only): the same answer as arrays
+    ref = wbc.compute(state, command)
+    frozen = command.com_pos.copy()
+    frozen.setflags(write=False)
+    other = WBCCommand(**{**fields, "com_vel": list(command.com_vel), "foot_acc": np.zeros((2, 3), dtype=int),
+                          "com_pos": frozen, "stance": command.stance.astype(int)})
+    out = wbc.compute(state, other)
+    for name in ("tau", "base_lin_acc", "base_ang_acc", "qdd", "forces"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
