@@ -267,6 +267,7 @@ class RobotDynamics:
         self.nle = d.nle
         self.J_com = d.Jcom
         self._views_ok = self._pinocchio_views_ok()
+        self._frames_placed_by_jacobian = self._frame_jacobian_places_frames()
         self._com_views = (d.vcom[0], d.acom[0])
         self._centre_views = tuple(d.oMf[f].translation for f in self.foot_frames)
         self.com3 = np.zeros((3, 3))  # rows: com, com_vel, com_drift
@@ -288,6 +289,19 @@ class RobotDynamics:
         self.J_contact = f[:, FOOT_ROW_BASE + 6 * nv :].reshape(2, 3, nv)
         if not (np.shares_memory(self._J6, f) and np.shares_memory(self.J_contact, f)):  # pragma: no cover
             raise RuntimeError("RobotDynamics: the packed foot buffer's views are copies")
+
+    def _frame_jacobian_places_frames(self) -> bool:
+        """Whether getFrameJacobian stores the frame's placement in data.oMf (pinocchio 3 does),
+        so update() needs no updateFramePlacements of every frame (checked on the feet)."""
+        pin, m, d = self._pin, self.model, self.data
+        q = pin.randomConfiguration(m, -np.ones(m.nq), np.ones(m.nq))
+        pin.computeJointJacobians(m, d, q)
+        for f in self.foot_frames:
+            d.oMf[f].translation[:] = np.nan
+            pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED)
+        placed = [d.oMf[f].translation.copy() for f in self.foot_frames]
+        pin.updateFramePlacements(m, d)
+        return all(np.array_equal(p, d.oMf[f].translation) for p, f in zip(placed, self.foot_frames))
 
     def _pinocchio_views_ok(self) -> bool:
         """Whether this pinocchio writes M, nle and Jcom in place into the arrays its data
@@ -381,7 +395,8 @@ class RobotDynamics:
         J_com = pin.jacobianCenterOfMass(m, d, q, False)
         if not self._views_ok:  # pragma: no cover
             self.J_com = J_com.copy()
-        pin.updateFramePlacements(m, d)
+        if not self._frames_placed_by_jacobian:  # pragma: no cover - pinocchio 3 places them
+            pin.updateFramePlacements(m, d)
         lwa = pin.LOCAL_WORLD_ALIGNED
         f0, f1 = self.foot_frames
         # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring), with the

@@ -230,8 +230,9 @@ _new = object.__new__
 #: Entries of TaskSpaceQP._consts (the constants of the compiled calls).
 _C_GAINS, _C_ROFF, _C_TAU, _C_QLO, _C_QUP, _C_DAMP = 0, 9, 12, 18, 24, 30
 _C_SCALARS = 42  # w_force, joint_limit_deceleration, control_dt
-#: Entries of _Layout.ints: nc, n_swing, feet (2), swing (2), then the joints' columns.
-_I_JOINTS = 6
+#: Entries of _Layout.ints: nc, n_swing, feet (2), swing (2), fixed_base, joint_limits, then
+#: the joints' columns.
+_I_FLAGS, _I_JOINTS = 6, 8
 
 with timed_import(__name__):
 
@@ -298,14 +299,13 @@ with timed_import(__name__):
 
     @compiled(f"int64({_A2}, {_A1}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
               f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, {_A2}, {_A1}, {_A2}, {_A1}, {_A1}, "
-              f"int32[:], {_A2}, {_A1}, boolean, boolean)")
+              f"int32[:])")
     def _assemble(M, nle, J_com, com3, R, feet, quat_ref, com_pos, com_vel, com_acc, ang_vel_ref, ang_acc_ref,
-                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, P, qv, C, upper, lower, sense,
-                  T, e, fixed_base, joint_limits):  # pragma: no cover - compiled
+                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, P, qv, C, upper, lower,
+                  sense):  # pragma: no cover - compiled
         """The QP of :class:`TaskSpaceQP` at one tick, into the DenseQP buffers ``P``, ``qv``,
         ``C`` = [A; G], ``upper``/``lower`` = [ub | b | h] / [lb | b | h_lower] and the
-        variables' ``sense`` (daqp's layout, :mod:`flatslip.core.numerics.qp`), with the weighted
-        task rows in ``T``, ``e``.
+        variables' ``sense`` (daqp's layout, :mod:`flatslip.core.numerics.qp`).
 
         Returns 0, or 1 when a command or state array has the wrong shape (nothing is solved;
         the caller's check says which), or 2 when a task row is not finite.
@@ -325,6 +325,9 @@ with timed_import(__name__):
         ori_log = np.empty(3)
         _rotation_log(R_err, ori_log)
         nc, ns = ints[0], ints[1]
+        fixed_base, joint_limits = ints[_I_FLAGS] != 0, ints[_I_FLAGS + 1] != 0
+        T = np.empty((6 + 3 * ns, nv))  # the √w-scaled task Jacobians
+        e = np.empty(6 + 3 * ns)  # and √w-scaled (drift − commanded acceleration)
         nf = 3 * nc
         n = nv + nf
         n_eq = 6 + nf
@@ -491,14 +494,12 @@ class _Layout:
         self.force_cols = slice(nv, n)
         idx = np.arange(nf)
         qp.P[nv + idx, nv + idx] = settings.w_force
-        n_task = 6 + 3 * len(self.swing)
-        self.T = np.zeros((n_task, nv))  # stacked √w-scaled task Jacobians
-        self.e = np.zeros(n_task)  # √w-scaled (drift − commanded acceleration)
         # The compiled calls' indices (_I_JOINTS): nc, n_swing, feet, swing, the joints' columns.
         self.ints = np.zeros(_I_JOINTS + nv - 6, dtype=np.int64)
         self.ints[0], self.ints[1] = nc, len(self.swing)
         self.ints[2 : 2 + nc] = self.feet
         self.ints[4 : 4 + len(self.swing)] = self.swing
+        self.ints[_I_FLAGS + 1] = settings.joint_limits
         self.buffers = qp.daqp_buffers
 
 
@@ -551,6 +552,7 @@ class TaskSpaceQP(WholeBodyController):
         self._jindex = np.asarray(self.dyn.v_index, dtype=np.int64)
         for lay in self._layouts.values():
             lay.ints[_I_JOINTS:] = self._jindex
+            lay.ints[_I_FLAGS] = self.fixed_base
         s = self.settings
         self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
         self._gains = np.array([self._sw["w_com"], s.com_kp, s.com_kd, self._sw["w_orientation"], s.orientation_kp,
@@ -597,8 +599,7 @@ class TaskSpaceQP(WholeBodyController):
             code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.com3, dyn.R, dyn.feet, command.base_quat, command.com_pos,
                              command.com_vel, command.com_acc, command.base_ang_vel, command.base_ang_acc,
                              command.foot_pos, command.foot_vel, command.foot_acc, command.forces, state.base_ang_vel,
-                             state.q, state.qd, self._consts, lay.ints, P, q, C, upper, lower, sense, lay.T, lay.e,
-                             self.fixed_base, self.settings.joint_limits)
+                             state.q, state.qd, self._consts, lay.ints, P, q, C, upper, lower, sense)
             # A complete assembly wrote the variables' equality flags and b's lower bounds too.
             lay.qp.rows_prepared = code == 0
         except TypeError:  # not writable float64 arrays of the right dimensions
