@@ -150,6 +150,10 @@ class DenseQP:
         h: Inequality upper bounds (n_ineq,), ``inf`` disables a row.
         h_lower: Inequality lower bounds (n_ineq,), ``-inf`` by default.
         lb, ub: Variable bounds (n,), ``∓inf`` by default.
+        flat: Every float buffer above in one array, [P (n·n, row-major) | q (n) | C = [A; G]
+            (m·n, row-major) | upper = [ub | b | h] (n + m) | lower = [lb | b | h_lower] (n + m)],
+            m = n_eq + n_ineq (daqp's layout, module docstring).
+        daqp_buffers: (P, q, C, upper, lower, sense), the arrays daqp is called with.
     """
 
     def __init__(self, n: int, n_eq: int = 0, n_ineq: int = 0, solver: str = "daqp", **settings):
@@ -165,13 +169,19 @@ class DenseQP:
         self.solver = solver
         self.settings = dict(settings)
         m = self.n_eq + self.n_ineq
-        self.P = np.zeros((n, n))
-        self.q = np.zeros(n)
-        self._C = np.zeros((m, n))
+        # All float buffers are contiguous views of one array (daqp reads them in place; compiled
+        # code that fills the whole problem gets one argument: flat, layout in the class docstring).
+        sizes = np.cumsum([0, n * n, n, m * n, n + m, n + m])
+        self.flat = np.zeros(int(sizes[-1]))
+        self.P = self.flat[sizes[0] : sizes[1]].reshape(n, n)
+        self.q = self.flat[sizes[1] : sizes[2]]
+        self._C = self.flat[sizes[2] : sizes[3]].reshape(m, n)
         self.A = self._C[: self.n_eq]
         self.G = self._C[self.n_eq :]
-        self._upper = np.full(n + m, np.inf)
-        self._lower = np.full(n + m, -np.inf)
+        self._upper = self.flat[sizes[3] : sizes[4]]
+        self._lower = self.flat[sizes[4] : sizes[5]]
+        self._upper[:] = np.inf
+        self._lower[:] = -np.inf
         self.ub = self._upper[:n]
         self.lb = self._lower[:n]
         self.b = self._upper[n : n + self.n_eq]

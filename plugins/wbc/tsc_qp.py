@@ -298,13 +298,12 @@ with timed_import(__name__):
             out[j] *= theta
 
     @compiled(f"int64({_A2}, {_A1}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
-              f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, {_A2}, {_A1}, {_A2}, {_A1}, {_A1}, "
-              f"int32[:])")
+              f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, float64[::1], int32[:])")
     def _assemble(M, nle, J_com, com3, R, feet, quat_ref, com_pos, com_vel, com_acc, ang_vel_ref, ang_acc_ref,
-                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, P, qv, C, upper, lower,
+                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, flat,
                   sense):  # pragma: no cover - compiled
-        """The QP of :class:`TaskSpaceQP` at one tick, into the DenseQP buffers ``P``, ``qv``,
-        ``C`` = [A; G], ``upper``/``lower`` = [ub | b | h] / [lb | b | h_lower] and the
+        """The QP of :class:`TaskSpaceQP` at one tick, into the DenseQP's buffers ``flat`` (P, q,
+        C = [A; G], upper = [ub | b | h], lower = [lb | b | h_lower]: :class:`DenseQP`) and the
         variables' ``sense`` (daqp's layout, :mod:`flatslip.core.numerics.qp`).
 
         Returns 0, or 1 when a command or state array has the wrong shape (nothing is solved;
@@ -332,6 +331,14 @@ with timed_import(__name__):
         n = nv + nf
         n_eq = 6 + nf
         nj = nv - 6
+        m_rows = n_eq + 4 * nc + nj
+        P = flat[: n * n].reshape((n, n))
+        qv = flat[n * n : n * n + n]
+        o = n * n + n
+        C = flat[o : o + m_rows * n].reshape((m_rows, n))
+        o += m_rows * n
+        upper = flat[o : o + n + m_rows]
+        lower = flat[o + n + m_rows : o + 2 * (n + m_rows)]
         jc0 = 18 + 6 * nv  # the contact Jacobian's entries in a row of feet
         # Tasks: CoM (13), stabilising sign (module docstring); base orientation in the world
         # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
@@ -500,7 +507,7 @@ class _Layout:
         self.ints[2 : 2 + nc] = self.feet
         self.ints[4 : 4 + len(self.swing)] = self.swing
         self.ints[_I_FLAGS + 1] = settings.joint_limits
-        self.buffers = qp.daqp_buffers
+        self.flat, self.sense = qp.flat, qp.daqp_buffers[5]  # what the compiled assembly fills
 
 
 class TaskSpaceQP(WholeBodyController):
@@ -595,11 +602,10 @@ class TaskSpaceQP(WholeBodyController):
         command or state is reported by name (:func:`check_command`, :func:`check_state`)."""
         dyn = self.dyn
         try:
-            P, q, C, upper, lower, sense = lay.buffers
             code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.com3, dyn.R, dyn.feet, command.base_quat, command.com_pos,
                              command.com_vel, command.com_acc, command.base_ang_vel, command.base_ang_acc,
                              command.foot_pos, command.foot_vel, command.foot_acc, command.forces, state.base_ang_vel,
-                             state.q, state.qd, self._consts, lay.ints, P, q, C, upper, lower, sense)
+                             state.q, state.qd, self._consts, lay.ints, lay.flat, lay.sense)
             # A complete assembly wrote the variables' equality flags and b's lower bounds too.
             lay.qp.rows_prepared = code == 0
         except TypeError:  # not writable float64 arrays of the right dimensions
