@@ -176,14 +176,14 @@ def test_compiled_rotation_log_equals_pinocchio_log3():
                      "tiny": 10 ** rng.uniform(-300, -9), "near pi": np.pi - 10 ** rng.uniform(-9, -1)}[kind]
             R = pin.exp3(theta * axis)
             out = np.zeros(3)
-            _rotation_log(R, out)
+            _rotation_log(R.ravel(), out, 0)
             # log3's acos loses digits where ours does not: both within 1e-10 of θ a.
             np.testing.assert_allclose(out, rotation_log(R), rtol=0.0, atol=1e-10, err_msg=kind)
             np.testing.assert_allclose(out, theta * axis, rtol=0.0, atol=1e-14 if kind != "near pi" else 1e-8)
     out = np.zeros(3)
-    _rotation_log(pin.exp3(np.array([0.0, np.pi, 0.0])), out)  # at π, ±a are the same rotation
+    _rotation_log(pin.exp3(np.array([0.0, np.pi, 0.0])).ravel(), out, 0)  # at π, ±a are the same rotation
     np.testing.assert_allclose(np.abs(out), [0.0, np.pi, 0.0], atol=1e-12)
-    _rotation_log(np.eye(3), out)
+    _rotation_log(np.eye(3).ravel(), out, 0)
     np.testing.assert_array_equal(out, np.zeros(3))
 
 

@@ -236,66 +236,40 @@ _I_FLAGS, _I_JOINTS = 6, 8
 
 with timed_import(__name__):
 
-    @compiled(f"boolean({_A1}, {_A2}, {_A2})")
-    def _orientation_error(quat, R, out):  # pragma: no cover - compiled
-        """R_ref Rᵀ into ``out`` (3, 3), R_ref the rotation of the unit-normalised quaternion
-        ``quat`` (w, x, y, z) (Eigen's toRotationMatrix arithmetic, see
-        :func:`quaternion_matrix_eigen`); False, nothing written, when ``quat`` is not (4,)."""
-        if quat.shape[0] != 4:
-            return False
-        w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-        n2 = (x * x + z * z) + (y * y + w * w)
-        if n2 > 0.0:
-            n = math.sqrt(n2)
-            x, y, z, w = x / n, y / n, z / n, w / n
-        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
-        twx, twy, twz = tx * w, ty * w, tz * w
-        txx, txy, txz = tx * x, ty * x, tz * x
-        tyy, tyz, tzz = ty * y, tz * y, tz * z
-        r = ((1.0 - (tyy + tzz), txy - twz, txz + twy),
-             (txy + twz, 1.0 - (txx + tzz), tyz - twx),
-             (txz - twy, tyz + twx, 1.0 - (txx + tyy)))
-        for i in range(3):
-            ri = r[i]
-            for j in range(3):
-                out[i, j] = ri[0] * R[j, 0] + ri[1] * R[j, 1] + ri[2] * R[j, 2]
-        return True
+    @compiled(f"void({_A1}, {_A1}, int64)")
+    def _rotation_log(R, out, o):  # pragma: no cover - compiled
+        """The SO(3) logarithm: rotation vector θ a of the rotation matrix R (9,) (row-major),
+        θ in [0, π], into ``out[o : o + 3]``.
 
-    @compiled(f"void({_A2}, {_A1})")
-    def _rotation_log(R, out):  # pragma: no cover - compiled
-        """The SO(3) logarithm: rotation vector θ a (3,) of the rotation matrix R, θ in [0, π].
-
-        What :func:`rotation_log` (pinocchio's log3) returns, to rounding (tests/test_fast_paths.py),
+        What :func:`rotation_log` (pinocchio's log3) returns, to rounding (tests/test_fast_paths_wbc.py),
         inside the compiled assembly, where pinocchio cannot be called. θ = atan2(sin θ, cos θ)
         with sin θ a = vee(R − Rᵀ)/2 and cos θ = (tr R − 1)/2, accurate at every angle; the axis
         comes from vee(R − Rᵀ) while cos θ ≥ 0, else from the symmetric part R + Rᵀ = 2 cos θ I +
         2 (1 − cos θ) a aᵀ, whose largest diagonal entry gives a well-conditioned component
         (vee(R − Rᵀ) vanishes at π and loses its digits near it).
         """
-        wx = 0.5 * (R[2, 1] - R[1, 2])
-        wy = 0.5 * (R[0, 2] - R[2, 0])
-        wz = 0.5 * (R[1, 0] - R[0, 1])
+        wx = 0.5 * (R[7] - R[5])
+        wy = 0.5 * (R[2] - R[6])
+        wz = 0.5 * (R[3] - R[1])
         s = math.sqrt(wx * wx + wy * wy + wz * wz)
-        c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+        c = 0.5 * (R[0] + R[4] + R[8] - 1.0)
         theta = math.atan2(s, c)
         if c >= 0.0:
             k = theta / s if s > 0.0 else 1.0  # θ/sin θ -> 1 as θ -> 0
-            out[0], out[1], out[2] = k * wx, k * wy, k * wz
+            out[o], out[o + 1], out[o + 2] = k * wx, k * wy, k * wz
             return
         one_c = 1.0 - c
         i = 0
-        if R[1, 1] > R[i, i]:
+        if R[4] > R[0]:
             i = 1
-        if R[2, 2] > R[i, i]:
+        if R[8] > R[4 * i]:
             i = 2
-        ai = math.sqrt(max((R[i, i] - c) / one_c, 0.0))
-        w = (wx, wy, wz)
-        if w[i] < 0.0:  # the axis along sin θ a (θ ≤ π); at π exactly both signs are the same rotation
+        ai = math.sqrt(max((R[4 * i] - c) / one_c, 0.0))
+        wi = wx if i == 0 else (wy if i == 1 else wz)
+        if wi < 0.0:  # the axis along sin θ a (θ ≤ π); at π exactly both signs are the same rotation
             ai = -ai
         for j in range(3):
-            out[j] = ai if j == i else (R[i, j] + R[j, i]) / (2.0 * one_c * ai)
-        for j in range(3):
-            out[j] *= theta
+            out[o + j] = theta * (ai if j == i else (R[3 * i + j] + R[3 * j + i]) / (2.0 * one_c * ai))
 
     @compiled(f"int64({_A2}, {_A1}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
               f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, float64[::1], int32[:])")
@@ -319,43 +293,63 @@ with timed_import(__name__):
                 or foot_acc.shape[0] != 2 or foot_acc.shape[1] != 3 or forces.shape[0] != 2 or forces.shape[1] != 3
                 or qj.shape[0] != nv - 6 or qdj.shape[0] != nv - 6):
             return 1
-        R_err = np.empty((3, 3))  # R_ref Rᵀ, its logarithm the orientation error
-        _orientation_error(quat_ref, R, R_err)
-        ori_log = np.empty(3)
-        _rotation_log(R_err, ori_log)
         nc, ns = ints[0], ints[1]
         fixed_base, joint_limits = ints[_I_FLAGS] != 0, ints[_I_FLAGS + 1] != 0
-        T = np.empty((6 + 3 * ns, nv))  # the √w-scaled task Jacobians
-        e = np.empty(6 + 3 * ns)  # and √w-scaled (drift − commanded acceleration)
         nf = 3 * nc
         n = nv + nf
         n_eq = 6 + nf
         nj = nv - 6
         m_rows = n_eq + 4 * nc + nj
-        P = flat[: n * n].reshape((n, n))
-        qv = flat[n * n : n * n + n]
-        o = n * n + n
-        C = flat[o : o + m_rows * n].reshape((m_rows, n))
-        o += m_rows * n
-        upper = flat[o : o + n + m_rows]
-        lower = flat[o + n + m_rows : o + 2 * (n + m_rows)]
+        m = 6 + 3 * ns  # task rows
+        # flat = [P (n, n) | q (n) | C (m_rows, n) | upper (n + m_rows) | lower (n + m_rows)]
+        oq = n * n
+        oC = oq + n
+        oU = oC + m_rows * n
+        oL = oU + n + m_rows
         jc0 = 18 + 6 * nv  # the contact Jacobian's entries in a row of feet
+        # Work: R_ref Rᵀ (9) | its log (3) | T (m, nv) √w-scaled task Jacobians | e (m) √w-scaled
+        # (drift − commanded acceleration). Flat indices throughout: they compile much faster.
+        work = np.empty(12 + m * nv + m)
+        oT = 12
+        oe = oT + m * nv
+        # R_ref from the quaternion, normalised (Eigen's toRotationMatrix arithmetic, see
+        # quaternion_matrix_eigen), then R_ref Rᵀ and its logarithm: the orientation error.
+        w, x, y, z = quat_ref[0], quat_ref[1], quat_ref[2], quat_ref[3]
+        n2 = (x * x + z * z) + (y * y + w * w)
+        if n2 > 0.0:
+            nq = math.sqrt(n2)
+            x, y, z, w = x / nq, y / nq, z / nq, w / nq
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        work[0], work[1], work[2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
+        work[3], work[4], work[5] = txy + twz, 1.0 - (txx + tzz), tyz - twx
+        work[6], work[7], work[8] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        for i in range(3):
+            r0, r1, r2 = work[3 * i], work[3 * i + 1], work[3 * i + 2]
+            for j in range(3):
+                work[oT + 3 * i + j] = r0 * R[j, 0] + r1 * R[j, 1] + r2 * R[j, 2]  # scratch (T is filled below)
+        for k in range(9):
+            work[k] = work[oT + k]
+        _rotation_log(work, work, 9)
         # Tasks: CoM (13), stabilising sign (module docstring); base orientation in the world
         # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
         w, kp, kd = c[0], c[1], c[2]
         for a in range(3):
             cmd = com_acc[a] + kp * (com_pos[a] - com3[0, a]) + kd * (com_vel[a] - com3[1, a])
             for j in range(nv):
-                T[a, j] = w * J_com[a, j]
-            e[a] = w * (com3[2, a] - cmd)
+                work[oT + a * nv + j] = w * J_com[a, j]
+            work[oe + a] = w * (com3[2, a] - cmd)
         w, kp, kd = c[3], c[4], c[5]
         for a in range(3):
-            cmd = ang_acc_ref[a] + kp * ori_log[a] + kd * (ang_vel_ref[a] - omega[a])
+            cmd = ang_acc_ref[a] + kp * work[9 + a] + kd * (ang_vel_ref[a] - omega[a])
+            r = 3 + a
             for j in range(nv):
-                T[3 + a, j] = 0.0
+                work[oT + r * nv + j] = 0.0
             for j in range(3):
-                T[3 + a, 3 + j] = w * R[a, j]
-            e[3 + a] = -w * cmd
+                work[oT + r * nv + 3 + j] = w * R[a, j]
+            work[oe + r] = -w * cmd
         w, kp, kd = c[6], c[7], c[8]
         for k in range(ns):
             i = ints[4 + k]
@@ -365,44 +359,40 @@ with timed_import(__name__):
                 cmd = foot_acc[i, a] + kp * (foot_pos[i, a] - point) + kd * (foot_vel[i, a] - row[3 + a])
                 r = 6 + 3 * k + a
                 for j in range(nv):
-                    T[r, j] = w * row[18 + a * nv + j]
-                e[r] = w * (row[12 + a] - cmd)
-        m = 6 + 3 * ns
-        for r in range(m):
-            if not math.isfinite(e[r]):
+                    work[oT + r * nv + j] = w * row[18 + a * nv + j]
+                work[oe + r] = w * (row[12 + a] - cmd)
+        for k in range(oT, oe + m):
+            if not math.isfinite(work[k]):
                 return 2
-            for j in range(nv):
-                if not math.isfinite(T[r, j]):
-                    return 2
         # Cost on the accelerations: TᵀT (upper triangle, mirrored: exactly symmetric) plus the
         # damping diagonal, and Tᵀe; the force block of P (w_force I) is constant.
         for i in range(nv):
             for j in range(i, nv):
                 acc = 0.0
                 for r in range(m):
-                    acc += T[r, i] * T[r, j]
-                P[i, j] = acc
-                P[j, i] = acc
-            P[i, i] += c[_C_DAMP + i]
+                    acc += work[oT + r * nv + i] * work[oT + r * nv + j]
+                flat[i * n + j] = acc
+                flat[j * n + i] = acc
+            flat[i * n + i] += c[_C_DAMP + i]
             acc = 0.0
             for r in range(m):
-                acc += T[r, i] * e[r]
-            qv[i] = acc
+                acc += work[oT + r * nv + i] * work[oe + r]
+            flat[oq + i] = acc
         # Floating-base rows of (15): M_b a - J_c,bᵀ F = -nle_b (or a_base = 0 on a fixed base).
         for r in range(6):
             for j in range(nv):
-                C[r, j] = (1.0 if r == j else 0.0) if fixed_base else M[r, j]
+                flat[oC + r * n + j] = (1.0 if r == j else 0.0) if fixed_base else M[r, j]
             b = 0.0 if fixed_base else -nle[r]
-            upper[n + r] = b
-            lower[n + r] = b
+            flat[oU + n + r] = b
+            flat[oL + n + r] = b
         # Torque rows (18e): -τ̄ - nle_j <= M_j a - J_c,jᵀ F <= τ̄ - nle_j.
         tr = n_eq + 4 * nc
         for r in range(nj):
             jr = ints[_I_JOINTS + r]
             for j in range(nv):
-                C[tr + r, j] = M[jr, j]
-            upper[n + tr + r] = c[_C_TAU + r] - nle[jr]
-            lower[n + tr + r] = -c[_C_TAU + r] - nle[jr]
+                flat[oC + (tr + r) * n + j] = M[jr, j]
+            flat[oU + n + tr + r] = c[_C_TAU + r] - nle[jr]
+            flat[oL + n + tr + r] = -c[_C_TAU + r] - nle[jr]
         # Stance feet: rolling contact (16) J_c a = -drift_c, and the force columns.
         w_force = c[_C_SCALARS]
         for k in range(nc):
@@ -410,14 +400,14 @@ with timed_import(__name__):
             for a in range(3):
                 cc = 3 * k + a
                 for r in range(6):
-                    C[r, nv + cc] = 0.0 if fixed_base else -row[jc0 + a * nv + r]
+                    flat[oC + r * n + nv + cc] = 0.0 if fixed_base else -row[jc0 + a * nv + r]
                 for j in range(nv):
-                    C[6 + cc, j] = row[jc0 + a * nv + j]
-                upper[n + 6 + cc] = -row[9 + a]
-                lower[n + 6 + cc] = -row[9 + a]
+                    flat[oC + (6 + cc) * n + j] = row[jc0 + a * nv + j]
+                flat[oU + n + 6 + cc] = -row[9 + a]
+                flat[oL + n + 6 + cc] = -row[9 + a]
                 for r in range(nj):
-                    C[tr + r, nv + cc] = -row[jc0 + a * nv + ints[_I_JOINTS + r]]
-                qv[nv + cc] = forces[ints[2 + k], a] * -w_force
+                    flat[oC + (tr + r) * n + nv + cc] = -row[jc0 + a * nv + ints[_I_JOINTS + r]]
+                flat[oq + nv + cc] = forces[ints[2 + k], a] * -w_force
         # Joint position limits as acceleration bounds (joint_acceleration_bounds).
         if joint_limits:
             dec, dt = c[_C_SCALARS + 1], c[_C_SCALARS + 2]
@@ -425,11 +415,11 @@ with timed_import(__name__):
                 up = math.sqrt(2.0 * dec * max(c[_C_QUP + k] - qj[k], 0.0))
                 down = math.sqrt(2.0 * dec * max(qj[k] - c[_C_QLO + k], 0.0))
                 col = ints[_I_JOINTS + k]
-                upper[col] = -dec if qj[k] > c[_C_QUP + k] else (up - qdj[k]) / dt
-                lower[col] = dec if qj[k] < c[_C_QLO + k] else (-down - qdj[k]) / dt
+                flat[oU + col] = -dec if qj[k] > c[_C_QUP + k] else (up - qdj[k]) / dt
+                flat[oL + col] = dec if qj[k] < c[_C_QLO + k] else (-down - qdj[k]) / dt
         # daqp flags a variable with lb == ub as an equality (DenseQP._solve_daqp does it too).
         for i in range(n):
-            sense[i] = 5 if lower[i] == upper[i] else 0
+            sense[i] = 5 if flat[oL + i] == flat[oU + i] else 0
         return 0
 
     @compiled(f"void({_A1}, {_A2}, {_A1}, {_A2}, {_I1}, {_A1}, {_A1}, {_A2}, {_A1})")
