@@ -282,7 +282,7 @@ def test_replaced_equals_dataclasses_replace():
 
 
 def test_rolling_contact_kernel_equals_the_numpy_products():
-    from flatslip.core.numerics.robot_dynamics import _rolling_contact
+    from flatslip.core.numerics.robot_dynamics import _collect, foot_slots
 
     robot = load_robot()
     dyn = RobotDynamics(robot)
@@ -291,15 +291,19 @@ def test_rolling_contact_kernel_equals_the_numpy_products():
         np.testing.assert_array_equal(dyn.contact_point, dyn.foot_centre + dyn._d)
         np.testing.assert_array_equal(dyn.J_contact, dyn.J_foot - dyn._skew_d @ dyn.J_foot_ang)
         np.testing.assert_array_equal(dyn.contact_drift, dyn.foot_drift - dyn.foot_ang_drift @ dyn._skew_d.T)
-    # and on random Jacobians, not only the robot's
+    # and on random Jacobians, not only the robot's (the packing kernel of RobotDynamics.update)
     rng = np.random.default_rng(6)
+    slots = foot_slots(12)
     for _ in range(100):
-        J_lin, J_ang = rng.standard_normal((2, 2, 3, 12))
-        drift_lin, drift_ang, centre = rng.standard_normal((3, 2, 3))
-        point, J_c, drift_c = np.zeros((2, 3)), np.zeros((2, 3, 12)), np.zeros((2, 3))
-        _rolling_contact(centre, dyn._d, J_lin, J_ang, dyn._skew_d, drift_lin, drift_ang, point, J_c, drift_c)
-        np.testing.assert_array_equal(J_c, J_lin - dyn._skew_d @ J_ang)
-        np.testing.assert_array_equal(drift_c, drift_lin - drift_ang @ dyn._skew_d.T)
+        J6 = rng.standard_normal((2, 6, 12))
+        acc6, centre = rng.standard_normal((2, 6)), rng.standard_normal((2, 3))
+        com3, feet = np.zeros((3, 3)), np.zeros((2, 18 + 9 * 12))
+        _collect(*rng.standard_normal((3, 3)), centre[0], centre[1], J6[0], J6[1], acc6[0], acc6[1],
+                 rng.standard_normal(12), dyn._d, dyn._skew_d, com3, feet)
+        J_c = feet[:, slots["J_contact"]].reshape(2, 3, 12)
+        np.testing.assert_array_equal(J_c, J6[:, :3] - dyn._skew_d @ J6[:, 3:])
+        np.testing.assert_array_equal(feet[:, slots["contact_drift"]], acc6[:, :3] - acc6[:, 3:] @ dyn._skew_d.T)
+        np.testing.assert_array_equal(feet[:, slots["contact_point"]], centre + dyn._d)
 
 
 def test_clip_floats_equals_clip_row():

@@ -62,34 +62,6 @@ def foot_slots(nv: int) -> dict[str, slice]:
 
 with timed_import(__name__):
 
-    @compiled("void(float64[:, :], float64[:], float64[:, :, :], float64[:, :, :], float64[:, :], float64[:, :], "
-              "float64[:, :], float64[:, :], float64[:, :, :], float64[:, :])")
-    def _rolling_contact(centre, d, J_lin, J_ang, S, drift_lin, drift_ang, point, J_contact,
-                         drift_contact):  # pragma: no cover - compiled
-        """Contact points c + d, Jacobians J_c − S J_ω and drifts drift_c − S drift_ω (S = [d]×)
-        of every foot, into ``point``, ``J_contact`` and ``drift_contact``.
-
-        d is vertical, so each row of S has at most one non-zero entry and each product S J_ω
-        is one rounded product per element: what numpy's matmul (BLAS, with or without FMA)
-        gives for it, up to the sign of a zero. Zero entries are skipped, not multiplied.
-        """
-        nv = J_lin.shape[2]
-        for i in range(centre.shape[0]):
-            for a in range(3):
-                point[i, a] = centre[i, a] + d[a]
-                for j in range(nv):
-                    acc = 0.0
-                    for k in range(3):
-                        if S[a, k] != 0.0:
-                            acc += S[a, k] * J_ang[i, k, j]
-                    J_contact[i, a, j] = J_lin[i, a, j] - acc
-                acc = 0.0
-                for k in range(3):
-                    if S[a, k] != 0.0:
-                        acc += drift_ang[i, k] * S[a, k]
-                drift_contact[i, a] = drift_lin[i, a] - acc
-
-
     @compiled("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
               "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :])")
     def _collect(com, vcom, acom, centre0, centre1, J6_0, J6_1, acc6_0, acc6_1, v, d, S, com3,
@@ -100,7 +72,9 @@ with timed_import(__name__):
 
         Copies, except the foot-centre velocities J_foot v (a sum in index order: numpy's BLAS
         sums in its own order, so these may differ from ``J_foot @ v`` in the last bit) and the
-        rolling contact of :func:`_rolling_contact` (the same one-product-per-element arithmetic).
+        rolling contact: d is vertical, so each row of S = [d]× has at most one non-zero entry and
+        each product S J_ω is one rounded product per element, what numpy's matmul (BLAS, with or
+        without FMA) gives for it, up to the sign of a zero. Zero entries are skipped, not multiplied.
         """
         nv = v.shape[0]
         for a in range(3):
@@ -124,7 +98,7 @@ with timed_import(__name__):
                     acc += J6[a, j] * v[j]
                 row[3 + a] = acc
                 row[6 + a] = row[a] + d[a]
-                # J_c - S J_w and drift_c - S drift_w, S = [d]x: _rolling_contact's arithmetic.
+                # J_c - S J_w and drift_c - S drift_w, S = [d]x (module docstring).
                 for j in range(nv):
                     acc = 0.0
                     for k in range(3):
