@@ -234,7 +234,8 @@ class DenseQP:
             x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense)
         elapsed = time.perf_counter() - t0
         exitflag = int(exitflag)
-        x = np.asarray(x, dtype=np.float64)
+        if type(x) is not np.ndarray or x.dtype != np.float64:  # pragma: no cover - daqp returns float64 arrays
+            x = np.asarray(x, dtype=np.float64)
         ok = exitflag > 0 and _all_finite(x)
         status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
         if not ok:

@@ -241,6 +241,10 @@ class RobotDynamics:
         self.nle = d.nle
         self.J_com = d.Jcom
         self._views_ok = self._pinocchio_views_ok()
+        # update()'s pinocchio functions, looked up once (a module attribute each per call otherwise)
+        self._pin_calls = (pin.crba, pin.nonLinearEffects, pin.computeJointJacobians, pin.centerOfMass,
+                           pin.jacobianCenterOfMass, pin.getFrameJacobian, pin.getFrameClassicalAcceleration)
+        self._lwa = pin.LOCAL_WORLD_ALIGNED
         self._frames_placed_by_jacobian = self._frame_jacobian_places_frames()
         self._com_views = (d.vcom[0], d.acom[0])
         self._centre_views = tuple(d.oMf[f].translation for f in self.foot_frames)
@@ -356,29 +360,29 @@ class RobotDynamics:
         pin = self._pin
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
-        M = pin.crba(m, d, q)
-        nle = pin.nonLinearEffects(m, d, q, v)
+        crba, nle_, jac, com_, jac_com, frame_jacobian, frame_acc = self._pin_calls
+        M = crba(m, d, q)
+        nle = nle_(m, d, q, v)
         if not self._views_ok:  # pragma: no cover - a pinocchio whose attributes are copies
             self.M, self.nle = M.copy(), nle.copy()
         if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
             self.M[self._lower] = self.M.T[self._lower]
-        pin.computeJointJacobians(m, d, q)
+        jac(m, d, q)
         # Forward kinematics to the acceleration level with a = 0 gives every drift term. The
         # CoM is its returned copy: jacobianCenterOfMass below recomputes data.com[0] its own way.
-        com = pin.centerOfMass(m, d, q, v, self._a0)
-        J_com = pin.jacobianCenterOfMass(m, d, q, False)
+        com = com_(m, d, q, v, self._a0)
+        J_com = jac_com(m, d, q, False)
         if not self._views_ok:  # pragma: no cover
             self.J_com = J_com.copy()
         if not self._frames_placed_by_jacobian:  # pragma: no cover - pinocchio 3 places them
             pin.updateFramePlacements(m, d)
-        lwa = pin.LOCAL_WORLD_ALIGNED
+        lwa = self._lwa
         f0, f1 = self.foot_frames
         # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring), with the
         # copies, in one compiled call.
-        _collect(com, *self._com_views, *self._centre_views, pin.getFrameJacobian(m, d, f0, lwa),
-                 pin.getFrameJacobian(m, d, f1, lwa), pin.getFrameClassicalAcceleration(m, d, f0, lwa).vector,
-                 pin.getFrameClassicalAcceleration(m, d, f1, lwa).vector, v, self._d, self._skew_d, self.com3,
-                 self.feet)
+        _collect(com, *self._com_views, *self._centre_views, frame_jacobian(m, d, f0, lwa),
+                 frame_jacobian(m, d, f1, lwa), frame_acc(m, d, f0, lwa).vector, frame_acc(m, d, f1, lwa).vector, v,
+                 self._d, self._skew_d, self.com3, self.feet)
 
     # -- convenience for the closed loop ---------------------------------------------------
     # These two reuse the model's data: they replace the terms of the last update().

@@ -547,6 +547,7 @@ class TaskSpaceQP(WholeBodyController):
         self._q_upper = np.array(robot.joint_upper, dtype=float)
         self._jsel = self.dyn.v_select  # a slice for the reference model: views, not copies
         self._jindex = np.asarray(self.dyn.v_index, dtype=np.int64)
+        self._by_bytes = {np.array(key, dtype=bool).tobytes(): lay for key, lay in self._layouts.items()}
         for lay in self._layouts.values():
             lay.ints[_I_JOINTS:] = self._jindex
             lay.ints[_I_FLAGS] = self.fixed_base
@@ -575,9 +576,9 @@ class TaskSpaceQP(WholeBodyController):
             check_state(state, "tsc_qp")
         dyn = self.dyn
         dyn.update(state)
-        try:
-            lay = self._layouts[tuple(command.stance.tolist())]
-        except (KeyError, TypeError, AttributeError):
+        try:  # a (2,) bool array's bytes name its layout (one C call, no Python bools)
+            lay = self._by_bytes[command.stance.tobytes()]
+        except (KeyError, AttributeError):
             check_command(command, "tsc_qp")
             lay = self._layouts[(bool(command.stance[0]), bool(command.stance[1]))]
         self._assemble(state, command, lay)
