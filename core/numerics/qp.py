@@ -242,7 +242,7 @@ class DenseQP:
             return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), int(info.get("iterations", -1)),
                             elapsed, exitflag)
         # The object QPResult(...) builds, without the frozen constructor's per-field
-        # object.__setattr__ (1 µs of a 2 ms tick's solve; tests/test_fast_paths.py compares them).
+        # object.__setattr__ (1 µs of a 2 ms tick's solve; tests/test_fast_paths_wbc.py compares them).
         result = _new(QPResult)
         result.__dict__.update(x=x, ok=True, status=status, solver="daqp", objective=float(fval),
                                iterations=int(info.get("iterations", -1)), solve_time=elapsed, exitflag=exitflag)

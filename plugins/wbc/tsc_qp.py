@@ -219,10 +219,10 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 # -- compiled assembly ------------------------------------------------------------------------
 # One compiled call assembles the whole QP (tasks, cost, dynamics, contact, torque and joint-limit
 # rows) into the DenseQP's own buffers, and one turns the solution into the output: the Python
-# left per tick is the pinocchio calls, the orientation log (pinocchio's log3) and daqp. Products
+# left per tick is the pinocchio calls and daqp (the orientation log is compiled too). Products
 # (TᵀT, Tᵀe, M a, J_cᵀ F, R v) are sums in index order (no fastmath, so no FMA); numpy's BLAS
 # sums in its own order, so the QP and the torques may differ from the numpy formulation in
-# the last bit (tests/test_fast_paths.py compares them). That buys most of the speed-up: each
+# the last bit (tests/test_fast_paths_wbc.py compares them). That buys most of the speed-up: each
 # numpy product costs about a microsecond of call overhead for a few hundred flops.
 _A1, _A2, _I1 = "float64[:]", "float64[:, :]", "int64[:]"
 _new = object.__new__
@@ -632,7 +632,7 @@ class TaskSpaceQP(WholeBodyController):
         self._tau_prev = tau
         status = "optimal (joint limits relaxed)" if limits_relaxed else result.status
         # WBCOutput(...) without the frozen constructor's per-field object.__setattr__ (the same
-        # object; tests/test_fast_paths.py compares them).
+        # object; tests/test_fast_paths_wbc.py compares them).
         output = _new(WBCOutput)
         output.__dict__.update(tau=tau, base_lin_acc=out[6:9], base_ang_acc=out[9:12], qdd=out[12:18],
                                forces=out[18:24].reshape(2, 3), ok=True, status=status)
