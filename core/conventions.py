@@ -36,6 +36,10 @@ def _unit_wxyz(q_wxyz) -> list[float]:
     Python sum), and the element-wise division is the same IEEE operation. The conversions
     below run several times per control tick; numpy calls on scalars cost ~1 µs each.
     """
+    if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 and q_wxyz.ndim == 1 and q_wxyz.flags.c_contiguous:
+        # The estimate's quaternion (every tick): the same dot and the same divisions, on floats.
+        n = math.sqrt(q_wxyz.dot(q_wxyz))
+        return [v / n for v in q_wxyz.tolist()]
     q = np.asarray(q_wxyz, dtype=float)
     flat = q.ravel(order="K")  # what np.linalg.norm dots: contiguous, whatever the input's strides
     return (q / math.sqrt(flat.dot(flat))).tolist()
@@ -68,12 +72,14 @@ def euler_zyx_from_quat(q_wxyz: np.ndarray) -> np.ndarray:
     R = Rz(yaw) · Ry(pitch) · Rx(roll), as in the paper's SRB model.
     """
     w, x, y, z = _unit_wxyz(q_wxyz)
-    # The arithmetic on Python floats is numpy's on float64 scalars; the inverse trigonometric
-    # functions stay numpy's (its SIMD arctan2/arcsin differ from libm's by an ulp at times),
-    # roll and yaw in one call (a vector arctan2 equals the scalar one element by element).
-    roll, yaw = np.arctan2([2 * (w * x + y * z), 2 * (w * z + x * y)],
-                           [1 - 2 * (x * x + y * y), 1 - 2 * (y * y + z * z)]).tolist()
-    pitch = float(np.arcsin(min(max(2 * (w * y - z * x), -1.0), 1.0)))
+    # The arithmetic on Python floats is numpy's on float64 scalars. The inverse trigonometric
+    # functions are libm's (math), which numpy's float64 arctan2 and arcsin call on x86 without
+    # AVX-512 (the machines that measured this: the same bits, tests/test_conventions.py); with
+    # AVX-512 numpy has SIMD versions of its own that may differ by an ulp. This runs every
+    # control tick, where numpy's calls on two scalars cost several times the arithmetic.
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
     return np.array([roll, pitch, yaw])
 
 

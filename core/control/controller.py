@@ -28,7 +28,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flatslip.core.control.locomotion import FLIGHT, LocomotionStack, build_locomotion_stack, checked_array
+from flatslip.core.control.locomotion import (
+    FLIGHT,
+    LocomotionStack,
+    build_locomotion_stack,
+    checked_array,
+    command_key,
+)
 from flatslip.core.control.swing import min_jerk
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError, PluginError, SolverError
@@ -44,6 +50,7 @@ from flatslip.core.types import (
     GaitCommand,
     WBCCommand,
     WBCOutput,
+    built,
     replaced,
 )
 
@@ -254,18 +261,22 @@ class RunningController:
         self._governor_anchor = 0.0  # the governed commanded speed at the last touchdown, m/s
         self._flight_sum, self._flight_n = 0.0, 0
         self._flight_plan = None
-        self._flight_last: tuple[float, np.ndarray] | None = None
+        self._flight_last: tuple[float, list[float]] | None = None
         self._n_events = 0
         self._wbc_times: list[float] = []
         self._tick_times: list[float] = []
-        self._swing_start = np.zeros((2, 3))
-        self._swing_t0 = np.full(2, -math.inf)
-        self._swing_blend = np.full(2, self.swing.blend_time)
+        # Per foot, as Python floats (read every tick): lift-off point (m), time (s), blend time (s).
+        self._swing_start = [[0.0] * 3, [0.0] * 3]
+        self._swing_t0 = [-math.inf, -math.inf]
+        self._swing_blend = [float(self.swing.blend_time)] * 2
         self._was_stance = [False, False]
         self._prev_pos: list[list[float]] | None = None  # the last swing references, (2, 3) as floats
         self._prev_vel = [[0.0] * 3, [0.0] * 3]
         self._t_prev = -math.inf
         self._cmd: GaitCommand | None = None
+        self._adapted_key: bytes | object | None = None  # _adapted(): the last key and result
+        self._adapted_last: GaitCommand | None = None
+        self._ff_last: tuple[float, float] | None = None  # feedforward_at: the last (speed, bias)
         self.last_command: WBCCommand | None = None
         self.wbc_failures = 0
         self._faults: list[RunEvent] = []
@@ -329,9 +340,10 @@ class RunningController:
         # Only the CoM and the feet (one forward kinematics): the WBC computes the full
         # dynamics terms itself.
         com, com_vel, _, feet = self.dynamics.com_and_feet(state)
-        return CentroidalState(t=estimate.t, com_pos=com, com_vel=com_vel,
-                               euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
-                               foot_pos=feet, contact=np.asarray(estimate.contact, bool))
+        # built(): every field given, without the frozen __init__'s per-field setattr (every tick).
+        return built(CentroidalState, t=estimate.t, com_pos=com, com_vel=com_vel,
+                     euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
+                     foot_pos=feet, contact=np.asarray(estimate.contact, bool))
 
     def reset(self, estimate: EstimatedState) -> None:
         centroidal = self.centroidal(estimate)
@@ -344,8 +356,8 @@ class RunningController:
         self.last_command = None  # expected_contact then follows the organizer's phase
         self._n_events = len(self.stack.events)
         self._was_stance = [False, False]
-        self._swing_start[:] = centroidal.foot_pos
-        self._swing_t0[:] = -math.inf  # the first swing starts in flight: no lift-off to blend from
+        self._swing_start = np.asarray(centroidal.foot_pos, float).tolist()
+        self._swing_t0 = [-math.inf, -math.inf]  # the first swing starts in flight: no lift-off to blend from
         self._prev_pos, self._t_prev = None, -math.inf
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:
@@ -373,7 +385,12 @@ class RunningController:
         self._wbc_times.append(time.perf_counter() - t0)
         if not isinstance(out, WBCOutput):
             raise PluginError("wbc", "bad_shape", f"compute() returned {type(out).__name__}; expected a WBCOutput")
-        tau = checked_array("wbc", "WBCOutput.tau", out.tau, (6,))
+        tau = out.tau
+        # checked_array's fast path with Python's sum of the six floats (a quarter of ndarray.sum;
+        # a sum that is not finite, or anything else, goes through checked_array's checks).
+        if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
+                and math.isfinite(sum(tau.tolist()))):
+            tau = checked_array("wbc", "WBCOutput.tau", tau, (6,))
         if not out.ok:
             self.wbc_failures += 1
             self._faults.append(RunEvent(float(estimate.t), "wbc", "qp_failure",
@@ -385,6 +402,8 @@ class RunningController:
     def drain_faults(self) -> list[RunEvent]:
         """Faults worked around since the last call, in time order, from the planning stack and
         the WBC; the runner records them as events."""
+        if not (self._faults or self.stack.faults):
+            return []  # the normal tick: nothing to sort
         out = self.stack.drain_faults() + self._faults
         self._faults = []
         return sorted(out, key=lambda f: f.t)
@@ -428,10 +447,26 @@ class RunningController:
 
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
-        return replaced(command, speed=command.speed + self.speed_bias)
+        # The same command and bias as the last tick's (bit for bit) reuse its result (a frozen
+        # GaitCommand): most ticks then build none.
+        key = command_key(command, self.speed_bias, 0.0)
+        if key == self._adapted_key and type(command) is type(self._adapted_last):
+            return self._adapted_last
+        out = replaced(command, speed=command.speed + self.speed_bias)
+        self._adapted_key, self._adapted_last = key, out
+        return out
+
+    def _feedforward(self, speed: float) -> float:
+        """:meth:`SpeedAdaptation.feedforward_at`, kept for the last speed (every tick)."""
+        last = self._ff_last
+        if last is not None and last[0] is speed:
+            return last[1]
+        ff = self.speed_adaptation.feedforward_at(speed)
+        self._ff_last = (speed, ff)
+        return ff
 
     def _bias(self, command: GaitCommand, residual: float) -> float:
-        total = self.speed_adaptation.feedforward_at(command.speed) + residual
+        total = self._feedforward(command.speed) + residual
         return float(min(max(total, -SPEED_CORRECTION_MAX), SPEED_CORRECTION_MAX))
 
     def _decayed_residual(self, command: GaitCommand) -> float:
@@ -449,7 +484,7 @@ class RunningController:
         """Update the bias after a tick (SpeedAdaptation's docstring): observe the flight, commit
         its observation at the touchdown that ends it. ``command`` is the governed command."""
         events = self.stack.events
-        touched = any(kind == "touchdown" for _, kind, _ in events[self._n_events:])
+        touched = len(events) > self._n_events and any(kind == "touchdown" for _, kind, _ in events[self._n_events:])
         self._n_events = len(events)
         residual = self._decayed_residual(command)
         if touched:
@@ -470,15 +505,16 @@ class RunningController:
     def _pushed(self, state: CentroidalState) -> bool:
         """True once this flight's CoM velocity has left its ballistic course (a push): the
         flight then says nothing about the robot's loss and is not observed."""
-        v = np.asarray(state.com_vel, float)
+        v = np.asarray(state.com_vel, float).tolist()
         previous, self._flight_last = self._flight_last, (state.t, v)
         if self._flight_n < 0:
             return True
         if previous is not None and self._flight_n > 0:
-            t0, v0 = previous
-            jump = v - v0 + np.array([0.0, 0.0, self.stack.srb.gravity * (state.t - t0)])
-            # np.linalg.norm of a vector is sqrt(x.dot(x)): the same dot, without its dispatch.
-            if math.sqrt(jump.dot(jump)) > self.stack.config.disturbance_threshold:
+            t0, (ax, ay, az) = previous
+            # v - v0 + (0, 0, g dt) and np.linalg.norm's sqrt(x.dot(x)) on floats: the same
+            # operations (numpy's three-element dot sums in order: dot3), every tick in flight.
+            jump = ((v[0] - ax) + 0.0, (v[1] - ay) + 0.0, (v[2] - az) + self.stack.srb.gravity * (state.t - t0))
+            if math.sqrt(dot3(jump, jump)) > self.stack.config.disturbance_threshold:
                 self._flight_sum, self._flight_n = 0.0, -1  # nothing more from this flight
                 return True
         return False
@@ -499,7 +535,7 @@ class RunningController:
             # planned 0.608 and the robot flew at 0.487). That is a transient, not the loss.
             return residual
         needed = float(plan.liftoff.xd) - v_flight
-        current = self.speed_adaptation.feedforward_at(command.speed) + residual
+        current = self._feedforward(command.speed) + residual
         step = min(max(cfg.gain * (needed - current), -cfg.max_step), cfg.max_step)
         return float(min(max(residual + step, -cfg.max_residual), cfg.max_residual))
 
@@ -526,13 +562,13 @@ class RunningController:
         t = state.t
         for i in (0, 1):
             if started[i]:
-                self._swing_start[i] = state.foot_pos[i]
+                self._swing_start[i] = np.asarray(state.foot_pos[i], float).tolist()
                 self._swing_t0[i] = t
                 T = self.swing.blend_time
                 fh = self.stack.foothold
                 if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
                     T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
-                self._swing_blend[i] = T
+                self._swing_blend[i] = float(T)
         pos = np.asarray(command.foot_pos, float).tolist()
         swinging = [i for i in (0, 1) if not in_stance[i]]
         for i in swinging:
@@ -540,7 +576,7 @@ class RunningController:
             s = float((t - self._swing_t0[i]) / self._swing_blend[i])
             if s < 1.0:
                 h, _, _ = min_jerk(s)
-                (sx, sy, _), row = self._swing_start[i].tolist(), pos[i]
+                (sx, sy, _), row = self._swing_start[i], pos[i]
                 row[0], row[1] = sx + h * (row[0] - sx), sy + h * (row[1] - sy)
         if self._reach is not None and swinging:
             # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where the

@@ -184,16 +184,16 @@ from __future__ import annotations
 import bisect
 import functools
 import math
+import struct
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from flatslip.core.conventions import quat_from_euler_zyx
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
-from flatslip.core.numerics.so3 import dot3, rotation_zyx_one
+from flatslip.core.numerics.so3 import dot3
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
@@ -206,6 +206,7 @@ from flatslip.core.types import (
     SagittalState,
     StancePlan,
     WBCCommand,
+    built,
     replaced,
 )
 
@@ -327,6 +328,16 @@ class ModeOrganizer:
         ground = self.terrain.height(feet[:, 0], feet[:, 1])
         return np.asarray(state.contact, bool) | (feet[:, 2] <= ground + self.ground_tol)
 
+    def _ground_flags(self, state: CentroidalState) -> list[bool]:
+        """:meth:`on_ground` as two Python bools (every tick: the same comparisons on the same
+        floats, without four numpy calls on two elements)."""
+        if self.terrain is not None:
+            return self.on_ground(state).tolist()
+        c0, c1 = np.asarray(state.contact, bool).tolist()
+        (_, _, z0), (_, _, z1) = np.asarray(state.foot_pos).tolist()
+        tol = self.ground_tol
+        return [c0 or z0 <= tol, c1 or z1 <= tol]
+
     def reset(self, state: CentroidalState) -> None:
         """Initial phase from the state: stance of a foot on the ground, else flight."""
         ground = self.on_ground(state)
@@ -344,18 +355,18 @@ class ModeOrganizer:
         """
         if state.t - self.t_event < self.min_phase:
             return None
-        ground = self.on_ground(state)
+        ground = self._ground_flags(state)
         vz = float(state.com_vel[2])
         if self.phase == FLIGHT:
-            if vz < 0.0 and ground.any():
-                foot = int(np.argmax(ground))
+            if vz < 0.0 and (ground[0] or ground[1]):
+                foot = 0 if ground[0] else 1  # np.argmax: the first foot on the ground
                 self.phase, self.t_event = foot + 1, state.t
                 return ("touchdown", foot)
         elif stance_over and vz < 0.0 and ground[2 - self.phase]:
             foot = 2 - self.phase
             self.phase, self.t_event = foot + 1, state.t
             return ("touchdown", foot)
-        elif not ground.any() and vz > 0.0:
+        elif not (ground[0] or ground[1]) and vz > 0.0:
             foot = self.phase - 1
             self.phase, self.t_event = FLIGHT, state.t
             return ("liftoff", foot)
@@ -571,10 +582,14 @@ class LocomotionStack:
         self._next_plan: tuple[tuple, StancePlan] | None = None
         self._next_plan_exact: tuple[tuple, StancePlan] | None = None
         self._t_last_tick: float | None = None
-        self._last_flight_velocity: tuple[float, np.ndarray] | None = None
+        self._last_flight_velocity: tuple[float, list[float]] | None = None
         self._same_foot = False
-        self._last_stance_velocity: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._last_forces_acc = np.array([0.0, 0.0, -self.srb.gravity])
+        self._last_stance_velocity: tuple[float, list[float], list[float]] | None = None
+        #: ΣF/m - g of the last command, m/s² (3 floats).
+        self._last_forces_acc = [0.0, 0.0, -self.srb.gravity]
+        self._ref_key: bytes | None = None  # reference(): the key and the command of the last tick
+        self._ref: GaitCommand | None = None
+        self._solution_floats: tuple | None = None  # _command(): the solution as float lists
         #: Times of the stance plans made again from the measured state after a push in stance.
         self.stance_replans: list[float] = []
         #: (t, foot) of every decision to step again with the foot that was last in stance.
@@ -673,16 +688,22 @@ class LocomotionStack:
                 self._catch_up_rate = rate
             self.heading_reference = ahead + step
         self.heading_rate = (self.heading_reference - previous) / dt if dt > 0 else float(command.yaw_rate)
-        ref = replaced(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
+        # The same command as the last tick's (bit for bit) reuses its reference: a frozen
+        # GaitCommand, never changed, so sharing it is safe, and most ticks build none.
+        key = command_key(command, self.heading_reference, self.heading_rate)
+        if key == self._ref_key and type(command) is type(self._ref):
+            ref = self._ref
+        else:
+            ref = replaced(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
+            self._ref_key, self._ref = key, ref
         if self._t_last_tick is not None:
             # The running line moves sideways at the lateral speed and pivots with the heading
             # about the point abreast of the CoM (as the lateral rule's line does).
-            c = np.asarray(state.com_pos, float)
-            _, n_old = _running_axes(previous, math.copysign(1.0, previous))
-            _, n_new = self._axes(ref)
-            c = c.tolist()
-            offset = dot3(c, n_old.tolist()) - (self.y_line + command.lateral_speed * dt)
-            self.y_line = dot3(c, n_new.tolist()) - offset
+            c = np.asarray(state.com_pos, float).tolist()
+            _, n_old = _axes_floats(previous)
+            _, n_new = _axes_floats(float(ref.heading))
+            offset = dot3(c, n_old) - (self.y_line + command.lateral_speed * dt)
+            self.y_line = dot3(c, n_new) - offset
         self._t_last_tick = state.t
         return ref
 
@@ -777,14 +798,15 @@ class LocomotionStack:
         previous, self._last_flight_velocity = self._last_flight_velocity, None
         if self.organizer.phase != FLIGHT:
             return False
-        v = np.asarray(state.com_vel, float)
-        self._last_flight_velocity = (state.t, v.copy())
+        v = np.asarray(state.com_vel, float).tolist()
+        self._last_flight_velocity = (state.t, v)
         if previous is None:
             return False
-        t0, v0 = previous
-        jump = v - (v0 - np.array([0.0, 0.0, self.srb.gravity * (state.t - t0)]))
-        # np.linalg.norm of a vector is sqrt(x.dot(x)): the same dot, without its dispatch (every tick).
-        return math.sqrt(jump.dot(jump)) > self.config.disturbance_threshold
+        t0, (ax, ay, az) = previous
+        # v - (v0 - (0, 0, g dt)) and np.linalg.norm's sqrt(x.dot(x)) on floats: the same
+        # operations (numpy's three-element dot sums in order: dot3), every tick in flight.
+        jump = (v[0] - (ax - 0.0), v[1] - (ay - 0.0), v[2] - (az - self.srb.gravity * (state.t - t0)))
+        return math.sqrt(dot3(jump, jump)) > self.config.disturbance_threshold
 
     def _touchdown_due(self, state: CentroidalState) -> bool:
         """True in flight once the falling CoM is at or below the planned touchdown height.
@@ -809,13 +831,15 @@ class LocomotionStack:
         foot = self.organizer.stance_foot
         if foot is None or self.plan is None:
             return False
-        v = np.asarray(state.com_vel, float)
-        self._last_stance_velocity = (state.t, v.copy(), self._last_forces_acc)
+        v = np.asarray(state.com_vel, float).tolist()
+        self._last_stance_velocity = (state.t, v, self._last_forces_acc)
         if previous is None:
             return False
         t0, v0, acc = previous
-        jump = v - (v0 + acc * (state.t - t0))
-        return math.sqrt(jump.dot(jump)) > self.config.stance_disturbance_threshold
+        dt = state.t - t0
+        # v - (v0 + acc dt) and its norm on floats (as in _flight_disturbed).
+        jump = [a - (b + c * dt) for a, b, c in zip(v, v0, acc)]
+        return math.sqrt(dot3(jump, jump)) > self.config.stance_disturbance_threshold
 
     def _replan_stance(self, state: CentroidalState, command: GaitCommand) -> None:
         """Plan the rest of the stance from the measured state (after a push in stance).
@@ -1172,108 +1196,165 @@ class LocomotionStack:
         return out
 
     def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """World angular acceleration of the SRB under ``forces`` at the predicted state (6c)."""
-        R = rotation_zyx_one(x_pred[0:3])
-        # Cross products written out on floats: np.cross costs ~15 µs per call at this size
-        # (two per tick); the arithmetic is np.cross's, so the result is bit-identical.
-        (ax, ay, az), (bx, by, bz) = (self.stance_pos - x_pred[3:6]).tolist()
-        (fx, fy, fz), (gx, gy, gz) = forces.tolist()
-        I_world = R @ self.srb.inertia @ R.T
-        wx, wy, wz = x_pred[6:9].tolist()
-        hx, hy, hz = (I_world @ x_pred[6:9]).tolist()
-        rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
-                        ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
-                        ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
-        return _solve(I_world, rhs)
+        """World angular acceleration of the SRB under ``forces`` (2, 3) at the predicted state
+        ``x_pred`` (12,) (6c)."""
+        x = np.asarray(x_pred, float)
+        return _srb_angular_acc(self.srb.inertia, self.stance_pos.tolist(), x.tolist(), x[6:9],
+                                np.asarray(forces, float).tolist())
+
+    def _solution_lists(self, sol: MPCSolution) -> tuple[list, list]:
+        """The solution's states and forces as nested float lists (made once per solution)."""
+        cached = self._solution_floats
+        if cached is None or cached[0] is not sol:
+            cached = self._solution_floats = (sol, np.asarray(sol.states, float).tolist(),
+                                              np.asarray(sol.forces, float).tolist())
+        return cached[1], cached[2]
 
     def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
+        # Every tick, on Python floats: numpy calls on 3-vectors cost several times their
+        # arithmetic, which is unchanged (the same IEEE operations in the same order as the
+        # array expressions in the comments; numpy's element-wise operations round each element
+        # alone, and its three-element dot sums in order: dot3).
         cfg = self.config
-        sol, grid = self.solution, self._grid_floats
+        grid = self._grid_floats
         # bisect and min/max on floats (the grid as a list): the same as
         # np.searchsorted(side="right") and np.clip, at a tenth of their per-call cost on scalars.
         t = state.t
         k = min(max(bisect.bisect_right(grid, t) - 1, 0), len(grid) - 2)
-        forces = sol.forces[k].copy()
+        states, forces_k = self._solution_lists(self.solution)
         w = min(max(float((t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
-        x_pred = (1 - w) * sol.states[k] + w * sol.states[k + 1]
+        u = 1 - w
+        # x_pred = (1 - w) states[k] + w states[k + 1]
+        x_pred = [u * a + w * b for a, b in zip(states[k], states[k + 1])]
         # The stance flags as Python bools (numpy's bool scalars cost more than the logic).
         in_stance = [False, False]
-        foot = self.organizer.stance_foot
+        organizer = self.organizer
+        foot = organizer.stance_foot
         vz = float(state.com_vel[2])
+        plan = self.plan
         if foot is not None:
-            plan_over = self.plan is None or t - self.t_touchdown >= self.plan.duration
+            plan_over = plan is None or t - self.t_touchdown >= plan.duration
             in_stance[foot] = not (plan_over and vz > 0.0)
-        for i in (0, 1):  # not a boolean mask: on two rows it costs more than the loop
-            if not in_stance[i]:
-                forces[i] = 0.0
-        stance = np.array(in_stance)
-        feet = np.array(state.foot_pos, float)
+        forces = [row if in_stance[i] else [0.0, 0.0, 0.0] for i, row in enumerate(forces_k[k])]
+        stance_pos = self.stance_pos.tolist()
+        com = np.asarray(state.com_pos, float).tolist()
+        foot_now = np.asarray(state.foot_pos, float).tolist()
+        fh = self.foothold
+        fh_pos = None if fh is None else np.asarray(fh.position, float).tolist()
         rising = vz >= 0.0
+        feet = [None, None]
         for i in range(2):
             if in_stance[i]:
-                feet[i] = self.stance_pos[i]
+                feet[i] = stance_pos[i]
                 continue
-            if i == self.next_foot and self.foothold is not None:
-                target = np.asarray(self.foothold.position, float).copy()
-                gap = state.com_pos[2] - self._touchdown_height()
-                stance_over = (self.plan is not None and t - self.t_touchdown >= self.plan.duration)
-                if (self.organizer.phase == FLIGHT or stance_over) and not rising:
+            side = 1.0 if i == 0 else -1.0
+            if i == self.next_foot and fh is not None:
+                target = list(fh_pos)
+                gap = com[2] - self._touchdown_height()
+                stance_over = (plan is not None and t - self.t_touchdown >= plan.duration)
+                if (organizer.phase == FLIGHT or stance_over) and not rising:
                     # In flight, or past the stance plan's end with the CoM falling (the stance
                     # foot could not leave the ground): come down to meet the ground.
                     target[2] = gap
                     late = cfg.late_touchdown_margin
-                    if late is not None and self.organizer.phase == FLIGHT:
+                    if late is not None and organizer.phase == FLIGHT:
                         target = self._late_touchdown(state, target, late)
                 else:
                     clearance = cfg.swing_clearance + max(self.ground_under(target),
-                                                          self.ground_under(state.foot_pos[i]))
+                                                          self.ground_under(foot_now[i]))
                     target[2] = max(gap, clearance)
                 other = 1 - i
                 if cfg.swing_pass_margin is not None and in_stance[other]:
                     # A foothold across the stance foot (the trailing foot when running
                     # sideways): pass the stance leg on this foot's own side, and cross only
                     # once ahead of it (module docstring, "Heading and lateral speed").
-                    e_ax, n_ax = self._axes(command)
-                    side = 1.0 if i == 0 else -1.0
-                    n_list, st = n_ax.tolist(), self.stance_pos[other].tolist()
-                    y_st = dot3(st, n_list)
-                    y_t = dot3(target.tolist(), n_list)
-                    fx, fy, fz = np.asarray(state.foot_pos[i], float).tolist()
-                    ahead = dot3((fx - st[0], fy - st[1], fz - st[2]), e_ax.tolist())
+                    e_ax, n_ax = _axes_floats(float(command.heading))
+                    st = stance_pos[other]
+                    y_st = dot3(st, n_ax)
+                    y_t = dot3(target, n_ax)
+                    fx, fy, fz = foot_now[i]
+                    ahead = dot3((fx - st[0], fy - st[1], fz - st[2]), e_ax)
                     if ahead < cfg.swing_pass_ahead and side * (y_t - y_st) < 0.0:
-                        target = target + (y_st + side * cfg.swing_pass_margin - y_t) * n_ax
+                        # target + (y_st + side margin - y_t) n
+                        s_ = y_st + side * cfg.swing_pass_margin - y_t
+                        target = [target[0] + s_ * n_ax[0], target[1] + s_ * n_ax[1], target[2] + s_ * n_ax[2]]
                 if self.terrain is not None:
-                    target = self._over_known_ground(np.asarray(state.foot_pos[i], float), target)
+                    target = self._over_known_ground(np.array(foot_now[i]), np.array(target)).tolist()
             else:
-                target = self.stance_pos[i] + np.array([0.0, 0.0, cfg.swing_clearance])
+                # stance_pos[i] + (0, 0, swing_clearance)
+                sx, sy, sz = stance_pos[i]
+                target = [sx + 0.0, sy + 0.0, sz + cfg.swing_clearance]
                 if self._same_foot:
                     # The other foot steps twice: this one waits through a stance and a flight
                     # (0.3 s, 0.3 m of lateral CoM travel after the lateral push), so it waits
                     # under the CoM rather than where it lifted off (reaching after that point
                     # straightened the leg into its knee stop in flight and pitched the base).
-                    target[:2] = np.asarray(state.com_pos, float)[:2]
-                if self.foothold is not None:
+                    target[0], target[1] = com[0], com[1]
+                if fh is not None:
                     # The foot waiting for its turn keeps to its own side of the next foothold,
                     # so that a crossover step after a lateral push does not hit it (the feet
                     # tangled and the swing foot never came down).
-                    _, nrm = self._axes(command)
-                    side = 1.0 if i == 0 else -1.0
-                    n_list = nrm.tolist()
-                    y_i = dot3(target.tolist(), n_list)
-                    y_next = dot3(np.asarray(self.foothold.position, float).tolist(), n_list)
+                    _, nrm = _axes_floats(float(command.heading))
+                    y_i = dot3(target, nrm)
+                    y_next = dot3(fh_pos, nrm)
                     y_new = side * max(side * y_i, side * y_next + cfg.waiting_foot_margin)
-                    target = target + (y_new - y_i) * nrm
+                    s_ = y_new - y_i  # target + (y_new - y_i) n
+                    target = [target[0] + s_ * nrm[0], target[1] + s_ * nrm[1], target[2] + s_ * nrm[2]]
             feet[i] = target
         # forces.sum(axis=0) / m - (0, 0, g) on floats: the same two-term sums and divisions.
-        (f0x, f0y, f0z), (f1x, f1y, f1z) = forces.tolist()
+        (f0x, f0y, f0z), (f1x, f1y, f1z) = forces
         m = self.srb.mass
-        acc = np.array([(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - self.srb.gravity])
+        acc = [(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - self.srb.gravity]
         self._last_forces_acc = acc
-        return WBCCommand(
-            stance=stance, com_pos=x_pred[3:6], com_vel=x_pred[9:12], com_acc=acc,
-            base_quat=quat_from_euler_zyx(x_pred[0:3]), base_ang_vel=x_pred[6:9],
-            base_ang_acc=self._angular_acc(x_pred, forces), foot_pos=feet,
-            foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=forces)
+        x = np.array(x_pred)
+        return built(
+            WBCCommand, stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=np.array(acc),
+            base_quat=_quat_from_euler_floats(*x_pred[0:3]), base_ang_vel=x[6:9],
+            base_ang_acc=_srb_angular_acc(self.srb.inertia, stance_pos, x_pred, x[6:9], forces),
+            foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=np.array(forces))
+
+
+def _quat_from_euler_floats(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """:func:`~flatslip.core.conventions.quat_from_euler_zyx` on three floats (every tick).
+
+    math's cos and sin are libm's, which numpy's float64 cos and sin also call where it has no
+    SIMD version of them (x86 without AVX-512, as on the machines that measured this: the same
+    bits, tests/test_fast_paths.py); with AVX-512 numpy's may differ in the last bit."""
+    hr, hp, hy = roll / 2.0, pitch / 2.0, yaw / 2.0
+    cr, cp, cy = math.cos(hr), math.cos(hp), math.cos(hy)
+    sr, sp, sy = math.sin(hr), math.sin(hp), math.sin(hy)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def _srb_angular_acc(inertia: np.ndarray, stance: list, x_pred: list, omega: np.ndarray, forces: list) -> np.ndarray:
+    """World angular acceleration (3,) of the SRB at the predicted state ``x_pred`` (12 floats;
+    ``omega`` its entries 6:9 as an array) under ``forces`` at the stance points ``stance``
+    (each 2 x 3 floats), with body inertia ``inertia`` (3, 3): the solution of
+    I_world α = Σ (c_i - p) × F_i - ω × (I_world ω) (6c).
+
+    The rotation is :func:`~flatslip.core.numerics.so3.rotation_zyx_one`'s products on math's
+    cos and sin (see :func:`_quat_from_euler_floats`), the cross products written out on floats
+    (np.cross's arithmetic: bit-identical, tests/test_fast_paths.py); the matrix products and
+    the solve stay numpy's (BLAS and LAPACK, with their FMA and summation order)."""
+    r, p, y = x_pred[0:3]
+    cr, cp, cy = math.cos(r), math.cos(p), math.cos(y)
+    sr, sp, sy = math.sin(r), math.sin(p), math.sin(y)
+    R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                  [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                  [-sp, cp * sr, cp * cr]])
+    px, py, pz = x_pred[3:6]
+    (s0x, s0y, s0z), (s1x, s1y, s1z) = stance
+    ax, ay, az = s0x - px, s0y - py, s0z - pz
+    bx, by, bz = s1x - px, s1y - py, s1z - pz
+    (fx, fy, fz), (gx, gy, gz) = forces
+    I_world = R @ inertia @ R.T
+    wx, wy, wz = x_pred[6:9]
+    hx, hy, hz = (I_world @ omega).tolist()
+    rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
+                    ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
+                    ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
+    return _solve(I_world, rhs)
 
 
 try:
@@ -1389,6 +1470,32 @@ def _running_axes(heading: float, sign: float) -> tuple[np.ndarray, np.ndarray]:
     e.setflags(write=False)
     n.setflags(write=False)
     return e, n
+
+
+def _axes_floats(heading: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`_running_axes` of ``heading`` (rad) as tuples of floats (the per-tick arithmetic
+    runs on floats)."""
+    return _axes_float_tuples(heading, math.copysign(1.0, heading))
+
+
+@functools.lru_cache(maxsize=64)
+def _axes_float_tuples(heading: float, sign: float):
+    e, n = _running_axes(heading, sign)
+    return tuple(e.tolist()), tuple(n.tolist())
+
+
+_KEY = struct.Struct("7d")
+
+
+def command_key(command: GaitCommand, a: float, b: float) -> bytes | object:
+    """The command's five fields and ``a``, ``b`` as bytes: equal keys are the same floats bit for
+    bit (a float comparison would take -0.0 for 0.0, and the sign of a zero heading matters).
+    Fields that are not numbers give a key equal to no other."""
+    try:
+        return _KEY.pack(command.speed, command.apex_height, command.lateral_speed, command.heading,
+                         command.yaw_rate, a, b)
+    except (struct.error, TypeError, AttributeError):
+        return object()
 
 
 def _plugin_exception(layer: str, exc: BaseException) -> PluginError:
