@@ -190,6 +190,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flatslip.core.control.kernels import srb_angular_system
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
@@ -428,6 +429,7 @@ class LocomotionStack:
         #: Declared plugin failures worked around (module docstring, "Failures"), as
         #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
         self.faults: list[RunEvent] = []
+        self._I_world, self._rhs = np.empty((3, 3)), np.empty(3)  # _command's scratch (srb_angular_system)
         self._reset_fields()
 
     #: The known ground (:meth:`set_terrain`), or None: blind.
@@ -1306,12 +1308,16 @@ class LocomotionStack:
         m = self.srb.mass
         acc = [(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - self.srb.gravity]
         self._last_forces_acc = acc
-        x = np.array(x_pred)
+        x, f = np.array(x_pred), np.array(forces)
+        try:  # compiled (the normal case: C-contiguous float64 arrays; the same bits as below)
+            srb_angular_system(x, self.stance_pos, f, self.srb.inertia, self._I_world, self._rhs)
+            ang_acc = _solve(self._I_world, self._rhs)
+        except TypeError:  # e.g. a user's SRBParams with a non-contiguous inertia: numpy
+            ang_acc = _srb_angular_acc(self.srb.inertia, stance_pos, x_pred, x[6:9], forces)
         return built(
             WBCCommand, stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=np.array(acc),
-            base_quat=_quat_from_euler_floats(*x_pred[0:3]), base_ang_vel=x[6:9],
-            base_ang_acc=_srb_angular_acc(self.srb.inertia, stance_pos, x_pred, x[6:9], forces),
-            foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=np.array(forces))
+            base_quat=_quat_from_euler_floats(*x_pred[0:3]), base_ang_vel=x[6:9], base_ang_acc=ang_acc,
+            foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=f)
 
 
 def _quat_from_euler_floats(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -1,0 +1,90 @@
+"""Compiled kernel of the 500 Hz stack tick: the SRB angular acceleration of
+:meth:`LocomotionStack._command <flatslip.core.control.locomotion.LocomotionStack>`.
+
+In numpy it took about 15 µs a tick, nearly all of it call overhead: a rotation matrix built
+from floats, two 3x3 matrix products, a matrix-vector product and small arrays. Here it is one
+compiled call with the same IEEE operations in the same order as the numpy expressions it
+replaces, so that the closed loop is bit for bit what it was:
+
+* element-wise operations round each element alone (no ``fastmath``: LLVM fuses nothing);
+* the matrix products are OpenBLAS's for 3x3 float64 on x86-64 with FMA (what numpy's matmul
+  calls): ``R @ A`` sums each entry as ``0 + fma(a2, b2, fma(a1, b1, fma(a0, b0, 0)))`` and the
+  matrix-vector product ``A @ v`` as ``0 + fma(a2, v2, fma(a0, v0, a1 v1))``, written here with
+  LLVM's ``fma`` (the instruction where the CPU has it, else libm's exact ``fma``);
+  tests/test_fast_paths.py checks both against numpy on this machine's OpenBLAS;
+* cos and sin are libm's, which numpy's float64 cos and sin also call on x86 without AVX-512
+  (the machines that measured this); with AVX-512 numpy's own SIMD versions may differ by an ulp.
+
+The 3x3 solve stays numpy's LAPACK call (:func:`flatslip.core.control.locomotion._solve`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import types
+from numba.extending import intrinsic
+
+from flatslip.core.numerics.jit import compiled, timed_import
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
+    """fma(a, b, c) = a b + c rounded once (LLVM's llvm.fma.f64)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+with timed_import(__name__):
+
+    @compiled("void(float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1])")
+    def srb_angular_system(x, stance_pos, f, inertia, I_world, rhs):  # pragma: no cover - compiled
+        """The system I_world α = rhs whose solution is the SRB's world angular acceleration (6c),
+        into ``I_world`` (3, 3) and ``rhs`` (3,): I_world = R I Rᵀ and
+        rhs = Σ (c_i - p) × f_i - ω × (I_world ω).
+
+        Args:
+            x: SRB state (12,): Euler angles (roll, pitch, yaw) in rad, CoM position in m, world
+                angular velocity ω in rad/s, CoM velocity.
+            stance_pos: Contact points c_i (2, 3), m. f: Forces f_i (2, 3), N.
+            inertia: Body inertia I about the CoM (3, 3), kg·m².
+        """
+        # rotation_zyx_one(x[0:3])
+        cr, cp, cy = math.cos(x[0]), math.cos(x[1]), math.cos(x[2])
+        sr, sp, sy = math.sin(x[0]), math.sin(x[1]), math.sin(x[2])
+        r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+        r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+        r20, r21, r22 = -sp, cp * sr, cp * cr
+        # (R @ inertia) @ R.T, two BLAS dgemm (module docstring); R @ inertia column by column
+        # into I_world, then each row of it times R.T in place.
+        for j in range(3):
+            a0, a1, a2 = inertia[0, j], inertia[1, j], inertia[2, j]
+            I_world[0, j] = 0.0 + _fma(r02, a2, _fma(r01, a1, _fma(r00, a0, 0.0)))
+            I_world[1, j] = 0.0 + _fma(r12, a2, _fma(r11, a1, _fma(r10, a0, 0.0)))
+            I_world[2, j] = 0.0 + _fma(r22, a2, _fma(r21, a1, _fma(r20, a0, 0.0)))
+        for i in range(3):
+            b0, b1, b2 = I_world[i, 0], I_world[i, 1], I_world[i, 2]
+            I_world[i, 0] = 0.0 + _fma(b2, r02, _fma(b1, r01, _fma(b0, r00, 0.0)))
+            I_world[i, 1] = 0.0 + _fma(b2, r12, _fma(b1, r11, _fma(b0, r10, 0.0)))
+            I_world[i, 2] = 0.0 + _fma(b2, r22, _fma(b1, r21, _fma(b0, r20, 0.0)))
+        wx, wy, wz = x[6], x[7], x[8]
+        # I_world @ ω, a BLAS dgemv (module docstring)
+        hx = 0.0 + _fma(I_world[0, 2], wz, _fma(I_world[0, 0], wx, I_world[0, 1] * wy))
+        hy = 0.0 + _fma(I_world[1, 2], wz, _fma(I_world[1, 0], wx, I_world[1, 1] * wy))
+        hz = 0.0 + _fma(I_world[2, 2], wz, _fma(I_world[2, 0], wx, I_world[2, 1] * wy))
+        # The cross products as np.cross computes them, summed over the feet, minus ω × h.
+        px, py, pz = x[3], x[4], x[5]
+        ax, ay, az = stance_pos[0, 0] - px, stance_pos[0, 1] - py, stance_pos[0, 2] - pz
+        bx, by, bz = stance_pos[1, 0] - px, stance_pos[1, 1] - py, stance_pos[1, 2] - pz
+        fx, fy, fz = f[0, 0], f[0, 1], f[0, 2]
+        gx, gy, gz = f[1, 0], f[1, 1], f[1, 2]
+        rhs[0] = ((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy)
+        rhs[1] = ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz)
+        rhs[2] = ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)
+
+
+__all__ = ["srb_angular_system"]
