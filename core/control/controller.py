@@ -248,6 +248,10 @@ class RunningController:
         self.swing = swing or SwingConfig()
         self.dynamics = RobotDynamics(robot)
         self._reach = self._swing_reach(robot)
+        # The hip flexion joints' placements in the dynamics' data, which every forward
+        # kinematics updates in place (pinocchio returns references into data.oMi; a test checks
+        # that they follow it): looked up once, not twice per tick.
+        self._hips = None if self._reach is None else [self.dynamics.data.oMi[j] for j in self._reach[0]]
         #: (t, foot) of every stance released early by :class:`ExtensionRelease`.
         self.released: list[tuple[float, int]] = []
         self.stack = stack
@@ -558,7 +562,7 @@ class RunningController:
         # the norm's dot as numpy's BLAS sums three terms, left to right: dot3).
         in_stance = stance.tolist()
         was_stance = self._was_stance
-        started = [was and not now for was, now in zip(was_stance, in_stance)]
+        started = [was_stance[0] and not in_stance[0], was_stance[1] and not in_stance[1]]
         t = state.t
         for i in (0, 1):
             if started[i]:
@@ -570,7 +574,7 @@ class RunningController:
                     T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
                 self._swing_blend[i] = float(T)
         pos = np.asarray(command.foot_pos, float).tolist()
-        swinging = [i for i in (0, 1) if not in_stance[i]]
+        swinging = _SWINGING[in_stance[0], in_stance[1]]
         for i in swinging:
             # A Python float: min_jerk's powers are libm's pow either way, at a tenth of the cost.
             s = float((t - self._swing_t0[i]) / self._swing_blend[i])
@@ -581,11 +585,10 @@ class RunningController:
         if self._reach is not None and swinging:
             # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where the
             # last centroidal() forward kinematics put them (the estimate of this tick).
-            joints, reach = self._reach
+            hips, reach = self._hips, self._reach[1]
             r = self.dynamics.foot_radius
-            oMi = self.dynamics.data.oMi
             for i in swinging:
-                hx, hy, hz = oMi[joints[i]].translation.tolist()
+                hx, hy, hz = hips[i].translation.tolist()
                 px, py, pz = pos[i]
                 d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz]  # to the sphere centre
                 n = math.sqrt(dot3(d, d))
@@ -611,6 +614,10 @@ class RunningController:
         self._was_stance = in_stance
         pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
         return replaced(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+
+
+#: The swing feet (a tuple of indices) for the stance flags (left, right).
+_SWINGING = {(False, False): (0, 1), (True, False): (1,), (False, True): (0,), (True, True): ()}
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:
