@@ -1,0 +1,165 @@
+"""The 500 Hz controller tick's fast paths give the numbers of the numpy code they replace.
+
+Each test compares the per-tick path (floats, one compiled kernel) with the plain numpy
+expressions it replaced (kept here as the reference), bit for bit: the closed-loop logs are
+compared array for array after speed changes (issue 15).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flatslip.core.types import CentroidalState, GaitCommand
+
+
+def _same(a, b) -> bool:
+    """Equal arrays, zeros' signs included."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+
+
+def _numpy_euler(q) -> np.ndarray:
+    """euler_zyx_from_quat as it was: numpy's norm, arctan2 and arcsin."""
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    roll, yaw = np.arctan2([2 * (w * x + y * z), 2 * (w * z + x * y)], [1 - 2 * (x * x + y * y), 1 - 2 * (y * y + z * z)])
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    return np.array([roll, pitch, yaw])
+
+
+def test_srb_angular_kernel_is_the_numpy_products_and_cross_products():
+    """The compiled R I Rᵀ and Σ (c - p) × f - ω × (I ω) are numpy's (rotation_zyx, matmul on
+    OpenBLAS, np.cross), zeros' signs included, and so is the solved angular acceleration."""
+    from flatslip.core.control.kernels import srb_angular_system
+    from flatslip.core.control.locomotion import _solve, _srb_angular_acc
+    from flatslip.core.numerics.srb import SRBParams, rotation_zyx
+
+    inertia = SRBParams().inertia
+    rng = np.random.default_rng(11)
+    I_world, rhs = np.empty((3, 3)), np.empty(3)
+    for it in range(3000):
+        x = rng.standard_normal(12)
+        if it % 4 == 0:
+            x[0:3] = 0.0  # level: exact zeros (and -0.0) in R
+        elif it % 4 == 1:
+            x[0:3] *= 1e-3
+        if it % 5 == 0:
+            x[6:9] = 0.0
+        f = 100.0 * rng.standard_normal((2, 3))
+        if it % 3 == 0:
+            f[rng.integers(0, 2)] = 0.0  # a swing foot
+        stance = rng.standard_normal((2, 3))
+        srb_angular_system(x, stance, f, inertia, I_world, rhs)
+        R = rotation_zyx(x[0:3])
+        I_ref = R @ inertia @ R.T
+        rhs_ref = np.cross(stance - x[3:6], f).sum(axis=0) - np.cross(x[6:9], I_ref @ x[6:9])
+        assert _same(I_world, I_ref)
+        assert _same(rhs, rhs_ref)
+        expected = np.linalg.solve(I_ref, rhs_ref)
+        assert _same(_solve(I_world, rhs), expected)
+        # The numpy fallback of LocomotionStack._command (a non-contiguous inertia) agrees too.
+        assert _same(_srb_angular_acc(inertia, stance.tolist(), x.tolist(), x[6:9], f.tolist()), expected)
+
+
+def test_the_kernel_refuses_non_contiguous_arrays_so_the_command_falls_back_to_numpy():
+    from flatslip.core.control.kernels import srb_angular_system
+
+    x, f, stance = np.zeros(12), np.zeros((2, 3)), np.zeros((2, 3))
+    with pytest.raises(TypeError):  # what LocomotionStack._command catches
+        srb_angular_system(x, stance, f, np.eye(6)[::2, ::2], np.empty((3, 3)), np.empty(3))
+
+
+def test_quaternion_of_the_predicted_euler_angles_is_quat_from_euler_zyx():
+    from flatslip.core.control.locomotion import _quat_from_euler_floats
+    from flatslip.core.conventions import quat_from_euler_zyx
+
+    rng = np.random.default_rng(12)
+    for e in np.concatenate([rng.uniform(-math.pi, math.pi, (3000, 3)), rng.normal(0.0, 0.05, (3000, 3)),
+                             np.zeros((1, 3)), -np.zeros((1, 3))]):
+        assert _same(_quat_from_euler_floats(*e.tolist()), quat_from_euler_zyx(e))
+
+
+def test_euler_from_quaternion_is_the_numpy_formula():
+    from flatslip.core.conventions import euler_zyx_from_quat
+
+    rng = np.random.default_rng(13)
+    quats = np.concatenate([rng.standard_normal((4000, 4)), [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+                            np.array([1.0, 0.0, 0.0, 0.0]) + 1e-3 * rng.standard_normal((2000, 4))])
+    for q in quats:
+        expected = _numpy_euler(q)
+        assert _same(euler_zyx_from_quat(q), expected)
+        assert _same(euler_zyx_from_quat(q.tolist()), expected)  # the general path
+    strided = np.repeat(quats[:50], 2, axis=1)[:, ::2]  # non-contiguous rows: the general path
+    for q, q0 in zip(strided, quats[:50]):
+        assert _same(euler_zyx_from_quat(q), _numpy_euler(q0))
+
+
+def test_a_reference_command_is_reused_only_for_the_same_floats():
+    from flatslip.core.control.locomotion import command_key
+
+    a = GaitCommand(0.6, 0.41, 0.0, 0.0, 0.0)
+    assert command_key(a, 0.1, 0.0) == command_key(GaitCommand(0.6, 0.41), 0.1, 0.0)
+    assert command_key(a, 0.1, 0.0) != command_key(GaitCommand(0.6, 0.41, heading=-0.0), 0.1, 0.0)
+    assert command_key(a, 0.1, 0.0) != command_key(a, 0.1, -0.0)
+    assert command_key(a, 0.1, 0.0) != command_key(GaitCommand(0.6 + 1e-16 * 4, 0.41), 0.1, 0.0)
+    bad = GaitCommand("fast", 0.41)  # not a number: a key equal to no other, not an error here
+    assert command_key(bad, 0.0, 0.0) != command_key(bad, 0.0, 0.0)
+
+
+def _flight_state(t: float, heading_z: float = 0.9) -> CentroidalState:
+    return CentroidalState(t=t, com_pos=np.array([0.3 * t, 0.01, heading_z]), com_vel=np.array([0.6, 0.0, 0.5]),
+                           euler=np.zeros(3), omega=np.zeros(3), foot_pos=np.array([[0.0, 0.1, 0.2], [0.0, -0.1, 0.2]]),
+                           contact=np.zeros(2, bool))
+
+
+def test_the_stack_reference_is_a_new_command_only_when_it_changes(reference_stack):
+    stack = reference_stack
+    stack._t_last_tick = None
+    cmd = GaitCommand(0.6, 0.41)
+    r1 = stack.reference(_flight_state(0.0), cmd)
+    r2 = stack.reference(_flight_state(0.002), GaitCommand(0.6, 0.41))
+    assert r2 is r1 and r1 == GaitCommand(0.6, 0.41, heading=0.0, yaw_rate=0.0)
+    r3 = stack.reference(_flight_state(0.004), GaitCommand(0.7, 0.41))
+    assert r3 is not r1 and r3.speed == 0.7
+    turning = stack.reference(_flight_state(0.006), GaitCommand(0.7, 0.41, heading=0.5))
+    assert turning.heading == stack.heading_reference and 0.0 < turning.heading < 0.5
+    assert turning.yaw_rate == stack.heading_rate > 0.0
+
+
+def test_organizer_ground_flags_are_on_ground():
+    from flatslip.core.control.locomotion import ModeOrganizer
+
+    org = ModeOrganizer(ground_tol=0.001)
+    rng = np.random.default_rng(14)
+    for _ in range(500):
+        feet = rng.choice([0.0, 0.001, 0.0011, -0.002, 0.05, np.nan], (2, 3))
+        state = CentroidalState(t=0.0, com_pos=np.zeros(3), com_vel=np.zeros(3), euler=np.zeros(3),
+                                omega=np.zeros(3), foot_pos=feet, contact=rng.integers(0, 2, 2).astype(bool))
+        assert org._ground_flags(state) == org.on_ground(state).tolist()
+
+
+def test_cached_hip_placements_follow_every_forward_kinematics():
+    from flatslip.core.benchmark.wbc import _states_and_commands
+    from flatslip.core.control.controller import RunningController
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    ctl = RunningController.__new__(RunningController)
+    RunningController.__init__(ctl, robot, stack=None, wbc=None, command=None)
+    for state, _ in _states_and_commands(robot, 10, seed=4):
+        ctl.dynamics.com_and_feet(state)
+        for hip, j in zip(ctl._hips, ctl._reach[0]):
+            assert np.array_equal(hip.translation, ctl.dynamics.data.oMi[j].translation)
+
+
+@pytest.fixture
+def reference_stack():
+    from flatslip.core.api import build_stack
+    from flatslip.core.control.locomotion import build_locomotion_stack
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    comps = build_stack({"backend": "mujoco"}, robot, kinds=("stance_planner", "foothold_planner", "mpc"))
+    return build_locomotion_stack(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"])
