@@ -29,46 +29,80 @@ def _numpy_euler(q) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def test_srb_angular_kernel_is_the_numpy_products_and_cross_products():
-    """The compiled R I Rᵀ and Σ (c - p) × f - ω × (I ω) are numpy's (rotation_zyx, matmul on
-    OpenBLAS, np.cross), zeros' signs included, and so is the solved angular acceleration."""
-    from flatslip.core.control.kernels import srb_angular_system
-    from flatslip.core.control.locomotion import _solve, _srb_angular_acc
+def test_command_kernel_is_the_numpy_expressions_it_replaced():
+    """The compiled command numbers are numpy's: the interpolated state and forces, ΣF/m - g,
+    quat_from_euler_zyx, R I Rᵀ (rotation_zyx, matmul on OpenBLAS) and Σ (c - p) × f - ω × (I ω)
+    (the np.cross formula), zeros' signs included, and so is the solved angular acceleration;
+    the float fallback of LocomotionStack._command agrees too."""
+    from flatslip.core.control.kernels import command_numbers
+    from flatslip.core.control.locomotion import _quat_from_euler_floats, _solve, _srb_angular_acc
+    from flatslip.core.conventions import quat_from_euler_zyx
     from flatslip.core.numerics.srb import SRBParams, rotation_zyx
 
-    inertia = SRBParams().inertia
+    srb = SRBParams()
     rng = np.random.default_rng(11)
     I_world, rhs = np.empty((3, 3)), np.empty(3)
     for it in range(3000):
-        x = rng.standard_normal(12)
+        n = int(rng.integers(1, 8))
+        states, forces = rng.standard_normal((n + 1, 12)), 100.0 * rng.standard_normal((n, 2, 3))
         if it % 4 == 0:
-            x[0:3] = 0.0  # level: exact zeros (and -0.0) in R
+            states[:, 0:3] = 0.0  # level: exact zeros (and -0.0) in R
         elif it % 4 == 1:
-            x[0:3] *= 1e-3
+            states[:, 0:3] *= 1e-3
         if it % 5 == 0:
-            x[6:9] = 0.0
-        f = 100.0 * rng.standard_normal((2, 3))
-        if it % 3 == 0:
-            f[rng.integers(0, 2)] = 0.0  # a swing foot
+            states[:, 6:9] = 0.0
+        k = int(rng.integers(0, n))
+        w = float(rng.uniform()) if it % 3 else float(it % 2)
+        in_stance = [bool(b) for b in rng.integers(0, 2, 2)]
         stance = rng.standard_normal((2, 3))
-        srb_angular_system(x, stance, f, inertia, I_world, rhs)
-        R = rotation_zyx(x[0:3])
-        I_ref = R @ inertia @ R.T
-        rhs_ref = np.cross(stance - x[3:6], f).sum(axis=0) - np.cross(x[6:9], I_ref @ x[6:9])
-        assert _same(I_world, I_ref)
-        assert _same(rhs, rhs_ref)
+        x, f, acc, quat = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4)
+        command_numbers(states, forces, k, w, in_stance[0], in_stance[1], stance, srb.inertia, srb.mass,
+                        srb.gravity, x, f, acc, quat, I_world, rhs)
+        x_ref = (1 - w) * states[k] + w * states[k + 1]
+        f_ref = forces[k].copy()
+        f_ref[~np.array(in_stance)] = 0.0
+        R = rotation_zyx(x_ref[0:3])
+        I_ref = R @ srb.inertia @ R.T
+        # The cross products as the numpy-era stack wrote them out on floats (np.cross's arithmetic;
+        # np.cross itself sums the feet's moments as numpy does, equal up to the sign of a zero).
+        (ax, ay, az), (bx, by, bz) = (stance - x_ref[3:6]).tolist()
+        (fx, fy, fz), (gx, gy, gz) = f_ref.tolist()
+        wx, wy, wz = x_ref[6:9].tolist()
+        hx, hy, hz = (I_ref @ x_ref[6:9]).tolist()
+        rhs_ref = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
+                            ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
+                            ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
+        assert np.array_equal(rhs_ref, np.cross(stance - x_ref[3:6], f_ref).sum(axis=0)
+                              - np.cross(x_ref[6:9], I_ref @ x_ref[6:9]))
+        assert _same(x, x_ref) and _same(f, f_ref)
+        assert _same(acc, f_ref.sum(axis=0) / srb.mass - np.array([0.0, 0.0, srb.gravity]))
+        assert _same(quat, quat_from_euler_zyx(x_ref[0:3]))
+        assert _same(I_world, I_ref) and _same(rhs, rhs_ref)
         expected = np.linalg.solve(I_ref, rhs_ref)
         assert _same(_solve(I_world, rhs), expected)
-        # The numpy fallback of LocomotionStack._command (a non-contiguous inertia) agrees too.
-        assert _same(_srb_angular_acc(inertia, stance.tolist(), x.tolist(), x[6:9], f.tolist()), expected)
+        # The fallback (arrays the kernel does not take): floats and numpy, the same bits.
+        assert _same(_srb_angular_acc(srb.inertia, stance.tolist(), x_ref.tolist(), x_ref[6:9], f_ref.tolist()),
+                     expected)
+        assert _same(_quat_from_euler_floats(*x_ref[0:3].tolist()), quat)
 
 
-def test_the_kernel_refuses_non_contiguous_arrays_so_the_command_falls_back_to_numpy():
-    from flatslip.core.control.kernels import srb_angular_system
+def test_the_command_falls_back_from_the_kernel_on_arrays_it_does_not_take(reference_stack):
+    from flatslip.core.numerics.srb import SRBParams
+    from flatslip.core.types import MPCSolution
 
-    x, f, stance = np.zeros(12), np.zeros((2, 3)), np.zeros((2, 3))
-    with pytest.raises(TypeError):  # what LocomotionStack._command catches
-        srb_angular_system(x, stance, f, np.eye(6)[::2, ::2], np.empty((3, 3)), np.empty(3))
+    stack = reference_stack
+    rng = np.random.default_rng(15)
+    stack.stance_pos = rng.standard_normal((2, 3))
+    states, forces = rng.standard_normal((5, 12)), 50.0 * rng.standard_normal((4, 2, 3))
+    stack.solution = MPCSolution(forces=forces, states=states)
+    fast = stack._command_numbers(2, 0.3, [True, False])
+    stack.solution = MPCSolution(forces=np.asfortranarray(forces), states=np.asfortranarray(states))
+    strided = np.zeros((6, 6))
+    strided[::2, ::2] = stack.srb.inertia
+    stack.srb = SRBParams(mass=stack.srb.mass, inertia=strided[::2, ::2])
+    slow = stack._command_numbers(2, 0.3, [True, False])
+    for a, b in zip(fast, slow):
+        assert _same(a, b)
 
 
 def test_quaternion_of_the_predicted_euler_angles_is_quat_from_euler_zyx():

@@ -1,10 +1,11 @@
-"""Compiled kernel of the 500 Hz stack tick: the SRB angular acceleration of
-:meth:`LocomotionStack._command <flatslip.core.control.locomotion.LocomotionStack>`.
+"""Compiled kernel of the 500 Hz stack tick: the numbers of :meth:`LocomotionStack._command
+<flatslip.core.control.locomotion.LocomotionStack>` (the interpolated MPC state and forces, the
+CoM acceleration, the reference quaternion and the SRB angular acceleration's 3x3 system).
 
-In numpy it took about 15 µs a tick, nearly all of it call overhead: a rotation matrix built
-from floats, two 3x3 matrix products, a matrix-vector product and small arrays. Here it is one
-compiled call with the same IEEE operations in the same order as the numpy expressions it
-replaces, so that the closed loop is bit for bit what it was:
+In numpy they took about 20 µs a tick, nearly all of it call overhead on 3-vectors: small
+arrays, a rotation matrix, two 3x3 matrix products and a matrix-vector product. Here they are
+one compiled call with the same IEEE operations in the same order as the numpy expressions they
+replace, so that the closed loop is bit for bit what it was:
 
 * element-wise operations round each element alone (no ``fastmath``: LLVM fuses nothing);
 * the matrix products are OpenBLAS's for 3x3 float64 on x86-64 with FMA (what numpy's matmul
@@ -41,25 +42,51 @@ def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
 
 with timed_import(__name__):
 
-    @compiled("void(float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1])")
-    def srb_angular_system(x, stance_pos, f, inertia, I_world, rhs):  # pragma: no cover - compiled
-        """The system I_world α = rhs whose solution is the SRB's world angular acceleration (6c),
-        into ``I_world`` (3, 3) and ``rhs`` (3,): I_world = R I Rᵀ and
-        rhs = Σ (c_i - p) × f_i - ω × (I_world ω).
+    @compiled("void(float64[:, ::1], float64[:, :, ::1], int64, float64, boolean, boolean, float64[:, ::1], "
+              "float64[:, ::1], float64, float64, float64[::1], float64[:, ::1], float64[::1], float64[::1], "
+              "float64[:, ::1], float64[::1])")
+    def command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc, quat,
+                        I_world, rhs):  # pragma: no cover - compiled
+        """The numbers of one stack command (:meth:`LocomotionStack._command`), into the outputs.
 
         Args:
-            x: SRB state (12,): Euler angles (roll, pitch, yaw) in rad, CoM position in m, world
-                angular velocity ω in rad/s, CoM velocity.
-            stance_pos: Contact points c_i (2, 3), m. f: Forces f_i (2, 3), N.
-            inertia: Body inertia I about the CoM (3, 3), kg·m².
+            states, forces: The MPC solution's states (n + 1, 12) and forces (n, 2, 3).
+            k, w: The step that holds the current instant, and the fraction of it passed.
+            stance0, stance1: Whether each foot is in stance (a swing foot's force is zero).
+            stance_pos: The stance contact points c_i (2, 3), m.
+            inertia: SRB body inertia I about the CoM (3, 3), kg·m². mass, gravity: kg, m/s².
+            x: Out: the predicted SRB state (1 - w) states[k] + w states[k + 1] (12,): Euler
+                angles (roll, pitch, yaw), CoM position p, world angular velocity ω, CoM velocity.
+            f: Out: the forces f_i of step k, swing feet zeroed (2, 3), N.
+            acc: Out: Σ f_i / m - (0, 0, g) (3,), m/s².
+            quat: Out: quat_from_euler_zyx(x[0:3]) (4,), (w, x, y, z).
+            I_world, rhs: Out: R I Rᵀ (3, 3) and Σ (c_i - p) × f_i - ω × (I_world ω) (3,): the
+                system whose solution is the SRB's world angular acceleration (6c).
         """
+        u = 1.0 - w
+        for j in range(12):
+            x[j] = u * states[k, j] + w * states[k + 1, j]
+        for a in range(3):
+            f[0, a] = forces[k, 0, a] if stance0 else 0.0
+            f[1, a] = forces[k, 1, a] if stance1 else 0.0
+        acc[0] = (f[0, 0] + f[1, 0]) / mass - 0.0
+        acc[1] = (f[0, 1] + f[1, 1]) / mass - 0.0
+        acc[2] = (f[0, 2] + f[1, 2]) / mass - gravity
+        # quat_from_euler_zyx(x[0:3])
+        hr, hp, hy = x[0] / 2.0, x[1] / 2.0, x[2] / 2.0
+        cr, cp, cy = math.cos(hr), math.cos(hp), math.cos(hy)
+        sr, sp, sy = math.sin(hr), math.sin(hp), math.sin(hy)
+        quat[0] = cr * cp * cy + sr * sp * sy
+        quat[1] = sr * cp * cy - cr * sp * sy
+        quat[2] = cr * sp * cy + sr * cp * sy
+        quat[3] = cr * cp * sy - sr * sp * cy
         # rotation_zyx_one(x[0:3])
         cr, cp, cy = math.cos(x[0]), math.cos(x[1]), math.cos(x[2])
         sr, sp, sy = math.sin(x[0]), math.sin(x[1]), math.sin(x[2])
         r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
         r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
         r20, r21, r22 = -sp, cp * sr, cp * cr
-        # (R @ inertia) @ R.T, two BLAS dgemm (module docstring); R @ inertia column by column
+        # (R @ inertia) @ R.T, two BLAS dgemm (module docstring): R @ inertia column by column
         # into I_world, then each row of it times R.T in place.
         for j in range(3):
             a0, a1, a2 = inertia[0, j], inertia[1, j], inertia[2, j]
@@ -87,4 +114,4 @@ with timed_import(__name__):
         rhs[2] = ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)
 
 
-__all__ = ["srb_angular_system"]
+__all__ = ["command_numbers"]

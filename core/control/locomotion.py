@@ -190,7 +190,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flatslip.core.control.kernels import srb_angular_system
+from flatslip.core.control.kernels import command_numbers
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
@@ -429,7 +429,7 @@ class LocomotionStack:
         #: Declared plugin failures worked around (module docstring, "Failures"), as
         #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
         self.faults: list[RunEvent] = []
-        self._I_world, self._rhs = np.empty((3, 3)), np.empty(3)  # _command's scratch (srb_angular_system)
+        self._I_world, self._rhs = np.empty((3, 3)), np.empty(3)  # _command's scratch (command_numbers)
         self._reset_fields()
 
     #: The known ground (:meth:`set_terrain`), or None: blind.
@@ -1223,11 +1223,7 @@ class LocomotionStack:
         # np.searchsorted(side="right") and np.clip, at a tenth of their per-call cost on scalars.
         t = state.t
         k = min(max(bisect.bisect_right(grid, t) - 1, 0), len(grid) - 2)
-        states, forces_k = self._solution_lists(self.solution)
         w = min(max(float((t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
-        u = 1 - w
-        # x_pred = (1 - w) states[k] + w states[k + 1]
-        x_pred = [u * a + w * b for a, b in zip(states[k], states[k + 1])]
         # The stance flags as Python bools (numpy's bool scalars cost more than the logic).
         in_stance = [False, False]
         organizer = self.organizer
@@ -1237,7 +1233,8 @@ class LocomotionStack:
         if foot is not None:
             plan_over = plan is None or t - self.t_touchdown >= plan.duration
             in_stance[foot] = not (plan_over and vz > 0.0)
-        forces = [row if in_stance[i] else [0.0, 0.0, 0.0] for i, row in enumerate(forces_k[k])]
+        x, f, acc, quat, ang_acc = self._command_numbers(k, w, in_stance)
+        self._last_forces_acc = acc.tolist()
         stance_pos = self.stance_pos.tolist()
         com = np.asarray(state.com_pos, float).tolist()
         foot_now = np.asarray(state.foot_pos, float).tolist()
@@ -1303,21 +1300,42 @@ class LocomotionStack:
                     s_ = y_new - y_i  # target + (y_new - y_i) n
                     target = [target[0] + s_ * nrm[0], target[1] + s_ * nrm[1], target[2] + s_ * nrm[2]]
             feet[i] = target
+        return built(
+            WBCCommand, stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
+            base_ang_vel=x[6:9], base_ang_acc=ang_acc, foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)),
+            foot_acc=np.zeros((2, 3)), forces=f)
+
+    def _command_numbers(self, k: int, w: float, in_stance: list[bool]):
+        """The numbers of the command at fraction ``w`` of MPC step ``k`` with these stance flags:
+        (the predicted SRB state (12,), the forces (2, 3) with swing feet zeroed, the CoM
+        acceleration Σf/m - g (3,), the reference quaternion (4,), the SRB angular acceleration
+        (3,)), new arrays (the command keeps them).
+
+        Compiled in the normal case (:func:`flatslip.core.control.kernels.command_numbers`);
+        anything it does not take (arrays that are not C-contiguous float64, as a user's
+        SRBParams could give) goes the same arithmetic's way on floats and numpy."""
+        sol, srb = self.solution, self.srb
+        x, f, acc, quat = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4)
+        try:
+            if srb.inertia.shape != (3, 3):  # the kernel does not check shapes (the solution's are)
+                raise TypeError("not a 3x3 inertia")
+            command_numbers(sol.states, sol.forces, k, w, in_stance[0], in_stance[1], self.stance_pos, srb.inertia,
+                            srb.mass, srb.gravity, x, f, acc, quat, self._I_world, self._rhs)
+            return x, f, acc, quat, _solve(self._I_world, self._rhs)
+        except TypeError:
+            pass
+        states, forces_k = self._solution_lists(sol)
+        u = 1 - w
+        # x_pred = (1 - w) states[k] + w states[k + 1]
+        x_pred = [u * a + w * b for a, b in zip(states[k], states[k + 1])]
+        forces = [row if in_stance[i] else [0.0, 0.0, 0.0] for i, row in enumerate(forces_k[k])]
         # forces.sum(axis=0) / m - (0, 0, g) on floats: the same two-term sums and divisions.
         (f0x, f0y, f0z), (f1x, f1y, f1z) = forces
-        m = self.srb.mass
-        acc = [(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - self.srb.gravity]
-        self._last_forces_acc = acc
-        x, f = np.array(x_pred), np.array(forces)
-        try:  # compiled (the normal case: C-contiguous float64 arrays; the same bits as below)
-            srb_angular_system(x, self.stance_pos, f, self.srb.inertia, self._I_world, self._rhs)
-            ang_acc = _solve(self._I_world, self._rhs)
-        except TypeError:  # e.g. a user's SRBParams with a non-contiguous inertia: numpy
-            ang_acc = _srb_angular_acc(self.srb.inertia, stance_pos, x_pred, x[6:9], forces)
-        return built(
-            WBCCommand, stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=np.array(acc),
-            base_quat=_quat_from_euler_floats(*x_pred[0:3]), base_ang_vel=x[6:9], base_ang_acc=ang_acc,
-            foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)), foot_acc=np.zeros((2, 3)), forces=f)
+        m = srb.mass
+        acc = [(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - srb.gravity]
+        x = np.array(x_pred)
+        ang_acc = _srb_angular_acc(srb.inertia, self.stance_pos.tolist(), x_pred, x[6:9], forces)
+        return x, np.array(forces), np.array(acc), _quat_from_euler_floats(*x_pred[0:3]), ang_acc
 
 
 def _quat_from_euler_floats(roll: float, pitch: float, yaw: float) -> np.ndarray:
