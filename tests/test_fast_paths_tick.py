@@ -16,9 +16,9 @@ from flatslip.core.types import CentroidalState, GaitCommand
 
 
 def _same(a, b) -> bool:
-    """Equal arrays, zeros' signs included."""
+    """Equal arrays, zeros' signs included (NaN where NaN)."""
     a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+    return a.shape == b.shape and np.array_equal(a, b, equal_nan=True) and np.array_equal(np.signbit(a), np.signbit(b))
 
 
 def _numpy_euler(q) -> np.ndarray:
@@ -32,7 +32,7 @@ def _numpy_euler(q) -> np.ndarray:
 def test_command_kernel_is_the_numpy_expressions_it_replaced():
     """The compiled command numbers are numpy's: the interpolated state and forces, ΣF/m - g,
     quat_from_euler_zyx, R I Rᵀ (rotation_zyx, matmul on OpenBLAS) and Σ (c - p) × f - ω × (I ω)
-    (the np.cross formula), zeros' signs included, and so is the solved angular acceleration;
+    (the np.cross formula) and np.linalg.solve's answer, zeros' signs included;
     the float fallback of LocomotionStack._command agrees too."""
     from flatslip.core.control.kernels import command_numbers
     from flatslip.core.control.locomotion import _quat_from_euler_floats, _solve, _srb_angular_acc
@@ -55,9 +55,10 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
         w = float(rng.uniform()) if it % 3 else float(it % 2)
         in_stance = [bool(b) for b in rng.integers(0, 2, 2)]
         stance = rng.standard_normal((2, 3))
-        x, f, acc, quat = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4)
-        command_numbers(states, forces, k, w, in_stance[0], in_stance[1], stance, srb.inertia, srb.mass,
-                        srb.gravity, x, f, acc, quat, I_world, rhs)
+        x, f, acc, quat, ang = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3)
+        info = command_numbers(states, forces, k, w, in_stance[0], in_stance[1], stance, srb.inertia, srb.mass,
+                               srb.gravity, x, f, acc, quat, I_world, rhs, ang)
+        assert info == 0
         x_ref = (1 - w) * states[k] + w * states[k + 1]
         f_ref = forces[k].copy()
         f_ref[~np.array(in_stance)] = 0.0
@@ -79,7 +80,7 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
         assert _same(quat, quat_from_euler_zyx(x_ref[0:3]))
         assert _same(I_world, I_ref) and _same(rhs, rhs_ref)
         expected = np.linalg.solve(I_ref, rhs_ref)
-        assert _same(_solve(I_world, rhs), expected)
+        assert _same(ang, expected) and _same(_solve(I_world, rhs), expected)
         # The fallback (arrays the kernel does not take): floats and numpy, the same bits.
         assert _same(_srb_angular_acc(srb.inertia, stance.tolist(), x_ref.tolist(), x_ref[6:9], f_ref.tolist()),
                      expected)
@@ -197,3 +198,21 @@ def reference_stack():
     robot = load_robot()
     comps = build_stack({"backend": "mujoco"}, robot, kinds=("stance_planner", "foothold_planner", "mpc"))
     return build_locomotion_stack(robot, comps["stance_planner"], comps["foothold_planner"], comps["mpc"])
+
+
+def test_a_singular_inertia_gets_numpys_own_answer(reference_stack):
+    import warnings
+
+    from flatslip.core.control.locomotion import _solve
+    from flatslip.core.numerics.srb import SRBParams
+    from flatslip.core.types import MPCSolution
+
+    stack = reference_stack
+    rng = np.random.default_rng(16)
+    stack.solution = MPCSolution(forces=rng.standard_normal((3, 2, 3)), states=rng.standard_normal((4, 12)))
+    stack.srb = SRBParams(mass=20.0, inertia=np.zeros((3, 3)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        *_, ang = stack._command_numbers(1, 0.5, [True, True])
+        expected = _solve(stack._I_world, stack._rhs)
+    assert _same(ang, expected) and not np.isfinite(ang).any()

@@ -3,7 +3,7 @@
 CoM acceleration, the reference quaternion and the SRB angular acceleration's 3x3 system).
 
 In numpy they took about 20 µs a tick, nearly all of it call overhead on 3-vectors: small
-arrays, a rotation matrix, two 3x3 matrix products and a matrix-vector product. Here they are
+arrays, a rotation matrix, two 3x3 matrix products, a matrix-vector product and a 3x3 solve. Here they are
 one compiled call with the same IEEE operations in the same order as the numpy expressions they
 replace, so that the closed loop is bit for bit what it was:
 
@@ -16,17 +16,20 @@ replace, so that the closed loop is bit for bit what it was:
 * cos and sin are libm's, which numpy's float64 cos and sin also call on x86 without AVX-512
   (the machines that measured this); with AVX-512 numpy's own SIMD versions may differ by an ulp.
 
-The 3x3 solve stays numpy's LAPACK call (:func:`flatslip.core.control.locomotion._solve`).
+* the 3x3 solve is LAPACK's dgesv as ``np.linalg.solve`` calls it, through numba's binding to
+  scipy's OpenBLAS (:data:`flatslip.core.numerics.jit.lapack_gesv`; the same OpenBLAS version
+  as numpy's here, as for the 30 Hz layers' kernels).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from flatslip.core.numerics.jit import compiled, timed_import
+from flatslip.core.numerics.jit import compiled, lapack_gesv, lapack_int, timed_import
 
 
 @intrinsic
@@ -42,11 +45,11 @@ def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
 
 with timed_import(__name__):
 
-    @compiled("void(float64[:, ::1], float64[:, :, ::1], int64, float64, boolean, boolean, float64[:, ::1], "
+    @compiled("intc(float64[:, ::1], float64[:, :, ::1], int64, float64, boolean, boolean, float64[:, ::1], "
               "float64[:, ::1], float64, float64, float64[::1], float64[:, ::1], float64[::1], float64[::1], "
-              "float64[:, ::1], float64[::1])")
+              "float64[:, ::1], float64[::1], float64[::1])")
     def command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc, quat,
-                        I_world, rhs):  # pragma: no cover - compiled
+                        I_world, rhs, ang_acc):  # pragma: no cover - compiled
         """The numbers of one stack command (:meth:`LocomotionStack._command`), into the outputs.
 
         Args:
@@ -62,6 +65,11 @@ with timed_import(__name__):
             quat: Out: quat_from_euler_zyx(x[0:3]) (4,), (w, x, y, z).
             I_world, rhs: Out: R I Rᵀ (3, 3) and Σ (c_i - p) × f_i - ω × (I_world ω) (3,): the
                 system whose solution is the SRB's world angular acceleration (6c).
+            ang_acc: Out: that solution (3,), rad/s², by LAPACK's dgesv as ``np.linalg.solve``
+                calls it (the matrix in Fortran order, one right-hand side).
+
+        Returns:
+            dgesv's ``info``: 0, or > 0 for a singular I_world (``ang_acc`` is then not set).
         """
         u = 1.0 - w
         for j in range(12):
@@ -112,6 +120,15 @@ with timed_import(__name__):
         rhs[0] = ((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy)
         rhs[1] = ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz)
         rhs[2] = ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)
+        # np.linalg.solve(I_world, rhs): dgesv on the matrix's Fortran copy, the solution in place
+        # of the right-hand side (numba's binding to scipy's OpenBLAS, the version numpy bundles).
+        a = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                a[j, i] = I_world[i, j]
+            ang_acc[i] = rhs[i]
+        ipiv = np.empty(3, dtype=lapack_int)
+        return lapack_gesv(ord("d"), 3, 1, a.ctypes, 3, ipiv.ctypes, ang_acc.ctypes, 3)
 
 
 __all__ = ["command_numbers"]

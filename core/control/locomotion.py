@@ -1315,13 +1315,15 @@ class LocomotionStack:
         anything it does not take (arrays that are not C-contiguous float64, as a user's
         SRBParams could give) goes the same arithmetic's way on floats and numpy."""
         sol, srb = self.solution, self.srb
-        x, f, acc, quat = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4)
+        x, f, acc, quat, ang_acc = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3)
         try:
             if srb.inertia.shape != (3, 3):  # the kernel does not check shapes (the solution's are)
                 raise TypeError("not a 3x3 inertia")
-            command_numbers(sol.states, sol.forces, k, w, in_stance[0], in_stance[1], self.stance_pos, srb.inertia,
-                            srb.mass, srb.gravity, x, f, acc, quat, self._I_world, self._rhs)
-            return x, f, acc, quat, _solve(self._I_world, self._rhs)
+            info = command_numbers(sol.states, sol.forces, k, w, in_stance[0], in_stance[1], self.stance_pos,
+                                   srb.inertia, srb.mass, srb.gravity, x, f, acc, quat, self._I_world, self._rhs,
+                                   ang_acc)
+            # A singular inertia (never the SRB's): numpy's own answer for it.
+            return x, f, acc, quat, ang_acc if info == 0 else _solve(self._I_world, self._rhs)
         except TypeError:
             pass
         states, forces_k = self._solution_lists(sol)
