@@ -612,8 +612,8 @@ class RunningController:
                 acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, self.swing.max_acceleration)
         self._prev_pos, self._prev_vel, self._t_prev = pos, vel, t
         self._was_stance = in_stance
-        pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
-        return replaced(command, foot_pos=pos, foot_vel=vel, foot_acc=acc)
+        rows = np.array((pos, vel, acc))  # one array, three (2, 3) views: one numpy call, not three
+        return replaced(command, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2])
 
 
 #: The swing feet (a tuple of indices) for the stance flags (left, right).
