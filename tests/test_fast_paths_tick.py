@@ -37,11 +37,12 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
     from flatslip.core.control.kernels import command_numbers
     from flatslip.core.control.locomotion import _quat_from_euler_floats, _solve, _srb_angular_acc
     from flatslip.core.conventions import quat_from_euler_zyx
+    from flatslip.core.numerics.jit import lapack_int
     from flatslip.core.numerics.srb import SRBParams, rotation_zyx
 
     srb = SRBParams()
     rng = np.random.default_rng(11)
-    I_world, rhs = np.empty((3, 3)), np.empty(3)
+    I_world, rhs, lu, pivots = np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3, dtype=lapack_int)
     for it in range(3000):
         n = int(rng.integers(1, 8))
         states, forces = rng.standard_normal((n + 1, 12)), 100.0 * rng.standard_normal((n, 2, 3))
@@ -57,7 +58,7 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
         stance = rng.standard_normal((2, 3))
         x, f, acc, quat, ang = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3)
         info = command_numbers(states, forces, k, w, in_stance[0], in_stance[1], stance, srb.inertia, srb.mass,
-                               srb.gravity, x, f, acc, quat, I_world, rhs, ang)
+                               srb.gravity, x, f, acc, quat, I_world, rhs, ang, lu, pivots)
         assert info == 0
         x_ref = (1 - w) * states[k] + w * states[k + 1]
         f_ref = forces[k].copy()

@@ -25,11 +25,15 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
 from flatslip.core.numerics.jit import compiled, lapack_gesv, lapack_int, timed_import
+
+#: numba's name of LAPACK's pivot integer type (for the kernel's signature).
+_PIVOTS = str(numba.from_dtype(np.dtype(lapack_int)))
 
 
 @intrinsic
@@ -47,9 +51,9 @@ with timed_import(__name__):
 
     @compiled("intc(float64[:, ::1], float64[:, :, ::1], int64, float64, boolean, boolean, float64[:, ::1], "
               "float64[:, ::1], float64, float64, float64[::1], float64[:, ::1], float64[::1], float64[::1], "
-              "float64[:, ::1], float64[::1], float64[::1])")
+              f"float64[:, ::1], float64[::1], float64[::1], float64[:, ::1], {_PIVOTS}[::1])")
     def command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc, quat,
-                        I_world, rhs, ang_acc):  # pragma: no cover - compiled
+                        I_world, rhs, ang_acc, lu, ipiv):  # pragma: no cover - compiled
         """The numbers of one stack command (:meth:`LocomotionStack._command`), into the outputs.
 
         Args:
@@ -67,6 +71,9 @@ with timed_import(__name__):
                 system whose solution is the SRB's world angular acceleration (6c).
             ang_acc: Out: that solution (3,), rad/s², by LAPACK's dgesv as ``np.linalg.solve``
                 calls it (the matrix in Fortran order, one right-hand side).
+            lu, ipiv: Scratch (3, 3) and (3,) of :data:`~flatslip.core.numerics.jit.lapack_int`
+                for dgesv (passed in: a numpy dtype made inside the kernel is unpickled at
+                every call).
 
         Returns:
             dgesv's ``info``: 0, or > 0 for a singular I_world (``ang_acc`` is then not set).
@@ -122,13 +129,11 @@ with timed_import(__name__):
         rhs[2] = ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)
         # np.linalg.solve(I_world, rhs): dgesv on the matrix's Fortran copy, the solution in place
         # of the right-hand side (numba's binding to scipy's OpenBLAS, the version numpy bundles).
-        a = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
-                a[j, i] = I_world[i, j]
+                lu[j, i] = I_world[i, j]
             ang_acc[i] = rhs[i]
-        ipiv = np.empty(3, dtype=lapack_int)
-        return lapack_gesv(ord("d"), 3, 1, a.ctypes, 3, ipiv.ctypes, ang_acc.ctypes, 3)
+        return lapack_gesv(ord("d"), 3, 1, lu.ctypes, 3, ipiv.ctypes, ang_acc.ctypes, 3)
 
 
 __all__ = ["command_numbers"]

@@ -194,6 +194,7 @@ from flatslip.core.control.kernels import command_numbers
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
+from flatslip.core.numerics.jit import lapack_int
 from flatslip.core.numerics.so3 import dot3
 from flatslip.core.numerics.srb import NX, SRBParams
 from flatslip.core.terrain import LevelGround
@@ -429,7 +430,9 @@ class LocomotionStack:
         #: Declared plugin failures worked around (module docstring, "Failures"), as
         #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
         self.faults: list[RunEvent] = []
-        self._I_world, self._rhs = np.empty((3, 3)), np.empty(3)  # _command's scratch (command_numbers)
+        # _command's scratch (command_numbers): the 3x3 system, and dgesv's matrix and pivots.
+        self._I_world, self._rhs, self._lu = np.empty((3, 3)), np.empty(3), np.empty((3, 3))
+        self._pivots = np.empty(3, dtype=lapack_int)
         self._reset_fields()
 
     #: The known ground (:meth:`set_terrain`), or None: blind.
@@ -1321,7 +1324,7 @@ class LocomotionStack:
                 raise TypeError("not a 3x3 inertia")
             info = command_numbers(sol.states, sol.forces, k, w, in_stance[0], in_stance[1], self.stance_pos,
                                    srb.inertia, srb.mass, srb.gravity, x, f, acc, quat, self._I_world, self._rhs,
-                                   ang_acc)
+                                   ang_acc, self._lu, self._pivots)
             # A singular inertia (never the SRB's): numpy's own answer for it.
             return x, f, acc, quat, ang_acc if info == 0 else _solve(self._I_world, self._rhs)
         except TypeError:
