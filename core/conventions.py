@@ -39,7 +39,8 @@ def _unit_wxyz(q_wxyz) -> list[float]:
     if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 and q_wxyz.ndim == 1 and q_wxyz.flags.c_contiguous:
         # The estimate's quaternion (every tick): the same dot and the same divisions, on floats.
         n = math.sqrt(q_wxyz.dot(q_wxyz))
-        return [v / n for v in q_wxyz.tolist()]
+        w, x, y, z = q_wxyz.tolist()
+        return [w / n, x / n, y / n, z / n]
     q = np.asarray(q_wxyz, dtype=float)
     flat = q.ravel(order="K")  # what np.linalg.norm dots: contiguous, whatever the input's strides
     return (q / math.sqrt(flat.dot(flat))).tolist()
