@@ -50,7 +50,7 @@ from flatslip.core.types import (
     GaitCommand,
     WBCCommand,
     WBCOutput,
-    built,
+    maker,
     replaced,
 )
 
@@ -344,10 +344,10 @@ class RunningController:
         # Only the CoM and the feet (one forward kinematics): the WBC computes the full
         # dynamics terms itself.
         com, com_vel, _, feet = self.dynamics.com_and_feet(state)
-        # built(): every field given, without the frozen __init__'s per-field setattr (every tick).
-        return built(CentroidalState, t=estimate.t, com_pos=com, com_vel=com_vel,
-                     euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
-                     foot_pos=feet, contact=np.asarray(estimate.contact, bool))
+        # Every field given, without the frozen __init__'s per-field setattr (every tick).
+        return _centroidal_state(t=estimate.t, com_pos=com, com_vel=com_vel,
+                                 euler=euler_zyx_from_quat(state.base_quat), omega=state.base_ang_vel,
+                                 foot_pos=feet, contact=np.asarray(estimate.contact, bool))
 
     def reset(self, estimate: EstimatedState) -> None:
         centroidal = self.centroidal(estimate)
@@ -615,6 +615,9 @@ class RunningController:
         rows = np.array((pos, vel, acc))  # one array, three (2, 3) views: one numpy call, not three
         return replaced(command, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2])
 
+
+#: ``CentroidalState(...)`` with every field named (flatslip.core.types.maker).
+_centroidal_state = maker(CentroidalState)
 
 #: The swing feet (a tuple of indices) for the stance flags (left, right).
 _SWINGING = {(False, False): (0, 1), (True, False): (1,), (False, True): (0,), (True, True): ()}

@@ -208,11 +208,14 @@ from flatslip.core.types import (
     SagittalState,
     StancePlan,
     WBCCommand,
-    built,
+    maker,
     replaced,
 )
 
 FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT_STANCE
+
+#: ``WBCCommand(...)`` with every field named (flatslip.core.types.maker; every tick).
+_wbc_command = maker(WBCCommand)
 
 
 #: Blind: a touchdown's contact height within this of z = 0 is flat ground, m (the contact
@@ -1303,8 +1306,8 @@ class LocomotionStack:
                     s_ = y_new - y_i  # target + (y_new - y_i) n
                     target = [target[0] + s_ * nrm[0], target[1] + s_ * nrm[1], target[2] + s_ * nrm[2]]
             feet[i] = target
-        return built(
-            WBCCommand, stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
+        return _wbc_command(
+            stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
             base_ang_vel=x[6:9], base_ang_acc=ang_acc, foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)),
             foot_acc=np.zeros((2, 3)), forces=f)
 
