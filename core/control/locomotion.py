@@ -595,7 +595,7 @@ class LocomotionStack:
         self._last_stance_velocity: tuple[float, list[float], list[float]] | None = None
         #: ΣF/m - g of the last command, m/s² (3 floats).
         self._last_forces_acc = [0.0, 0.0, -self.srb.gravity]
-        self._ref_key: bytes | None = None  # reference(): the key and the command of the last tick
+        self._ref_key: bytes | object | None = None  # reference(): the key and the command of the last tick
         self._ref: GaitCommand | None = None
         self._solution_floats: tuple | None = None  # _command(): the solution as float lists
         #: Times of the stance plans made again from the measured state after a push in stance.
