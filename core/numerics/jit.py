@@ -24,6 +24,8 @@ import sys
 import threading
 import time
 
+import numpy as np
+
 try:
     import numba as _numba
 except ImportError as exc:  # pragma: no cover - numba is a declared dependency
@@ -143,6 +145,85 @@ def _lapack_qr():
     return geqrf, orgqr
 
 
+def _blas():
+    """BLAS's ``dgemm``, ``dgemv`` and ``ddot`` for compiled code, through numba's bindings (the
+    calls numba's ``@`` makes: scipy's OpenBLAS, the routines numpy's ``@`` calls too). Why not
+    ``@`` itself: its generic typing, checks and copies cost about a second of the first
+    compilation per operand layout (the planner and MPC kernels took 30 s to compile with it),
+    and the bare calls give the same bits (:func:`matmul_into`)."""
+    from numba import types
+    from numba.np.linalg import ensure_blas
+
+    ensure_blas()
+    p = types.CPointer(types.float64)
+    c, i = types.char, types.intp
+    gemm = types.ExternalFunction("numba_xxgemm", types.intc(c, c, c, i, i, i, p, p, i, p, i, p, p, i))
+    gemv = types.ExternalFunction("numba_xxgemv", types.intc(c, c, i, i, p, p, i, p, p, p))
+    dot = types.ExternalFunction("numba_xxdot", types.intc(c, c, i, p, p, p))
+    return gemm, gemv, dot
+
+
+_blas_gemm, _blas_gemv, _blas_dot = _blas()
+
+
+@_numba.njit(cache=True, nogil=True)
+def matmul_into(a, ta, b, tb, out):  # pragma: no cover - compiled
+    """``out = op(a) @ op(b)`` for C-contiguous float64 matrices, ``op(x) = x.T`` when its flag
+    (``ta``, ``tb``) is True: numba's ``a @ b`` (``a.T`` a transposed view), the same BLAS call
+    with the same arguments, so the same bits, without its compile cost (:func:`_blas`): ``dgemm``,
+    or, as numba (and numpy) do for a one-row or one-column factor, ``dgemv`` or ``ddot``.
+    ``out`` (m, n) C-contiguous, not aliasing the operands; shapes are the caller's to check."""
+    m = out.shape[0]
+    n = out.shape[1]
+    k = a.shape[0] if ta else a.shape[1]
+    if m == 0 or n == 0:
+        return
+    if k == 0:
+        out[:, :] = 0.0
+        return
+    ab = np.empty(2)
+    ab[0] = 1.0
+    ab[1] = 0.0
+    if n == 1 and m == 1:
+        _blas_dot(ord("d"), 0, k, a.ctypes, b.ctypes, out.ctypes)
+    elif n == 1:  # matrix times vector: b's k entries are contiguous in either orientation
+        _blas_gemv(ord("d"), ord("n") if ta else ord("t"), a.shape[1], a.shape[0], ab.ctypes, a.ctypes, a.shape[1],
+                   b.ctypes, ab[1:].ctypes, out.ctypes)
+    elif m == 1:  # vector times matrix: op(b)ᵀ a
+        _blas_gemv(ord("d"), ord("t") if tb else ord("n"), b.shape[1], b.shape[0], ab.ctypes, b.ctypes, b.shape[1],
+                   a.ctypes, ab[1:].ctypes, out.ctypes)
+    else:
+        # Column-major BLAS sees each C array transposed: outᵀ = op(b)ᵀ op(a)ᵀ.
+        _blas_gemm(ord("d"), ord("t") if tb else ord("n"), ord("t") if ta else ord("n"), n, m, k, ab.ctypes,
+                   b.ctypes, b.shape[1], a.ctypes, a.shape[1], ab[1:].ctypes, out.ctypes, n)
+
+
+@_numba.njit(cache=True, nogil=True)
+def matvec_into(a, ta, x, out):  # pragma: no cover - compiled
+    """``out = op(a) @ x`` for a C-contiguous float64 matrix ``a`` (``op(a) = a.T`` when ``ta``)
+    and contiguous vectors: numba's ``@`` (the same ``dgemv`` call, the same bits)."""
+    if out.shape[0] == 0:
+        return
+    if x.shape[0] == 0:
+        out[:] = 0.0
+        return
+    ab = np.empty(2)
+    ab[0] = 1.0
+    ab[1] = 0.0
+    _blas_gemv(ord("d"), ord("n") if ta else ord("t"), a.shape[1], a.shape[0], ab.ctypes, a.ctypes, a.shape[1],
+               x.ctypes, ab[1:].ctypes, out.ctypes)
+
+
+@_numba.njit(cache=True, nogil=True)
+def dot(x, y):  # pragma: no cover - compiled
+    """``x @ y`` of two contiguous float64 vectors: numba's ``@`` (the same ``ddot``, the same bits)."""
+    r = np.empty(1)
+    if x.shape[0] == 0:
+        return 0.0
+    _blas_dot(ord("d"), 0, x.shape[0], x.ctypes, y.ctypes, r.ctypes)
+    return r[0]
+
+
 #: ``dpotrf(kind, uplo, n, a, lda) -> info`` callable from compiled code (see :func:`_lapack_potrf`).
 lapack_potrf = _lapack_potrf()
 #: ``dgesv(kind, n, nrhs, a, lda, ipiv, b, ldb) -> info`` callable from compiled code, and the
@@ -152,5 +233,5 @@ lapack_gesv, lapack_int = _lapack_gesv()
 #: callable from compiled code (see :func:`_lapack_qr`).
 lapack_geqrf, lapack_orgqr = _lapack_qr()
 
-__all__ = ["compiled", "lapack_geqrf", "lapack_gesv", "lapack_int", "lapack_orgqr", "lapack_potrf", "timed_import",
-           "warm_up_time"]
+__all__ = ["compiled", "dot", "lapack_geqrf", "lapack_gesv", "lapack_int", "lapack_orgqr", "lapack_potrf",
+           "matmul_into", "matvec_into", "timed_import", "warm_up_time"]

@@ -87,11 +87,14 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
 from flatslip.core.numerics.jit import (
     compiled,
+    dot,
     lapack_geqrf,
     lapack_gesv,
     lapack_int,
     lapack_orgqr,
     lapack_potrf,
+    matmul_into,
+    matvec_into,
     timed_import,
 )
 from flatslip.core.numerics.slip import (
@@ -750,11 +753,17 @@ with timed_import(__name__):
                 b1[j, i] = binom1[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 1 - i))
             for i in range(n - 1):
                 b2[j, i] = binom2[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 2 - i))
-        gt = gamma.T
+        # γᵀ as the transposed operand: numba's ``b0 @ gamma.T``, the same dgemm call (jit.matmul_into).
         out = np.empty((3, k, 2))
-        out[0] = b0 @ gt
-        vel = (b1 @ d1) @ gt
-        acc = (b2 @ d2) @ gt
+        matmul_into(b0, False, gamma, True, out[0])
+        b1d = np.empty((k, n + 1))
+        matmul_into(b1, False, d1, False, b1d)
+        vel = np.empty((k, 2))
+        matmul_into(b1d, False, gamma, True, vel)
+        b2d = np.empty((k, n + 1))
+        matmul_into(b2, False, d2, False, b2d)
+        acc = np.empty((k, 2))
+        matmul_into(b2d, False, gamma, True, acc)
         T2 = math.pow(T, two)
         # Explicit loops rather than array expressions: the same operations, less to compile.
         for j in range(k):
@@ -781,13 +790,17 @@ with timed_import(__name__):
     def _finish_into(gamma_p, null, Rf_inv, v, R, r, gamma):  # pragma: no cover - compiled
         """γ = γ_p + Z (Rf⁻¹ v) into ``gamma``; returns V_S = ‖R γ − r‖² (the end of
         FlatSlipPlanner._solve)."""
-        w = null @ (Rf_inv @ v)
+        u = np.empty(Rf_inv.shape[0])
+        matvec_into(Rf_inv, False, v, u)
+        w = np.empty(null.shape[0])
+        matvec_into(null, False, u, w)
         for i in range(gamma.shape[0]):
             gamma[i] = gamma_p[i] + w[i]
-        res = R @ gamma
+        res = np.empty(R.shape[0])
+        matvec_into(R, False, gamma, res)
         for i in range(res.shape[0]):
             res[i] = res[i] - r[i]
-        return res @ res
+        return dot(res, res)
 
     @compiled(f"Tuple((float64, boolean, boolean, float64))"
               f"(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
@@ -839,7 +852,8 @@ with timed_import(__name__):
             rhs[ns + i, 1] = T * samples[i, 3]
             rhs[2 * ns + i, 0] = TT * acc[i, 0]
             rhs[2 * ns + i, 1] = TT * acc[i, 1]
-        c_ref2 = fit_pinv @ rhs
+        c_ref2 = np.empty((fit_pinv.shape[0], 2))
+        matmul_into(fit_pinv, False, rhs, False, c_ref2)
         c_ref = np.empty(2 * nc)  # x coefficients, then z
         for i in range(nc):
             c_ref[i] = c_ref2[i, 0]
@@ -856,12 +870,19 @@ with timed_import(__name__):
                 for j in range(nc):
                     M[i, j] = T * (w0 * g0[i, j] + c1 * g1[i, j] + c2 * g2[i, j])
             lt_c = _cholesky_t(M)
-            lt = np.ascontiguousarray(lt_c.T).T  # numpy's layout: the transpose of a C-order L
-            R[row:row + nc, axis * nc:(axis + 1) * nc] = lt
+            # numpy's layout of Lᵀ: the transpose of a C-order L (so ``Lᵀ @ seg`` below is
+            # numpy's call on the transposed operand).
+            low = np.ascontiguousarray(lt_c.T)
+            for i in range(nc):
+                for j in range(nc):
+                    R[row + i, axis * nc + j] = lt_c[i, j]
             seg = np.empty(nc)
             for i in range(nc):
                 seg[i] = c_ref[axis * nc + i]
-            r[row:row + nc] = lt @ seg
+            rs = np.empty(nc)
+            matvec_into(low, True, seg, rs)
+            for i in range(nc):
+                r[row + i] = rs[i]
             row += nc
         for j in range(terminal.shape[0]):
             axis = int(terminal[j, 0])
@@ -876,8 +897,10 @@ with timed_import(__name__):
             r[row] = sw * y_d[3 * axis + order]
             row += 1
         if hip_w > 0:
-            ref_q = qb0 @ c_ref2
-            acc_q = qb2 @ c_ref2
+            ref_q = np.empty((qb0.shape[0], 2))
+            matmul_into(qb0, False, c_ref2, False, ref_q)
+            acc_q = np.empty((qb2.shape[0], 2))
+            matmul_into(qb2, False, c_ref2, False, acc_q)
             nq = quad_w.shape[0]
             sw = np.empty(nq)
             hT = hip_w * T
@@ -899,15 +922,19 @@ with timed_import(__name__):
                 for c in range(nc):
                     jx[i, c] = ax * qb0[i, c] - bx * qb2[i, c]
                     jz[i, c] = az * qb2[i, c] - bz * qb0[i, c]
-            R[row:row + nq, :nc] = jx
-            R[row:row + nq, nc:] = jz
+            for i in range(nq):
+                for c in range(nc):
+                    R[row + i, c] = jx[i, c]
+                    R[row + i, nc + c] = jz[i, c]
             cx = np.empty(nc)
             cz = np.empty(nc)
             for c in range(nc):
                 cx[c] = c_ref[c]
                 cz[c] = c_ref[nc + c]
-            rx = jx @ cx
-            rz = jz @ cz
+            rx = np.empty(nq)
+            matvec_into(jx, False, cx, rx)
+            rz = np.empty(nq)
+            matvec_into(jz, False, cz, rz)
             for i in range(nq):
                 r[row + i] = rx[i] + rz[i] - (sw[i] / m) * u2r[i]
             row += nq
@@ -915,9 +942,11 @@ with timed_import(__name__):
         e_vec = np.empty(8)
         e_vec[0], e_vec[1], e_vec[2], e_vec[3] = x0, T * xd0, T * T * a0x, z0
         e_vec[4], e_vec[5], e_vec[6], e_vec[7] = T * zd0, T * T * a0z, 0.0, -g * T * T
-        gamma_p[:] = eq_pinv @ e_vec
-        RZ = R @ null
-        rt = R @ gamma_p
+        matvec_into(eq_pinv, False, e_vec, gamma_p)
+        RZ = np.empty((R.shape[0], null.shape[1]))
+        matmul_into(R, False, null, False, RZ)
+        rt = np.empty(R.shape[0])
+        matvec_into(R, False, gamma_p, rt)
         for i in range(rt.shape[0]):
             rt[i] = r[i] - rt[i]
         # Reduced QR as _qr_reduced makes it: dgeqrf, then dorgqr, on RZ's Fortran copy.
@@ -942,15 +971,17 @@ with timed_import(__name__):
         for i in range(nn):
             for j in range(nn):
                 Rf_inv[i, j] = x[j, i] if info == 0 else np.nan
-        v_star[:] = Qf.T @ rt
+        matvec_into(Qf, True, rt, v_star)  # numba's ``Qf.T @ rt``
         # The test of _enforce_inequalities (the friction check of the initial force is Python's).
-        Gv[:, :] = ineq_GZ @ Rf_inv
-        Gg = ineq_G @ gamma_p
+        matmul_into(ineq_GZ, False, Rf_inv, False, Gv)
+        Gg = np.empty(ineq_G.shape[0])
+        matvec_into(ineq_G, False, gamma_p, Gg)
         ni = hv.shape[0]
         for i in range(ni):
             h_i = eps * T if i == ni - 1 else ineq_h_unit[i] * TT
             hv[i] = h_i - Gg[i]
-        gv = Gv @ v_star
+        gv = np.empty(Gv.shape[0])
+        matvec_into(Gv, False, v_star, gv)
         violated = False
         for i in range(hv.shape[0]):
             if gv[i] < hv[i] - 1e-12 * (1.0 + abs(hv[i])):
