@@ -189,6 +189,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from flatslip.core.control.kernels import command_numbers
 from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
@@ -1438,10 +1439,14 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
         (a touchdown), or None when there is none: the foot is out of reach of this flight, or
         the leg is already shorter than ``length`` when the CoM starts to fall.
     """
-    start = np.asarray(start, float)
-    d0 = start[:3] - np.asarray(foot, float)
-    a0, a1 = float(d0 @ forward), float(start[3:] @ forward)
-    b0, b1 = float(d0[2]), float(start[5])
+    s0, s1, s2, v0, v1, v2 = np.asarray(start, float).tolist()
+    f0, f1, f2 = np.asarray(foot, float).tolist()
+    e0, e1, e2 = np.asarray(forward, float).tolist()
+    # The 3-vector dots of ``(start[:3] - foot) @ forward`` and ``start[3:] @ forward`` on floats
+    # (a 3-element dot is the sequential sum of its products: the same bits).
+    d0, d1, d2 = s0 - f0, s1 - f1, s2 - f2
+    a0, a1 = d0 * e0 + d1 * e1 + d2 * e2, v0 * e0 + v1 * e1 + v2 * e2
+    b0, b1 = d2, v2
     # x = a0 + a1 τ, z = b0 + b1 τ - g τ²/2; f(τ) = x² + z² - length².
     coeffs = [0.25 * g * g, -g * b1, a1 * a1 + b1 * b1 - g * b0, 2.0 * (a0 * a1 + b0 * b1),
               a0 * a0 + b0 * b0 - length * length]
@@ -1451,10 +1456,10 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
         return x * x + z * z - length * length, 2.0 * (x * a1 + z * (b1 - g * tau))
 
     best = None
-    for r in _polynomial_roots(coeffs):
-        if abs(r.imag) > 1e-6 * (1.0 + abs(r.real)):
+    for r_re, r_im in zip(*_polynomial_roots_parts(coeffs)):
+        if abs(r_im) > 1e-6 * (1.0 + abs(r_re)):
             continue
-        tau = float(r.real)
+        tau = r_re
         for _ in range(2):  # polish the eigenvalue root to the last digits of the leg length
             f, df = f_df(tau)
             if df == 0.0:
@@ -1472,15 +1477,33 @@ def time_to_leg_length(start: np.ndarray, foot: np.ndarray, forward: np.ndarray,
 
 def _polynomial_roots(coeffs: list[float]) -> np.ndarray:
     """``np.roots(coeffs)``: the eigenvalues of the same companion matrix through the same
-    ``np.linalg.eigvals`` call (so the same roots, bit for bit), without np.roots' generic
-    trimming, which cost twice the eigenvalue solve of this quartic. Leading or trailing zero
-    coefficients (np.roots strips them) go to np.roots."""
+    LAPACK routine (so the same roots, bit for bit), without np.roots' generic trimming, which
+    cost twice the eigenvalue solve of this quartic. Leading or trailing zero coefficients
+    (np.roots strips them) go to np.roots."""
     if coeffs[0] == 0.0 or coeffs[-1] == 0.0:
         return np.roots(coeffs)
+    wr, wi = _polynomial_roots_parts(coeffs)
+    return np.asarray(wr) + 1j * np.asarray(wi)
+
+
+def _polynomial_roots_parts(coeffs: list[float]) -> tuple[list[float], list[float]]:
+    """Real and imaginary parts of :func:`_polynomial_roots`, as lists of floats.
+
+    ``np.linalg.eigvals`` of the companion matrix is LAPACK's ``dgeev`` without eigenvectors
+    (balanced, Hessenberg QR; at this size independent of the workspace); scipy's binding of
+    the same routine costs a third of numpy's generic wrapper (8 against 28 µs here), and gave
+    numpy's bits on 20,000 random quartics (tests/test_fast_paths_planning.py checks it)."""
+    if coeffs[0] == 0.0 or coeffs[-1] == 0.0:
+        r = np.roots(coeffs).astype(complex)
+        return r.real.tolist(), r.imag.tolist()
     p = np.asarray(coeffs, dtype=float)
     a = np.diag(np.ones(p.shape[0] - 2), -1)
     a[0, :] = -p[1:] / p[0]
-    return np.linalg.eigvals(a)
+    wr, wi, _, _, info = _lapack.dgeev(a, compute_vl=0, compute_vr=0)
+    if info != 0:  # LAPACK did not converge: numpy's call reports it its own way
+        r = np.linalg.eigvals(a).astype(complex)
+        return r.real.tolist(), r.imag.tolist()
+    return wr.tolist(), wi.tolist()
 
 
 def checked_array(layer: str, name: str, value, shape: tuple[int, ...]) -> np.ndarray:

@@ -697,11 +697,21 @@ def passive_fixed_point(
         return _fixed_point_at(0.0, 0.0, apex_height, params, dt)
     min_angle = math.acos(min(1.0, apex_height / l0)) + 1e-9
 
+    # apex_return_map's speed, without its PassiveStance and apex height: touchdown_state's and
+    # simulate_passive_stance's arithmetic, the kernel called directly (the same bits, a third
+    # of the cost; the search runs up to 46 + ~12 strides whenever a new command is asked for).
+    g, c, dt = params.gravity, params.stiffness / params.mass, float(dt)
+    sqrt, cos, sin = math.sqrt, math.cos, math.sin
+
     def residual(angle: float) -> float:
-        v, _, stance = apex_return_map(speed, apex_height, angle, params, dt)
-        if not stance.valid:
+        z_td = l0 * cos(angle)
+        if apex_height < z_td:
+            touchdown_state(speed, apex_height, angle, params)  # raises its InvalidInputError
+        zd = -sqrt(2.0 * g * (apex_height - z_td))
+        _, st, _, code = _passive_kernel(-l0 * sin(angle), z_td, speed, zd, dt, 1.0, math.nan, c, l0, g, 2.0)
+        if code > 1 or not st[-1, 3] > 0.0:
             return float("nan")
-        return v - speed
+        return float(st[-1, 2]) - speed
 
     grid = np.linspace(min_angle, max_angle, 46)
     prev_a, prev_r = None, None

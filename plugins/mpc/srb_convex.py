@@ -58,7 +58,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
-from flatslip.core.numerics.jit import compiled, timed_import
+from flatslip.core.numerics.jit import compiled, matmul_into, matvec_into, timed_import
 from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
@@ -78,6 +78,14 @@ Q_DEFAULT[8] = 10.0
 R_TABLE_II = np.array([0.1, 0.1, 0.5], dtype=float)
 #: The gravity of condense()'s SRB model (SRBParams' default), m/s².
 _GRAVITY = SRBParams().gravity
+
+
+def _is_finite_float(a, shape) -> bool:
+    """True when ``a`` is a float64 ndarray (of ``shape`` unless None) with only finite entries
+    (a NaN or infinity anywhere makes the sum non-finite; a finite array whose sum overflows
+    takes the slow path, which accepts it)."""
+    return (type(a) is np.ndarray and a.dtype == np.float64 and (shape is None or a.shape == shape)
+            and math.isfinite(a.sum()))
 
 
 # -- compiled condensing and QP assembly ---------------------------------------------------------
@@ -120,6 +128,9 @@ with timed_import(__name__):
         B = np.zeros((n, NX, 6))
         inv_mass = 1.0 / mass
         Rk = np.empty((3, 3))
+        RI = np.empty((3, 3))
+        iw_inv = np.empty((3, 3))
+        blk = np.empty((3, 3))
         for k in range(n):
             cr, sr = math.cos(lin_euler[k, 0]), math.sin(lin_euler[k, 0])
             cp, sp = math.cos(lin_euler[k, 1]), math.sin(lin_euler[k, 1])
@@ -145,7 +156,8 @@ with timed_import(__name__):
             Rk[2, 0] = -sp
             Rk[2, 1] = cp * sr
             Rk[2, 2] = cp * cr
-            iw_inv = (Rk @ inertia_inv) @ Rk.T
+            matmul_into(Rk, False, inertia_inv, False, RI)
+            matmul_into(RI, False, Rk, True, iw_inv)  # (R I⁻¹) Rᵀ
             sk = np.zeros((3, 3))
             for foot in range(2):
                 lx = feet[k, foot, 0] - lin_pos[k, 0]
@@ -157,7 +169,7 @@ with timed_import(__name__):
                 sk[1, 2] = -lx
                 sk[2, 0] = -ly
                 sk[2, 1] = lx
-                blk = iw_inv @ sk
+                matmul_into(iw_inv, False, sk, False, blk)
                 for i in range(3):
                     for j in range(3):
                         B[k, 6 + i, 3 * foot + j] = blk[i, j]
@@ -170,17 +182,19 @@ with timed_import(__name__):
         A_d = np.empty((n, NX, NX))
         B_d = np.empty((n, NX, 6))
         g_d = np.empty((n, NX))
+        AB = np.empty((NX, 6))
+        Ag = np.empty(NX)
         for k in range(n):
             h = dt[k]
             hh = 0.5 * (h * h)
             for i in range(NX):
                 for j in range(NX):
                     A_d[k, i, j] = (1.0 if i == j else 0.0) + A[k, i, j] * h
-            AB = A[k] @ B[k]
+            matmul_into(A[k], False, B[k], False, AB)
             for i in range(NX):
                 for j in range(6):
                     B_d[k, i, j] = B[k, i, j] * h + AB[i, j] * hh
-            Ag = A[k] @ g_c
+            matvec_into(A[k], False, g_c, Ag)
             for i in range(NX):
                 g_d[k, i] = g_c[i] * h + Ag[i] * hh
         # condense: D_k = Σ_{i<=k} (A_d,i − I), free = x0 + D x0 + G + D G − Σ D g_d
@@ -188,18 +202,21 @@ with timed_import(__name__):
         G = np.empty((n, NX))
         DG = np.empty((n, NX))
         free = np.empty((n, NX))
+        Dg = np.empty(NX)
         for k in range(n):
             for i in range(NX):
                 for j in range(NX):
                     d = A_d[k, i, j] - (1.0 if i == j else 0.0)
                     D[k, i, j] = d if k == 0 else D[k - 1, i, j] + d
                 G[k, i] = g_d[k, i] if k == 0 else G[k - 1, i] + g_d[k, i]
-            Dg = D[k] @ np.ascontiguousarray(g_d[k])
+            matvec_into(D[k], False, g_d[k], Dg)
             for i in range(NX):
                 DG[k, i] = Dg[i] if k == 0 else DG[k - 1, i] + Dg[i]
+        Dx = np.empty(NX)
+        DGk = np.empty(NX)
         for k in range(n):
-            Dx = D[k] @ x0
-            DGk = D[k] @ np.ascontiguousarray(G[k])
+            matvec_into(D[k], False, x0, Dx)
+            matvec_into(D[k], False, G[k], DGk)
             for i in range(NX):
                 free[k, i] = x0[i] + Dx[i] + G[k, i] + DGk[i] - DG[k, i]
         S = np.zeros((n * NX, 3 * m))
@@ -208,17 +225,19 @@ with timed_import(__name__):
         # Block (k, a) of S: (I + D_k − D_j(a)) B_a for j(a) <= k.
         B_cat = np.empty((NX, 3 * m))
         DjB_cat = np.empty((NX, 3 * m))
+        DjB = np.empty((NX, 3))
         for a in range(m):
             j = steps[a]
             f = feet_of[a]
             B_act = np.ascontiguousarray(B_d[j, :, 3 * f:3 * f + 3])
-            DjB = D[j] @ B_act
+            matmul_into(D[j], False, B_act, False, DjB)
             for i in range(NX):
                 for c in range(3):
                     B_cat[i, 3 * a + c] = B_act[i, c]
                     DjB_cat[i, 3 * a + c] = DjB[i, c]
+        DB = np.empty((NX, 3 * m))
         for k in range(n):
-            DB = D[k] @ B_cat
+            matmul_into(D[k], False, B_cat, False, DB)
             for i in range(NX):
                 for a in range(m):
                     mask = 1.0 if steps[a] <= k else 0.0
@@ -226,21 +245,22 @@ with timed_import(__name__):
                         col = 3 * a + c
                         S[k * NX + i, col] = (B_cat[i, col] + DB[i, col] - DjB_cat[i, col]) * mask
         # The cost of _solve_once, forces in body weights.
-        Ss = S * weight
-        QS = np.empty_like(Ss)
+        Ss = np.empty((n * NX, 3 * m))
+        QS = np.empty((n * NX, 3 * m))
         e0 = np.empty(n * NX)
         for k in range(n):
             for i in range(NX):
                 row = k * NX + i
                 e0[row] = free[k, i] - x_ref[k, i]
                 for col in range(3 * m):
+                    Ss[row, col] = S[row, col] * weight
                     QS[row, col] = Q[i] * Ss[row, col]
-        P[:, :] = Ss.T @ QS
+        matmul_into(Ss, True, QS, False, P)  # Ssᵀ QS
         scale = math.pow(weight / force_unit, two)
         for a in range(m):
             for c in range(3):
                 P[3 * a + c, 3 * a + c] += R[c] * scale
-        q[:] = QS.T @ e0
+        matvec_into(QS, True, e0, q)  # QSᵀ e0
         return free, S
 
 
@@ -291,6 +311,17 @@ class SRBConvexMPC(MPC):
     # -- validation ----------------------------------------------------------------------------
     @staticmethod
     def _check(problem: MPCProblem) -> int:
+        x_ref = problem.x_ref
+        if _is_finite_float(x_ref, None) and _is_finite_float(problem.x0, (NX,)) and _is_finite_float(problem.dt, None) \
+                and _is_finite_float(problem.foot_pos, None) and _is_finite_float(problem.inertia, (3, 3)):
+            # The normal case, float64 arrays (the stack's): the checks below without their
+            # conversions (a third of an update's Python time went to them).
+            n = x_ref.shape[0] if x_ref.ndim == 2 and x_ref.shape[1] == NX else -1
+            c = problem.contact
+            if (n >= 1 and problem.dt.shape == (n,) and problem.foot_pos.shape == (n, 2, 3)
+                    and type(c) is np.ndarray and c.shape == (n, 2) and float(problem.dt.min()) > 0.0
+                    and problem.mass > 0 and problem.mu > 0 and problem.fz_max > 0):
+                return n
         x_ref = np.asarray(problem.x_ref, dtype=float)
         if x_ref.ndim != 2 or x_ref.shape[1] != NX or x_ref.shape[0] < 1:
             raise InvalidInputError(f"srb_convex: x_ref must have shape (n, 12) with n >= 1, got {x_ref.shape}")
@@ -450,31 +481,29 @@ class SRBConvexMPC(MPC):
     def solve(self, problem: MPCProblem) -> MPCSolution:
         t_start = time.perf_counter()
         self._check(problem)
-        x0 = np.asarray(problem.x0, dtype=float)
-        x_ref = np.asarray(problem.x_ref, dtype=float)
+        prep = self._prepare(problem)  # the problem's arrays, once for all passes
+        x0, x_ref = prep[6], prep[7]
         # First pass: step k linearised at the midpoint of the reference (x_0 for k = 0).
-        path = np.vstack([x0, x_ref])
+        path = np.concatenate((x0[None, :], x_ref))
         lin = 0.5 * (path[:-1] + path[1:])
-        forces = states = None
+        forces = None
         ok, status = False, ""
         self.last_qp_count = 0
-        prep = self._prepare(problem)  # the problem's arrays, once for all passes
         for it in range(1 + max(self.relinearize, 0)):
             f_it, s_it, ok_it, status_it = self._pass(prep, lin[:, 0:3], lin[:, 3:6])
             self.last_qp_count += 1
             if not ok_it:
                 ok, status = False, status_it
                 break
-            forces, states, ok, status = f_it, s_it, True, status_it
-            path = np.vstack([x0, states])
-            lin_next = 0.5 * (path[:-1] + path[1:])
+            forces, ok, status = f_it, True, status_it
+            path = np.concatenate((x0[None, :], s_it))  # [x_0, predicted states]
             if it < self.relinearize:
-                lin = lin_next
+                lin = 0.5 * (path[:-1] + path[1:])
         if ok:
             self.last_linearization = (lin[:, 0:3].copy(), lin[:, 3:6].copy())
-            t_grid = problem.t0 + np.concatenate([[0.0], np.cumsum(problem.dt)[:-1]])
+            t_grid = problem.t0 + np.concatenate(([0.0], np.cumsum(prep[5])[:-1]))
             self._previous = (t_grid, forces.copy())
-            return MPCSolution(forces=forces, states=np.vstack([x0, states]), ok=True, status=status,
+            return MPCSolution(forces=forces, states=path, ok=True, status=status,
                                solve_time=time.perf_counter() - t_start)
         forces, states = self._fallback(problem, lin)
         return MPCSolution(forces=forces, states=states, ok=False,
