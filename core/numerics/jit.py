@@ -166,7 +166,14 @@ def _blas():
 _blas_gemm, _blas_gemv, _blas_dot = _blas()
 
 
-@_numba.njit(cache=True, nogil=True)
+_M = "float64[:, ::1]"
+_V = "float64[::1]"
+
+
+# One eager signature per helper: called from kernels with constant flags, numba would otherwise
+# compile one specialisation per flag value (a literal type), each costing a few tenths of a
+# second of the first import.
+@_numba.njit(f"void({_M}, boolean, {_M}, boolean, {_M})", cache=True, nogil=True)
 def matmul_into(a, ta, b, tb, out):  # pragma: no cover - compiled
     """``out = op(a) @ op(b)`` for C-contiguous float64 matrices, ``op(x) = x.T`` when its flag
     (``ta``, ``tb``) is True: numba's ``a @ b`` (``a.T`` a transposed view), the same BLAS call
@@ -198,7 +205,7 @@ def matmul_into(a, ta, b, tb, out):  # pragma: no cover - compiled
                    b.ctypes, b.shape[1], a.ctypes, a.shape[1], ab[1:].ctypes, out.ctypes, n)
 
 
-@_numba.njit(cache=True, nogil=True)
+@_numba.njit(f"void({_M}, boolean, {_V}, {_V})", cache=True, nogil=True)
 def matvec_into(a, ta, x, out):  # pragma: no cover - compiled
     """``out = op(a) @ x`` for a C-contiguous float64 matrix ``a`` (``op(a) = a.T`` when ``ta``)
     and contiguous vectors: numba's ``@`` (the same ``dgemv`` call, the same bits)."""
@@ -214,7 +221,7 @@ def matvec_into(a, ta, x, out):  # pragma: no cover - compiled
                x.ctypes, ab[1:].ctypes, out.ctypes)
 
 
-@_numba.njit(cache=True, nogil=True)
+@_numba.njit(f"float64({_V}, {_V})", cache=True, nogil=True)
 def dot(x, y):  # pragma: no cover - compiled
     """``x @ y`` of two contiguous float64 vectors: numba's ``@`` (the same ``ddot``, the same bits)."""
     r = np.empty(1)

@@ -339,6 +339,7 @@ class FlatSlipPlanner(StancePlanner):
         self._ineq_h_unit = np.concatenate(h_unit)
         self._eye = np.eye(nb.null.shape[1])
         self._sense = np.zeros(self._ineq_G.shape[0], dtype=np.intc)
+        self._upper = None  # DAQP's upper bounds (1e30: none), built at the first constrained solve
         # The constant arguments of _value_kernel, C-contiguous (copies: the values are the same),
         # and the buffers it writes (R, r, γ_p, Rf⁻¹, v*, Gv, hv, γ; reused by every solve, so a
         # planner is not to be shared between threads).
@@ -472,6 +473,14 @@ class FlatSlipPlanner(StancePlanner):
         reference = self.reference
         if getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self:
             return self._solve_reference(touchdown, command)
+        T, fallback, value, status, target = self._solve_compiled(touchdown, command)
+        return _Solution(self._kernel_buffers[7].reshape(2, self.basis.n + 1).copy(), T, value, fallback, target,
+                         status)
+
+    def _solve_compiled(self, touchdown: SagittalState, command: GaitCommand) -> tuple:
+        """:meth:`_solve`'s compiled path without its :class:`_Solution`: (T, fallback, V_S,
+        QP status, target), γ left in the last kernel buffer (what :meth:`value` needs, at every
+        evaluation of the foothold search)."""
         touchdown = self._check_state(touchdown)
         target = self.target(command)
         a0 = _passive_acc(touchdown, self.params)
@@ -491,7 +500,7 @@ class FlatSlipPlanner(StancePlanner):
             v, status = self._solve_constrained(touchdown, command, Gv, hv, v_star)
             value = _finish_into(gamma_p, self._kernel_args[14], Rf_inv, np.ascontiguousarray(v, dtype=float), R, r,
                                  gamma)
-        return _Solution(gamma.reshape(2, self.basis.n + 1).copy(), T, float(value), fallback, target, status)
+        return T, fallback, float(value), status, target
 
     def _solve_reference(self, touchdown: SagittalState, command: GaitCommand) -> _Solution:
         """:meth:`_solve` in numpy (the reference the compiled path is checked against)."""
@@ -622,7 +631,9 @@ class FlatSlipPlanner(StancePlanner):
         norms[norms == 0] = 1.0
         A = Gv / norms[:, None]
         lower = hv / norms
-        upper = np.full_like(lower, 1e30)
+        upper = self._upper
+        if upper is None or upper.shape != lower.shape:
+            upper = self._upper = np.full_like(lower, 1e30)  # read-only for DAQP: kept
         v_opt, _, exitflag, _ = daqp.solve(self._eye, -v_star, A, upper, lower, self._sense)
         if exitflag != 1:
             reason = {-1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit",
@@ -637,7 +648,10 @@ class FlatSlipPlanner(StancePlanner):
     # -- public API ---------------------------------------------------------------------
     def value(self, touchdown: SagittalState, command: GaitCommand) -> float:
         """V_S of the plan from ``touchdown`` (``inf`` when the QP is infeasible)."""
+        reference = self.reference
         try:
+            if getattr(reference, "__func__", None) is FlatSlipPlanner.reference and reference.__self__ is self:
+                return self._solve_compiled(touchdown, command)[2]
             return self._solve(touchdown, command).value
         except SolverError:
             return float("inf")
@@ -684,14 +698,17 @@ class FlatSlipPlanner(StancePlanner):
         return pos, vel, acc
 
     def evaluate(self, plan: StancePlan, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        coeffs = np.asarray(plan.coefficients, dtype=float)
+        coeffs = plan.coefficients
+        if not (type(coeffs) is np.ndarray and coeffs.dtype == np.float64 and coeffs.flags.c_contiguous):
+            coeffs = np.ascontiguousarray(coeffs, dtype=float)
         if coeffs.shape != (2, self.basis.n + 1):
             raise InvalidInputError(
                 f"flat_slip: plan.coefficients must have shape (2, {self.basis.n + 1}) (Bernstein coefficients "
                 f"of x and z from this planner's degree {self.basis.n}), got {coeffs.shape}"
             )
-        pos, vel, acc = self._eval(coeffs, plan.duration, [t])
-        return pos[0], vel[0], acc[0]
+        # _eval at one time, without its conversions (the MPC references ask at every node).
+        out = _eval_kernel(coeffs, float(plan.duration), np.array((float(t),)), *self._eval_args)
+        return out[0, 0], out[1, 0], out[2, 0]
 
 
 def _qr_reduced(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

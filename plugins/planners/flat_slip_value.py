@@ -96,9 +96,12 @@ def check_foothold_query(state: CentroidalState, command: GaitCommand, foot: int
         raise InvalidInputError(f"{owner}: command must be a GaitCommand, got {type(command).__name__}")
     if foot not in (0, 1):
         raise InvalidInputError(f"{owner}: foot must be 0 (left) or 1 (right), got {foot!r}")
-    check_shape("state.com_pos", state.com_pos, (3,), owner)
-    check_shape("state.com_vel", state.com_vel, (3,), owner)
-    check_shape("state.foot_pos", state.foot_pos, (2, 3), owner)
+    for name, value, shape in (("state.com_pos", state.com_pos, (3,)), ("state.com_vel", state.com_vel, (3,)),
+                               ("state.foot_pos", state.foot_pos, (2, 3))):
+        # check_shape's checks, without its conversion for the normal case (float64 arrays).
+        if not (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape
+                and math.isfinite(value.sum())):
+            check_shape(name, value, shape, owner)
 
 
 def predict_flight(
