@@ -124,6 +124,31 @@ def test_compiled_plan_evaluation_equals_the_numpy_reference(degree):
                 np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("degree", [9, 6])
+def test_evaluate_many_gives_the_bits_of_evaluate_at_each_time(degree):
+    """build_problem samples a predicted stance's nodes in one evaluate_many call: each row must
+    be what evaluate() gives at that time alone (a many-row BLAS product would not be)."""
+    planner = FlatSlipPlanner(degree=degree)
+    rng = np.random.default_rng(11)
+    command = GaitCommand(0.6, 0.41)
+    n_plans = 0
+    for td in _touchdowns(planner, command, rng, 30):
+        try:
+            plan = planner.plan(td, command)
+        except SolverError:
+            continue
+        n_plans += 1
+        T = plan.duration
+        times = np.concatenate([[-0.01, 0.0, T, T + 0.02], rng.uniform(0.0, T, 17)])
+        many = planner.evaluate_many(plan, times)
+        for j, t in enumerate(times):
+            for a, b in zip(planner.evaluate(plan, float(t)), many):
+                np.testing.assert_array_equal(a, b[j])
+            for a, b in zip(planner._eval_reference(plan.coefficients, T, [t]), many):
+                np.testing.assert_array_equal(a[0], b[j])
+    assert n_plans > 10
+
+
 def _references_numpy(stack, state, command, segs, seg_of, t_nodes):
     """The per-node MPC references of LocomotionStack.build_problem as they were written with
     numpy 3-vectors (the reference of the float version)."""

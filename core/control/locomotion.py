@@ -1097,19 +1097,41 @@ class LocomotionStack:
         lat = command.lateral_speed
         y_ref = self._y_ref
         t_state = state.t
-        for k, t in enumerate(t_nodes.tolist()):
-            s = segs[seg_of[k]]
-            if s.foot is not None:
+        t_list = t_nodes.tolist()
+        # A planner with evaluate_many (flat_slip: the bits of evaluate at each time) samples
+        # each predicted stance's nodes in one call; any other is asked node by node.
+        many = getattr(self.stance_planner, "evaluate_many", None)
+        sampled: dict[int, tuple[list, list, int]] = {}
+        if many is not None:
+            for i in set(seg_of):
+                s = segs[i]
+                if s.foot is None:
+                    continue
+                ks = [k for k in range(n) if seg_of[k] == i]
                 try:
-                    pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
+                    pos2, vel2, _ = many(s.plan, [t_list[k] - s.t_td for k in ks])
                 except Exception as exc:
                     raise _plugin_exception("stance_planner", exc) from exc
-                pos2 = checked_array("stance_planner", "evaluate() position", pos2, (2,))
-                vel2 = checked_array("stance_planner", "evaluate() velocity", vel2, (2,))
-                a, z = pos2.tolist()
+                pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (len(ks), 2))
+                vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (len(ks), 2))
+                sampled[i] = (pos2.tolist(), vel2.tolist(), ks[0])
+        for k, t in enumerate(t_list):
+            s = segs[seg_of[k]]
+            if s.foot is not None:
+                if many is not None:
+                    pos_rows, vel_rows, k0 = sampled[seg_of[k]]
+                    (a, z), (va, vz) = pos_rows[k - k0], vel_rows[k - k0]
+                else:
+                    try:
+                        pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
+                    except Exception as exc:
+                        raise _plugin_exception("stance_planner", exc) from exc
+                    pos2 = checked_array("stance_planner", "evaluate() position", pos2, (2,))
+                    vel2 = checked_array("stance_planner", "evaluate() velocity", vel2, (2,))
+                    (a, z), (va, vz) = pos2.tolist(), vel2.tolist()
                 f0, f1, f2 = s.foot_pos.tolist()
                 p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
-                a, z = vel2.tolist()
+                a, z = va, vz
                 v0, v1, v2 = a * e0 + 0.0, a * e1 + 0.0, a * e2 + z
                 contact[k, s.foot] = True
                 foot_pos[k, s.foot] = s.foot_pos

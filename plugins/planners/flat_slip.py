@@ -682,7 +682,7 @@ class FlatSlipPlanner(StancePlanner):
         :meth:`_eval_reference`."""
         out = _eval_kernel(np.ascontiguousarray(gamma, dtype=float), float(T),
                            np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1)),
-                           *self._eval_args)
+                           *self._eval_args, False)
         return out[0], out[1], out[2]
 
     def _eval_reference(self, gamma: np.ndarray, T: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -698,6 +698,14 @@ class FlatSlipPlanner(StancePlanner):
         return pos, vel, acc
 
     def evaluate(self, plan: StancePlan, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pos, vel, acc = self.evaluate_many(plan, (float(t),))
+        return pos[0], vel[0], acc[0]
+
+    def evaluate_many(self, plan: StancePlan, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`evaluate` at each of ``times`` (k,), s, in one call: positions, velocities and
+        accelerations (k, 2) each, row j the bits of ``evaluate(plan, times[j])`` (each time is
+        evaluated as its own one-row product). The MPC references ask for every node of a
+        predicted stance at once (:meth:`LocomotionStack.build_problem`)."""
         coeffs = plan.coefficients
         if not (type(coeffs) is np.ndarray and coeffs.dtype == np.float64 and coeffs.flags.c_contiguous):
             coeffs = np.ascontiguousarray(coeffs, dtype=float)
@@ -706,9 +714,9 @@ class FlatSlipPlanner(StancePlanner):
                 f"flat_slip: plan.coefficients must have shape (2, {self.basis.n + 1}) (Bernstein coefficients "
                 f"of x and z from this planner's degree {self.basis.n}), got {coeffs.shape}"
             )
-        # _eval at one time, without its conversions (the MPC references ask at every node).
-        out = _eval_kernel(coeffs, float(plan.duration), np.array((float(t),)), *self._eval_args)
-        return out[0, 0], out[1, 0], out[2, 0]
+        out = _eval_kernel(coeffs, float(plan.duration), np.array(times, dtype=float).reshape(-1), *self._eval_args,
+                           True)
+        return out[0], out[1], out[2]
 
 
 def _qr_reduced(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -747,12 +755,14 @@ _F2 = "float64[:, ::1]"
 
 with timed_import(__name__):
 
-    @compiled(f"float64[:, :, ::1]({_F2}, float64, {_F1}, {_F1}, {_F1}, {_F1}, {_F2}, {_F2}, float64)")
-    def _eval_kernel(gamma, T, t, binom0, binom1, binom2, d1, d2, two):  # pragma: no cover - compiled
+    @compiled(f"float64[:, :, ::1]({_F2}, float64, {_F1}, {_F1}, {_F1}, {_F1}, {_F2}, {_F2}, float64, boolean)")
+    def _eval_kernel(gamma, T, t, binom0, binom1, binom2, d1, d2, two, per_row):  # pragma: no cover - compiled
         """FlatSlipPlanner._eval_reference: (3, k, 2) = positions, velocities, accelerations at
         ``t`` (k,) of the plan ``gamma`` (2, n+1) of duration ``T``. The Bernstein terms as in
         :func:`bernstein` ((C(n, i) s^i) (1 - s)^(n-i), libm's pow), the products through BLAS
-        in numpy's layouts (γᵀ is a transposed view), T**2 through libm's pow."""
+        in numpy's layouts (γᵀ is a transposed view), T**2 through libm's pow. ``per_row``: each
+        time as its own one-row product (BLAS's vector calls, as numpy makes them for one time:
+        the bits of ``_eval_reference`` at each time alone, which a (k, ·) product does not give)."""
         k = t.shape[0]
         n = binom0.shape[0] - 1
         s = np.empty(k)
@@ -770,17 +780,38 @@ with timed_import(__name__):
                 b1[j, i] = binom1[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 1 - i))
             for i in range(n - 1):
                 b2[j, i] = binom2[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 2 - i))
-        # γᵀ as the transposed operand: numba's ``b0 @ gamma.T``, the same dgemm call (jit.matmul_into).
         out = np.empty((3, k, 2))
-        matmul_into(b0, False, gamma, True, out[0])
-        b1d = np.empty((k, n + 1))
-        matmul_into(b1, False, d1, False, b1d)
         vel = np.empty((k, 2))
-        matmul_into(b1d, False, gamma, True, vel)
-        b2d = np.empty((k, n + 1))
-        matmul_into(b2, False, d2, False, b2d)
         acc = np.empty((k, 2))
-        matmul_into(b2d, False, gamma, True, acc)
+        rows = k if per_row else 1
+        m = 1 if per_row else k
+        r0 = np.empty((m, n + 1))
+        r1 = np.empty((m, n))
+        r2 = np.empty((m, n - 1))
+        b1d = np.empty((m, n + 1))
+        b2d = np.empty((m, n + 1))
+        o0 = np.empty((m, 2))
+        o1 = np.empty((m, 2))
+        o2 = np.empty((m, 2))
+        for q in range(rows):
+            for j in range(m):
+                for i in range(n + 1):
+                    r0[j, i] = b0[q + j, i]
+                for i in range(n):
+                    r1[j, i] = b1[q + j, i]
+                for i in range(n - 1):
+                    r2[j, i] = b2[q + j, i]
+            # γᵀ as the transposed operand: numba's ``b0 @ gamma.T``, the same BLAS call (jit.matmul_into).
+            matmul_into(r0, False, gamma, True, o0)
+            matmul_into(r1, False, d1, False, b1d)
+            matmul_into(b1d, False, gamma, True, o1)
+            matmul_into(r2, False, d2, False, b2d)
+            matmul_into(b2d, False, gamma, True, o2)
+            for j in range(m):
+                for c in range(2):
+                    out[0, q + j, c] = o0[j, c]
+                    vel[q + j, c] = o1[j, c]
+                    acc[q + j, c] = o2[j, c]
         T2 = math.pow(T, two)
         # Explicit loops rather than array expressions: the same operations, less to compile.
         for j in range(k):
