@@ -150,7 +150,10 @@ def _blas():
     calls numba's ``@`` makes: scipy's OpenBLAS, the routines numpy's ``@`` calls too). Why not
     ``@`` itself: its generic typing, checks and copies cost about a second of the first
     compilation per operand layout (the planner and MPC kernels took 30 s to compile with it),
-    and the bare calls give the same bits (:func:`matmul_into`)."""
+    and the bare calls give the same bits (:func:`matmul_into`).
+
+    A cached kernel embeds the helpers below that it calls, and numba's cache checks only the
+    kernel's own source file: after editing them, delete the callers' ``__pycache__`` caches."""
     from numba import types
     from numba.np.linalg import ensure_blas
 
