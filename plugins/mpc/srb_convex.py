@@ -222,45 +222,69 @@ with timed_import(__name__):
         S = np.zeros((n * NX, 3 * m))
         if m == 0:
             return free, S
-        # Block (k, a) of S: (I + D_k − D_j(a)) B_a for j(a) <= k.
-        B_cat = np.empty((NX, 3 * m))
-        DjB_cat = np.empty((NX, 3 * m))
-        DjB = np.empty((NX, 3))
+        # From here on the kernel exploits the structure of the condensed prediction and is no
+        # longer bit-identical to condense() and the numpy assembly (decision, issue 15: the
+        # blockwise sums below cost several times less than the dense BLAS products they replace,
+        # and change only the summation order, the last bits; tests/test_fast_paths_planning.py
+        # bounds S, P and q against the numpy reference at 1e-12 relative, the solved forces at
+        # 1e-9). The structure: D_k = Σ (A_d,i − I) = Σ A_i h_i is zero outside rows 0-5, columns
+        # 6-11 (A_c's only nonzeros), so block (k, a) of S, (I + D_k − D_j(a)) B_a, has rows 6-11
+        # equal to B_a's for every k >= j(a) (and is zero for k < j(a)); and since the stance
+        # blocks come in step order (np.nonzero on the contact table), the block columns
+        # active at step k are a prefix of them.
         for a in range(m):
             j = steps[a]
             f = feet_of[a]
-            B_act = np.ascontiguousarray(B_d[j, :, 3 * f:3 * f + 3])
-            matmul_into(D[j], False, B_act, False, DjB)
-            for i in range(NX):
-                for c in range(3):
-                    B_cat[i, 3 * a + c] = B_act[i, c]
-                    DjB_cat[i, 3 * a + c] = DjB[i, c]
-        DB = np.empty((NX, 3 * m))
-        for k in range(n):
-            matmul_into(D[k], False, B_cat, False, DB)
-            for i in range(NX):
-                for a in range(m):
-                    mask = 1.0 if steps[a] <= k else 0.0
-                    for c in range(3):
-                        col = 3 * a + c
-                        S[k * NX + i, col] = (B_cat[i, col] + DB[i, col] - DjB_cat[i, col]) * mask
-        # The cost of _solve_once, forces in body weights.
-        Ss = np.empty((n * NX, 3 * m))
-        QS = np.empty((n * NX, 3 * m))
+            for c in range(3):
+                col = 3 * a + c
+                djb = np.empty(6)
+                for i in range(6):
+                    acc = 0.0
+                    for ll in range(6, NX):
+                        acc += D[j, i, ll] * B_d[j, ll, 3 * f + c]
+                    djb[i] = acc
+                for k in range(j, n):
+                    for i in range(6):
+                        acc = 0.0
+                        for ll in range(6, NX):
+                            acc += D[k, i, ll] * B_d[j, ll, 3 * f + c]
+                        S[k * NX + i, col] = B_d[j, i, 3 * f + c] + acc - djb[i]
+                    for i in range(6, NX):
+                        S[k * NX + i, col] = B_d[j, i, 3 * f + c]
+        # The cost of _solve_once, forces in body weights: P = Ssᵀ Q Ss + R, q = (Q Ss)ᵀ e0 with
+        # Ss = S m g, summed only over the rows where both columns' blocks are nonzero
+        # (k >= j of the later block), rows 6-11 of a column once, times their count.
+        w2 = weight * weight
         e0 = np.empty(n * NX)
         for k in range(n):
             for i in range(NX):
-                row = k * NX + i
-                e0[row] = free[k, i] - x_ref[k, i]
-                for col in range(3 * m):
-                    Ss[row, col] = S[row, col] * weight
-                    QS[row, col] = Q[i] * Ss[row, col]
-        matmul_into(Ss, True, QS, False, P)  # Ssᵀ QS
+                e0[k * NX + i] = free[k, i] - x_ref[k, i]
+        for r in range(3 * m):
+            kr = steps[r // 3]
+            for c in range(r + 1):
+                acc = 0.0
+                for k in range(kr, n):
+                    base = k * NX
+                    for i in range(6):
+                        acc += Q[i] * S[base + i, r] * S[base + i, c]
+                bot = 0.0
+                base = kr * NX
+                for i in range(6, NX):
+                    bot += Q[i] * S[base + i, r] * S[base + i, c]
+                v = (acc + bot * (n - kr)) * w2
+                P[r, c] = v
+                P[c, r] = v
+            kq = kr
+            accq = 0.0
+            for k in range(kq, n):
+                base = k * NX
+                for i in range(NX):
+                    accq += Q[i] * S[base + i, r] * e0[base + i]
+            q[r] = accq * weight
         scale = math.pow(weight / force_unit, two)
         for a in range(m):
             for c in range(3):
                 P[3 * a + c, 3 * a + c] += R[c] * scale
-        matvec_into(QS, True, e0, q)  # QSᵀ e0
         return free, S
 
 
