@@ -58,7 +58,7 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
-from flatslip.core.numerics.jit import compiled, matmul_into, matvec_into, timed_import
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.qp import DenseQP, available_solvers
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
@@ -91,20 +91,56 @@ def _is_finite_float(a, shape) -> bool:
 # -- compiled condensing and QP assembly ---------------------------------------------------------
 # One MPC update is three condense + assemble passes of ~40 numpy calls on arrays of 3-18 rows
 # each: the interpreter, not the arithmetic, was the cost. _condense_kernel does what
-# linearize, discretize, SRBConvexMPC.condense and the cost assembly of _solve_once do, operation
-# for operation: element-wise IEEE operations in the same order (no fastmath), the batched
-# products of numpy as per-step products through BLAS (numba's ``@`` calls the dgemm/dgemv of
-# scipy's OpenBLAS, the same routines numpy calls, with the operands in the same layout), dt**2
-# as numpy's square (dt * dt), Python's ``**`` through libm's pow, and the terms of rotation_zyx
-# and euler_rate_inverse from libm's cos and sin (numpy's float64 cos and sin gave the same bits
-# on 400,000 angles here). tests/test_fast_paths_planning.py checks the bits against condense()
-# and the numpy assembly, which stay as the reference.
+# linearize, discretize, SRBConvexMPC.condense and the cost assembly of _solve_once do, with
+# the element-wise IEEE operations of numpy (no fastmath; dt**2 as numpy's square, dt * dt;
+# Python's ``**`` through libm's pow; rotation_zyx and euler_rate_inverse from libm's cos and
+# sin), but NOT bit for bit (decision, issue 15): the matrix products are plain loops that
+# skip the structural zeros of the SRB model (A_c and the sums D_k of its steps are nonzero
+# only in rows 0-5, columns 6-11; S is block lower-triangular and its rows 6-11 repeat B_a),
+# where numpy calls BLAS on the dense arrays. The products' summation order differs, so the
+# last bits do; the pass costs 43 µs against 160 µs with the dense BLAS calls (most of which
+# was per-call overhead on 3 x 3 and 12 x 12 operands, and the (3m x 12n)(12n x 3m) product
+# P = Ssᵀ Q Ss). tests/test_fast_paths_planning.py checks free, S, P and q against condense()
+# and the numpy assembly, which stay as the reference, to 1e-12 relative (measured: below
+# 1e-15) and the solved forces and states to 1e-9 (measured: below 3e-13).
 _F1 = "float64[::1]"
 _F2 = "float64[:, ::1]"
 _F3 = "float64[:, :, ::1]"
 _I1 = "int64[::1]"
 
 with timed_import(__name__):
+
+    @compiled(f"void({_F2}, boolean, {_F2}, {_F2})")
+    def _mul3(a, tb, b, out):  # pragma: no cover - compiled
+        """out = a op(b) for 3 x 3 matrices (op(b) = bᵀ when ``tb``), plain loops: a BLAS
+        call's overhead is most of the cost at this size."""
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for ll in range(3):
+                    acc += a[i, ll] * (b[j, ll] if tb else b[ll, j])
+                out[i, j] = acc
+
+    @compiled(f"float64({_F2}, int64, {_F2}, int64)")
+    def _dot_top(a, i, b, j):  # pragma: no cover - compiled
+        """(a b)[i, j] for 12 x 12 ``a`` of the SRB structure (nonzero only in rows 0-5,
+        columns 6-11: A_c and the D_k sums of its steps) and 12-row ``b``."""
+        if i >= 6:
+            return 0.0
+        acc = 0.0
+        for ll in range(6, NX):
+            acc += a[i, ll] * b[ll, j]
+        return acc
+
+    @compiled(f"float64({_F2}, int64, {_F1})")
+    def _dot_top_vec(a, i, x):  # pragma: no cover - compiled
+        """(a x)[i] for 12 x 12 ``a`` of the structure of :func:`_dot_top`."""
+        if i >= 6:
+            return 0.0
+        acc = 0.0
+        for ll in range(6, NX):
+            acc += a[i, ll] * x[ll]
+        return acc
 
     @compiled(f"Tuple(({_F2}, {_F2}))({_F2}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
               f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1})")
@@ -156,8 +192,8 @@ with timed_import(__name__):
             Rk[2, 0] = -sp
             Rk[2, 1] = cp * sr
             Rk[2, 2] = cp * cr
-            matmul_into(Rk, False, inertia_inv, False, RI)
-            matmul_into(RI, False, Rk, True, iw_inv)  # (R I⁻¹) Rᵀ
+            _mul3(Rk, False, inertia_inv, RI)
+            _mul3(RI, True, Rk, iw_inv)  # (R I⁻¹) Rᵀ
             sk = np.zeros((3, 3))
             for foot in range(2):
                 lx = feet[k, foot, 0] - lin_pos[k, 0]
@@ -169,7 +205,7 @@ with timed_import(__name__):
                 sk[1, 2] = -lx
                 sk[2, 0] = -ly
                 sk[2, 1] = lx
-                matmul_into(iw_inv, False, sk, False, blk)
+                _mul3(iw_inv, False, sk, blk)
                 for i in range(3):
                     for j in range(3):
                         B[k, 6 + i, 3 * foot + j] = blk[i, j]
@@ -190,11 +226,14 @@ with timed_import(__name__):
             for i in range(NX):
                 for j in range(NX):
                     A_d[k, i, j] = (1.0 if i == j else 0.0) + A[k, i, j] * h
-            matmul_into(A[k], False, B[k], False, AB)
+            for i in range(NX):
+                for j in range(6):
+                    AB[i, j] = _dot_top(A[k], i, B[k], j)
             for i in range(NX):
                 for j in range(6):
                     B_d[k, i, j] = B[k, i, j] * h + AB[i, j] * hh
-            matvec_into(A[k], False, g_c, Ag)
+            for i in range(NX):
+                Ag[i] = _dot_top_vec(A[k], i, g_c)
             for i in range(NX):
                 g_d[k, i] = g_c[i] * h + Ag[i] * hh
         # condense: D_k = Σ_{i<=k} (A_d,i − I), free = x0 + D x0 + G + D G − Σ D g_d
@@ -209,14 +248,16 @@ with timed_import(__name__):
                     d = A_d[k, i, j] - (1.0 if i == j else 0.0)
                     D[k, i, j] = d if k == 0 else D[k - 1, i, j] + d
                 G[k, i] = g_d[k, i] if k == 0 else G[k - 1, i] + g_d[k, i]
-            matvec_into(D[k], False, g_d[k], Dg)
+            for i in range(NX):
+                Dg[i] = _dot_top_vec(D[k], i, g_d[k])
             for i in range(NX):
                 DG[k, i] = Dg[i] if k == 0 else DG[k - 1, i] + Dg[i]
         Dx = np.empty(NX)
         DGk = np.empty(NX)
         for k in range(n):
-            matvec_into(D[k], False, x0, Dx)
-            matvec_into(D[k], False, G[k], DGk)
+            for i in range(NX):
+                Dx[i] = _dot_top_vec(D[k], i, x0)
+                DGk[i] = _dot_top_vec(D[k], i, G[k])
             for i in range(NX):
                 free[k, i] = x0[i] + Dx[i] + G[k, i] + DGk[i] - DG[k, i]
         S = np.zeros((n * NX, 3 * m))
