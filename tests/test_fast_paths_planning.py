@@ -78,30 +78,58 @@ def mpc_problems():
     return record_problems(1.0)
 
 
-def test_compiled_mpc_pass_equals_the_numpy_reference(mpc_problems):
-    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+def _close(a, b, rtol):
+    """a equals b within rtol relative to b's largest entry (the products' summation order
+    differs, so entries near zero differ by rtol times the matrix's scale, not their own)."""
+    assert a.shape == b.shape
+    scale = max(float(np.abs(b).max()), 1e-300)
+    err = float(np.abs(a - b).max()) / scale
+    assert err <= rtol, f"relative error {err:.3g} > {rtol:.0e}"
+
+
+def test_compiled_mpc_pass_matches_the_numpy_reference(mpc_problems):
+    """_condense_kernel sums the structurally nonzero terms only (srb_convex's comment on it):
+    free, S and the QP's P and q within 1e-12 of condense() and the numpy assembly, the solved
+    forces and predicted states within 1e-9, the QP status the same."""
+    from flatslip.plugins.mpc.srb_convex import _GRAVITY, SRBConvexMPC, _condense_kernel
 
     fast, ref = SRBConvexMPC(), SRBConvexMPC()
     rng = np.random.default_rng(3)
     assert len(mpc_problems) > 20
+    n_stance = 0
     for problem in mpc_problems:
         path = np.vstack([problem.x0, problem.x_ref])
         lin = 0.5 * (path[:-1] + path[1:])
         lin[:, 0:3] += 0.05 * rng.standard_normal(lin[:, 0:3].shape)
         lin[:, 3:6] += 0.02 * rng.standard_normal(lin[:, 3:6].shape)
-        for a, b in zip(fast._solve_once(problem, lin[:, 0:3], lin[:, 3:6]),
-                        ref._solve_once_reference(problem, lin[:, 0:3], lin[:, 3:6])):
-            if isinstance(a, np.ndarray):
-                np.testing.assert_array_equal(a, b)
-            else:
-                assert a == b
+        le, lp = np.ascontiguousarray(lin[:, 0:3]), np.ascontiguousarray(lin[:, 3:6])
+        _, n, steps, _, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, weight = fast._prepare(problem)
+        m = steps.shape[0]
+        if m:
+            n_stance += 1
+            P, q = np.empty((3 * m, 3 * m)), np.empty(3 * m)
+            free, S = _condense_kernel(le, lp, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, _GRAVITY,
+                                       fast._Q, fast._R, weight, fast.force_unit, 2.0, P, q)
+            free_r, S_r, _ = ref.condense(problem, le, lp)
+            Ss = S_r * weight
+            QS = np.tile(ref.Q, n)[:, None] * Ss
+            P_r = Ss.T @ QS + np.diag(np.tile(ref.R, m) * (weight / ref.force_unit) ** 2)
+            q_r = QS.T @ (free_r - x_ref).reshape(-1)
+            for a, b in ((free, free_r), (S, S_r), (P, P_r), (q, q_r)):
+                _close(a, b, 1e-12)
+            np.testing.assert_array_equal(P, P.T)
+        a, b = fast._solve_once(problem, le, lp), ref._solve_once_reference(problem, le, lp)
+        _close(a[0], b[0], 1e-9)
+        _close(a[1], b[1], 1e-9)
+        assert a[2:] == b[2:]
         # The whole update (three passes) against one made of reference passes.
         ref._pass = lambda prep, lin_euler, lin_pos: ref._solve_once_reference(prep[0], lin_euler, lin_pos)
         sa, sb = fast.solve(problem), ref.solve(problem)
         del ref._pass
-        np.testing.assert_array_equal(sa.forces, sb.forces)
-        np.testing.assert_array_equal(sa.states, sb.states)
+        _close(sa.forces, sb.forces, 1e-9)
+        _close(sa.states, sb.states, 1e-9)
         assert (sa.ok, sa.status) == (sb.ok, sb.status)
+    assert n_stance > 10
 
 
 @pytest.mark.parametrize("degree", [9, 6])
