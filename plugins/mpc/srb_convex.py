@@ -98,7 +98,7 @@ def _is_finite_float(a, shape) -> bool:
 # skip the structural zeros of the SRB model (A_c and the sums D_k of its steps are nonzero
 # only in rows 0-5, columns 6-11; S is block lower-triangular and its rows 6-11 repeat B_a),
 # where numpy calls BLAS on the dense arrays. The products' summation order differs, so the
-# last bits do; the pass costs 43 µs against 160 µs with the dense BLAS calls (most of which
+# last bits do; the pass costs 41 µs against 77 µs with the dense BLAS calls (most of which
 # was per-call overhead on 3 x 3 and 12 x 12 operands, and the (3m x 12n)(12n x 3m) product
 # P = Ssᵀ Q Ss). tests/test_fast_paths_planning.py checks free, S, P and q against condense()
 # and the numpy assembly, which stay as the reference, to 1e-12 relative (measured: below
