@@ -8,7 +8,8 @@ MPC problem the stack built, in stance and in flight, on the event-aligned 0.4 s
   re-linearisations about the previous solution's predicted path);
 * ``single_pass``: the same with ``relinearize=0`` (one QP);
 * ``condense``: the numpy condensing alone (:meth:`SRBConvexMPC.condense`: linearise, discretise,
-  build S; an update runs the compiled equivalent, with the QP cost assembly, in each pass);
+  build S; an update runs a compiled kernel that skips S's structural zeros, with the QP cost
+  assembly, in each pass: the same matrices to 1e-12 relative, not the same bits);
 * ``qp_solve``: DAQP's own solve time inside an update (from :class:`flatslip.core.numerics.qp.QPResult`).
 
 Run with ``python -m flatslip.core.benchmark.mpc`` (one core; pin it with ``taskset -c 0``).
