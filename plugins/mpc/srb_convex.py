@@ -270,15 +270,13 @@ with timed_import(__name__):
         # bounds S, P and q against the numpy reference at 1e-12 relative, the solved forces at
         # 1e-9). The structure: D_k = Σ (A_d,i − I) = Σ A_i h_i is zero outside rows 0-5, columns
         # 6-11 (A_c's only nonzeros), so block (k, a) of S, (I + D_k − D_j(a)) B_a, has rows 6-11
-        # equal to B_a's for every k >= j(a) (and is zero for k < j(a)); and since the stance
-        # blocks come in step order (np.nonzero on the contact table), the block columns
-        # active at step k are a prefix of them.
+        # equal to B_a's for every k >= j(a) (and is zero for k < j(a)).
+        djb = np.empty(6)
         for a in range(m):
             j = steps[a]
             f = feet_of[a]
             for c in range(3):
                 col = 3 * a + c
-                djb = np.empty(6)
                 for i in range(6):
                     acc = 0.0
                     for ll in range(6, NX):
@@ -303,21 +301,21 @@ with timed_import(__name__):
         for r in range(3 * m):
             kr = steps[r // 3]
             for c in range(r + 1):
+                kk = max(kr, steps[c // 3])  # the first step where both blocks are nonzero
                 acc = 0.0
-                for k in range(kr, n):
+                for k in range(kk, n):
                     base = k * NX
                     for i in range(6):
                         acc += Q[i] * S[base + i, r] * S[base + i, c]
                 bot = 0.0
-                base = kr * NX
+                base = kk * NX
                 for i in range(6, NX):
                     bot += Q[i] * S[base + i, r] * S[base + i, c]
-                v = (acc + bot * (n - kr)) * w2
+                v = (acc + bot * (n - kk)) * w2
                 P[r, c] = v
                 P[c, r] = v
-            kq = kr
             accq = 0.0
-            for k in range(kq, n):
+            for k in range(kr, n):
                 base = k * NX
                 for i in range(NX):
                     accq += Q[i] * S[base + i, r] * e0[base + i]
