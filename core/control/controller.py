@@ -237,6 +237,10 @@ class RunningController:
         swing: Swing-leg shaping parameters.
     """
 
+    #: :meth:`_feedforward`'s last (speed, bias); a class default, so that a subclass that sets up only
+    #: ``speed_adaptation`` (as the envelope tests' probe does) can call :meth:`_bias`.
+    _ff_last: tuple[float, float] | None = None
+
     def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
                  swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None,
                  extension_release: ExtensionRelease | None = None):
