@@ -135,6 +135,20 @@ class StancePlanner(Component):
             sagittal plane, each shape (2,) as (x, z).
         """
 
+    def evaluate_many(self, plan: StancePlan, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`evaluate` at each of ``times`` (k,), s since touchdown, in one call.
+
+        The MPC's references ask for every node of a predicted stance at once
+        (:meth:`~flatslip.core.control.locomotion.LocomotionStack.build_problem`). The default
+        calls :meth:`evaluate` per time; a planner may do it faster, with row j equal to
+        ``evaluate(plan, times[j])`` (the conformance kit checks it).
+
+        Returns:
+            (positions, velocities, accelerations), each shape (k, 2) as (x, z).
+        """
+        rows = [self.evaluate(plan, float(t)) for t in times]
+        return tuple(np.array([row[i] for row in rows], dtype=float).reshape(len(rows), -1) for i in range(3))
+
 
 class FootholdPlanner(Component):
     """Chooses where the next stance foot lands."""

@@ -175,6 +175,15 @@ class MillisecondStancePlanner(FlatSlipPlanner):
         return 1e3 * super().nominal_stance_time(command)
 
 
+class ShiftedBatchPlanner(FlatSlipPlanner):
+    """Samples a batch of times 1 mm off what evaluate() gives at the same times (flat_slip's
+    evaluate() is evaluate_many() at one time, so only batches are shifted)."""
+
+    def evaluate_many(self, plan, times):
+        pos, vel, acc = super().evaluate_many(plan, times)
+        return (pos + 1e-3 if len(pos) > 1 else pos), vel, acc
+
+
 class PositionalOnlyFootholds(RaibertPlanner):
     """foothold() without the keywords the stack passes in stance."""
 
@@ -240,6 +249,7 @@ class StaleDeviation(RaibertPlanner):
     (UncheckedPlanner, {"check_foothold_bad_input"}),
     (ForcePerKgPlanner, {"check_plan_force_is_slip_dynamics"}),
     (MillisecondStancePlanner, {"check_stance_planner_declares_its_template"}),
+    (ShiftedBatchPlanner, {"check_evaluate_many_matches_evaluate"}),
     (PositionalOnlyFootholds, {"check_foothold_accepts_the_stance_keywords"}),
     (SwingForceMPC, {"check_mpc_swing_forces_zero", "check_mpc_prediction_is_physical"}),
     (InflatedForceMPC, {"check_mpc_prediction_is_physical"}),

@@ -177,6 +177,28 @@ def test_evaluate_many_gives_the_bits_of_evaluate_at_each_time(degree):
     assert n_plans > 10
 
 
+def test_the_interface_default_evaluate_many_stacks_evaluate():
+    """StancePlanner.evaluate_many's default (for planners without their own) is evaluate() at
+    each time, stacked into (k, 2) rows."""
+    from flatslip.core.interfaces import StancePlanner
+
+    planner = FlatSlipPlanner()
+    command = GaitCommand(0.6, 0.41)
+    plans = []
+    for td in _touchdowns(planner, command, np.random.default_rng(3), 10):
+        try:
+            plans.append(planner.plan(td, command))
+        except SolverError:
+            continue
+    plan = plans[0]
+    times = [-0.01, 0.0, 0.05, plan.duration, plan.duration + 0.01]
+    rows = StancePlanner.evaluate_many(planner, plan, times)
+    assert len(rows) == 3
+    for i, got in enumerate(rows):
+        assert got.shape == (len(times), 2)
+        np.testing.assert_array_equal(got, np.array([planner.evaluate(plan, t)[i] for t in times]))
+
+
 def _references_numpy(stack, state, command, segs, seg_of, t_nodes):
     """The per-node MPC references of LocomotionStack.build_problem as they were written with
     numpy 3-vectors (the reference of the float version)."""

@@ -1180,6 +1180,24 @@ def check_evaluate_matches_samples(ctx: CheckContext) -> None:
 
 
 @_check("stance_planner")
+def check_evaluate_many_matches_evaluate(ctx: CheckContext) -> None:
+    """evaluate_many() is evaluate() at each time: (k, 2) rows, row j evaluate(times[j]) (the
+    MPC's references sample a predicted stance with it)."""
+    planner = _new(ctx)
+    for label, _, plan in _plans(ctx, planner):
+        times = [-0.05, *np.linspace(0.0, plan.duration, 5).tolist(), plan.duration + 0.05]
+        many = ctx.call("evaluate_many()", planner.evaluate_many, plan, times)
+        ctx.expect(isinstance(many, tuple) and len(many) == 3,
+                   f"evaluate_many() must return (positions, velocities, accelerations), got {type(many).__name__}")
+        for rows, what, i in zip(many, ("positions", "velocities", "accelerations"), range(3)):
+            _array(ctx, f"evaluate_many() {what}", "value", rows, (len(times), 2))
+            one = np.array([planner.evaluate(plan, t)[i] for t in times], dtype=float)
+            ctx.expect(np.allclose(rows, one, atol=1e-12, rtol=1e-12),
+                       f"plan at {label}: evaluate_many() {what} differ from evaluate() at the same times by up to "
+                       f"{float(np.max(np.abs(np.asarray(rows, float) - one))):.3g}")
+
+
+@_check("stance_planner")
 def check_value_matches_plan(ctx: CheckContext) -> None:
     """value() is the plan's optimal value: finite, >= 0, equal to plan().value."""
     planner = _new(ctx)

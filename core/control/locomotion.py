@@ -1098,8 +1098,9 @@ class LocomotionStack:
         y_ref = self._y_ref
         t_state = state.t
         t_list = t_nodes.tolist()
-        # A planner with evaluate_many (flat_slip: the bits of evaluate at each time) samples
-        # each predicted stance's nodes in one call; any other is asked node by node.
+        # Each predicted stance's nodes in one evaluate_many call (StancePlanner's default asks
+        # evaluate per time; flat_slip's gives the bits of evaluate at each time). An object that
+        # does not derive from StancePlanner and lacks it is asked node by node.
         many = getattr(self.stance_planner, "evaluate_many", None)
         sampled: dict[int, tuple[list, list, int]] = {}
         if many is not None:
