@@ -359,18 +359,24 @@ def test_dot3_is_numpys_three_element_dot():
         assert dot3(m[3:6].tolist(), m[9:12].tolist()) == float(m[3:6] @ m[9:12])
 
 
-def test_quaternion_matrix_eigen_equals_pinocchio():
+def test_quaternion_matrix_equals_pinocchio():
+    """The compiled QP assembly's reference rotation is Eigen's, bit for bit."""
     import pinocchio as pin
 
-    from flatslip.plugins.wbc.tsc_qp import quaternion_matrix_eigen
+    from flatslip.plugins.wbc.tsc_qp import quaternion_matrix_into
+
+    def matrix(w, x, y, z):
+        out = np.full(12, np.nan)  # longer than 9: the kernel writes into its work array's head
+        quaternion_matrix_into(w, x, y, z, out)
+        assert np.isnan(out[9:]).all()
+        return out[:9].reshape(3, 3)
 
     rng = np.random.default_rng(11)
     for _ in range(3000):
         q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
         w, x, y, z = q.tolist()
-        np.testing.assert_array_equal(quaternion_matrix_eigen(w, x, y, z),
-                                      pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
-    np.testing.assert_array_equal(quaternion_matrix_eigen(0.0, 0.0, 0.0, 0.0),
+        np.testing.assert_array_equal(matrix(w, x, y, z), pin.Quaternion(w, x, y, z).normalized().toRotationMatrix())
+    np.testing.assert_array_equal(matrix(0.0, 0.0, 0.0, 0.0),
                                   pin.Quaternion(0.0, 0.0, 0.0, 0.0).normalized().toRotationMatrix())
 
 

@@ -191,23 +191,6 @@ def joint_acceleration_bounds(q, qd, lower, upper, deceleration: float, dt: floa
     return qdd_min, qdd_max
 
 
-def quaternion_matrix_eigen(w: float, x: float, y: float, z: float) -> np.ndarray:
-    """``pinocchio.Quaternion(w, x, y, z).normalized().toRotationMatrix()`` on Python floats:
-    Eigen's arithmetic in Eigen's order (its vectorised squared norm pairs (x, z) and (y, w);
-    a zero or NaN norm leaves the coefficients as they are), bit for bit
-    (tests/test_fast_paths.py), without three binding calls per tick. (3, 3), world <- body."""
-    n2 = (x * x + z * z) + (y * y + w * w)
-    if n2 > 0.0:
-        n = math.sqrt(n2)
-        x, y, z, w = x / n, y / n, z / n, w / n
-    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
-    twx, twy, twz = tx * w, ty * w, tz * w
-    txx, txy, txz = tx * x, ty * x, tz * x
-    tyy, tyz, tzz = ty * y, tz * y, tz * z
-    return np.array([[1.0 - (tyy + tzz), txy - twz, txz + twy],
-                     [txy + twz, 1.0 - (txx + tzz), tyz - twx],
-                     [txz - twy, tyz + twx, 1.0 - (txx + tyy)]])
-
 
 def rotation_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of a rotation matrix (the SO(3) logarithm)."""
@@ -235,6 +218,24 @@ _C_SCALARS = 42  # w_force, joint_limit_deceleration, control_dt
 _I_FLAGS, _I_JOINTS = 6, 8
 
 with timed_import(__name__):
+
+    @compiled(f"void(float64, float64, float64, float64, {_A1})")
+    def quaternion_matrix_into(w, x, y, z, out):  # pragma: no cover - compiled
+        """``pinocchio.Quaternion(w, x, y, z).normalized().toRotationMatrix()`` row-major into
+        ``out[0:9]`` (world <- body): Eigen's arithmetic in Eigen's order (its vectorised squared
+        norm pairs (x, z) and (y, w); a zero or NaN norm leaves the coefficients as they are), bit
+        for bit (tests/test_fast_paths.py), inside the compiled QP assembly."""
+        n2 = (x * x + z * z) + (y * y + w * w)
+        if n2 > 0.0:
+            nq = math.sqrt(n2)
+            x, y, z, w = x / nq, y / nq, z / nq, w / nq
+        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+        twx, twy, twz = tx * w, ty * w, tz * w
+        txx, txy, txz = tx * x, ty * x, tz * x
+        tyy, tyz, tzz = ty * y, tz * y, tz * z
+        out[0], out[1], out[2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
+        out[3], out[4], out[5] = txy + twz, 1.0 - (txx + tzz), tyz - twx
+        out[6], out[7], out[8] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
 
     @compiled(f"void({_A1}, {_A1}, int64)")
     def _rotation_log(R, out, o):  # pragma: no cover - compiled
@@ -312,20 +313,8 @@ with timed_import(__name__):
         work = np.empty(12 + m * nv + m)
         oT = 12
         oe = oT + m * nv
-        # R_ref from the quaternion, normalised (Eigen's toRotationMatrix arithmetic, see
-        # quaternion_matrix_eigen), then R_ref Rᵀ and its logarithm: the orientation error.
-        w, x, y, z = quat_ref[0], quat_ref[1], quat_ref[2], quat_ref[3]
-        n2 = (x * x + z * z) + (y * y + w * w)
-        if n2 > 0.0:
-            nq = math.sqrt(n2)
-            x, y, z, w = x / nq, y / nq, z / nq, w / nq
-        tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
-        twx, twy, twz = tx * w, ty * w, tz * w
-        txx, txy, txz = tx * x, ty * x, tz * x
-        tyy, tyz, tzz = ty * y, tz * y, tz * z
-        work[0], work[1], work[2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
-        work[3], work[4], work[5] = txy + twz, 1.0 - (txx + tzz), tyz - twx
-        work[6], work[7], work[8] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        # R_ref from the quaternion, normalised, then R_ref Rᵀ and its logarithm: the orientation error.
+        quaternion_matrix_into(quat_ref[0], quat_ref[1], quat_ref[2], quat_ref[3], work)
         for i in range(3):
             r0, r1, r2 = work[3 * i], work[3 * i + 1], work[3 * i + 2]
             for j in range(3):
