@@ -31,6 +31,7 @@ from flatslip.core.types import (
     StancePlan,
     WBCCommand,
     WBCOutput,
+    foot_flags,
     maker,
 )
 
@@ -38,20 +39,6 @@ if TYPE_CHECKING:
     from flatslip.core.numerics.slip import SlipParams
 
 _new_reading, _new_measurement = maker(ContactReading), maker(Measurement)
-
-
-def _foot_flags() -> tuple[np.ndarray, ...]:
-    flags = []
-    for left, right in ((False, False), (True, False), (False, True), (True, True)):
-        a = np.array((left, right))
-        a.flags.writeable = False
-        flags.append(a)
-    return tuple(flags)
-
-
-#: The four (2,) bool arrays (left, right), indexed by left + 2 * right: a copy of one is
-#: ``np.array((left, right))`` at half the cost (contact flags, every tick).
-_FOOT_FLAGS = _foot_flags()
 
 #: Layer kinds, spelled as in ``flatslip plugins`` and the entry-point registry.
 KINDS: tuple[str, ...] = ("stance_planner", "foothold_planner", "mpc", "wbc", "backend", "estimator", "terrain")
@@ -314,7 +301,7 @@ class ContactAccumulator:
         forces = np.array(f)
         forces.shape = (2, 3)  # in place: a third of reshape()'s cost (every tick)
         reading = _new_reading(
-            in_contact=_FOOT_FLAGS[(lz > threshold) + 2 * (rz > threshold)].copy(),
+            in_contact=foot_flags(lz > threshold, rz > threshold),
             forces=forces,
             max_normal_force=np.array((ml if (ml > lz or ml != ml) else lz, mr if (mr > rz or mr != mr) else rz)),
             other_ground_contact=bool(self.other_ground_contact),
@@ -328,7 +315,6 @@ class ContactAccumulator:
 #: Gravity (3,), m/s², world frame (measure()'s delta velocity; one array, not one per call).
 _GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
 _GRAVITY_LIST = _GRAVITY_VECTOR.tolist()
-
 
 
 def _float_copy(x) -> np.ndarray:

@@ -58,6 +58,24 @@ def built(cls, **values):
     return out
 
 
+def _foot_flag_templates() -> tuple[np.ndarray, ...]:
+    out = []
+    for left, right in ((False, False), (True, False), (False, True), (True, True)):
+        a = np.array((left, right))
+        a.flags.writeable = False
+        out.append(a)
+    return tuple(out)
+
+
+_FOOT_FLAGS = _foot_flag_templates()
+
+
+def foot_flags(left: bool, right: bool) -> np.ndarray:
+    """``np.array((left, right))``: a new (2,) bool array of per-foot flags (left, right), as a copy
+    of one of four templates, at half the cost (contact flags are built every tick)."""
+    return _FOOT_FLAGS[left + 2 * right].copy()
+
+
 def maker(cls):
     """A fast ``built(cls, **values)`` for code that always names every field: the same object,
     with :func:`built`'s checks of the class done once, here, instead of at every call (they cost

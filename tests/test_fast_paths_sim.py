@@ -176,3 +176,16 @@ def test_runner_still_refuses_a_passed_through_state_with_a_bad_contact():
     fatal = result.fatal_event
     assert fatal is not None and fatal.layer == "estimator" and fatal.kind == "bad_shape"
     assert len(result.log.t) == 2  # the first two estimates were fine, the third was refused
+
+
+def test_foot_flags_is_a_fresh_np_array_of_the_two_flags():
+    from flatslip.core.types import foot_flags
+
+    for left in (False, True):
+        for right in (False, True):
+            got = foot_flags(left, right)
+            want = np.array((left, right))
+            assert got.dtype == want.dtype and got.shape == (2,)
+            np.testing.assert_array_equal(got, want)
+            got[:] = (not left, not right)  # writable, and a copy: the next call is unchanged
+            np.testing.assert_array_equal(foot_flags(left, right), want)

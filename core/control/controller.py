@@ -284,7 +284,6 @@ class RunningController:
         self._cmd: GaitCommand | None = None
         self._adapted_key: bytes | object | None = None  # _adapted(): the last key and result
         self._adapted_last: GaitCommand | None = None
-        self._ff_last: tuple[float, float] | None = None  # feedforward_at: the last (speed, bias)
         self.last_command: WBCCommand | None = None
         self.wbc_failures = 0
         self._faults: list[RunEvent] = []

@@ -11,11 +11,9 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StateEstimator
-from flatslip.core.types import EstimatedState, Measurement, maker
+from flatslip.core.types import EstimatedState, Measurement, foot_flags, maker
 
 _new_estimate = maker(EstimatedState)
-#: (left, right) contact flags by left + 2 * right.
-_FLAGS = tuple(np.array(f) for f in ((False, False), (True, False), (False, True), (True, True)))
 
 
 class GroundTruthEstimator(StateEstimator):
@@ -42,9 +40,9 @@ class GroundTruthEstimator(StateEstimator):
         threshold, max_normal = self.contact_threshold, measurement.contact.max_normal_force
         if type(max_normal) is np.ndarray and max_normal.shape == (2,):
             # The comparison on Python floats (the same verdicts, NaN none) and one of the four
-            # flag arrays copied: a third of numpy's compare with a scalar (every tick).
+            # flag arrays copied (foot_flags): a third of numpy's compare with a scalar (every tick).
             left, right = max_normal.tolist()
-            contact = _FLAGS[(left > threshold) + 2 * (right > threshold)].copy()
+            contact = foot_flags(left > threshold, right > threshold)
         else:
             contact = np.asarray(max_normal) > threshold
         # maker(): the constructor's object without its frozen per-field __init__ (every tick).
