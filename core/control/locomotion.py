@@ -1099,37 +1099,25 @@ class LocomotionStack:
         t_state = state.t
         t_list = t_nodes.tolist()
         # Each predicted stance's nodes in one evaluate_many call (StancePlanner's default asks
-        # evaluate per time; flat_slip's gives the bits of evaluate at each time). An object that
-        # does not derive from StancePlanner and lacks it is asked node by node.
-        many = getattr(self.stance_planner, "evaluate_many", None)
+        # evaluate per time; flat_slip's gives the bits of evaluate at each time).
         sampled: dict[int, tuple[list, list, int]] = {}
-        if many is not None:
-            for i in set(seg_of):
-                s = segs[i]
-                if s.foot is None:
-                    continue
-                ks = [k for k in range(n) if seg_of[k] == i]
-                try:
-                    pos2, vel2, _ = many(s.plan, [t_list[k] - s.t_td for k in ks])
-                except Exception as exc:
-                    raise _plugin_exception("stance_planner", exc) from exc
-                pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (len(ks), 2))
-                vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (len(ks), 2))
-                sampled[i] = (pos2.tolist(), vel2.tolist(), ks[0])
+        for i in set(seg_of):
+            s = segs[i]
+            if s.foot is None:
+                continue
+            ks = [k for k in range(n) if seg_of[k] == i]
+            try:
+                pos2, vel2, _ = self.stance_planner.evaluate_many(s.plan, [t_list[k] - s.t_td for k in ks])
+            except Exception as exc:
+                raise _plugin_exception("stance_planner", exc) from exc
+            pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (len(ks), 2))
+            vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (len(ks), 2))
+            sampled[i] = (pos2.tolist(), vel2.tolist(), ks[0])
         for k, t in enumerate(t_list):
             s = segs[seg_of[k]]
             if s.foot is not None:
-                if many is not None:
-                    pos_rows, vel_rows, k0 = sampled[seg_of[k]]
-                    (a, z), (va, vz) = pos_rows[k - k0], vel_rows[k - k0]
-                else:
-                    try:
-                        pos2, vel2, _ = self.stance_planner.evaluate(s.plan, t - s.t_td)
-                    except Exception as exc:
-                        raise _plugin_exception("stance_planner", exc) from exc
-                    pos2 = checked_array("stance_planner", "evaluate() position", pos2, (2,))
-                    vel2 = checked_array("stance_planner", "evaluate() velocity", vel2, (2,))
-                    (a, z), (va, vz) = pos2.tolist(), vel2.tolist()
+                pos_rows, vel_rows, k0 = sampled[seg_of[k]]
+                (a, z), (va, vz) = pos_rows[k - k0], vel_rows[k - k0]
                 f0, f1, f2 = s.foot_pos.tolist()
                 p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
                 a, z = va, vz
