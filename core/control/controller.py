@@ -559,63 +559,63 @@ class RunningController:
         reference's own rate of change, clipped so that a re-planned target does not become an
         impulse.
         """
-        stance = np.asarray(command.stance, bool)
         # On Python floats and bools: numpy calls on two feet and three coordinates cost more
         # than the arithmetic, which is unchanged (the same IEEE operations on the same values;
-        # the norm's dot as numpy's BLAS sums three terms, left to right: dot3).
-        in_stance = stance.tolist()
-        was_stance = self._was_stance
-        started = [was_stance[0] and not in_stance[0], was_stance[1] and not in_stance[1]]
+        # the norm's dot as numpy's BLAS sums three terms, left to right: dot3). The feet are
+        # independent: each swing foot is shaped in one pass (lift-off, blend, reach, rates).
+        in_stance = np.asarray(command.stance, bool).tolist()
+        was_stance, self._was_stance = self._was_stance, in_stance
         t = state.t
-        for i in (0, 1):
-            if started[i]:
-                self._swing_start[i] = np.asarray(state.foot_pos[i], float).tolist()
-                self._swing_t0[i] = t
-                T = self.swing.blend_time
-                fh = self.stack.foothold
-                if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
-                    T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
-                self._swing_blend[i] = float(T)
         pos = np.asarray(command.foot_pos, float).tolist()
-        swinging = _SWINGING[in_stance[0], in_stance[1]]
-        for i in swinging:
-            # A Python float: min_jerk's powers are libm's pow either way, at a tenth of the cost.
-            s = float((t - self._swing_t0[i]) / self._swing_blend[i])
-            if s < 1.0:
-                h, _, _ = min_jerk(s)
-                (sx, sy, _), row = self._swing_start[i], pos[i]
-                row[0], row[1] = sx + h * (row[0] - sx), sy + h * (row[1] - sy)
-        if self._reach is not None and swinging:
-            # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where the
-            # last centroidal() forward kinematics put them (the estimate of this tick).
-            hips, reach = self._hips, self._reach[1]
-            r = self.dynamics.foot_radius
-            for i in swinging:
-                hx, hy, hz = hips[i].translation.tolist()
-                px, py, pz = pos[i]
-                d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz]  # to the sphere centre
-                n = math.sqrt(dot3(d, d))
-                if n > reach:
-                    k = reach / n
-                    dx, dy, dz = d
-                    pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - r]
         vel = np.asarray(command.foot_vel, float).tolist()
         acc = np.asarray(command.foot_acc, float).tolist()
-        dt = t - self._t_prev
-        if self._prev_pos is not None and dt > 0:
+        swinging = _SWINGING[in_stance[0], in_stance[1]]
+        if swinging:
+            swing = self.swing
+            dt = t - self._t_prev
             prev_pos, prev_vel = self._prev_pos, self._prev_vel
+            rates = prev_pos is not None and dt > 0
+            hips, reach = (None, 0.0) if self._reach is None else (self._hips, self._reach[1])
+            r = self.dynamics.foot_radius
             for i in swinging:
-                if started[i] or was_stance[i]:
-                    continue
-                (x, y, z), (a, b, c) = pos[i], prev_pos[i]
-                vel[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, self.swing.max_speed)
-                # The falling-flight target follows the CoM down at -g: without this feedforward
-                # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
-                (x, y, z), (a, b, c) = vel[i], prev_vel[i]
-                acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, self.swing.max_acceleration)
+                lifted = was_stance[i]
+                if lifted:
+                    self._swing_start[i] = np.asarray(state.foot_pos[i], float).tolist()
+                    self._swing_t0[i] = t
+                    T = swing.blend_time
+                    fh = self.stack.foothold
+                    if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
+                        T = min(T, max(swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
+                    self._swing_blend[i] = float(T)
+                # A Python float: min_jerk's powers are libm's pow either way, at a tenth of the cost.
+                s = float((t - self._swing_t0[i]) / self._swing_blend[i])
+                row = pos[i]
+                if s < 1.0:
+                    h, _, _ = min_jerk(s)
+                    sx, sy, _ = self._swing_start[i]
+                    row[0], row[1] = sx + h * (row[0] - sx), sy + h * (row[1] - sy)
+                if hips is not None:
+                    # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where
+                    # the last centroidal() forward kinematics put them (the estimate of this tick).
+                    hx, hy, hz = hips[i].translation.tolist()
+                    px, py, pz = row
+                    d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz]  # to the sphere centre
+                    n = math.sqrt(dot3(d, d))
+                    if n > reach:
+                        k = reach / n
+                        dx, dy, dz = d
+                        row = pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - r]
+                if rates and not lifted:
+                    (x, y, z), (a, b, c) = row, prev_pos[i]
+                    v = vel[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, swing.max_speed)
+                    # The falling-flight target follows the CoM down at -g: without this feedforward
+                    # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
+                    (x, y, z), (a, b, c) = v, prev_vel[i]
+                    acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, swing.max_acceleration)
         self._prev_pos, self._prev_vel, self._t_prev = pos, vel, t
-        self._was_stance = in_stance
-        rows = np.array((pos, vel, acc))  # one array, three (2, 3) views: one numpy call, not three
+        # One array of the 18 floats, three (2, 3) views: a flat list converts at a fraction of
+        # the cost of the nested one.
+        rows = np.array(pos[0] + pos[1] + vel[0] + vel[1] + acc[0] + acc[1]).reshape(3, 2, 3)
         return replaced(command, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2])
 
 
