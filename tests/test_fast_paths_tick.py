@@ -217,3 +217,64 @@ def test_a_singular_inertia_gets_numpys_own_answer(reference_stack):
         *_, ang = stack._command_numbers(1, 0.5, [True, True])
         expected = _solve(stack._I_world, stack._rhs)
     assert _same(ang, expected) and not np.isfinite(ang).any()
+
+
+def _python_swing_references(swing, h, rate, start, pos, vel, acc, hips, reach, radius, dt, max_speed, max_acc, prev):
+    """swing_references as the Python floats of RunningController._shape_swing computed it
+    (e008a3d), for the comparison below: returns (pos, vel, acc) as lists."""
+    from flatslip.core.control.controller import _clip_floats
+    from flatslip.core.numerics.so3 import dot3
+
+    pos, vel, acc = pos.tolist(), vel.tolist(), acc.tolist()
+    for i in (0, 1):
+        if not swing[i]:
+            continue
+        row = pos[i]
+        if not math.isnan(h[i]):
+            sx, sy, _ = start[i].tolist()
+            row[0], row[1] = sx + h[i] * (row[0] - sx), sy + h[i] * (row[1] - sy)
+        if reach > 0:
+            hx, hy, hz = hips[i].tolist()
+            px, py, pz = row
+            d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + radius) - hz]
+            n = math.sqrt(dot3(d, d))
+            if n > reach:
+                k = reach / n
+                dx, dy, dz = d
+                pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - radius]
+        if rate[i]:
+            (x, y, z), (a, b, c) = pos[i], prev[0, i].tolist()
+            vel[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, max_speed)
+            (x, y, z), (a, b, c) = vel[i], prev[1, i].tolist()
+            acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, max_acc)
+    return pos, vel, acc
+
+
+def test_swing_reference_kernel_is_the_python_floats_it_replaced():
+    """kernels.swing_references gives the bits of the Python float arithmetic it replaced (blend,
+    reach limit, clipped rates; zeros' signs included), and leaves this tick's positions and
+    velocities in ``prev``."""
+    from flatslip.core.control.kernels import swing_references
+
+    rng = np.random.default_rng(21)
+    for it in range(3000):
+        swing = [bool(b) for b in rng.integers(0, 2, 2)]
+        h = [float(rng.uniform()) if rng.uniform() < 0.5 else math.nan for _ in range(2)]
+        rate = [swing[i] and bool(rng.integers(0, 2)) for i in range(2)]
+        start, pos, vel, acc = (0.3 * rng.standard_normal((2, 3)) for _ in range(4))
+        if it % 7 == 0:
+            pos[:, 0:2] = -0.0  # signed zeros through the + 0.0
+        hips = [0.3 * rng.standard_normal(3) + [0.0, 0.0, 0.5] for _ in range(2)]
+        reach = float(rng.uniform(0.2, 0.6)) if it % 3 else -1.0
+        dt = float(rng.choice([0.002, 0.001, 1e-7]))
+        prev = 0.3 * rng.standard_normal((2, 2, 3))
+        if it % 5 == 0:
+            prev[0] = pos  # no motion: the 1e-12 floor of the norm
+        expected = _python_swing_references(swing, h, rate, start, pos, vel, acc, hips, reach, 0.02, dt, 4.0, 30.0,
+                                            prev)
+        out, prev_in = np.empty((3, 2, 3)), prev.copy()
+        swing_references(swing[0], swing[1], h[0], h[1], rate[0], rate[1], start, pos, vel, acc, hips[0], hips[1],
+                         reach, 0.02, dt, 4.0, 30.0, prev_in, out)
+        for got, want in zip(out, expected):
+            assert _same(got, np.array(want)), it
+        assert _same(prev_in[0], out[0]) and _same(prev_in[1], out[1])

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flatslip.core.control.kernels import swing_references
 from flatslip.core.control.locomotion import (
     FLIGHT,
     LocomotionStack,
@@ -273,14 +274,18 @@ class RunningController:
         self._n_events = 0
         self._wbc_times: list[float] = []
         self._tick_times: list[float] = []
-        # Per foot, as Python floats (read every tick): lift-off point (m), time (s), blend time (s).
-        self._swing_start = [[0.0] * 3, [0.0] * 3]
+        # Per foot: the lift-off point (2, 3), m (for swing_references); its time (s) and the blend
+        # time (s) as Python floats.
+        self._swing_start = np.zeros((2, 3))
         self._swing_t0 = [-math.inf, -math.inf]
         self._swing_blend = [float(self.swing.blend_time)] * 2
         self._was_stance = [False, False]
-        self._prev_pos: list[list[float]] | None = None  # the last swing references, (2, 3) as floats
-        self._prev_vel = [[0.0] * 3, [0.0] * 3]
+        # The last tick's swing references, positions (m) and velocities (m/s), (2, 2, 3), once
+        # there is one (_have_prev), and its time (s).
+        self._prev = np.zeros((2, 2, 3))
+        self._have_prev = False
         self._t_prev = -math.inf
+        self._no_hip = np.zeros(3)  # swing_references' hip placement without a reach limit
         self._cmd: GaitCommand | None = None
         self._adapted_key: bytes | object | None = None  # _adapted(): the last key and result
         self._adapted_last: GaitCommand | None = None
@@ -363,9 +368,9 @@ class RunningController:
         self.last_command = None  # expected_contact then follows the organizer's phase
         self._n_events = len(self.stack.events)
         self._was_stance = [False, False]
-        self._swing_start = np.asarray(centroidal.foot_pos, float).tolist()
+        self._swing_start = np.array(centroidal.foot_pos, float)
         self._swing_t0 = [-math.inf, -math.inf]  # the first swing starts in flight: no lift-off to blend from
-        self._prev_pos, self._t_prev = None, -math.inf
+        self._have_prev, self._t_prev = False, -math.inf
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:
         t_tick = time.perf_counter()
@@ -559,63 +564,44 @@ class RunningController:
         reference's own rate of change, clipped so that a re-planned target does not become an
         impulse.
         """
-        # On Python floats and bools: numpy calls on two feet and three coordinates cost more
-        # than the arithmetic, which is unchanged (the same IEEE operations on the same values;
-        # the norm's dot as numpy's BLAS sums three terms, left to right: dot3). The feet are
-        # independent: each swing foot is shaped in one pass (lift-off, blend, reach, rates).
+        # The flags and the blend fractions on Python floats and bools, the arithmetic on the
+        # references in one compiled call (flatslip.core.control.kernels.swing_references: the
+        # same operations in the same order as the Python floats it replaced).
         in_stance = np.asarray(command.stance, bool).tolist()
         was_stance, self._was_stance = self._was_stance, in_stance
         t = state.t
-        pos = np.asarray(command.foot_pos, float).tolist()
-        vel = np.asarray(command.foot_vel, float).tolist()
-        acc = np.asarray(command.foot_acc, float).tolist()
-        swinging = _SWINGING[in_stance[0], in_stance[1]]
-        if swinging:
-            swing = self.swing
-            dt = t - self._t_prev
-            prev_pos, prev_vel = self._prev_pos, self._prev_vel
-            rates = prev_pos is not None and dt > 0
-            hips, reach = (None, 0.0) if self._reach is None else (self._hips, self._reach[1])
-            r = self.dynamics.foot_radius
-            for i in swinging:
-                lifted = was_stance[i]
-                if lifted:
-                    self._swing_start[i] = np.asarray(state.foot_pos[i], float).tolist()
-                    self._swing_t0[i] = t
-                    T = swing.blend_time
-                    fh = self.stack.foothold
-                    if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
-                        T = min(T, max(swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
-                    self._swing_blend[i] = float(T)
-                # A Python float: min_jerk's powers are libm's pow either way, at a tenth of the cost.
-                s = float((t - self._swing_t0[i]) / self._swing_blend[i])
-                row = pos[i]
-                if s < 1.0:
-                    h, _, _ = min_jerk(s)
-                    sx, sy, _ = self._swing_start[i]
-                    row[0], row[1] = sx + h * (row[0] - sx), sy + h * (row[1] - sy)
-                if hips is not None:
-                    # Within reach of the hip (SwingConfig.knee_margin). The flexion axes are where
-                    # the last centroidal() forward kinematics put them (the estimate of this tick).
-                    hx, hy, hz = hips[i].translation.tolist()
-                    px, py, pz = row
-                    d = [(px + 0.0) - hx, (py + 0.0) - hy, (pz + r) - hz]  # to the sphere centre
-                    n = math.sqrt(dot3(d, d))
-                    if n > reach:
-                        k = reach / n
-                        dx, dy, dz = d
-                        row = pos[i] = [(hx + dx * k) - 0.0, (hy + dy * k) - 0.0, (hz + dz * k) - r]
-                if rates and not lifted:
-                    (x, y, z), (a, b, c) = row, prev_pos[i]
-                    v = vel[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, swing.max_speed)
-                    # The falling-flight target follows the CoM down at -g: without this feedforward
-                    # a PD lags by g / K_P (1.1 cm at K_P = 900), so the foot lands late and low.
-                    (x, y, z), (a, b, c) = v, prev_vel[i]
-                    acc[i] = _clip_floats((x - a) / dt, (y - b) / dt, (z - c) / dt, swing.max_acceleration)
-        self._prev_pos, self._prev_vel, self._t_prev = pos, vel, t
-        # One array of the 18 floats, three (2, 3) views: a flat list converts at a fraction of
-        # the cost of the nested one.
-        rows = np.array(pos[0] + pos[1] + vel[0] + vel[1] + acc[0] + acc[1]).reshape(3, 2, 3)
+        h = [math.nan, math.nan]  # the blend's minimum-jerk fraction per swing foot (NaN: none)
+        for i in _SWINGING[in_stance[0], in_stance[1]]:
+            if was_stance[i]:  # lift-off
+                self._swing_start[i] = state.foot_pos[i]
+                self._swing_t0[i] = t
+                T = self.swing.blend_time
+                fh = self.stack.foothold
+                if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
+                    T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
+                self._swing_blend[i] = float(T)
+            # A Python float: min_jerk's powers are libm's pow.
+            s = float((t - self._swing_t0[i]) / self._swing_blend[i])
+            if s < 1.0:
+                h[i] = min_jerk(s)[0]
+        dt = t - self._t_prev
+        rates = self._have_prev and dt > 0
+        if self._reach is None:
+            hip0 = hip1 = self._no_hip
+            reach = -1.0
+        else:
+            # The flexion axes where the last centroidal() forward kinematics put them (this tick's
+            # estimate).
+            hip0, hip1 = self._hips[0].translation, self._hips[1].translation
+            reach = self._reach[1]
+        rows = np.empty((3, 2, 3))  # one array, three (2, 3) views
+        swing = self.swing
+        swing_references(not in_stance[0], not in_stance[1], h[0], h[1],
+                         rates and not (in_stance[0] or was_stance[0]), rates and not (in_stance[1] or was_stance[1]),
+                         self._swing_start, _rows23(command.foot_pos), _rows23(command.foot_vel),
+                         _rows23(command.foot_acc), hip0, hip1, reach, self.dynamics.foot_radius, dt, swing.max_speed,
+                         swing.max_acceleration, self._prev, rows)
+        self._have_prev, self._t_prev = True, t
         return replaced(command, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2])
 
 
@@ -624,6 +610,14 @@ _centroidal_state = maker(CentroidalState)
 
 #: The swing feet (a tuple of indices) for the stance flags (left, right).
 _SWINGING = {(False, False): (0, 1), (True, False): (1,), (False, True): (0,), (True, True): ()}
+
+
+def _rows23(value) -> np.ndarray:
+    """``value`` as a C-contiguous float64 (2, 3) array (itself when it is one), for swing_references."""
+    out = np.ascontiguousarray(value, dtype=float)
+    if out.shape != (2, 3):
+        raise InvalidInputError(f"a WBCCommand's per-foot rows must have shape (2, 3), got {out.shape}")
+    return out
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:

@@ -1,6 +1,8 @@
-"""Compiled kernel of the 500 Hz stack tick: the numbers of :meth:`LocomotionStack._command
+"""Compiled kernels of the 500 Hz controller tick: the numbers of :meth:`LocomotionStack._command
 <flatslip.core.control.locomotion.LocomotionStack>` (the interpolated MPC state and forces, the
-CoM acceleration, the reference quaternion and the SRB angular acceleration's 3x3 system).
+CoM acceleration, the reference quaternion and the SRB angular acceleration's 3x3 system), and
+the swing-foot references of :class:`~flatslip.core.control.controller.RunningController`
+(:func:`swing_references`).
 
 In numpy they took about 20 µs a tick, nearly all of it call overhead on 3-vectors: small
 arrays, a rotation matrix, two 3x3 matrix products, a matrix-vector product and a 3x3 solve. Here they are
@@ -136,4 +138,73 @@ with timed_import(__name__):
         return lapack_gesv(ord("d"), 3, 1, lu.ctypes, 3, ipiv.ctypes, ang_acc.ctypes, 3)
 
 
-__all__ = ["command_numbers"]
+    @compiled("void(boolean, boolean, float64, float64, boolean, boolean, float64[:, ::1], float64[:, ::1], "
+              "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64, "
+              "float64, float64[:, :, ::1], float64[:, :, ::1])")
+    def swing_references(swing0, swing1, h0, h1, rate0, rate1, start, pos, vel, acc, hip0, hip1, reach, radius, dt,
+                         max_speed, max_acc, prev, out):  # pragma: no cover - compiled
+        """The swing-foot references of one tick (``RunningController._shape_swing``), into ``out``.
+
+        The stack's references ``pos``, ``vel``, ``acc`` (2, 3; m, m/s, m/s²; foot 0 left, 1 right)
+        are copied to ``out[0]``, ``out[1]``, ``out[2]``; then for each swing foot (``swing0``,
+        ``swing1``):
+
+        * blend: with ``h`` (``h0``/``h1``: the minimum-jerk fraction of the blend; NaN: none), x
+          and y go from the lift-off point ``start[i]`` (m) toward the target by ``h``;
+        * reach: with ``reach`` > 0 (m), a reference whose foot-sphere centre (the point plus
+          ``radius`` m up) lies farther than ``reach`` from its hip flexion axis (``hip0``/``hip1``
+          (3,), world, m) is pulled back onto that sphere;
+        * rates: with ``rate0``/``rate1``, the velocity is the reference's change since ``prev[0]``
+          over ``dt`` (s), and the acceleration the new velocity's change since ``prev[1]``, each
+          scaled down to a norm of at most ``max_speed`` (m/s) / ``max_acc`` (m/s²).
+
+        ``prev`` (2, 2, 3) then holds this tick's positions and velocities. The arithmetic is that
+        of the Python floats it replaced, in the same order (no FMA; the norms summed left to
+        right, as numpy's three-element dot; min and max as Python's), so the bits are the same.
+        """
+        for i in range(2):
+            for a in range(3):
+                out[0, i, a] = pos[i, a]
+                out[1, i, a] = vel[i, a]
+                out[2, i, a] = acc[i, a]
+        for i in range(2):
+            if not (swing0 if i == 0 else swing1):
+                continue
+            h = h0 if i == 0 else h1
+            if h == h:
+                sx, sy = start[i, 0], start[i, 1]
+                out[0, i, 0] = sx + h * (out[0, i, 0] - sx)
+                out[0, i, 1] = sy + h * (out[0, i, 1] - sy)
+            if reach > 0.0:
+                hip = hip0 if i == 0 else hip1
+                hx, hy, hz = hip[0], hip[1], hip[2]
+                # To the sphere centre; the + 0.0 of the Python code kept (it makes -0.0 0.0).
+                dx = (out[0, i, 0] + 0.0) - hx
+                dy = (out[0, i, 1] + 0.0) - hy
+                dz = (out[0, i, 2] + radius) - hz
+                n = math.sqrt((dx * dx + dy * dy) + dz * dz)
+                if n > reach:
+                    k = reach / n
+                    out[0, i, 0] = (hx + dx * k) - 0.0
+                    out[0, i, 1] = (hy + dy * k) - 0.0
+                    out[0, i, 2] = (hz + dz * k) - radius
+            if rate0 if i == 0 else rate1:
+                # Row 1 from the positions' change, then row 2 from the (new) velocities'.
+                for row in range(1, 3):
+                    limit = max_speed if row == 1 else max_acc
+                    x = (out[row - 1, i, 0] - prev[row - 1, i, 0]) / dt
+                    y = (out[row - 1, i, 1] - prev[row - 1, i, 1]) / dt
+                    z = (out[row - 1, i, 2] - prev[row - 1, i, 2]) / dt
+                    norm = math.sqrt((x * x + y * y) + z * z)
+                    q = limit / (1e-12 if 1e-12 > norm else norm)  # Python's max(norm, 1e-12)
+                    k = q if q < 1.0 else 1.0  # Python's min(1.0, q)
+                    out[row, i, 0] = x * k
+                    out[row, i, 1] = y * k
+                    out[row, i, 2] = z * k
+        for i in range(2):
+            for a in range(3):
+                prev[0, i, a] = out[0, i, a]
+                prev[1, i, a] = out[1, i, a]
+
+
+__all__ = ["command_numbers", "swing_references"]
