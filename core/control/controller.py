@@ -590,12 +590,14 @@ class RunningController:
             hip0 = hip1 = self._no_hip
             reach = -1.0
         else:
-            # The flexion axes where the last centroidal() forward kinematics put them (this tick's
-            # estimate).
+            # Within reach of the hip (SwingConfig.knee_margin): the flexion axes where the last
+            # centroidal() forward kinematics put them (this tick's estimate).
             hip0, hip1 = self._hips[0].translation, self._hips[1].translation
             reach = self._reach[1]
         rows = np.empty((3, 2, 3))  # one array, three (2, 3) views
         swing = self.swing
+        # The acceleration feedforward matters: the falling-flight target follows the CoM down at
+        # -g, and without it a PD lags by g / K_P (1.1 cm at K_P = 900): the foot lands late and low.
         swing_references(not in_stance[0], not in_stance[1], h[0], h[1],
                          rates and not (in_stance[0] or was_stance[0]), rates and not (in_stance[1] or was_stance[1]),
                          self._swing_start, _rows23(command.foot_pos), _rows23(command.foot_vel),
@@ -641,7 +643,9 @@ def _interp(x: float, xp: list[float], fp: list[float]) -> float:
 
 
 def _clip_floats(x: float, y: float, z: float, limit: float) -> list[float]:
-    """:func:`_clip_row` of the row (x, y, z), as a list of floats (the same arithmetic)."""
+    """:func:`_clip_row` of the row (x, y, z), as a list of floats (the same arithmetic; the
+    reference that :func:`~flatslip.core.control.kernels.swing_references`' clipping is tested
+    against)."""
     k = min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
     return [x * k, y * k, z * k]
 
