@@ -119,3 +119,84 @@ def test_bad_input_names_the_problem():
         solve_qp(np.zeros((2, 3)), np.zeros(2))
     with pytest.raises(InvalidInputError, match="q must have shape"):
         solve_qp(np.eye(2), np.zeros(3))
+
+
+def _through_daqp_solve(qp: DenseQP) -> DenseQP:
+    """``qp`` made to solve through ``daqp.solve`` (the direct C call switched off)."""
+    qp._direct = False
+    return qp
+
+
+def test_direct_daqp_call_is_in_use_for_the_pinned_release():
+    """With the daqp release whose C structures qp.py declares, DenseQP calls daqp_quadprog
+    itself (pyproject.toml pins that release, so an install that drifts fails here)."""
+    from importlib import metadata
+
+    from flatslip.core.numerics import qp as qpmod
+
+    assert metadata.version("daqp") in qpmod.DAQP_DIRECT_VERSIONS
+    assert qpmod._daqp_direct() is not None
+    qp = DenseQP(2, 0, 1)
+    qp.P[:] = np.eye(2)
+    qp.G[:] = [[1.0, 1.0]]
+    qp.h[:] = [-1.0]
+    assert qp.solve().ok and qp._direct  # built at the first solve
+    np.testing.assert_allclose(qp.solve().x, [-0.5, -0.5], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_direct_daqp_call_gives_daqp_solve_bits(seed):
+    """The direct call and daqp.solve return the same bits: solution, objective, iterations,
+    exit flag (random feasible and infeasible problems, with bounds, equalities, two-sided rows,
+    fixed variables and a non-default setting)."""
+    P, q, G, h, A, b, lb, ub = random_feasible_qp(seed, n=6 + seed % 5, n_eq=seed % 3, n_ineq=3 + seed % 4)
+    rng = np.random.default_rng(100 + seed)
+    settings = {"primal_tol": 1e-7} if seed % 4 == 3 else {}
+    qps = [DenseQP(len(q), A.shape[0], G.shape[0], **settings) for _ in range(2)]
+    for qp in qps:
+        qp.P[:], qp.q[:], qp.G[:], qp.h[:], qp.A[:], qp.b[:], qp.lb[:], qp.ub[:] = P, q, G, h, A, b, lb, ub
+        qp.h_lower[:] = np.where(rng.random(len(h)) < 0.5, h - 1.0, -np.inf) if seed % 2 else -np.inf
+        if seed % 3 == 0:
+            qp.lb[0] = qp.ub[0] = 0.5 * (lb[0] + ub[0])
+        if seed == 11:
+            qp.h[:] = -1e3  # G x <= -1000 with the bounds: infeasible
+        rng = np.random.default_rng(100 + seed)
+    direct, reference = qps[0].solve(), _through_daqp_solve(qps[1]).solve()
+    assert bool(qps[0]._direct) and qps[1]._direct is False
+    assert direct.ok == reference.ok and direct.status == reference.status
+    assert direct.exitflag == reference.exitflag and direct.iterations == reference.iterations
+    assert np.array_equal(direct.x, reference.x)
+    assert direct.objective == reference.objective or (np.isnan(direct.objective) and np.isnan(reference.objective))
+    if seed == 11:
+        assert not direct.ok
+
+
+def test_direct_daqp_call_returns_a_fresh_solution_and_survives_copies():
+    """Each result owns its x (the C solution buffer is refilled by the next solve), and a deep
+    copy of a DenseQP builds its own C structures (the original's point at the original's buffers)."""
+    import copy
+
+    qp = DenseQP(2, 0, 0)
+    qp.P[:] = np.eye(2)
+    qp.q[:] = [1.0, 2.0]
+    first = qp.solve()
+    qp.q[:] = [3.0, 4.0]
+    second = qp.solve()
+    np.testing.assert_array_equal(first.x, [-1.0, -2.0])
+    np.testing.assert_array_equal(second.x, [-3.0, -4.0])
+    twin = copy.deepcopy(qp)
+    assert twin._direct is None
+    twin.q[:] = [5.0, 6.0]
+    np.testing.assert_array_equal(twin.solve().x, [-5.0, -6.0])
+    np.testing.assert_array_equal(qp.solve().x, [-3.0, -4.0])
+
+
+def test_settings_daqp_solve_takes_but_the_c_structure_does_not_go_through_daqp_solve():
+    """A setting outside DAQPSettings (a warm start) or of another type takes daqp.solve's path."""
+    qp = DenseQP(2, 0, 0, primal_start=np.zeros(2))
+    qp.P[:] = np.eye(2)
+    qp.q[:] = [1.0, 2.0]
+    assert qp.solve().ok and qp._direct is False
+    qp = DenseQP(2, 0, 0, iter_limit=100.0)
+    qp.P[:] = np.eye(2)
+    assert qp.solve().ok and qp._direct is False

@@ -13,11 +13,17 @@ with x of size n. Two entry points:
   per call except the solution returned by daqp itself.
 * :func:`solve_qp` solves a one-off problem given as arrays (it builds a :class:`DenseQP`).
 
-Solvers: ``"daqp"`` (the default) is called through daqp's native ``daqp.solve``: its
-constraint format ``blower ≤ [x_bounded; C x] ≤ bupper`` with per-row ``sense`` flags lets the
-equalities, the inequalities and the bounds share one buffer, so no stacking is needed at
-solve time. Any other name is passed to :func:`qpsolvers.solve_problem` (any *dense* solver
-installed, e.g. ``"quadprog"``); see :func:`available_solvers`.
+Solvers: ``"daqp"`` (the default) is called through daqp's native API: its constraint format
+``blower ≤ [x_bounded; C x] ≤ bupper`` with per-row ``sense`` flags lets the equalities, the
+inequalities and the bounds share one buffer, so no stacking is needed at solve time. With the
+daqp release whose C structures this module declares (:data:`DAQP_DIRECT_VERSIONS`), a
+:class:`DenseQP` calls daqp's C entry point ``daqp_quadprog`` itself (ctypes), with structures
+built once that point at its buffers: the call ``daqp.solve`` makes, with the same arguments
+and the same settings, without its per-call argument conversion (about a third of a WBC
+solve). Any other daqp version, or settings that are not plain solver parameters, go through
+``daqp.solve``; both give the same bits (tests/test_qp.py). Any other solver name is passed to
+:func:`qpsolvers.solve_problem` (any *dense* solver installed, e.g. ``"quadprog"``); see
+:func:`available_solvers`.
 
 Row layout of the daqp buffers (also what :class:`DenseQP` exposes as views)::
 
@@ -35,6 +41,7 @@ Failures: :meth:`DenseQP.solve` returns a :class:`QPResult` whose ``ok`` is Fals
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import time
@@ -89,6 +96,85 @@ def _daqp():
     import daqp
 
     return daqp
+
+
+#: daqp releases whose C structures ``DAQPProblem``, ``DAQPSettings`` and ``DAQPResult``
+#: (daqp's types.h and api.h) are the ones declared below: only these are called directly.
+DAQP_DIRECT_VERSIONS = ("0.11.0",)
+
+_c_int, _c_double, _c_ptr = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+
+class _DAQPProblem(ctypes.Structure):
+    """daqp 0.11's ``DAQPProblem``: sizes n, m (bounds + rows), ms (bounds), the data pointers."""
+
+    _fields_ = [("n", _c_int), ("m", _c_int), ("ms", _c_int), ("H", _c_ptr), ("f", _c_ptr), ("A", _c_ptr),
+                ("bupper", _c_ptr), ("blower", _c_ptr), ("sense", _c_ptr), ("break_points", _c_ptr),
+                ("nh", _c_int), ("problem_type", _c_int)]
+
+
+#: daqp 0.11's ``DAQPSettings``, in its order; the defaults are read from ``daqp.solve``'s
+#: signature (what that function passes when a keyword is not given).
+_DAQP_SETTINGS = (("primal_tol", _c_double), ("dual_tol", _c_double), ("zero_tol", _c_double),
+                  ("pivot_tol", _c_double), ("progress_tol", _c_double), ("cycle_tol", _c_int),
+                  ("iter_limit", _c_int), ("fval_bound", _c_double), ("eps_prox", _c_double),
+                  ("eta_prox", _c_double), ("rho_soft", _c_double), ("rel_subopt", _c_double),
+                  ("abs_subopt", _c_double), ("sing_tol", _c_double), ("refactor_tol", _c_double),
+                  ("time_limit", _c_double), ("w_soft", _c_double), ("eq_reduction", _c_int),
+                  ("presolve", _c_int))
+
+
+class _DAQPSettings(ctypes.Structure):
+    _fields_ = list(_DAQP_SETTINGS)
+
+
+class _DAQPResult(ctypes.Structure):
+    """daqp 0.11's ``DAQPResult``: x and lam point at caller-owned buffers daqp fills."""
+
+    _fields_ = [("x", _c_ptr), ("lam", _c_ptr), ("fval", _c_double), ("soft_slack", _c_double),
+                ("exitflag", _c_int), ("iter", _c_int), ("nodes", _c_int), ("solve_time", _c_double),
+                ("setup_time", _c_double)]
+
+
+@functools.cache
+def _daqp_direct():
+    """(daqp's ``daqp_quadprog`` as a ctypes function, the default settings as a dict) when the
+    installed daqp is one of :data:`DAQP_DIRECT_VERSIONS` and a test problem solved both ways
+    gives the same bits, else None (then every solve goes through ``daqp.solve``)."""
+    import inspect
+    from importlib import metadata
+
+    daqp = _daqp()
+    try:
+        if metadata.version("daqp") not in DAQP_DIRECT_VERSIONS:
+            return None
+        params = inspect.signature(daqp.solve).parameters
+        defaults = {name: params[name].default for name, _ in _DAQP_SETTINGS}
+        # The extension module is already loaded: this maps the same library, the GIL held (a
+        # solve of these sizes takes microseconds).
+        fn = ctypes.PyDLL(daqp.__file__).daqp_quadprog
+    except (metadata.PackageNotFoundError, KeyError, ValueError, TypeError, AttributeError, OSError):
+        return None
+    fn.restype = None
+    fn.argtypes = [_c_ptr, _c_ptr, _c_ptr]
+    direct = (fn, defaults)
+    # One small problem with an equality, a bound, an active and an inactive inequality.
+    qp = DenseQP(3, 1, 2)
+    qp.P[:] = [[4.0, 1.0, 0.0], [1.0, 3.0, 0.5], [0.0, 0.5, 2.0]]
+    qp.q[:] = [1.0, -2.0, 0.5]
+    qp.A[:] = [[1.0, 1.0, 1.0]]
+    qp.b[:] = [0.3]
+    qp.G[:] = [[1.0, -1.0, 0.0], [0.0, 1.0, 2.0]]
+    qp.h[:] = [-0.2, 5.0]
+    qp.lb[:] = [-1.0, -np.inf, 0.0]
+    qp.ub[:] = [1.0, np.inf, 0.0]
+    _daqp_rows(qp.b, qp._b_lower, qp.lb, qp.ub, qp._sense_vars, _DAQP_EQUALITY)
+    x, fval, exitflag, info = daqp.solve(*qp.daqp_buffers)
+    _, args, res, x_direct, _ = qp._direct_call(direct)
+    fn(*args)
+    same = (np.array_equal(x, x_direct) and fval == res.fval and exitflag == res.exitflag == 1
+            and info["iterations"] == res.iter)
+    return direct if same else None
 
 
 def available_solvers() -> list[str]:
@@ -199,6 +285,35 @@ class DenseQP:
         #: Set by code that has already written ``b`` into daqp's lower bounds and the variables'
         #: equality flags (what :meth:`solve` would do first); :meth:`solve` clears it.
         self.rows_prepared = False
+        # daqp's C call on these buffers (_direct_call), built at the first solve; None: not yet
+        # built, False: through daqp.solve.
+        self._direct = None
+
+    def __getstate__(self):
+        # The C structures hold this object's buffer addresses: a copy builds its own.
+        state = self.__dict__.copy()
+        state["_direct"] = None
+        return state
+
+    def _direct_call(self, direct):
+        """(the ``daqp_quadprog`` function, its (result, problem, settings) addresses, the result
+        structure, the solution buffer (n,), what must outlive the call), or False when a setting
+        is not a plain daqp parameter of the declared type."""
+        fn, defaults = direct
+        if not set(self.settings) <= set(defaults):
+            return False  # e.g. warm starts: daqp.solve handles them
+        n, m, rows = self.n, self.n + self.n_eq + self.n_ineq, self.n_eq + self.n_ineq
+        x, lam = np.empty(n), np.empty(m)
+        # daqp.solve's own call: no break points, a QP (not an AVI), the n bounds first (ms = n).
+        problem = _DAQPProblem(n, m, n, self.P.ctypes.data, self.q.ctypes.data, self._C.ctypes.data if rows else None,
+                               self._upper.ctypes.data, self._lower.ctypes.data, self._sense.ctypes.data, None, 0, 0)
+        try:
+            settings = _DAQPSettings(**{**defaults, **self.settings})
+        except TypeError:  # e.g. a float iteration limit: daqp.solve converts it
+            return False
+        result = _DAQPResult(x.ctypes.data, lam.ctypes.data)
+        addresses = (ctypes.addressof(result), ctypes.addressof(problem), ctypes.addressof(settings))
+        return fn, addresses, result, x, (problem, settings, lam)
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
         """Solve the problem currently held in the arrays.
@@ -226,26 +341,38 @@ class DenseQP:
             self.rows_prepared = False
         else:
             _daqp_rows(self.b, self._b_lower, self.lb, self.ub, self._sense_vars, _DAQP_EQUALITY)
-        t0 = time.perf_counter()
-        if self.settings:
-            x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense,
-                                                 **self.settings)
-        else:  # the same call without an empty **{} (a solve per 2 ms tick)
-            x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense)
-        elapsed = time.perf_counter() - t0
-        exitflag = int(exitflag)
-        if type(x) is not np.ndarray or x.dtype != np.float64:  # pragma: no cover - daqp returns float64 arrays
-            x = np.asarray(x, dtype=np.float64)
+        direct = self._direct
+        if direct is None:
+            found = _daqp_direct()
+            direct = self._direct = self._direct_call(found) if found is not None else False
+        if direct:
+            fn, args, res, x_buf, _ = direct
+            t0 = time.perf_counter()
+            fn(*args)
+            elapsed = time.perf_counter() - t0
+            # daqp.solve returns a fresh x; the buffer is refilled by the next solve.
+            x, fval, exitflag, iterations = x_buf.copy(), res.fval, res.exitflag, res.iter
+        else:
+            t0 = time.perf_counter()
+            if self.settings:
+                x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense,
+                                                     **self.settings)
+            else:  # the same call without an empty **{} (a solve per 2 ms tick)
+                x, fval, exitflag, info = daqp.solve(self.P, self.q, self._C, self._upper, self._lower, self._sense)
+            elapsed = time.perf_counter() - t0
+            exitflag = int(exitflag)
+            iterations = int(info.get("iterations", -1))
+            if type(x) is not np.ndarray or x.dtype != np.float64:  # pragma: no cover - daqp returns float64 arrays
+                x = np.asarray(x, dtype=np.float64)
         ok = exitflag > 0 and _all_finite(x)
         status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
         if not ok:
-            return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), int(info.get("iterations", -1)),
-                            elapsed, exitflag)
+            return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), iterations, elapsed, exitflag)
         # The object QPResult(...) builds, without the frozen constructor's per-field
         # object.__setattr__ (1 µs of a 2 ms tick's solve; tests/test_fast_paths_wbc.py compares them).
         result = _new(QPResult)
         result.__dict__.update(x=x, ok=True, status=status, solver="daqp", objective=float(fval),
-                               iterations=int(info.get("iterations", -1)), solve_time=elapsed, exitflag=exitflag)
+                               iterations=iterations, solve_time=elapsed, exitflag=exitflag)
         return result
 
     def _solve_qpsolvers(self) -> QPResult:
