@@ -248,6 +248,10 @@ class RobotDynamics:
         self._frames_placed_by_jacobian = self._frame_jacobian_places_frames()
         self._com_views = (d.vcom[0], d.acom[0])
         self._centre_views = tuple(d.oMf[f].translation for f in self.foot_frames)
+        # com_and_feet()'s inputs: data.com[0], data.vcom[0] (centerOfMass writes them in place) and
+        # the feet's placements (updateFramePlacements writes them in place), as views made once.
+        self._caf_views = (d.com[0], d.vcom[0], *self._centre_views)
+        self._caf_calls = (pin.centerOfMass, pin.updateFramePlacements)
         self.com3 = np.zeros((3, 3))  # rows: com, com_vel, com_drift
         self.com, self.com_vel, self.com_drift = self.com3
         self.R = np.eye(3)
@@ -397,13 +401,15 @@ class RobotDynamics:
         """:meth:`com_state` and :meth:`foot_points` in one pass (one conversion, one forward
         kinematics): (CoM (3,), CoM velocity (3,), foot centres (2, 3), contact points (2, 3)),
         world frame, m and m/s. The same numbers as the two calls (a test checks it)."""
-        pin = self._pin
         q, v = self.to_pinocchio(state)
-        com = pin.centerOfMass(self.model, self.data, q, v).copy()  # forward kinematics to the velocity level
-        pin.updateFramePlacements(self.model, self.data)
-        oMf = self.data.oMf
-        centres = np.array([oMf[f].translation for f in self.foot_frames])
-        return com, self.data.vcom[0].copy(), centres, centres + self._d
+        com_, frames = self._caf_calls
+        m, d = self.model, self.data
+        com_(m, d, q, v)  # forward kinematics to the velocity level
+        frames(m, d)
+        # One copy of the four vectors (rows of one fresh array), then numpy's centres + d.
+        out = np.array(self._caf_views)
+        centres = out[2:4]
+        return out[0], out[1], centres, centres + self._d
 
     def foot_points(self, state: RobotState) -> tuple[np.ndarray, np.ndarray]:
         """Foot-sphere centres and ground contact points (centre − r ẑ), world, m, each (2, 3)."""
