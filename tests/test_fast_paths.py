@@ -526,3 +526,38 @@ def test_detect_fall_quick_verdict_matches_tilt_angle():
         q = np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis]) * rng.uniform(0.5, 2.0)
         reason = detect_fall(1.0, q)
         assert (reason is not None) == (tilt_angle(q) > FALL_TILT), (q, reason)
+
+
+def test_update_without_joint_jacobians_pass_equals_the_full_sequence():
+    """RobotDynamics.update skips computeJointJacobians (jacobianCenterOfMass(q) fills data.J the
+    same way): its terms equal, bit for bit, those of the full sequence with that pass, on random
+    states in every posture (the frame Jacobians and drifts read data.J, data.v and data.a)."""
+    import pinocchio as pin
+
+    robot = load_robot()
+    dyn = RobotDynamics(robot)
+    m, d = dyn.model, dyn.model.createData()
+    lwa, a0 = pin.LOCAL_WORLD_ALIGNED, np.zeros(dyn.nv)
+    cases = _states_and_commands(robot, 60, seed=11)
+    rng = np.random.default_rng(12)
+    for k, (state, _) in enumerate(cases):
+        if k % 2:  # far from the nominal posture too
+            state = type(state).make(base_pos=state.base_pos, base_quat=rng.standard_normal(4),
+                                     base_lin_vel=3 * rng.standard_normal(3), base_ang_vel=3 * rng.standard_normal(3),
+                                     q=rng.uniform(-2, 2, 6), qd=5 * rng.standard_normal(6))
+        dyn.update(state)
+        q, v = dyn.q_pin, dyn.v_pin
+        M, nle = pin.crba(m, d, q).copy(), pin.nonLinearEffects(m, d, q, v).copy()
+        pin.computeJointJacobians(m, d, q)
+        com = pin.centerOfMass(m, d, q, v, a0).copy()
+        vcom, acom = d.vcom[0].copy(), d.acom[0].copy()
+        J_com = pin.jacobianCenterOfMass(m, d, q, False).copy()
+        np.testing.assert_array_equal(dyn.M, M)
+        np.testing.assert_array_equal(dyn.nle, nle)
+        np.testing.assert_array_equal(dyn.J_com, J_com)
+        np.testing.assert_array_equal(dyn.com3, [com, vcom, acom])
+        for i, f in enumerate(dyn.foot_frames):
+            J6 = pin.getFrameJacobian(m, d, f, lwa)
+            np.testing.assert_array_equal(dyn._J6[i], J6)
+            np.testing.assert_array_equal(dyn._acc6[i], pin.getFrameClassicalAcceleration(m, d, f, lwa).vector)
+            np.testing.assert_array_equal(dyn.foot_centre[i], d.oMf[f].translation)

@@ -242,8 +242,8 @@ class RobotDynamics:
         self.J_com = d.Jcom
         self._views_ok = self._pinocchio_views_ok()
         # update()'s pinocchio functions, looked up once (a module attribute each per call otherwise)
-        self._pin_calls = (pin.crba, pin.nonLinearEffects, pin.computeJointJacobians, pin.centerOfMass,
-                           pin.jacobianCenterOfMass, pin.getFrameJacobian, pin.getFrameClassicalAcceleration)
+        self._pin_calls = (pin.crba, pin.nonLinearEffects, pin.centerOfMass, pin.jacobianCenterOfMass,
+                           pin.getFrameJacobian, pin.getFrameClassicalAcceleration)
         self._lwa = pin.LOCAL_WORLD_ALIGNED
         self._frames_placed_by_jacobian = self._frame_jacobian_places_frames()
         self._com_views = (d.vcom[0], d.acom[0])
@@ -364,14 +364,16 @@ class RobotDynamics:
         pin = self._pin
         m, d = self.model, self.data
         q, v = self.to_pinocchio(state)
-        crba, nle_, jac, com_, jac_com, frame_jacobian, frame_acc = self._pin_calls
+        crba, nle_, com_, jac_com, frame_jacobian, frame_acc = self._pin_calls
         M = crba(m, d, q)
         nle = nle_(m, d, q, v)
         if not self._views_ok:  # pragma: no cover - a pinocchio whose attributes are copies
             self.M, self.nle = M.copy(), nle.copy()
         if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
             self.M[self._lower] = self.M.T[self._lower]
-        jac(m, d, q)
+        # No computeJointJacobians: jacobianCenterOfMass(q) below runs the same forward kinematics
+        # and writes every joint's column of data.J as it does (oMi.act(S)), which the frame
+        # Jacobians read (the same bits; tests/test_fast_paths.py).
         # Forward kinematics to the acceleration level with a = 0 gives every drift term. The
         # CoM is its returned copy: jacobianCenterOfMass below recomputes data.com[0] its own way.
         com = com_(m, d, q, v, self._a0)
