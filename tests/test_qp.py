@@ -140,8 +140,9 @@ def test_direct_daqp_call_is_in_use_for_the_pinned_release():
     qp.P[:] = np.eye(2)
     qp.G[:] = [[1.0, 1.0]]
     qp.h[:] = [-1.0]
-    assert qp.solve().ok and qp._direct  # built at the first solve
+    assert qp.solve().ok and qp._direct is True  # the first solve goes through daqp.solve
     np.testing.assert_allclose(qp.solve().x, [-0.5, -0.5], atol=1e-12)
+    assert qp._direct  # the C call, built at the second solve
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -161,6 +162,7 @@ def test_direct_daqp_call_gives_daqp_solve_bits(seed):
         if seed == 11:
             qp.h[:] = -1e3  # G x <= -1000 with the bounds: infeasible
         rng = np.random.default_rng(100 + seed)
+    qps[0].solve()  # the first solve goes through daqp.solve; the second calls daqp_quadprog
     direct, reference = qps[0].solve(), _through_daqp_solve(qps[1]).solve()
     assert bool(qps[0]._direct) and qps[1]._direct is False
     assert direct.ok == reference.ok and direct.status == reference.status
@@ -184,10 +186,12 @@ def test_direct_daqp_call_returns_a_fresh_solution_and_survives_copies():
     second = qp.solve()
     np.testing.assert_array_equal(first.x, [-1.0, -2.0])
     np.testing.assert_array_equal(second.x, [-3.0, -4.0])
+    qp.solve()
     twin = copy.deepcopy(qp)
-    assert twin._direct is None
+    assert qp._direct and twin._direct is None
     twin.q[:] = [5.0, 6.0]
-    np.testing.assert_array_equal(twin.solve().x, [-5.0, -6.0])
+    for _ in range(2):  # through daqp.solve, then the twin's own C call
+        np.testing.assert_array_equal(twin.solve().x, [-5.0, -6.0])
     np.testing.assert_array_equal(qp.solve().x, [-3.0, -4.0])
 
 
@@ -196,7 +200,7 @@ def test_settings_daqp_solve_takes_but_the_c_structure_does_not_go_through_daqp_
     qp = DenseQP(2, 0, 0, primal_start=np.zeros(2))
     qp.P[:] = np.eye(2)
     qp.q[:] = [1.0, 2.0]
-    assert qp.solve().ok and qp._direct is False
+    assert qp.solve().ok and qp.solve().ok and qp._direct is False
     qp = DenseQP(2, 0, 0, iter_limit=100.0)
     qp.P[:] = np.eye(2)
-    assert qp.solve().ok and qp._direct is False
+    assert qp.solve().ok and qp.solve().ok and qp._direct is False

@@ -157,7 +157,7 @@ def _daqp_direct():
         return None
     fn.restype = None
     fn.argtypes = [_c_ptr, _c_ptr, _c_ptr]
-    direct = (fn, defaults)
+    direct = (fn, defaults, _DAQPSettings(**defaults))
     # One small problem with an equality, a bound, an active and an inactive inequality.
     qp = DenseQP(3, 1, 2)
     qp.P[:] = [[4.0, 1.0, 0.0], [1.0, 3.0, 0.5], [0.0, 0.5, 2.0]]
@@ -285,8 +285,9 @@ class DenseQP:
         #: Set by code that has already written ``b`` into daqp's lower bounds and the variables'
         #: equality flags (what :meth:`solve` would do first); :meth:`solve` clears it.
         self.rows_prepared = False
-        # daqp's C call on these buffers (_direct_call), built at the first solve; None: not yet
-        # built, False: through daqp.solve.
+        # daqp's C call on these buffers (_direct_call), built at the second solve (a QP solved
+        # once costs what daqp.solve costs); None: not solved yet, True: solved once, False:
+        # through daqp.solve.
         self._direct = None
 
     def __getstate__(self):
@@ -299,21 +300,40 @@ class DenseQP:
         """(the ``daqp_quadprog`` function, its (result, problem, settings) addresses, the result
         structure, the solution buffer (n,), what must outlive the call), or False when a setting
         is not a plain daqp parameter of the declared type."""
-        fn, defaults = direct
+        fn, defaults, default_settings = direct
         if not set(self.settings) <= set(defaults):
             return False  # e.g. warm starts: daqp.solve handles them
+        if self.settings:
+            try:
+                settings = _DAQPSettings(**{**defaults, **self.settings})
+            except TypeError:  # e.g. a float iteration limit: daqp.solve converts it
+                return False
+        else:
+            # daqp_quadprog restores any setting it changes during a solve (branch and bound, AVI
+            # iterations), and with the GIL held no two calls run at once: one structure serves all.
+            settings = default_settings
         n, m, rows = self.n, self.n + self.n_eq + self.n_ineq, self.n_eq + self.n_ineq
-        x, lam = np.empty(n), np.empty(m)
+        # x (n) | lam (m), which daqp fills: a ctypes buffer (its address is free), seen by numpy.
+        out_c = (ctypes.c_double * (n + m))()
+        out = np.frombuffer(out_c)
+        arrays = (self.P, self.q, self._C, self._upper, self._lower)
+        if all(a.base is self.flat for a in arrays):
+            # Offsets into self.flat (its layout: the class docstring): one address lookup instead
+            # of five (an ndarray's .ctypes costs microseconds).
+            a0 = self.flat.ctypes.data
+            a1 = a0 + 8 * n * n
+            a2 = a1 + 8 * n
+            a3 = a2 + 8 * rows * n
+            addr = (a0, a1, a2, a3, a3 + 8 * m)
+        else:  # views made independent (a deep copy copies each view on its own)
+            addr = tuple(a.ctypes.data for a in arrays)
         # daqp.solve's own call: no break points, a QP (not an AVI), the n bounds first (ms = n).
-        problem = _DAQPProblem(n, m, n, self.P.ctypes.data, self.q.ctypes.data, self._C.ctypes.data if rows else None,
-                               self._upper.ctypes.data, self._lower.ctypes.data, self._sense.ctypes.data, None, 0, 0)
-        try:
-            settings = _DAQPSettings(**{**defaults, **self.settings})
-        except TypeError:  # e.g. a float iteration limit: daqp.solve converts it
-            return False
-        result = _DAQPResult(x.ctypes.data, lam.ctypes.data)
+        problem = _DAQPProblem(n, m, n, addr[0], addr[1], addr[2] if rows else None, addr[3], addr[4],
+                               self._sense.ctypes.data, None, 0, 0)
+        out_base = ctypes.addressof(out_c)
+        result = _DAQPResult(out_base, out_base + 8 * n)
         addresses = (ctypes.addressof(result), ctypes.addressof(problem), ctypes.addressof(settings))
-        return fn, addresses, result, x, (problem, settings, lam)
+        return fn, addresses, result, out[:n], (problem, settings, out_c)
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
         """Solve the problem currently held in the arrays.
@@ -342,7 +362,10 @@ class DenseQP:
         else:
             _daqp_rows(self.b, self._b_lower, self.lb, self.ub, self._sense_vars, _DAQP_EQUALITY)
         direct = self._direct
-        if direct is None:
+        if direct is None:  # the first solve: through daqp.solve, so a one-off QP builds no C structures
+            self._direct = True  # built at the second
+            direct = False
+        elif direct is True:
             found = _daqp_direct()
             direct = self._direct = self._direct_call(found) if found is not None else False
         if direct:
