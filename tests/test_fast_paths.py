@@ -282,7 +282,7 @@ def test_replaced_equals_dataclasses_replace():
 
 
 def test_rolling_contact_kernel_equals_the_numpy_products():
-    from flatslip.core.numerics.robot_dynamics import _collect, foot_slots
+    from flatslip.core.numerics.robot_dynamics import _collect, buffer_slots, foot_slots
 
     robot = load_robot()
     dyn = RobotDynamics(robot)
@@ -293,13 +293,17 @@ def test_rolling_contact_kernel_equals_the_numpy_products():
         np.testing.assert_array_equal(dyn.contact_drift, dyn.foot_drift - dyn.foot_ang_drift @ dyn._skew_d.T)
     # and on random Jacobians, not only the robot's (the packing kernel of RobotDynamics.update)
     rng = np.random.default_rng(6)
-    slots = foot_slots(12)
+    slots, packed = foot_slots(12), buffer_slots(12)
     for _ in range(100):
         J6 = rng.standard_normal((2, 6, 12))
         acc6, centre = rng.standard_normal((2, 6)), rng.standard_normal((2, 3))
-        com3, feet = np.zeros((3, 3)), np.zeros((2, 18 + 9 * 12))
-        _collect(*rng.standard_normal((3, 3)), centre[0], centre[1], J6[0], J6[1], acc6[0], acc6[1],
-                 rng.standard_normal(12), dyn._d, dyn._skew_d, com3, feet)
+        buf = np.zeros(packed["feet"].stop)
+        buf[packed["v_pin"]] = rng.standard_normal(12)
+        com_rows = rng.standard_normal((3, 3))
+        _collect(*com_rows, centre[0], centre[1], J6[0], J6[1], acc6[0], acc6[1],
+                 np.concatenate([dyn._d, dyn._skew_d.ravel()]), buf)
+        feet = buf[packed["feet"]].reshape(2, -1)
+        np.testing.assert_array_equal(buf[packed["com3"]].reshape(3, 3), com_rows)
         J_c = feet[:, slots["J_contact"]].reshape(2, 3, 12)
         np.testing.assert_array_equal(J_c, J6[:, :3] - dyn._skew_d @ J6[:, 3:])
         np.testing.assert_array_equal(feet[:, slots["contact_drift"]], acc6[:, :3] - acc6[:, 3:] @ dyn._skew_d.T)

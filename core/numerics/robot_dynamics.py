@@ -51,6 +51,16 @@ from flatslip.core.types import RobotState
 FOOT_ROW_BASE = 18
 
 
+def buffer_slots(nv: int) -> dict[str, slice]:
+    """Layout of :attr:`RobotDynamics.buf` for a free-flyer model with nv velocities (nq = nv + 1):
+    [q_pin (nq) | v_pin (nv) | omega (3) | R (9, row-major) | com3 (9, row-major) | feet (2 rows
+    of 18 + 9 nv, :func:`foot_slots`)]. The compiled kernels compute the same offsets from nv."""
+    nq = nv + 1
+    o = np.cumsum([0, nq, nv, 3, 9, 9, 2 * (FOOT_ROW_BASE + 9 * nv)])
+    names = ("q_pin", "v_pin", "omega", "R", "com3", "feet")
+    return {name: slice(int(o[k]), int(o[k + 1])) for k, name in enumerate(names)}
+
+
 def foot_slots(nv: int) -> dict[str, slice]:
     """Layout of one row (one foot) of :attr:`RobotDynamics.feet`, length 18 + 9 nv: the
     entries of each term (matrices row-major: J_foot_6 (6, nv), J_contact (3, nv))."""
@@ -63,12 +73,13 @@ def foot_slots(nv: int) -> dict[str, slice]:
 with timed_import(__name__):
 
     @compiled("void(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
-              "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :])")
-    def _collect(com, vcom, acom, centre0, centre1, J6_0, J6_1, acc6_0, acc6_1, v, d, S, com3,
-                 feet):  # pragma: no cover - compiled
+              "float64[:], float64[:], float64[:], float64[:])")
+    def _collect(com, vcom, acom, centre0, centre1, J6_0, J6_1, acc6_0, acc6_1, dS, buf):  # pragma: no cover - compiled
         """The foot and CoM terms of one :meth:`RobotDynamics.update`, from what pinocchio left
-        (its returned arrays and views of its data), into the packed buffers ``com3`` (3, 3) =
-        (com, com_vel, com_drift) and ``feet`` (2, 18 + 9 nv) (layout: :func:`foot_slots`).
+        (its returned arrays and views of its data), into the packed buffer ``buf`` (layout:
+        :func:`buffer_slots`; it holds v, read here): com3 (3, 3) = (com, com_vel, com_drift) and
+        feet (2, 18 + 9 nv) (layout: :func:`foot_slots`). ``dS`` (12,) = [d (3) | S = [d]x (9,
+        row-major)], d the contact point's offset from the sphere centre.
 
         Copies, except the foot-centre velocities J_foot v (a sum in index order: numpy's BLAS
         sums in its own order, so these may differ from ``J_foot @ v`` in the last bit) and the
@@ -76,70 +87,85 @@ with timed_import(__name__):
         each product S J_ω is one rounded product per element, what numpy's matmul (BLAS, with or
         without FMA) gives for it, up to the sign of a zero. Zero entries are skipped, not multiplied.
         """
-        nv = v.shape[0]
+        nv = J6_0.shape[1]
+        ov = nv + 1
+        oc = ov + nv + 12
+        of = oc + 9
+        rl = 18 + 9 * nv
         for a in range(3):
-            com3[0, a] = com[a]
-            com3[1, a] = vcom[a]
-            com3[2, a] = acom[a]
+            buf[oc + a] = com[a]
+            buf[oc + 3 + a] = vcom[a]
+            buf[oc + 6 + a] = acom[a]
         for i in range(2):
             J6 = J6_0 if i == 0 else J6_1
             acc6 = acc6_0 if i == 0 else acc6_1
-            row = feet[i]
+            o = of + i * rl
             for a in range(3):
-                row[a] = centre0[a] if i == 0 else centre1[a]
+                buf[o + a] = centre0[a] if i == 0 else centre1[a]
             for r in range(6):
-                row[12 + r] = acc6[r]
+                buf[o + 12 + r] = acc6[r]
                 for j in range(nv):
-                    row[18 + r * nv + j] = J6[r, j]
-            base_jc = 18 + 6 * nv
+                    buf[o + 18 + r * nv + j] = J6[r, j]
+            base_jc = o + 18 + 6 * nv
             for a in range(3):
                 acc = 0.0
                 for j in range(nv):
-                    acc += J6[a, j] * v[j]
-                row[3 + a] = acc
-                row[6 + a] = row[a] + d[a]
+                    acc += J6[a, j] * buf[ov + j]
+                buf[o + 3 + a] = acc
+                buf[o + 6 + a] = buf[o + a] + dS[a]
                 # J_c - S J_w and drift_c - S drift_w, S = [d]x (module docstring).
                 for j in range(nv):
                     acc = 0.0
                     for k in range(3):
-                        if S[a, k] != 0.0:
-                            acc += S[a, k] * J6[3 + k, j]
-                    row[base_jc + a * nv + j] = J6[a, j] - acc
+                        if dS[3 + 3 * a + k] != 0.0:
+                            acc += dS[3 + 3 * a + k] * J6[3 + k, j]
+                    buf[base_jc + a * nv + j] = J6[a, j] - acc
                 acc = 0.0
                 for k in range(3):
-                    if S[a, k] != 0.0:
-                        acc += acc6[3 + k] * S[a, k]
-                row[9 + a] = acc6[a] - acc
+                    if dS[3 + 3 * a + k] != 0.0:
+                        acc += acc6[3 + k] * dS[3 + 3 * a + k]
+                buf[o + 9 + a] = acc6[a] - acc
 
-    @compiled("boolean(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], int64[:], "
-              "float64[:], float64[:], float64[:, :])")
-    def _to_pinocchio(quat, pos, lin, ang, qj, qdj, q_index, v_index, q, v, R):  # pragma: no cover - compiled
+    @compiled("boolean(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], "
+              "float64[:])")
+    def _to_pinocchio(quat, pos, lin, ang, qj, qdj, index, buf):  # pragma: no cover - compiled
         """:meth:`RobotDynamics.to_pinocchio`'s float arithmetic, compiled (the same operations in
-        the same order; no fastmath, so no FMA). False, with nothing written, when a shape is not
-        the documented one (the Python path then says what is wrong)."""
+        the same order; no fastmath, so no FMA), into ``buf`` (:func:`buffer_slots`: q, v, the
+        world angular velocity copied, R). ``index`` = [q_index | v_index] (canonical joint k ->
+        pinocchio's q and v entries). False, with nothing written, when a shape is not the
+        documented one (the Python path then says what is wrong)."""
+        nj = index.shape[0] // 2
         if (quat.shape[0] != 4 or pos.shape[0] != 3 or lin.shape[0] != 3 or ang.shape[0] != 3
-                or qj.shape[0] != q_index.shape[0] or qdj.shape[0] != v_index.shape[0]):
+                or qj.shape[0] != nj or qdj.shape[0] != nj):
             return False
+        nv = nj + 6
+        ov = nv + 1
+        ow = ov + nv
+        oR = ow + 3
         w, x, y, z = quat[0], quat[1], quat[2], quat[3]
         n = math.sqrt(x * x + y * y + z * z + w * w)
         x, y, z, w = x / n, y / n, z / n, w / n
-        q[0], q[1], q[2], q[3], q[4], q[5], q[6] = pos[0], pos[1], pos[2], x, y, z, w
+        buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6] = pos[0], pos[1], pos[2], x, y, z, w
         tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
         twx, twy, twz = tx * w, ty * w, tz * w
         txx, txy, txz = tx * x, ty * x, tz * x
         tyy, tyz, tzz = ty * y, tz * y, tz * z
-        R[0, 0], R[0, 1], R[0, 2] = 1.0 - (tyy + tzz), txy - twz, txz + twy
-        R[1, 0], R[1, 1], R[1, 2] = txy + twz, 1.0 - (txx + tzz), tyz - twx
-        R[2, 0], R[2, 1], R[2, 2] = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        r00, r01, r02 = 1.0 - (tyy + tzz), txy - twz, txz + twy
+        r10, r11, r12 = txy + twz, 1.0 - (txx + tzz), tyz - twx
+        r20, r21, r22 = txz - twy, tyz + twx, 1.0 - (txx + tyy)
+        buf[oR], buf[oR + 1], buf[oR + 2] = r00, r01, r02
+        buf[oR + 3], buf[oR + 4], buf[oR + 5] = r10, r11, r12
+        buf[oR + 6], buf[oR + 7], buf[oR + 8] = r20, r21, r22
         a, b, c = lin[0], lin[1], lin[2]
         d, e, f = ang[0], ang[1], ang[2]
-        for k in range(3):
-            v[k] = a * R[0, k] + b * R[1, k] + c * R[2, k]
-            v[3 + k] = d * R[0, k] + e * R[1, k] + f * R[2, k]
-        for k in range(qj.shape[0]):
-            q[q_index[k]] = qj[k]
-        for k in range(qdj.shape[0]):
-            v[v_index[k]] = qdj[k]
+        buf[ov], buf[ov + 1], buf[ov + 2] = a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22
+        buf[ov + 3] = d * r00 + e * r10 + f * r20
+        buf[ov + 4] = d * r01 + e * r11 + f * r21
+        buf[ov + 5] = d * r02 + e * r12 + f * r22
+        buf[ow], buf[ow + 1], buf[ow + 2] = d, e, f
+        for k in range(nj):
+            buf[index[k]] = qj[k]
+            buf[ov + index[nj + k]] = qdj[k]
         return True
 
 
@@ -181,6 +207,10 @@ class RobotDynamics:
         com3: (3, 3) rows com, com_vel, com_drift (those three are its views).
         feet: (2, 18 + 9·12) the per-foot terms packed, one row per foot (the foot attributes
             are views of it; layout :func:`foot_slots`), for compiled consumers.
+        q_pin, v_pin: The last state in pinocchio's conventions, (13,), (12,) (:meth:`to_pinocchio`).
+        omega: That state's world-frame base angular velocity, rad/s, (3,) (a copy).
+        buf: One array of which q_pin, v_pin, omega, R, com3 and feet are views (layout
+            :func:`buffer_slots`): one argument for a compiled consumer.
 
     M, nle and J_com are views of pinocchio's data (no copy per tick); the methods below
     (:meth:`com_state` and co.) do not touch them.
@@ -227,10 +257,19 @@ class RobotDynamics:
         q_rand = pin.randomConfiguration(self.model, -np.ones(self.model.nq), np.ones(self.model.nq))
         M_rand = pin.crba(self.model, self.data, q_rand)
         self._crba_symmetric = bool(np.abs(np.tril(M_rand, -1)).max() > 0 and np.array_equal(M_rand, M_rand.T))
-        self.q_pin = np.zeros(self.model.nq)
-        self.v_pin = np.zeros(self.nv)
-        self._q_index64 = self.q_index.astype(np.int64)
-        self._v_index64 = self.v_index.astype(np.int64)
+        if self.model.nq != self.nv + 1:  # pragma: no cover - a free-flyer root and revolute joints
+            raise InvalidInputError(f"RobotDynamics: {robot.urdf_path} has nq={self.model.nq}, nv={self.nv}; "
+                                    f"expected nq = nv + 1 (a free-flyer root and one-DoF joints)")
+        # The state and the terms in one buffer (layout: buffer_slots), so that one argument hands
+        # them to a compiled kernel (each array argument of a numba call costs ~0.2 µs).
+        slots = buffer_slots(self.nv)
+        #: q_pin | v_pin | omega (world angular velocity, the state's copy) | R | com3 | feet.
+        self.buf = np.zeros(slots["feet"].stop)
+        self.q_pin = self.buf[slots["q_pin"]]
+        self.v_pin = self.buf[slots["v_pin"]]
+        self.omega = self.buf[slots["omega"]]
+        self._index64 = np.concatenate([self.q_index, self.v_index]).astype(np.int64)
+        self._dS = np.concatenate([self._d, self._skew_d.ravel()])
 
         # M, nle and J_com are pinocchio's own buffers (views of its data, written in place by
         # crba, nonLinearEffects and jacobianCenterOfMass, which only update() calls): read
@@ -252,11 +291,12 @@ class RobotDynamics:
         # the feet's placements (updateFramePlacements writes them in place), as views made once.
         self._caf_views = (d.com[0], d.vcom[0], *self._centre_views)
         self._caf_calls = (pin.centerOfMass, pin.updateFramePlacements)
-        self.com3 = np.zeros((3, 3))  # rows: com, com_vel, com_drift
+        self.com3 = self.buf[slots["com3"]].reshape(3, 3)  # rows: com, com_vel, com_drift
         self.com, self.com_vel, self.com_drift = self.com3
-        self.R = np.eye(3)
+        self.R = self.buf[slots["R"]].reshape(3, 3)
+        self.R[:] = np.eye(3)
         nv = self.nv
-        self.feet = np.zeros((2, FOOT_ROW_BASE + 9 * nv))  # one row per foot, layout: foot_slots()
+        self.feet = self.buf[slots["feet"]].reshape(2, FOOT_ROW_BASE + 9 * nv)  # one row per foot: foot_slots()
         f = self.feet
         self.foot_centre = f[:, 0:3]
         self.foot_centre_vel = f[:, 3:6]
@@ -269,8 +309,8 @@ class RobotDynamics:
         self.J_foot = self._J6[:, :3]
         self.J_foot_ang = self._J6[:, 3:]
         self.J_contact = f[:, FOOT_ROW_BASE + 6 * nv :].reshape(2, 3, nv)
-        if not (np.shares_memory(self._J6, f) and np.shares_memory(self.J_contact, f)):  # pragma: no cover
-            raise RuntimeError("RobotDynamics: the packed foot buffer's views are copies")
+        if not all(np.shares_memory(a, self.buf) for a in (self._J6, self.J_contact, self.com3, self.R, self.q_pin)):
+            raise RuntimeError("RobotDynamics: the packed buffer's views are copies")  # pragma: no cover
 
     def _frame_jacobian_places_frames(self) -> bool:
         """Whether getFrameJacobian stores the frame's placement in data.oMf (pinocchio 3 does),
@@ -307,7 +347,7 @@ class RobotDynamics:
         """
         try:  # compiled (float64 arrays of the documented shapes, the normal case)
             if _to_pinocchio(state.base_quat, state.base_pos, state.base_lin_vel, state.base_ang_vel, state.q,
-                             state.qd, self._q_index64, self._v_index64, self.q_pin, self.v_pin, self.R):
+                             state.qd, self._index64, self.buf):
                 return self.q_pin, self.v_pin
         except TypeError:
             pass  # not writable float64 arrays (lists, read-only or other dtypes): on floats below
@@ -335,6 +375,7 @@ class RobotDynamics:
         v = self.v_pin
         v[0:6] = (a * r00 + b * r10 + c * r20, a * r01 + b * r11 + c * r21, a * r02 + b * r12 + c * r22,
                   d * r00 + e * r10 + f * r20, d * r01 + e * r11 + f * r21, d * r02 + e * r12 + f * r22)
+        self.omega[:] = (d, e, f)
         q[self.q_select] = state.q
         v[self.v_select] = state.qd
         return q, v
@@ -387,8 +428,8 @@ class RobotDynamics:
         # J_p = J_c - [d]x J_w and drift_p = drift_c - [d]x drift_w (module docstring), with the
         # copies, in one compiled call.
         _collect(com, *self._com_views, *self._centre_views, frame_jacobian(m, d, f0, lwa),
-                 frame_jacobian(m, d, f1, lwa), frame_acc(m, d, f0, lwa).vector, frame_acc(m, d, f1, lwa).vector, v,
-                 self._d, self._skew_d, self.com3, self.feet)
+                 frame_jacobian(m, d, f1, lwa), frame_acc(m, d, f0, lwa).vector, frame_acc(m, d, f1, lwa).vector,
+                 self._dS, self.buf)
 
     # -- convenience for the closed loop ---------------------------------------------------
     # These two reuse the model's data: they replace the terms of the last update().

@@ -214,7 +214,7 @@ _new = object.__new__
 _C_GAINS, _C_ROFF, _C_TAU, _C_QLO, _C_QUP, _C_DAMP = 0, 9, 12, 18, 24, 30
 _C_SCALARS = 42  # w_force, joint_limit_deceleration, control_dt
 #: Entries of _Layout.ints: nc, n_swing, feet (2), swing (2), fixed_base, joint_limits, then
-#: the joints' columns.
+#: the joints' columns (v entries), then their q entries.
 _I_FLAGS, _I_JOINTS = 6, 8
 
 with timed_import(__name__):
@@ -272,34 +272,45 @@ with timed_import(__name__):
         for j in range(3):
             out[o + j] = theta * (ai if j == i else (R[3 * i + j] + R[3 * j + i]) / (2.0 * one_c * ai))
 
-    @compiled(f"int64({_A2}, {_A1}, {_A2}, {_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
-              f"{_A2}, {_A2}, {_A2}, {_A1}, {_A1}, {_A1}, {_A1}, {_I1}, float64[::1], int32[:])")
-    def _assemble(M, nle, J_com, com3, R, feet, quat_ref, com_pos, com_vel, com_acc, ang_vel_ref, ang_acc_ref,
-                  foot_pos, foot_vel, foot_acc, forces, omega, qj, qdj, c, ints, flat,
-                  sense):  # pragma: no cover - compiled
+    @compiled(f"int64({_A2}, {_A1}, {_A2}, float64[::1], {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A1}, {_A2}, "
+              f"{_A2}, {_A2}, {_A2}, {_A1}, {_I1}, float64[::1], int32[:])")
+    def _assemble(M, nle, J_com, buf, quat_ref, com_pos, com_vel, com_acc, ang_vel_ref, ang_acc_ref,
+                  foot_pos, foot_vel, foot_acc, forces, c, ints, flat, sense):  # pragma: no cover - compiled
         """The QP of :class:`TaskSpaceQP` at one tick, into the DenseQP's buffers ``flat`` (P, q,
         C = [A; G], upper = [ub | b | h], lower = [lb | b | h_lower]: :class:`DenseQP`) and the
         variables' ``sense`` (daqp's layout, :mod:`flatslip.core.numerics.qp`).
 
-        Returns 0, or 1 when a command or state array has the wrong shape (nothing is solved;
-        the caller's check says which), or 2 when a task row is not finite.
-        Terms: :class:`~flatslip.core.numerics.robot_dynamics.RobotDynamics` (``feet`` rows:
-        :func:`~flatslip.core.numerics.robot_dynamics.foot_slots`); constants ``c`` and indices
+        Returns 0, or 1 when a command array has the wrong shape (nothing is solved; the caller's
+        check says which), or 2 when a task row is not finite.
+        Terms: :class:`~flatslip.core.numerics.robot_dynamics.RobotDynamics`: M, nle, J_com and
+        its packed buffer ``buf`` (the state's q, v and world ω, R, com3, feet:
+        :func:`~flatslip.core.numerics.robot_dynamics.buffer_slots`); constants ``c`` and indices
         ``ints``: see :data:`_C_GAINS` and :data:`_I_JOINTS`.
         """
         nv = M.shape[0]
         if (quat_ref.shape[0] != 4 or com_pos.shape[0] != 3 or com_vel.shape[0] != 3 or com_acc.shape[0] != 3
-                or ang_vel_ref.shape[0] != 3 or ang_acc_ref.shape[0] != 3 or omega.shape[0] != 3 or foot_pos.shape[0] != 2
+                or ang_vel_ref.shape[0] != 3 or ang_acc_ref.shape[0] != 3 or foot_pos.shape[0] != 2
                 or foot_pos.shape[1] != 3 or foot_vel.shape[0] != 2 or foot_vel.shape[1] != 3
-                or foot_acc.shape[0] != 2 or foot_acc.shape[1] != 3 or forces.shape[0] != 2 or forces.shape[1] != 3
-                or qj.shape[0] != nv - 6 or qdj.shape[0] != nv - 6):
+                or foot_acc.shape[0] != 2 or foot_acc.shape[1] != 3 or forces.shape[0] != 2 or forces.shape[1] != 3):
             return 1
+        nj = nv - 6
+        # Offsets in buf (buffer_slots): v, world ω, R, com3, feet (rows of rl). Flat indices: they
+        # compile much faster than views.
+        ov, ow = nv + 1, 2 * nv + 1
+        oR = ow + 3
+        ocm = oR + 9
+        of = ocm + 9
+        rl = 18 + 9 * nv
+        # The state's joint positions and velocities, canonical order (copies that to_pinocchio made).
+        qj, qdj = np.empty(nj), np.empty(nj)
+        for k in range(nj):
+            qj[k] = buf[ints[_I_JOINTS + nj + k]]
+            qdj[k] = buf[ov + ints[_I_JOINTS + k]]
         nc, ns = ints[0], ints[1]
         fixed_base, joint_limits = ints[_I_FLAGS] != 0, ints[_I_FLAGS + 1] != 0
         nf = 3 * nc
         n = nv + nf
         n_eq = 6 + nf
-        nj = nv - 6
         m_rows = n_eq + 4 * nc + nj
         m = 6 + 3 * ns  # task rows
         # flat = [P (n, n) | q (n) | C (m_rows, n) | upper (n + m_rows) | lower (n + m_rows)]
@@ -318,7 +329,8 @@ with timed_import(__name__):
         for i in range(3):
             r0, r1, r2 = work[3 * i], work[3 * i + 1], work[3 * i + 2]
             for j in range(3):
-                work[oT + 3 * i + j] = r0 * R[j, 0] + r1 * R[j, 1] + r2 * R[j, 2]  # scratch (T is filled below)
+                rj = oR + 3 * j  # row j of R; work[oT:] is scratch here (T is filled below)
+                work[oT + 3 * i + j] = r0 * buf[rj] + r1 * buf[rj + 1] + r2 * buf[rj + 2]
         for k in range(9):
             work[k] = work[oT + k]
         _rotation_log(work, work, 9)
@@ -326,30 +338,30 @@ with timed_import(__name__):
         # frame (R ω̇_local, drift-free); swing feet (14) on the sphere's lowest point.
         w, kp, kd = c[0], c[1], c[2]
         for a in range(3):
-            cmd = com_acc[a] + kp * (com_pos[a] - com3[0, a]) + kd * (com_vel[a] - com3[1, a])
+            cmd = com_acc[a] + kp * (com_pos[a] - buf[ocm + a]) + kd * (com_vel[a] - buf[ocm + 3 + a])
             for j in range(nv):
                 work[oT + a * nv + j] = w * J_com[a, j]
-            work[oe + a] = w * (com3[2, a] - cmd)
+            work[oe + a] = w * (buf[ocm + 6 + a] - cmd)
         w, kp, kd = c[3], c[4], c[5]
         for a in range(3):
-            cmd = ang_acc_ref[a] + kp * work[9 + a] + kd * (ang_vel_ref[a] - omega[a])
+            cmd = ang_acc_ref[a] + kp * work[9 + a] + kd * (ang_vel_ref[a] - buf[ow + a])
             r = 3 + a
             for j in range(nv):
                 work[oT + r * nv + j] = 0.0
             for j in range(3):
-                work[oT + r * nv + 3 + j] = w * R[a, j]
+                work[oT + r * nv + 3 + j] = w * buf[oR + 3 * a + j]
             work[oe + r] = -w * cmd
         w, kp, kd = c[6], c[7], c[8]
         for k in range(ns):
             i = ints[4 + k]
-            row = feet[i]
+            ro = of + i * rl  # this foot's row
             for a in range(3):
-                point = row[a] + c[_C_ROFF + a]
-                cmd = foot_acc[i, a] + kp * (foot_pos[i, a] - point) + kd * (foot_vel[i, a] - row[3 + a])
+                point = buf[ro + a] + c[_C_ROFF + a]
+                cmd = foot_acc[i, a] + kp * (foot_pos[i, a] - point) + kd * (foot_vel[i, a] - buf[ro + 3 + a])
                 r = 6 + 3 * k + a
                 for j in range(nv):
-                    work[oT + r * nv + j] = w * row[18 + a * nv + j]
-                work[oe + r] = w * (row[12 + a] - cmd)
+                    work[oT + r * nv + j] = w * buf[ro + 18 + a * nv + j]
+                work[oe + r] = w * (buf[ro + 12 + a] - cmd)
         for k in range(oT, oe + m):
             if not math.isfinite(work[k]):
                 return 2
@@ -385,17 +397,17 @@ with timed_import(__name__):
         # Stance feet: rolling contact (16) J_c a = -drift_c, and the force columns.
         w_force = c[_C_SCALARS]
         for k in range(nc):
-            row = feet[ints[2 + k]]
+            ro = of + ints[2 + k] * rl
             for a in range(3):
                 cc = 3 * k + a
                 for r in range(6):
-                    flat[oC + r * n + nv + cc] = 0.0 if fixed_base else -row[jc0 + a * nv + r]
+                    flat[oC + r * n + nv + cc] = 0.0 if fixed_base else -buf[ro + jc0 + a * nv + r]
                 for j in range(nv):
-                    flat[oC + (6 + cc) * n + j] = row[jc0 + a * nv + j]
-                flat[oU + n + 6 + cc] = -row[9 + a]
-                flat[oL + n + 6 + cc] = -row[9 + a]
+                    flat[oC + (6 + cc) * n + j] = buf[ro + jc0 + a * nv + j]
+                flat[oU + n + 6 + cc] = -buf[ro + 9 + a]
+                flat[oL + n + 6 + cc] = -buf[ro + 9 + a]
                 for r in range(nj):
-                    flat[oC + (tr + r) * n + nv + cc] = -row[jc0 + a * nv + ints[_I_JOINTS + r]]
+                    flat[oC + (tr + r) * n + nv + cc] = -buf[ro + jc0 + a * nv + ints[_I_JOINTS + r]]
                 flat[oq + nv + cc] = forces[ints[2 + k], a] * -w_force
         # Joint position limits as acceleration bounds (joint_acceleration_bounds).
         if joint_limits:
@@ -411,13 +423,17 @@ with timed_import(__name__):
             sense[i] = 5 if flat[oL + i] == flat[oU + i] else 0
         return 0
 
-    @compiled(f"void({_A1}, {_A2}, {_A1}, {_A2}, {_I1}, {_A1}, {_A1}, {_A2}, {_A1})")
-    def _output_into(x, M, nle, feet, ints, c, v, R, out):  # pragma: no cover - compiled
+    @compiled(f"void({_A1}, {_A2}, {_A1}, float64[::1], {_I1}, {_A1}, {_A1})")
+    def _output_into(x, M, nle, buf, ints, c, out):  # pragma: no cover - compiled
         """Torques (19) τ = (M a + nle - J_cᵀ F)_joints clipped to ±τ̄, and the accelerations in
         flatslip's conventions (RobotDynamics.acc_to_world), from the solution ``x`` = [a, F],
-        into ``out`` (24,) = [τ (6) | base_lin_acc (3) | base_ang_acc (3) | qdd (6) | forces (2, 3)]."""
+        into ``out`` (24,) = [τ (6) | base_lin_acc (3) | base_ang_acc (3) | qdd (6) | forces (2, 3)]
+        (``buf``: RobotDynamics.buf, whose v, R and feet this reads)."""
         nv = M.shape[0]
         nj = nv - 6
+        ov, oR = nv + 1, 2 * nv + 4  # v and R in buf (buffer_slots)
+        of = oR + 18
+        rl = 18 + 9 * nv
         nc = ints[0]
         jc0 = 18 + 6 * nv
         for r in range(nj):
@@ -428,21 +444,21 @@ with timed_import(__name__):
             t = acc + nle[jr]
             acc = 0.0
             for k in range(nc):
-                row = feet[ints[2 + k]]
+                ro = of + ints[2 + k] * rl
                 for a in range(3):
-                    acc += row[jc0 + a * nv + jr] * x[nv + 3 * k + a]
+                    acc += buf[ro + jc0 + a * nv + jr] * x[nv + 3 * k + a]
             t = t - acc
             lim = c[_C_TAU + r]
             out[r] = min(max(t, -lim), lim)
             out[12 + r] = x[jr]
         # d/dt (R v_l) = R (a_l + ω_l × v_l) and d/dt (R ω_l) = R α_l.
-        wx, wy, wz = v[3], v[4], v[5]
-        l0 = x[0] + (wy * v[2] - wz * v[1])
-        l1 = x[1] + (wz * v[0] - wx * v[2])
-        l2 = x[2] + (wx * v[1] - wy * v[0])
+        v0, v1, v2, wx, wy, wz = buf[ov], buf[ov + 1], buf[ov + 2], buf[ov + 3], buf[ov + 4], buf[ov + 5]
+        l0 = x[0] + (wy * v2 - wz * v1)
+        l1 = x[1] + (wz * v0 - wx * v2)
+        l2 = x[2] + (wx * v1 - wy * v0)
         for i in range(3):
-            out[6 + i] = R[i, 0] * l0 + R[i, 1] * l1 + R[i, 2] * l2
-            out[9 + i] = R[i, 0] * x[3] + R[i, 1] * x[4] + R[i, 2] * x[5]
+            out[6 + i] = buf[oR + 3 * i] * l0 + buf[oR + 3 * i + 1] * l1 + buf[oR + 3 * i + 2] * l2
+            out[9 + i] = buf[oR + 3 * i] * x[3] + buf[oR + 3 * i + 1] * x[4] + buf[oR + 3 * i + 2] * x[5]
         for i in range(6):
             out[18 + i] = 0.0
         for k in range(nc):
@@ -480,8 +496,9 @@ class _Layout:
         self.force_cols = slice(nv, n)
         idx = np.arange(nf)
         qp.P[nv + idx, nv + idx] = settings.w_force
-        # The compiled calls' indices (_I_JOINTS): nc, n_swing, feet, swing, the joints' columns.
-        self.ints = np.zeros(_I_JOINTS + nv - 6, dtype=np.int64)
+        # The compiled calls' indices (_I_JOINTS): nc, n_swing, feet, swing, the joints' columns
+        # (their v entries), their q entries.
+        self.ints = np.zeros(_I_JOINTS + 2 * (nv - 6), dtype=np.int64)
         self.ints[0], self.ints[1] = nc, len(self.swing)
         self.ints[2 : 2 + nc] = self.feet
         self.ints[4 : 4 + len(self.swing)] = self.swing
@@ -538,7 +555,8 @@ class TaskSpaceQP(WholeBodyController):
         self._jindex = np.asarray(self.dyn.v_index, dtype=np.int64)
         self._by_bytes = {np.array(key, dtype=bool).tobytes(): lay for key, lay in self._layouts.items()}
         for lay in self._layouts.values():
-            lay.ints[_I_JOINTS:] = self._jindex
+            lay.ints[_I_JOINTS : _I_JOINTS + nv - 6] = self._jindex
+            lay.ints[_I_JOINTS + nv - 6 :] = self.dyn.q_index
             lay.ints[_I_FLAGS] = self.fixed_base
         s = self.settings
         self._sw = {name: math.sqrt(getattr(s, name)) for name in ("w_com", "w_orientation", "w_swing")}
@@ -582,10 +600,10 @@ class TaskSpaceQP(WholeBodyController):
         command or state is reported by name (:func:`check_command`, :func:`check_state`)."""
         dyn = self.dyn
         try:
-            code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.com3, dyn.R, dyn.feet, command.base_quat, command.com_pos,
+            code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.buf, command.base_quat, command.com_pos,
                              command.com_vel, command.com_acc, command.base_ang_vel, command.base_ang_acc,
-                             command.foot_pos, command.foot_vel, command.foot_acc, command.forces, state.base_ang_vel,
-                             state.q, state.qd, self._consts, lay.ints, lay.flat, lay.sense)
+                             command.foot_pos, command.foot_vel, command.foot_acc, command.forces, self._consts,
+                             lay.ints, lay.flat, lay.sense)
             # A complete assembly wrote the variables' equality flags and b's lower bounds too.
             lay.qp.rows_prepared = code == 0
         except TypeError:  # not writable float64 arrays of the right dimensions
@@ -598,7 +616,7 @@ class TaskSpaceQP(WholeBodyController):
             if code == 1:
                 if not retry:  # pragma: no cover - the checks above passed, so the copies are well-formed
                     raise InvalidInputError("tsc_qp: the command or state arrays cannot be read as float64 arrays")
-                self._assemble(_as_float_state(state), _as_float_command(command), lay, retry=False)
+                self._assemble(state, _as_float_command(command), lay, retry=False)
 
     def _solve(self, state: RobotState, lay):
         """Solve with the joint-limit bounds, and without them if that is infeasible; returns
@@ -616,7 +634,7 @@ class TaskSpaceQP(WholeBodyController):
         """Torques (19) from the solution, clipped to the limits, with the accelerations and forces."""
         dyn = self.dyn
         out = np.empty(24)
-        _output_into(result.x, dyn.M, dyn.nle, dyn.feet, lay.ints, self._consts, dyn.v_pin, dyn.R, out)
+        _output_into(result.x, dyn.M, dyn.nle, dyn.buf, lay.ints, self._consts, out)
         tau = out[0:6]
         self._tau_prev = tau
         status = "optimal (joint limits relaxed)" if limits_relaxed else result.status
@@ -637,11 +655,6 @@ class TaskSpaceQP(WholeBodyController):
             ok=False,
             status=f"{status}; holding the previous tick's torques",
         )
-
-
-def _as_float_state(state: RobotState) -> RobotState:
-    """``state`` with writable float64 arrays (the compiled calls' argument types)."""
-    return replaced(state, **{k: _f64(getattr(state, k)) for k in ("base_ang_vel", "q", "qd")})
 
 
 def _as_float_command(command: WBCCommand) -> WBCCommand:
