@@ -650,10 +650,11 @@ class LocomotionStack:
         if duration <= 0:
             raise PluginError("stance_planner", "non_finite", f"plan() returned a duration of {duration} s; expected > 0")
         lo = plan.liftoff
-        check_output("stance_planner", "StancePlan.liftoff", [lo.x, lo.z, lo.xd, lo.zd], (4,))
+        if not all(type(v) is float and math.isfinite(v) for v in (lo.x, lo.z, lo.xd, lo.zd)):
+            check_output("stance_planner", "StancePlan.liftoff", [lo.x, lo.z, lo.xd, lo.zd], (4,))
         k = np.asarray(plan.t).shape
         for name, value in (("t", plan.t), ("x", plan.x), ("z", plan.z), ("xd", plan.xd), ("zd", plan.zd)):
-            check_output("stance_planner", f"StancePlan.{name}", value, k)
+            checked_array("stance_planner", f"StancePlan.{name}", value, k)  # check_output, with a fast path
         return plan
 
     # -- helpers --------------------------------------------------------------------------
@@ -972,8 +973,8 @@ class LocomotionStack:
 
     # -- horizon ----------------------------------------------------------------------------
     def _predicted_plan(self, p_td, v_td, foot_pos, command) -> StancePlan | None:
-        key = (tuple(np.round(foot_pos, 4)), tuple(np.round(p_td, 4)), tuple(np.round(v_td, 4)),
-               command.speed, command.apex_height)
+        key = (tuple(np.round(np.concatenate((foot_pos, p_td, v_td)), 4).tolist()), command.speed,
+               command.apex_height)
         if self._next_plan is not None and self._next_plan[0] == key:
             return self._next_plan[1]
         sagittal = self._sagittal(p_td, v_td, foot_pos, command)
@@ -1098,52 +1099,60 @@ class LocomotionStack:
         y_ref = self._y_ref
         t_state = state.t
         t_list = t_nodes.tolist()
-        # Each predicted stance's nodes in one evaluate_many call (StancePlanner's default asks
-        # evaluate per time; flat_slip's gives the bits of evaluate at each time).
-        sampled: dict[int, tuple[list, list, int]] = {}
-        for i in set(seg_of):
-            s = segs[i]
-            if s.foot is None:
+        yaw_rate = command.yaw_rate
+        rows = []  # x_ref's rows as float lists, one array at the end (not 4 slice writes per node)
+        turns = []
+        k = 0
+        for i, s in enumerate(segs):
+            k1 = k
+            while k1 < n and seg_of[k1] == i:
+                k1 += 1
+            if k1 == k:
                 continue
-            ks = [k for k in range(n) if seg_of[k] == i]
-            try:
-                pos2, vel2, _ = self.stance_planner.evaluate_many(s.plan, [t_list[k] - s.t_td for k in ks])
-            except Exception as exc:
-                raise _plugin_exception("stance_planner", exc) from exc
-            pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (len(ks), 2))
-            vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (len(ks), 2))
-            sampled[i] = (pos2.tolist(), vel2.tolist(), ks[0])
-        for k, t in enumerate(t_list):
-            s = segs[seg_of[k]]
             if s.foot is not None:
-                pos_rows, vel_rows, k0 = sampled[seg_of[k]]
-                (a, z), (va, vz) = pos_rows[k - k0], vel_rows[k - k0]
+                # The stance's nodes in one evaluate_many call (StancePlanner's default asks
+                # evaluate per time; flat_slip's gives the bits of evaluate at each time).
+                t_td = s.t_td
+                try:
+                    pos2, vel2, _ = self.stance_planner.evaluate_many(s.plan, [t - t_td for t in t_list[k:k1]])
+                except Exception as exc:
+                    raise _plugin_exception("stance_planner", exc) from exc
+                pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (k1 - k, 2))
+                vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (k1 - k, 2))
+                contact[k:k1, s.foot] = True
+                foot_pos[k:k1, s.foot] = s.foot_pos
                 f0, f1, f2 = s.foot_pos.tolist()
-                p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
-                a, z = va, vz
-                v0, v1, v2 = a * e0 + 0.0, a * e1 + 0.0, a * e2 + z
-                contact[k, s.foot] = True
-                foot_pos[k, s.foot] = s.foot_pos
+                nodes = zip(t_list[k:k1], pos2.tolist(), vel2.tolist())  # (t, (x, z), (ẋ, ż))
             else:
-                tau = t - s.t0
                 s0, s1, s2, u0, u1, u2 = s.start.tolist()
-                p0, p1, p2 = (s0 + u0 * tau) + 0.0, (s1 + u1 * tau) + 0.0, (s2 + u2 * tau) + -0.5 * g * tau * tau
-                v0, v1, v2 = u0 + 0.0, u1 + 0.0, u2 + -g * tau
-            d = p0 * n0 + p1 * n1 + p2 * n2
-            c = y_ref + lat * (t - t_state)
-            p0, p1, p2 = (p0 - d * n0) + c * n0, (p1 - d * n1) + c * n1, (p2 - d * n2) + c * n2
-            d = v0 * n0 + v1 * n1 + v2 * n2
-            v0, v1, v2 = (v0 - d * n0) + lat * n0, (v1 - d * n1) + lat * n1, (v2 - d * n2) + lat * n2
-            turn = command.yaw_rate * (t - t_state)
-            x_ref[k, 3:6] = (p0, p1, p2)
-            x_ref[k, 9:12] = (v0, v1, v2)
+                t0 = s.t0
+                nodes = ((t, None, None) for t in t_list[k:k1])
+            for t, pos_row, vel_row in nodes:
+                if pos_row is not None:
+                    (a, z), (va, vz) = pos_row, vel_row
+                    p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
+                    v0, v1, v2 = va * e0 + 0.0, va * e1 + 0.0, va * e2 + vz
+                else:
+                    tau = t - t0
+                    p0, p1, p2 = (s0 + u0 * tau) + 0.0, (s1 + u1 * tau) + 0.0, (s2 + u2 * tau) + -0.5 * g * tau * tau
+                    v0, v1, v2 = u0 + 0.0, u1 + 0.0, u2 + -g * tau
+                d = p0 * n0 + p1 * n1 + p2 * n2
+                c = y_ref + lat * (t - t_state)
+                p0, p1, p2 = (p0 - d * n0) + c * n0, (p1 - d * n1) + c * n1, (p2 - d * n2) + c * n2
+                d = v0 * n0 + v1 * n1 + v2 * n2
+                v0, v1, v2 = (v0 - d * n0) + lat * n0, (v1 - d * n1) + lat * n1, (v2 - d * n2) + lat * n2
+                turn = yaw_rate * (t - t_state)
+                turns.append(turn)
+                rows.append((0.0, 0.0, yaw_now + turn, p0, p1, p2, 0.0, 0.0, yaw_rate, v0, v1, v2))
+            k = k1
+        if rows:
+            x_ref[:] = rows
+        for k, turn in enumerate(turns):
             if turn != 0.0:
                 # Turning: the path ahead curves. A point reached after turning by Δψ lies along
                 # the chord, Δψ/2 off the heading; the velocity there points Δψ off it.
                 x_ref[k, 3:5] = c_now + _rotate2(x_ref[k, 3:5] - c_now, 0.5 * turn)
                 x_ref[k, 9:11] = _rotate2(x_ref[k, 9:11], turn)
-            x_ref[k, 2] = yaw_now + turn
-            x_ref[k, 8] = command.yaw_rate
         x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
         return MPCProblem(x0=x0, x_ref=x_ref, dt=dt, contact=contact, foot_pos=foot_pos, mass=self.srb.mass,
                           inertia=self.srb.inertia, mu=cfg.mu, fz_max=cfg.fz_max, t0=state.t)

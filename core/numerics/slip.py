@@ -202,16 +202,17 @@ def ground_force(xdd, zdd, params: SlipParams) -> np.ndarray:
     return np.stack([params.mass * xdd, params.mass * (zdd + params.gravity)], axis=-1)
 
 
-def flat_inputs(x, z, xdd, zdd, params: SlipParams) -> tuple[np.ndarray, np.ndarray]:
+def flat_inputs(x, z, xdd, zdd, params: SlipParams, force=None) -> tuple[np.ndarray, np.ndarray]:
     """Flatness inversion: the inputs (u1 in m, u2 in N·m) that produce a CoM trajectory.
 
     From the consistent model: the ground force f = m (ẍ, z̈ + g) splits into the leg-axis
     component k (l0 - l + u1) and the perpendicular component u2 / l, so
-    ``u1 = f·(x, z)/(l k) - l0 + l`` and ``u2 = f·(-z, x)``. Arrays broadcast.
+    ``u1 = f·(x, z)/(l k) - l0 + l`` and ``u2 = f·(-z, x)``. Arrays broadcast. ``force``:
+    :func:`ground_force` of ``xdd``, ``zdd`` (N, shape (..., 2)) when the caller already has it.
     """
     x = np.asarray(x, dtype=float)
     z = np.asarray(z, dtype=float)
-    f = ground_force(xdd, zdd, params)
+    f = ground_force(xdd, zdd, params) if force is None else force
     fx, fz = f[..., 0], f[..., 1]
     l = np.sqrt(x * x + z * z)
     u1 = (fx * x + fz * z) / (l * params.stiffness) - params.rest_length + l

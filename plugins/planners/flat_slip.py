@@ -667,8 +667,8 @@ class FlatSlipPlanner(StancePlanner):
         T = sol.duration
         t = np.linspace(0.0, T, self.n_samples)
         pos, vel, acc = self._eval(sol.gamma, T, t)
-        u1, u2 = flat_inputs(pos[:, 0], pos[:, 1], acc[:, 0], acc[:, 1], self.params)
         force = ground_force(acc[:, 0], acc[:, 1], self.params)
+        u1, u2 = flat_inputs(pos[:, 0], pos[:, 1], acc[:, 0], acc[:, 1], self.params, force=force)
         lo = SagittalState(float(pos[-1, 0]), float(pos[-1, 1]), float(vel[-1, 0]), float(vel[-1, 1]))
         return StancePlan(
             duration=T, t=t, x=pos[:, 0], z=pos[:, 1], xd=vel[:, 0], zd=vel[:, 1], xdd=acc[:, 0], zdd=acc[:, 1],
@@ -771,15 +771,23 @@ with timed_import(__name__):
         b0 = np.empty((k, n + 1))
         b1 = np.empty((k, n))
         b2 = np.empty((k, n - 1))
+        # The powers s^i and (1 - s)^i (i = 0..n) once per time: the three degrees share them
+        # (the same pow calls, so the same bits), a third of the pow calls of one per term,
+        # which were most of the kernel's time.
+        ps = np.empty(n + 1)
+        pr = np.empty(n + 1)
         for j in range(k):
             sj = s[j]
             rj = 1.0 - sj
             for i in range(n + 1):
-                b0[j, i] = binom0[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - i))
+                ps[i] = math.pow(sj, float(i))
+                pr[i] = math.pow(rj, float(i))
+            for i in range(n + 1):
+                b0[j, i] = binom0[i] * ps[i] * pr[n - i]
             for i in range(n):
-                b1[j, i] = binom1[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 1 - i))
+                b1[j, i] = binom1[i] * ps[i] * pr[n - 1 - i]
             for i in range(n - 1):
-                b2[j, i] = binom2[i] * math.pow(sj, float(i)) * math.pow(rj, float(n - 2 - i))
+                b2[j, i] = binom2[i] * ps[i] * pr[n - 2 - i]
         out = np.empty((3, k, 2))
         vel = np.empty((k, 2))
         acc = np.empty((k, 2))
