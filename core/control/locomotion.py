@@ -1517,13 +1517,22 @@ def _polynomial_roots_parts(coeffs: list[float]) -> tuple[list[float], list[floa
         r = np.roots(coeffs).astype(complex)
         return r.real.tolist(), r.imag.tolist()
     p = np.asarray(coeffs, dtype=float)
-    a = np.diag(np.ones(p.shape[0] - 2), -1)
+    a = _companion_template(p.shape[0] - 1).copy()
     a[0, :] = -p[1:] / p[0]
     wr, wi, _, _, info = _lapack.dgeev(a, compute_vl=0, compute_vr=0)
     if info != 0:  # LAPACK did not converge: numpy's call reports it its own way
         r = np.linalg.eigvals(a).astype(complex)
         return r.real.tolist(), r.imag.tolist()
     return wr.tolist(), wi.tolist()
+
+
+@functools.lru_cache(maxsize=8)
+def _companion_template(n: int) -> np.ndarray:
+    """``np.diag(np.ones(n - 1), -1)``, (n, n): the companion matrix's ones below the diagonal,
+    made once per size (read-only; callers copy it)."""
+    a = np.diag(np.ones(n - 1), -1)
+    a.setflags(write=False)
+    return a
 
 
 def checked_array(layer: str, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
