@@ -23,7 +23,20 @@ Choices (the paper is silent on all of these):
 * Torques go through the MJCF's torque actuators when each joint has a plain motor
   (gain only, no bias); otherwise they are written to ``qfrc_applied``. Either way they are
   clamped to ``robot.torque_limits`` first.
-* Contacts are read after every ``mj_step``: the reading is the force the constraint solver
+* A physics step is ``mj_step`` in its two halves: :meth:`step` ends with ``mj_step1`` (the
+  position and velocity stages: kinematics, CoM, collision, constraint set-up, velocity
+  sensors) at the new state, and the next step starts with ``mj_step2`` (forces, constraint
+  solve, acceleration sensors, Euler integration) on them. For MuJoCo's Euler integrator the
+  two halves are ``mj_step``'s own calls in its order (checked: closed-loop logs
+  array-identical), and what :meth:`com`, :meth:`foot_positions` and the gyro read between
+  steps is then already computed, where a separate ``mj_kinematics``, ``mj_comPos``,
+  ``mj_comVel`` and ``mj_sensorVel`` each tick cost a quarter of a physics step. Anything
+  that changes the state or the model between steps (:meth:`reset`, a push, :meth:`hold_base`,
+  :meth:`set_ground_friction`) makes the next step redo ``mj_step1`` first. MuJoCo's
+  bad-state check (``mj_checkPos``/``mj_checkVel``, in ``mj_step1``) would reset the data to
+  the model's defaults; :meth:`step` raises :class:`SimulationError` instead, as it does for a
+  non-finite state.
+* Contacts are read after every physics step: the reading is the force the constraint solver
   applied during that step. ``max_normal_force`` and ``other_ground_contact`` accumulate over
   the steps since the previous :meth:`contacts` call.
 * :meth:`hold_base` activates a weld equality between the world and the base, added to the
@@ -53,9 +66,9 @@ Choices (the paper is silent on all of these):
   angular velocity and the accelerometer R(t − dt)ᵀ((v(t) − v(t − dt)) / dt − g), both to
   1e-14). The readings therefore stand for:
 
-  - gyro: the current instant, the end of the last physics step: the sensor is read after
-    the same lazy ``mj_forward`` that :meth:`com` uses (which evaluates it at the current
-    state), so it is exactly Rᵀω of :meth:`get_state`;
+  - gyro: the current instant, the end of the last physics step: the sensor as the step's
+    closing ``mj_step1`` (or, after a reset or a push, the same lazy stages that :meth:`com`
+    uses) evaluates it at the current state, so it is exactly Rᵀω of :meth:`get_state`;
   - accelerometer: the specific force over the last physics step, the one thing that step
     measured: the sensor value right after the last ``mj_step`` (pre-step axes), rotated into
     the base axes at the end of the step. A post-step ``mj_forward`` would instead report
@@ -141,6 +154,8 @@ class MujocoBackend(Backend):
         self._bind_views()
         self._held = False
         self._fwd_dirty = True
+        #: mj_step1 has run at the current state and model (step() starts with mj_step2).
+        self._at_step1 = False
         self._contacts = ContactAccumulator(self.contact_threshold)
         self._contact_buf = np.zeros(6)
         self._contact_views = None  # _bind_contact_views
@@ -390,6 +405,7 @@ class MujocoBackend(Backend):
         mujoco.mj_forward(m, d)  # ctrl and qfrc_applied are zero after mj_resetData
         self._forget_imu()
         self._fwd_dirty = False
+        self._at_step1 = False  # mj_forward skips mj_step1's bad-state check: the first step runs it
         self._record_accelerometer()
 
     def get_state(self) -> RobotState:
@@ -409,14 +425,14 @@ class MujocoBackend(Backend):
         )
 
     def _forward(self) -> None:
-        # mj_step leaves positions-derived quantities at the state before integration;
-        # recompute them only when someone asks for them, and only the stages that com(),
-        # foot_positions() and the gyro read: kinematics (xpos, site_xmat), CoM positions
-        # (subtree_com), CoM velocities (cvel) and the velocity sensors. These are the same
+        # A step ends with mj_step1 at its new state (step()), so this is needed only after a
+        # push or hold_base, which change the state between steps, and then only for the
+        # stages that com(), foot_positions() and the gyro read: kinematics (xpos, site_xmat),
+        # CoM positions (subtree_com), CoM velocities (cvel) and the velocity sensors. These are the same
         # functions mj_forward calls on the same inputs, so the values are the same bits
         # (checked: closed-loop logs array-identical); the collision and the constraint
         # solve that mj_forward would add cost more than a physics step and change nothing
-        # that is read here (mj_step recomputes everything from qpos and qvel).
+        # that is read here (the next step's mj_step1 recomputes everything from qpos and qvel).
         if self._fwd_dirty:
             m, d = self.m, self.d
             mujoco.mj_kinematics(m, d)
@@ -452,21 +468,53 @@ class MujocoBackend(Backend):
             self._ctrl[self._actuator] = tau / self._gear
         else:
             self._qfrc_applied[self._jv] = tau
-        for _ in range(int(n)):
-            mujoco.mj_step(m, d)
+        steps = int(n)
+        if not self._at_step1:
+            self._step1()  # after a reset, a push or a change of the model
+        for k in range(steps):
+            if k:
+                self._step1()
+            mujoco.mj_step2(m, d)
             self._read_contacts()
-        self._fwd_dirty = True
+        # The accelerometer before mj_step1 recomputes the site axes at the new state.
         self._record_accelerometer()
         # A finite sum means every value is finite; Python's sum of the floats (a quarter of
         # two ndarray.sum calls) overflows only where numpy's would too, beyond 1e308.
         if not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
+            self._at_step1, self._fwd_dirty = False, True
             raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
                                   f"(warnings: {self.warnings()})")
+        # The next step's first half, at the state this one reached: com(), foot_positions()
+        # and the gyro read its kinematics (the module docstring).
+        self._step1()
+        self._at_step1, self._fwd_dirty = True, False
+
+    def _step1(self) -> None:
+        """``mj_step1`` at the current state; :class:`SimulationError` when its bad-state check
+        reset the data (mj_resetData) instead of evaluating it."""
+        d = self.d
+        t = d.time
+        if t != 0.0:
+            mujoco.mj_step1(self.m, d)
+            if d.time == t:  # mj_resetData sets the time to 0
+                return
+        else:  # a reset would leave a time of 0 as it is: count the bad-state warnings instead
+            before = self._bad_state_count()
+            mujoco.mj_step1(self.m, d)
+            if self._bad_state_count() == before:
+                return
+        self._at_step1, self._fwd_dirty = False, True
+        raise SimulationError(f"MujocoBackend: the simulation diverged at t = {t:.4f} s (MuJoCo's bad-state "
+                              f"check reset the data; warnings: {self.warnings()})")
+
+    def _bad_state_count(self) -> int:
+        w = self.d.warning
+        return int(w[int(mujoco.mjtWarning.mjWARN_BADQPOS)].number + w[int(mujoco.mjtWarning.mjWARN_BADQVEL)].number)
 
     def _record_accelerometer(self) -> None:
-        # The accelerometer as the last mj_step (or mj_forward) computed it, in world axes:
-        # its site axes are those of the state it was evaluated at, which mj_step leaves in
-        # site_xmat; a later mj_forward overwrites both.
+        # The accelerometer as the last mj_step2 (or mj_forward) computed it, in world axes:
+        # its site axes are those of the state it was evaluated at, which mj_step2 leaves in
+        # site_xmat; the next mj_step1 (or mj_forward) recomputes them at the new state.
         # ndarray.dot: the same BLAS product as @ (the same bits: tests/test_mujoco_backend.py),
         # without the matmul ufunc's dispatch (a third of its cost on a 3x3, every tick).
         self._accel_world = self._imu_xmat.dot(self._accel_view)
@@ -573,6 +621,7 @@ class MujocoBackend(Backend):
             self.m.geom_friction[g, 0] = mu if patch is None else patch
         #: The foot-ground friction coefficient in effect.
         self.ground_friction = mu
+        self._at_step1 = False  # the collision of mj_step1 copies the friction into the contacts
 
     def ground_at(self, x: float, y: float) -> tuple[float, float]:
         """The ground as MuJoCo sees it at world (x, y): the height a vertical ray from 10 m
@@ -600,6 +649,7 @@ class MujocoBackend(Backend):
             d.eq_active[self._hold_eq] = 0
         self._held = bool(fixed)
         self._fwd_dirty = True
+        self._at_step1 = False
 
     def apply_base_impulse(self, impulse: np.ndarray) -> None:
         J = check_shape("impulse", impulse, (3,), "MujocoBackend.apply_base_impulse")
@@ -607,6 +657,7 @@ class MujocoBackend(Backend):
         self.d.qvel[va:va + 3] += J / self.total_mass
         self._feel_impulse(J)
         self._fwd_dirty = True
+        self._at_step1 = False
 
     # -- diagnostics -----------------------------------------------------------------------
     @property

@@ -75,9 +75,9 @@ def test_ideal_sensors_owe_their_draws_and_the_noisy_stream_is_unchanged():
 
 
 def test_mujoco_contact_views_read_what_the_wrapper_reads():
-    """The MuJoCo backend's views of d.contact (taken once) hold, after every physics step of a
-    drop, a landing and a fall onto other links, the geoms, efc addresses and frames of the
-    contacts as a fresh d.contact wrapper gives them."""
+    """The MuJoCo backend's views of d.contact (taken once) hold, at every contact reading (after
+    each physics step) of a drop, a landing and a fall onto other links, the geoms, efc addresses
+    and frames of the contacts as a fresh d.contact wrapper gives them."""
     pytest.importorskip("mujoco")
     from flatslip.backends.mujoco_backend import MujocoBackend
     from flatslip.models import load_robot
@@ -86,10 +86,11 @@ def test_mujoco_contact_views_read_what_the_wrapper_reads():
     backend = MujocoBackend(robot)
     backend.reset(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height + 0.05], q=robot.nominal_q,
                                   base_quat=[0.98, 0.0, 0.2, 0.0]))
-    tau = np.zeros(6)
-    seen = 0
-    for _ in range(900):
-        backend.step(tau, 1)
+    seen = [0]
+    read = backend._read_contacts
+
+    def checked_read():
+        read()
         d = backend.d
         if d.ncon:
             views = backend._contact_views
@@ -99,8 +100,13 @@ def test_mujoco_contact_views_read_what_the_wrapper_reads():
             np.testing.assert_array_equal(views[0][:n], con.geom)
             np.testing.assert_array_equal(views[1][:n], con.efc_address)
             np.testing.assert_array_equal(views[2][:n], con.frame)
-            seen = max(seen, n)
-    assert seen >= 2  # both feet (and more) were on the ground at once
+            seen[0] = max(seen[0], n)
+
+    backend._read_contacts = checked_read
+    tau = np.zeros(6)
+    for _ in range(450):
+        backend.step(tau, 2)
+    assert seen[0] >= 2  # both feet (and more) were on the ground at once
 
 
 def test_pybullet_state_floats_match_the_array_code():
@@ -189,3 +195,79 @@ def test_foot_flags_is_a_fresh_np_array_of_the_two_flags():
             np.testing.assert_array_equal(got, want)
             got[:] = (not left, not right)  # writable, and a copy: the next call is unchanged
             np.testing.assert_array_equal(foot_flags(left, right), want)
+
+
+def test_mujoco_split_step_is_mj_step_bit_for_bit():
+    """MujocoBackend.step's mj_step2 ... mj_step1 halves give, through a drop, a landing, a push,
+    a friction change and a held base, the bits of plain mj_step on a twin MjData followed by the
+    lazy kinematics the backend used before (state, feet, CoM, gyro, accelerometer)."""
+    mujoco = pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    backend = MujocoBackend(robot)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height + 0.03], q=robot.nominal_q,
+                                  t=0.25))
+    m, d = backend.m, backend.d
+    twin = mujoco.MjData(m)
+    twin.qpos[:], twin.qvel[:], twin.time = d.qpos, d.qvel, d.time
+    mujoco.mj_forward(m, twin)
+    site, gyro, accel = backend._imu_site, backend._gyro_adr, backend._accel_adr
+    rng = np.random.default_rng(3)
+    for k in range(240):
+        if k == 60:
+            J = np.array([3.0, -2.0, 1.0])
+            backend.apply_base_impulse(J)
+            twin.qvel[0:3] += J / backend.total_mass
+        if k == 90:
+            backend.set_ground_friction(0.3)  # the model is shared: the twin sees it too
+        if k == 150:
+            backend.hold_base(True)
+            twin.qvel[0:6] = 0.0
+            twin.eq_active[backend._hold_eq] = 1
+        if k == 200:
+            backend.hold_base(False)
+            twin.eq_active[backend._hold_eq] = 0
+        s = backend.get_state()
+        tau = 60.0 * (np.asarray(robot.nominal_q) - s.q) - 1.0 * s.qd + rng.normal(0.0, 3.0, 6)
+        n = 1 + k % 3
+        backend.step(tau, n)
+        twin.ctrl[:] = d.ctrl
+        for _ in range(n):
+            mujoco.mj_step(m, twin)
+        accel_world = twin.site_xmat[site].reshape(3, 3).dot(twin.sensordata[accel:accel + 3])
+        for stage in (mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel, mujoco.mj_sensorVel):
+            stage(m, twin)
+        mujoco.mj_subtreeVel(m, twin)
+        np.testing.assert_array_equal(d.qpos, twin.qpos)
+        np.testing.assert_array_equal(d.qvel, twin.qvel)
+        assert d.time == twin.time
+        np.testing.assert_array_equal(backend.foot_positions(), twin.xpos[backend._foot_index])
+        com, com_vel = backend.com()
+        b = backend._base_body
+        np.testing.assert_array_equal(com, twin.subtree_com[b])
+        np.testing.assert_array_equal(com_vel, twin.subtree_linvel[b])
+        g, a = backend.imu_reading()
+        np.testing.assert_array_equal(g, twin.sensordata[gyro:gyro + 3])
+        np.testing.assert_array_equal(a, twin.site_xmat[site].reshape(3, 3).T.dot(accel_world))
+    backend.close()
+
+
+@pytest.mark.parametrize("t0", [0.0, 1.0])
+def test_mujoco_bad_state_reset_is_a_divergence(t0):
+    """A state MuJoCo's bad-state check would reset (|qvel| > 1e10) raises SimulationError from
+    step() rather than running on from the model's defaults, at t = 0 (where the reset leaves the
+    time unchanged) as elsewhere."""
+    pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.core.errors import SimulationError
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    backend = MujocoBackend(robot)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 1.0], q=robot.nominal_q, t=t0,
+                                  base_lin_vel=[2e10, 0.0, 0.0]))
+    with pytest.raises(SimulationError, match="bad-state check"):
+        backend.step(np.zeros(6), 2)
+    backend.close()
