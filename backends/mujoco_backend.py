@@ -110,9 +110,9 @@ TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
 _new_state = maker(RobotState)
-#: Contacts covered by the backend's views of ``d.contact`` (_bind_contact_views); a step with
-#: more reads the wrapper.
-_CONTACT_VIEW_SIZE = 64
+#: Contacts covered by the backend's reader of ``d.contact`` (_bind_contact_reader); a step
+#: with more reads the wrapper.
+_CONTACT_READ_SIZE = 64
 
 
 class MujocoBackend(Backend):
@@ -158,7 +158,7 @@ class MujocoBackend(Backend):
         self._at_step1 = False
         self._contacts = ContactAccumulator(self.contact_threshold)
         self._contact_buf = np.zeros(6)
-        self._contact_views = None  # _bind_contact_views
+        self._contact_reader = None  # _bind_contact_reader
         self.set_ground_friction(robot.mu if friction is None else friction)
         #: Total simulated mass, kg (the model's plus the payload).
         self.total_mass = float(self.m.body_subtreemass[self._base_body])
@@ -530,24 +530,26 @@ class MujocoBackend(Backend):
         if not ncon:
             self._contacts.record_feet(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             return
+        reader = self._contact_reader
+        if reader is None:
+            reader = self._bind_contact_reader()
+        if reader and ncon <= reader[3]:
+            unpack, memory, stride = reader[0], reader[1], reader[2]
+            rows = unpack(memory[:ncon * stride])
+        else:  # more contacts than the reader covers (or a layout it does not know): the wrapper
+            con = self.d.contact
+            rows = [(*frame, g1, g2, a) for frame, (g1, g2), a
+                    in zip(con.frame.tolist(), con.geom.tolist(), con.efc_address.tolist())]
         m, d = self.m, self.d
-        views = self._contact_views
-        if views is None or ncon > views[3]:
-            views = self._bind_contact_views(ncon)
-        geom_view, address_view, frame_view = views[0], views[1], views[2]
-        # One read of each contact array, then plain floats: element-wise access and
-        # 3-vector numpy arithmetic cost more than the physics step itself.
-        geoms = geom_view[:ncon].tolist()
-        active = address_view[:ncon].tolist()
         role, is_floor = self._geom_role, self._is_floor
-        buf = self._contact_buf
         forces = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # left x, y, z, right x, y, z
-        frames = efc = None
-        for i in range(ncon):
-            a = active[i]
+        efc = None
+        # Per contact, plain floats: element-wise access and 3-vector numpy arithmetic cost more
+        # than the physics step itself. Frame rows: normal (from geom1 to geom2), tangent 1,
+        # tangent 2; the force acts on geom2 along the normal.
+        for i, (n0, n1, n2, u0, u1, u2, v0, v1, v2, g1, g2, a) in enumerate(rows):
             if a < 0:
                 continue
-            g1, g2 = geoms[i]
             floor1 = is_floor[g1]
             if floor1 == is_floor[g2]:
                 continue  # self-collision, or not the floor
@@ -559,49 +561,67 @@ class MujocoBackend(Backend):
                     efc = d.efc_force.tolist()
                 fn, f1, f2 = efc[a], efc[a + 1], efc[a + 2]
             else:
+                buf = self._contact_buf
                 mujoco.mj_contactForce(m, d, i, buf)
                 fn, f1, f2 = buf[0], buf[1], buf[2]
             if foot == 2:
                 if fn > 0.0:
                     self._contacts.other_ground_contact = True
                 continue
-            # Contact frame rows: normal (from geom1 to geom2), tangent 1, tangent 2. The
-            # force acts on geom2 along the normal.
-            if frames is None:
-                frames = frame_view[:ncon].tolist()
-            fr = frames[i]
-            sign = 1.0 if floor1 else -1.0
             o = 3 * foot
-            for k in range(3):
-                forces[o + k] += sign * (fn * fr[k] + f1 * fr[3 + k] + f2 * fr[6 + k])
+            # The sum, then its sign (exact): the floor's force on the foot.
+            if floor1:
+                forces[o] += fn * n0 + f1 * u0 + f2 * v0
+                forces[o + 1] += fn * n1 + f1 * u1 + f2 * v1
+                forces[o + 2] += fn * n2 + f1 * u2 + f2 * v2
+            else:
+                forces[o] -= fn * n0 + f1 * u0 + f2 * v0
+                forces[o + 1] -= fn * n1 + f1 * u1 + f2 * v1
+                forces[o + 2] -= fn * n2 + f1 * u2 + f2 * v2
         self._contacts.record_feet(*forces)
 
-    def _bind_contact_views(self, ncon: int):
-        """(geom, efc_address and frame of the first contacts, how many they cover): views of
-        ``d.contact``'s fields that stay valid from step to step, or the current wrapper's arrays
-        when ``ncon`` exceeds what the views cover.
+    def _bind_contact_reader(self):
+        """(``iter_unpack`` of a contact's frame, geoms and efc address, a memoryview of the first
+        contacts' memory, the contact size in bytes, how many contacts it covers), or ``()`` when
+        the layout of ``mjContact`` is not the one this reads (then the wrapper is read).
 
         Every access to ``d.contact`` or one of its fields builds a new wrapper (a few µs a
         physics step, more than the rest of the reading). MuJoCo keeps the contacts at the
         start of ``d.arena``, which never moves for a given MjData (``mj_clearEfc`` sets
-        ``d->contact = d->arena`` before each collision pass), so views of the first
-        :data:`_CONTACT_VIEW_SIZE` contacts, taken once, read the same memory as the wrapper of
-        any later step (tests/test_mujoco_backend.py checks them against it step by step).
+        ``d->contact = d->arena`` before each collision pass), so one struct unpacking of that
+        memory, bound once, reads what the wrapper of any later step would
+        (tests/test_fast_paths_sim.py checks it against the wrapper step by step).
         """
+        import ctypes
+        import struct
+
         con = self.d.contact
-        geom, address, frame = con.geom, con.efc_address, con.frame
-        if self._contact_views is None:
-            size = min(_CONTACT_VIEW_SIZE, int(self.d.narena) // int(geom.strides[0]))
-            if ncon <= size:
-                strided = np.lib.stride_tricks.as_strided
-                self._contact_views = views = (
-                    strided(geom, (size, 2), geom.strides, writeable=False),
-                    strided(address, (size,), address.strides, writeable=False),
-                    strided(frame, (size, 9), frame.strides, writeable=False),
-                    size,
-                )
-                return views
-        return geom, address, frame, ncon
+        frame, geom, address = con.frame, con.geom, con.efc_address
+        stride = int(geom.strides[0])
+
+        def at(x) -> int:
+            return int(x.__array_interface__["data"][0])
+
+        start = at(con.dist)  # mjContact's first field
+        off = {"frame": at(frame) - start, "geom": at(geom) - start, "address": at(address) - start}
+        size = min(_CONTACT_READ_SIZE, int(self.d.narena) // stride)
+        self._contact_reader = ()
+        if not (frame.dtype == np.float64 and geom.dtype == address.dtype == np.int32 and frame.strides[1] == 8
+                and geom.strides[1] == 4 and int(frame.strides[0]) == int(address.strides[0]) == stride
+                and 0 <= off["frame"] and off["frame"] + 72 <= off["geom"] and off["geom"] + 8 <= off["address"]
+                and off["address"] + 4 <= stride and size > 0):
+            return ()
+        layout = struct.Struct(f"={off['frame']}x9d{off['geom'] - off['frame'] - 72}x2i"
+                               f"{off['address'] - off['geom'] - 8}xi{stride - off['address'] - 4}x")
+        memory = memoryview((ctypes.c_char * (size * stride)).from_address(start)).cast("B")
+        # What it reads now must be what the wrapper holds, or the layout is not the one assumed.
+        n = min(size, len(address))
+        wrapper = [(*f, g1, g2, a) for f, (g1, g2), a in zip(frame[:n].tolist(), geom[:n].tolist(),
+                                                               address[:n].tolist())]
+        if list(layout.iter_unpack(memory[:n * stride])) != wrapper:
+            return ()
+        self._contact_reader = (layout.iter_unpack, memory, stride, size)
+        return self._contact_reader
 
     def contacts(self) -> ContactReading:
         return self._contacts.reading()
@@ -699,7 +719,7 @@ class MujocoBackend(Backend):
         return best
 
     def close(self) -> None:
-        self._contact_views = None  # views into d's arena: gone with it
+        self._contact_reader = None  # a view of d's arena: gone with it
         self.d = None
         self.m = None
 

@@ -74,10 +74,11 @@ def test_ideal_sensors_owe_their_draws_and_the_noisy_stream_is_unchanged():
                 np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
 
 
-def test_mujoco_contact_views_read_what_the_wrapper_reads():
-    """The MuJoCo backend's views of d.contact (taken once) hold, at every contact reading (after
-    each physics step) of a drop, a landing and a fall onto other links, the geoms, efc addresses
-    and frames of the contacts as a fresh d.contact wrapper gives them."""
+def test_mujoco_contact_reader_reads_what_the_wrapper_reads():
+    """The MuJoCo backend's reader of d.contact's memory (bound once) gives, at every contact
+    reading (after each physics step) of a drop, a landing and a fall onto other links, the
+    frames, geoms and efc addresses of the contacts as a fresh d.contact wrapper gives them, and
+    the forces of the wrapper's reading."""
     pytest.importorskip("mujoco")
     from flatslip.backends.mujoco_backend import MujocoBackend
     from flatslip.models import load_robot
@@ -90,17 +91,24 @@ def test_mujoco_contact_views_read_what_the_wrapper_reads():
     read = backend._read_contacts
 
     def checked_read():
-        read()
         d = backend.d
-        if d.ncon:
-            views = backend._contact_views
-            assert views is not None
+        n = d.ncon
+        if n:
+            reader = backend._contact_reader or backend._bind_contact_reader()
+            assert reader  # the shipped MuJoCo's layout is the one the reader knows
             con = d.contact
-            n = d.ncon
-            np.testing.assert_array_equal(views[0][:n], con.geom)
-            np.testing.assert_array_equal(views[1][:n], con.efc_address)
-            np.testing.assert_array_equal(views[2][:n], con.frame)
+            want = [(*f, g1, g2, a) for f, (g1, g2), a in zip(con.frame.tolist(), con.geom.tolist(),
+                                                               con.efc_address.tolist())]
+            assert list(reader[0](reader[1][:n * reader[2]])) == want
             seen[0] = max(seen[0], n)
+            # The wrapper's reading (the reader switched off) gives the same forces.
+            backend._contact_reader = ()
+            read()
+            forces, other = list(backend._contacts._f), backend._contacts.other_ground_contact
+            backend._contact_reader = reader
+        read()
+        if n:
+            assert backend._contacts._f == forces and backend._contacts.other_ground_contact == other
 
     backend._read_contacts = checked_read
     tau = np.zeros(6)
