@@ -347,6 +347,8 @@ class MujocoBackend(Backend):
             self._q_view = self._qpos[jq[0]:jq[0] + len(jq)]
         if jv == list(range(jv[0], jv[0] + len(jv))):
             self._qd_view = self._qvel[jv[0]:jv[0] + len(jv)]
+        # MuJoCo resets a bad state in mj_step1 unless the model disables it (step()).
+        self._no_autoreset = bool(self.m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
                                and self._actuator.tolist() == list(range(6)))
 
@@ -478,9 +480,11 @@ class MujocoBackend(Backend):
             self._read_contacts()
         # The accelerometer before mj_step1 recomputes the site axes at the new state.
         self._record_accelerometer()
+        # A non-finite state: mj_step1's bad-state check (NaN, infinite or beyond 1e10) resets
+        # the data, and _step1 raises. Only a model that disables the reset needs the test here.
         # A finite sum means every value is finite; Python's sum of the floats (a quarter of
         # two ndarray.sum calls) overflows only where numpy's would too, beyond 1e308.
-        if not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
+        if self._no_autoreset and not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
             self._at_step1, self._fwd_dirty = False, True
             raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
                                   f"(warnings: {self.warnings()})")

@@ -263,19 +263,28 @@ def test_mujoco_split_step_is_mj_step_bit_for_bit():
 
 
 @pytest.mark.parametrize("t0", [0.0, 1.0])
-def test_mujoco_bad_state_reset_is_a_divergence(t0):
-    """A state MuJoCo's bad-state check would reset (|qvel| > 1e10) raises SimulationError from
-    step() rather than running on from the model's defaults, at t = 0 (where the reset leaves the
-    time unchanged) as elsewhere."""
-    pytest.importorskip("mujoco")
+# Without the reset, a finite state beyond 1e10 is left to the runner's divergence check.
+@pytest.mark.parametrize("speed, autoreset", [(2e10, True), (np.nan, True), (np.nan, False)])
+def test_mujoco_bad_state_is_a_divergence(t0, speed, autoreset, tmp_path, monkeypatch):
+    """A state MuJoCo's bad-state check would reset (|qvel| > 1e10, or NaN) raises SimulationError
+    from step() rather than running on from the model's defaults, at t = 0 (where the reset
+    leaves the time unchanged) as elsewhere; a model that disables the reset still raises on a
+    non-finite state."""
+    mujoco = pytest.importorskip("mujoco")
     from flatslip.backends.mujoco_backend import MujocoBackend
     from flatslip.core.errors import SimulationError
     from flatslip.models import load_robot
 
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the working directory
     robot = load_robot()
     backend = MujocoBackend(robot)
-    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 1.0], q=robot.nominal_q, t=t0,
-                                  base_lin_vel=[2e10, 0.0, 0.0]))
-    with pytest.raises(SimulationError, match="bad-state check"):
+    if not autoreset:
+        backend.m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        backend._bind_views()
+    state = RobotState.make(base_pos=[0.0, 0.0, 1.0], q=robot.nominal_q, t=t0)
+    from dataclasses import replace
+
+    backend.reset(replace(state, base_lin_vel=np.array([speed, 0.0, 0.0])))
+    with pytest.raises(SimulationError, match="diverged"):
         backend.step(np.zeros(6), 2)
     backend.close()
