@@ -288,3 +288,47 @@ def test_mujoco_bad_state_is_a_divergence(t0, speed, autoreset, tmp_path, monkey
     with pytest.raises(SimulationError, match="diverged"):
         backend.step(np.zeros(6), 2)
     backend.close()
+
+
+def test_runlog_rows_give_the_per_array_log():
+    """RunLog keeps one row per tick; arrays() gives what one list per array gave: the documented
+    keys, shapes and dtypes, NaN estimate rows for a tick without one, flags as bools, and the
+    columns read as lists (log.q[-1])."""
+    from flatslip.core.runtime.runner import _PER_TICK, _SHAPES, RunLog
+
+    rng = np.random.default_rng(7)
+    log = RunLog()
+    rows = []
+    for k in range(5):
+        state = _state(rng)
+        com = (rng.normal(size=3), rng.normal(size=3))
+        tau = rng.normal(size=6) if k % 2 else rng.normal(size=6).tolist()  # a list is converted
+        contact = np.array([k % 2 == 0, True]) if k != 3 else [1, 0]
+        feet = rng.normal(size=(2, 3))
+        estimate = None if k == 2 else EstimatedState(t=state.t, state=_state(rng), contact=[0, k % 2])
+        log.append(state, com, tau, contact, feet, 0.1 * k, k % 3, estimate)
+        rows.append((state, com, tau, contact, feet, 0.1 * k, k % 3, estimate))
+    out = log.arrays()
+    assert set(_PER_TICK) <= set(out)
+    for k, (state, com, tau, contact, feet, vx, phase, estimate) in enumerate(rows):
+        assert out["t"][k] == state.t and out["cmd_vx"][k] == vx and out["phase"][k] == phase
+        for key, value in (("base_pos", state.base_pos), ("base_quat", state.base_quat),
+                           ("base_omega", state.base_ang_vel), ("base_vel", state.base_lin_vel), ("q", state.q),
+                           ("qd", state.qd), ("com_pos", com[0]), ("com_vel", com[1]), ("foot_pos", feet),
+                           ("tau", np.asarray(tau, float)), ("contact", np.asarray(contact, bool))):
+            np.testing.assert_array_equal(out[key][k], value)
+        for key, attr in (("est_base_pos", "base_pos"), ("est_base_quat", "base_quat"),
+                          ("est_base_lin_vel", "base_lin_vel"), ("est_base_ang_vel", "base_ang_vel"),
+                          ("est_q", "q"), ("est_qd", "qd")):
+            want = np.full(_SHAPES[key], np.nan) if estimate is None else getattr(estimate.state, attr)
+            np.testing.assert_array_equal(out[key][k], want)
+        np.testing.assert_array_equal(out["est_contact"][k], np.zeros(2, bool) if estimate is None
+                                      else np.asarray(estimate.contact, bool))
+    assert out["contact"].dtype == out["est_contact"].dtype == bool and out["phase"].dtype.kind == "i"
+    assert out["tau"].dtype == np.float64 and out["tau"].shape == (5, 6) and out["foot_pos"].shape == (5, 2, 3)
+    np.testing.assert_array_equal(log.q[-1], rows[-1][0].q)
+    assert len(log.com_pos) == 5 and log.t == [r[0].t for r in rows]
+    with pytest.raises(AttributeError):
+        log.not_a_column  # noqa: B018
+    empty = RunLog().arrays()
+    assert empty["q"].shape == (0, 6) and empty["t"].shape == (0,)
