@@ -26,16 +26,19 @@ Choices (the paper is silent on all of these):
 * A physics step is ``mj_step`` in its two halves: :meth:`step` ends with ``mj_step1`` (the
   position and velocity stages: kinematics, CoM, collision, constraint set-up, velocity
   sensors) at the new state, and the next step starts with ``mj_step2`` (forces, constraint
-  solve, acceleration sensors, Euler integration) on them. For MuJoCo's Euler integrator the
-  two halves are ``mj_step``'s own calls in its order (checked: closed-loop logs
+  solve, acceleration sensors, integration) on them. For the Euler and implicit integrators
+  the two halves are ``mj_step``'s own calls in its order (checked: closed-loop logs
   array-identical), and what :meth:`com`, :meth:`foot_positions` and the gyro read between
   steps is then already computed, where a separate ``mj_kinematics``, ``mj_comPos``,
-  ``mj_comVel`` and ``mj_sensorVel`` each tick cost a quarter of a physics step. Anything
-  that changes the state or the model between steps (:meth:`reset`, a push, :meth:`hold_base`,
-  :meth:`set_ground_friction`) makes the next step redo ``mj_step1`` first. MuJoCo's
-  bad-state check (``mj_checkPos``/``mj_checkVel``, in ``mj_step1``) would reset the data to
-  the model's defaults; :meth:`step` raises :class:`SimulationError` instead, as it does for a
-  non-finite state.
+  ``mj_comVel`` and ``mj_sensorVel`` each tick cost a quarter to a third of a physics step. A
+  model with RK4, which ``mj_step2`` would replace by Euler, keeps plain ``mj_step`` and those
+  lazy stages. Anything that changes the state or the model between steps (:meth:`reset`, a
+  push, :meth:`hold_base`, :meth:`set_ground_friction`) makes the next step redo ``mj_step1``
+  first; code that writes the backend's ``d`` or ``m`` directly between steps must do the same
+  (set ``_at_step1`` to False; nothing in flatslip does). MuJoCo's bad-state check
+  (``mj_checkPos``/``mj_checkVel``, in ``mj_step1``) would reset the data to the model's
+  defaults; :meth:`step` raises :class:`SimulationError` instead, as it does for a non-finite
+  state.
 * Contacts are read after every physics step: the reading is the force the constraint solver
   applied during that step. ``max_normal_force`` and ``other_ground_contact`` accumulate over
   the steps since the previous :meth:`contacts` call.
@@ -349,6 +352,8 @@ class MujocoBackend(Backend):
             self._qd_view = self._qvel[jv[0]:jv[0] + len(jv)]
         # MuJoCo resets a bad state in mj_step1 unless the model disables it (step()).
         self._no_autoreset = bool(self.m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        # mj_step in two halves is mj_step for the Euler and implicit integrators, not for RK4.
+        self._split = self.m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
         self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
                                and self._actuator.tolist() == list(range(6)))
 
@@ -428,13 +433,13 @@ class MujocoBackend(Backend):
 
     def _forward(self) -> None:
         # A step ends with mj_step1 at its new state (step()), so this is needed only after a
-        # push or hold_base, which change the state between steps, and then only for the
-        # stages that com(), foot_positions() and the gyro read: kinematics (xpos, site_xmat),
+        # push or hold_base, which change the state between steps (and after every step of an
+        # RK4 model), and then only for the stages that com(), foot_positions() and the gyro read: kinematics (xpos, site_xmat),
         # CoM positions (subtree_com), CoM velocities (cvel) and the velocity sensors. These are the same
         # functions mj_forward calls on the same inputs, so the values are the same bits
         # (checked: closed-loop logs array-identical); the collision and the constraint
         # solve that mj_forward would add cost more than a physics step and change nothing
-        # that is read here (the next step's mj_step1 recomputes everything from qpos and qvel).
+        # that is read here (the next step recomputes everything from qpos and qvel).
         if self._fwd_dirty:
             m, d = self.m, self.d
             mujoco.mj_kinematics(m, d)
@@ -471,6 +476,16 @@ class MujocoBackend(Backend):
         else:
             self._qfrc_applied[self._jv] = tau
         steps = int(n)
+        if not self._split:  # RK4: mj_step2 would integrate with Euler
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
+                self._read_contacts()
+            self._fwd_dirty = True
+            self._record_accelerometer()
+            if not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
+                raise SimulationError(f"MujocoBackend: the simulation diverged at t = {d.time:.4f} s "
+                                      f"(warnings: {self.warnings()})")
+            return
         if not self._at_step1:
             self._step1()  # after a reset, a push or a change of the model
         for k in range(steps):

@@ -205,16 +205,24 @@ def test_foot_flags_is_a_fresh_np_array_of_the_two_flags():
             np.testing.assert_array_equal(foot_flags(left, right), want)
 
 
-def test_mujoco_split_step_is_mj_step_bit_for_bit():
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_mujoco_split_step_is_mj_step_bit_for_bit(integrator):
     """MujocoBackend.step's mj_step2 ... mj_step1 halves give, through a drop, a landing, a push,
     a friction change and a held base, the bits of plain mj_step on a twin MjData followed by the
-    lazy kinematics the backend used before (state, feet, CoM, gyro, accelerometer)."""
+    lazy kinematics the backend used before (state, feet, CoM, gyro, accelerometer); a model with
+    RK4 (which mj_step2 would integrate with Euler) steps with mj_step itself."""
     mujoco = pytest.importorskip("mujoco")
     from flatslip.backends.mujoco_backend import MujocoBackend
     from flatslip.models import load_robot
 
     robot = load_robot()
     backend = MujocoBackend(robot)
+    if integrator == "rk4":
+        backend.m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        backend._bind_views()
+        assert not backend._split
+    else:
+        assert backend._split  # the shipped model
     backend.reset(RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height + 0.03], q=robot.nominal_q,
                                   t=0.25))
     m, d = backend.m, backend.d
