@@ -298,10 +298,10 @@ def test_mujoco_bad_state_is_a_divergence(t0, speed, autoreset, tmp_path, monkey
     backend.close()
 
 
-def test_runlog_rows_give_the_per_array_log():
-    """RunLog keeps one row per tick; arrays() gives what one list per array gave: the documented
-    keys, shapes and dtypes, NaN estimate rows for a tick without one, flags as bools, and the
-    columns read as lists (log.q[-1])."""
+def test_runlog_arrays_are_the_ticks_values():
+    """RunLog.arrays() gives each tick's values under the documented keys, shapes and dtypes: NaN
+    estimate rows for a tick without one, flags as bools, torques given as a list as floats, and
+    the columns read as lists (log.q[-1])."""
     from flatslip.core.runtime.runner import _PER_TICK, _SHAPES, RunLog
 
     rng = np.random.default_rng(7)

@@ -302,71 +302,66 @@ def _as_float(x) -> np.ndarray:
     return x if type(x) is np.ndarray and x.dtype is _FLOAT else np.asarray(x, float)
 
 
-def _as_bool(x) -> np.ndarray:
-    """``np.asarray(x, bool)``: ``x`` itself when it is a bool array already."""
-    return x if type(x) is np.ndarray and x.dtype is _BOOL else np.asarray(x, dtype=bool)
-
-
-#: Per-tick columns read from the simulator's state (RunLog's rows).
-_STATE_COLUMNS = (("base_pos", "base_pos"), ("base_quat", "base_quat"), ("base_omega", "base_ang_vel"),
-                  ("base_vel", "base_lin_vel"), ("q", "q"), ("qd", "qd"))
-#: Per-tick columns read from the estimate the controller saw.
-_ESTIMATE_COLUMNS = (("est_base_pos", "base_pos"), ("est_base_quat", "base_quat"),
-                     ("est_base_lin_vel", "base_lin_vel"), ("est_base_ang_vel", "base_ang_vel"), ("est_q", "q"),
-                     ("est_qd", "qd"))
-
-
 @dataclass
 class RunLog:
-    """Arrays sampled at the control rate (module docstring, "Log arrays").
-
-    Per tick, :meth:`append` keeps its arguments as one row (the state, the CoM, the torques,
-    ... as given) and :meth:`arrays` builds the arrays from the rows: one list append per tick
-    instead of one per array. ``t``, ``pushes`` and ``push_phase`` are lists; every other column
-    of :data:`_PER_TICK` reads as a new list of its per-tick values (``log.q[-1]``).
-    """
+    """Arrays sampled at the control rate (module docstring, "Log arrays")."""
 
     t: list = field(default_factory=list)
+    com_pos: list = field(default_factory=list)
+    com_vel: list = field(default_factory=list)
+    base_pos: list = field(default_factory=list)
+    base_quat: list = field(default_factory=list)
+    base_omega: list = field(default_factory=list)
+    base_vel: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    qd: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+    contact: list = field(default_factory=list)
+    foot_pos: list = field(default_factory=list)
+    cmd_vx: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    est_base_pos: list = field(default_factory=list)
+    est_base_quat: list = field(default_factory=list)
+    est_base_lin_vel: list = field(default_factory=list)
+    est_base_ang_vel: list = field(default_factory=list)
+    est_q: list = field(default_factory=list)
+    est_qd: list = field(default_factory=list)
+    est_contact: list = field(default_factory=list)
     pushes: list = field(default_factory=list)
     push_phase: list = field(default_factory=list)
-    #: Per tick: (state, com, tau, contact, foot_pos, cmd_vx, phase, estimate), as given to append().
-    rows: list = field(default_factory=list)
 
     def append(self, state: RobotState, com, tau, contact, foot_pos, cmd_vx: float, phase: int,
                estimate: EstimatedState | None = None) -> None:
-        """One tick: ground truth ``state``, the CoM (position, velocity) ``com``, the joint torques
-        ``tau`` (6,), the contact flags (2,), the foot positions (2, 3), the commanded speed, the
-        phase, and the ``estimate`` the controller saw (NaN if None)."""
+        """One tick: ground truth ``state``, and the ``estimate`` the controller saw (NaN if None)."""
         self.t.append(state.t)
-        self.rows.append((state, com, tau, contact, foot_pos, cmd_vx, phase, estimate))
-
-    def _columns(self, n: int) -> dict[str, list]:
-        """The per-tick values of the first ``n`` ticks, by log key (the values as the old per-array
-        lists held them: floats converted to float64 arrays, flags to bool arrays)."""
-        rows = self.rows[:n]
-        out: dict[str, list] = {"t": self.t[:n]}
-        states = [r[0] for r in rows]
-        for key, attr in _STATE_COLUMNS:
-            out[key] = [getattr(s, attr) for s in states]
-        out["com_pos"] = [r[1][0] for r in rows]
-        out["com_vel"] = [r[1][1] for r in rows]
-        out["tau"] = [_as_float(r[2]) for r in rows]
-        out["contact"] = [_as_bool(r[3]) for r in rows]
-        out["foot_pos"] = [r[4] for r in rows]
-        out["cmd_vx"] = [r[5] for r in rows]
-        out["phase"] = [r[6] for r in rows]
-        estimates = [r[7] for r in rows]
-        for key, attr in _ESTIMATE_COLUMNS:
-            out[key] = [np.full(_SHAPES[key], np.nan) if e is None else _as_float(getattr(e.state, attr))
-                        for e in estimates]
-        out["est_contact"] = [np.zeros(2, bool) if e is None else _as_bool(e.contact) for e in estimates]
-        return out
-
-    def __getattr__(self, name: str):
-        # Only called for names that are not attributes: the per-tick columns, read-only.
-        if name in _PER_TICK:
-            return self._columns(len(self.rows))[name]
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        self.com_pos.append(com[0])
+        self.com_vel.append(com[1])
+        self.base_pos.append(state.base_pos)
+        self.base_quat.append(state.base_quat)
+        self.base_omega.append(state.base_ang_vel)
+        self.base_vel.append(state.base_lin_vel)
+        self.q.append(state.q)
+        self.qd.append(state.qd)
+        self.tau.append(_as_float(tau))
+        self.contact.append(contact if type(contact) is np.ndarray and contact.dtype is _BOOL
+                            else np.asarray(contact, dtype=bool))
+        self.foot_pos.append(foot_pos)
+        self.cmd_vx.append(cmd_vx)
+        self.phase.append(phase)
+        if estimate is None:
+            for name in _EST[:-1]:
+                getattr(self, name).append(np.full(_SHAPES[name], np.nan))
+            self.est_contact.append(np.zeros(2, bool))
+            return
+        s = estimate.state
+        self.est_base_pos.append(_as_float(s.base_pos))
+        self.est_base_quat.append(_as_float(s.base_quat))
+        self.est_base_lin_vel.append(_as_float(s.base_lin_vel))
+        self.est_base_ang_vel.append(_as_float(s.base_ang_vel))
+        self.est_q.append(_as_float(s.q))
+        self.est_qd.append(_as_float(s.qd))
+        c = estimate.contact
+        self.est_contact.append(c if type(c) is np.ndarray and c.dtype is _BOOL else np.asarray(c, bool))
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The log as numpy arrays with the documented shapes.
@@ -375,10 +370,9 @@ class RunLog:
         (``KeyboardInterrupt``) is dropped.
         """
         out = {}
-        n = min(len(self.t), len(self.rows))
-        columns = self._columns(n)
+        n = min(len(getattr(self, name)) for name in _PER_TICK)
         for name in _PER_TICK:
-            values = columns[name]
+            values = getattr(self, name)[:n]
             if values:
                 out[name] = np.asarray(values)
             else:
