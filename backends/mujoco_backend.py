@@ -737,6 +737,12 @@ class MujocoBackend(Backend):
             best = min(best, time.perf_counter() - t0)
         return best
 
+    def __getstate__(self) -> dict:
+        # The contact reader is a view of this MjData's memory (no pickle): a copy binds its own.
+        state = self.__dict__.copy()
+        state["_contact_reader"] = None
+        return state
+
     def close(self) -> None:
         self._contact_reader = None  # a view of d's arena: gone with it
         self.d = None

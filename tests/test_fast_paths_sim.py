@@ -115,6 +115,12 @@ def test_mujoco_contact_reader_reads_what_the_wrapper_reads():
     for _ in range(450):
         backend.step(tau, 2)
     assert seen[0] >= 2  # both feet (and more) were on the ground at once
+    del backend._read_contacts
+    import pickle
+
+    # The reader (a view of d's memory) stays out of a pickle: the copy binds its own.
+    copy = pickle.loads(pickle.dumps(backend))
+    assert backend._contact_reader and copy._contact_reader is None
 
 
 def test_pybullet_state_floats_match_the_array_code():
