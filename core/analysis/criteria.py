@@ -263,7 +263,7 @@ def evaluate(scenario, log: dict, fell: bool) -> list[Criterion]:
         flights_between = len(phases) >= len(st) - 1
         pos = np.asarray(log["com_pos"], float)
         lateral = float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else float("nan")
-        yaw = M.compute_metrics(log, scenario.apex)["max_yaw_drift_rad"]
+        yaw = M.yaw_drift(log)  # the metric (max_yaw_drift_rad), without the other metrics' passes
         out += [
             Criterion("flight speed error, last 5 s", bool(ev < 0.05), _num(ev), "< 0.05 m/s"),
             Criterion("apex error, last 5 s", bool(ea < 0.02), _num(ea), "< 0.02 m"),

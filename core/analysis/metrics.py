@@ -346,17 +346,74 @@ def has_estimates(log) -> bool:
     return all(k in log for k in EST_KEYS) and len(log["est_base_pos"]) > 0
 
 
-def _com_rows(dyn, pos, quat, lin_vel, ang_vel, q, qd) -> tuple[np.ndarray, np.ndarray]:
-    """Whole-body CoM position and velocity (T, 3) each, from pinocchio at every row."""
-    from flatslip.core.types import RobotState
+def _bitwise_equal_rows(pairs) -> np.ndarray:
+    """(T,) True where every (a, b) of ``pairs`` (arrays of T rows) holds the same bits in that
+    row: a function of a row then gives the same result for both (``==`` would also match 0.0
+    with -0.0, whose angles can differ, e.g. atan2(±0, -1) = ±π)."""
+    same = None
+    for a, b in pairs:
+        a = np.ascontiguousarray(a, dtype=float)
+        b = np.ascontiguousarray(b, dtype=float)
+        if a.shape != b.shape:
+            return np.zeros(len(a), bool)
+        eq = (a.view(np.uint64) == b.view(np.uint64)).reshape(len(a), -1).all(axis=1)
+        same = eq if same is None else same & eq
+    return same
 
+
+def _com_rows(dyn, pos, quat, lin_vel, ang_vel, q, qd, reuse=None) -> tuple[np.ndarray, np.ndarray]:
+    """Whole-body CoM position and velocity (T, 3) each, from pinocchio at every row.
+
+    ``reuse``: (rows (T,) bool, com (T, 3), com_vel (T, 3)) computed at inputs that are the same
+    bits as these in the marked rows (the state the controller saw is the simulator's with
+    ``ground_truth``): those rows are copied, not computed again (pinocchio is deterministic).
+    """
+    from flatslip.core.types import RobotState, maker
+
+    new_state = maker(RobotState)  # every field named: the object without the frozen __init__
     com = np.empty((len(pos), 3))
     com_vel = np.empty((len(pos), 3))
-    for k in range(len(pos)):
-        s = RobotState(t=0.0, base_pos=pos[k], base_quat=quat[k], base_lin_vel=lin_vel[k],
-                       base_ang_vel=ang_vel[k], q=q[k], qd=qd[k])
+    todo = range(len(pos))
+    if reuse is not None:
+        rows, com_known, vel_known = reuse
+        com[rows], com_vel[rows] = com_known[rows], vel_known[rows]
+        todo = np.flatnonzero(~rows).tolist()
+    for k in todo:
+        s = new_state(t=0.0, base_pos=pos[k], base_quat=quat[k], base_lin_vel=lin_vel[k],
+                      base_ang_vel=ang_vel[k], q=q[k], qd=qd[k])
         com[k], com_vel[k] = dyn.com_state(s)
     return com, com_vel
+
+
+def euler_rows(quats, reuse=None) -> np.ndarray:
+    """Z-Y-X Euler angles (roll, pitch, yaw), rad, (T, 3), of quaternions (w, x, y, z) (T, 4):
+    :func:`~flatslip.core.conventions.euler_zyx_from_quat` of every row (its bits; a numpy
+    formula over the whole array rounds differently: BLAS's dot for the norm, SIMD atan2).
+
+    ``reuse``: (rows (T,) bool, angles (T, 3)) of quaternions with the same bits in the marked
+    rows, copied instead of computed again.
+    """
+    quats = np.asarray(quats, float)
+    out = np.empty((len(quats), 3))
+    todo = range(len(quats))
+    if reuse is not None:
+        rows, known = reuse
+        out[rows] = known[rows]
+        todo = np.flatnonzero(~rows).tolist()
+    for k in todo:
+        out[k] = euler_zyx_from_quat(quats[k])
+    return out
+
+
+def yaw_drift(log, euler: np.ndarray | None = None) -> float | None:
+    """Largest |yaw − initial yaw| of the simulator's base over the run (unwrapped), rad; None
+    without ``base_quat`` rows. ``euler``: :func:`euler_rows` of ``base_quat`` when known."""
+    if "base_quat" not in log or not len(log["base_quat"]):
+        return None
+    if euler is None:
+        euler = euler_rows(log["base_quat"])
+    yaw = np.unwrap(euler[:, 2])
+    return float(np.max(np.abs(yaw - yaw[0])))
 
 
 def estimated_com(log, robot=None) -> tuple[np.ndarray, np.ndarray]:
@@ -427,35 +484,55 @@ def estimation_error(log, robot=None) -> dict:
     Raises:
         InvalidInputError: When the log has no ``est_*`` arrays or their length differs from ``t``.
     """
+    _check_estimates(log)
+    return _estimation_error(log, robot)
+
+
+def _check_estimates(log) -> None:
     if not has_estimates(log):
         raise InvalidInputError(f"the log has no estimated-state arrays; needs {', '.join(EST_KEYS)}")
     T = len(log["t"])
     for k in EST_KEYS:
         if len(log[k]) != T:
             raise InvalidInputError(f"log array {k!r} has {len(log[k])} rows, expected {T} (one per t)")
+
+
+def _estimation_error(log, robot=None, e_true: np.ndarray | None = None) -> dict:
+    """:func:`estimation_error` of a checked log; ``e_true``: :func:`euler_rows` of ``base_quat``
+    when the caller has them."""
+    from flatslip.core.numerics.robot_dynamics import RobotDynamics
+
+    T = len(log["t"])
     if robot is None:
         from flatslip.models import load_robot
 
         robot = load_robot()
-    com_est, com_vel_est = estimated_com(log, robot)
+    dyn = RobotDynamics(robot)
     v_true = true_base_velocity(log, robot)
-    v_err = np.asarray(log["est_base_lin_vel"], float) - v_true
+    est = {k: np.asarray(log[k], float) for k in EST_KEYS}
+    v_err = est["est_base_lin_vel"] - v_true
     v_norm = np.linalg.norm(v_err, axis=1)
+    true_com_inputs = (np.asarray(log["base_pos"], float), np.asarray(log["base_quat"], float), v_true,
+                       np.asarray(log["base_omega"], float), np.asarray(log["q"], float), np.asarray(log["qd"], float))
+    est_com_inputs = (est["est_base_pos"], est["est_base_quat"], est["est_base_lin_vel"], est["est_base_ang_vel"],
+                      est["est_q"], est["est_qd"])
     if "base_vel" in log and len(log["base_vel"]) == T:
         # The true CoM through the same model as the estimated one, so that a model error (a
         # payload the controller does not know) is not counted as an estimation error.
-        from flatslip.core.numerics.robot_dynamics import RobotDynamics
-
-        com_true, com_vel_true = _com_rows(RobotDynamics(robot), np.asarray(log["base_pos"], float),
-                                           np.asarray(log["base_quat"], float), v_true,
-                                           np.asarray(log["base_omega"], float), np.asarray(log["q"], float),
-                                           np.asarray(log["qd"], float))
+        com_true, com_vel_true = _com_rows(dyn, *true_com_inputs)
+        # The rows where the controller saw the simulator's state bit for bit (ground_truth
+        # without state noise: all of them) have the same CoM: copied, not computed twice.
+        same = _bitwise_equal_rows(zip(est_com_inputs, true_com_inputs))
+        com_est, com_vel_est = _com_rows(dyn, *est_com_inputs, reuse=(same, com_true, com_vel_true))
     else:
         com_true, com_vel_true = np.asarray(log["com_pos"], float), np.asarray(log["com_vel"], float)
+        com_est, com_vel_est = _com_rows(dyn, *est_com_inputs)
     cv_norm = np.linalg.norm(com_vel_est - com_vel_true, axis=1)
     dz = np.abs(com_est[:, 2] - com_true[:, 2])
-    e_est = np.array([euler_zyx_from_quat(q) for q in np.asarray(log["est_base_quat"], float)])
-    e_true = np.array([euler_zyx_from_quat(q) for q in np.asarray(log["base_quat"], float)])
+    base_quat = true_com_inputs[1]
+    if e_true is None:
+        e_true = euler_rows(base_quat)
+    e_est = euler_rows(est["est_base_quat"], reuse=(_bitwise_equal_rows([(est["est_base_quat"], base_quat)]), e_true))
     de = np.abs((e_est - e_true + np.pi) % (2 * np.pi) - np.pi)
 
     def rms(x):
@@ -518,10 +595,9 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
     st = stances(log, min_flight)
     t_end = float(t[-1]) if t.size else 0.0
     last = in_window(phases, t_end - window, t_end)
-    yaw_drift = None
-    if "base_quat" in log and len(log["base_quat"]):
-        yaw = np.unwrap([euler_zyx_from_quat(q)[2] for q in np.asarray(log["base_quat"], float)])
-        yaw_drift = float(np.max(np.abs(yaw - yaw[0])))
+    # The base's Euler angles once, for the yaw drift and the estimation error.
+    euler = euler_rows(log["base_quat"]) if "base_quat" in log and len(log["base_quat"]) else None
+    drift = yaw_drift(log, euler)
 
     def clean(v):
         return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
@@ -537,7 +613,7 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
         "flight_lateral_error_mps": clean(lateral_speed_error(last)),
         "apex_error_m": clean(apex_error(last, apex)),
         "max_lateral_drift_m": float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else 0.0,
-        "max_yaw_drift_rad": yaw_drift,
+        "max_yaw_drift_rad": drift,
     }
     if command is not None or "cmd_vx" in log:
         out.update(path_error(log, command, window) if t.size else {"path_error_max_m": None,
@@ -545,7 +621,8 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
     else:
         out.update({"path_error_max_m": None, "path_error_mean_m": None})
     if estimation and has_estimates(log) and "base_omega" in log and "q" in log:
-        out["estimation_error"] = estimation_error(log, robot)
+        _check_estimates(log)
+        out["estimation_error"] = _estimation_error(log, robot, e_true=euler)
     return out
 
 
