@@ -322,6 +322,54 @@ def test_runs_sharing_a_trunk_are_grouped_by_everything_but_the_push():
     assert [len(g) for g in group_by_trunk(unpushed.runs())] == [1, 1]  # nothing to share
 
 
+def test_a_trunk_ends_once_every_run_has_branched_off(monkeypatch, tmp_path):
+    """The trunk of a group is no run of it: once the last run has forked off at its push, the
+    trunk stops instead of simulating on to the end (issue 15), and every run has its record."""
+    from flatslip.core.analysis import sweep as S
+    from flatslip.core.runtime import session
+
+    spec = SweepSpec(SCENARIO.with_overrides(duration=1.6), REF, ("mujoco",),
+                     parse_vary(["impulse=3", "direction=left,down", "phase=stance", "push_time=1.0"]))
+    runs = spec.runs()
+    trunk, real = os.getpid(), session.run_scenario
+    ends = []
+
+    def spy(*args, **kwargs):
+        try:
+            out = real(*args, **kwargs)
+        except BaseException as exc:
+            if os.getpid() == trunk:
+                ends.append(type(exc).__name__)
+            raise
+        if os.getpid() == trunk:
+            ends.append("returned at the end")
+        return out
+
+    monkeypatch.setattr(session, "run_scenario", spy)
+    assert S.execute_group(runs, str(tmp_path), branches=2) == 2
+    assert ends == ["_TrunkDone"]
+    records = [json.loads(p.read_text()) for p in tmp_path.glob("*.json")]
+    assert sorted(r["run_id"] for r in records) == sorted(r["run_id"] for r in runs)
+    assert all(r["push_applied_t"] is not None and r["log_digest"] and r["duration_s"] > 0.5 for r in records)
+
+
+def test_trunk_workers_fork_only_from_a_single_threaded_process():
+    import threading
+
+    from flatslip.core.analysis.sweep import _trunk_context
+
+    if threading.active_count() == 1:
+        assert _trunk_context().get_start_method() == "fork"
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait)
+    helper.start()
+    try:
+        assert _trunk_context().get_start_method() == "spawn"
+    finally:
+        stop.set()
+        helper.join()
+
+
 @pytest.mark.parametrize("backend, impulses", [("mujoco", "3,30"), ("pybullet", "3")])
 def test_fork_executor_gives_the_fresh_runs_bit_for_bit(backend, impulses):
     """The fork executor runs the unpushed trunk once and forks each run at its push: every record

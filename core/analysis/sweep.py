@@ -800,12 +800,21 @@ def execute_group(runs: list[dict], spool: str, branches: int = 1) -> int:
                 os.kill(pid, signal.SIGTERM)
         os._exit(143)
 
+    def fork_then_stop(i: int) -> bool:
+        if fork(i):
+            return True
+        if len(forked) == len(runs):
+            raise _TrunkDone  # every run has branched off: the rest of the trunk is no run's
+        return False
+
     previous = signal.signal(signal.SIGTERM, kill_children)
     try:
         try:
             status, metrics, log = run_scenario(trunk_scenario, prepared[0][2], out=None, plots=False,
-                                                branches=PushBranches(pushes, fork), **prepared[0][3])
+                                                branches=PushBranches(pushes, fork_then_stop), **prepared[0][3])
             error = None
+        except _TrunkDone:
+            status = metrics = log = error = None
         except Exception as exc:  # noqa: BLE001
             if not branch:
                 raise
@@ -833,6 +842,13 @@ def execute_group(runs: list[dict], spool: str, branches: int = 1) -> int:
         if i not in forked:  # its push never landed in the trunk, or its branch failed
             _write_record(spool_dir, execute_run(run))
     return len(runs)
+
+
+class _TrunkDone(BaseException):
+    """Ends a trunk run (:func:`execute_group`) once its last run has forked off at its push:
+    what the trunk would simulate after that is a run without the push, which is none of the
+    group's runs (on the reduced 12-run map, 2.5 s of simulated time of 4). A BaseException, so
+    that it passes through the runner's handlers of plugin failures (``except Exception``)."""
 
 
 def _write_record(spool: Path, record: dict) -> None:
@@ -982,18 +998,17 @@ def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
 
 def _iter_fork(runs: list[dict], workers: int | None) -> Iterator[dict]:
     import concurrent.futures as cf
-    import multiprocessing
     import shutil
     import tempfile
 
     n = max(1, min(workers or available_cores(), len(runs)))
     groups = group_by_trunk(runs)
-    # The trunks go to a pool of fresh interpreters (as in _iter_process); each forks its
-    # branches. n processes compute at once: a trunk waits while its branches run.
+    # The trunks go to a pool of processes; each forks its branches. n processes compute at
+    # once: a trunk waits while its branches run.
     pools = max(1, min(n, len(groups)))
     branches = max(1, n // pools)
     spool = tempfile.mkdtemp(prefix="flatslip-sweep-")
-    pool = cf.ProcessPoolExecutor(max_workers=pools, mp_context=multiprocessing.get_context("spawn"))
+    pool = cf.ProcessPoolExecutor(max_workers=pools, mp_context=_trunk_context())
     seen: set[str] = set()
 
     def new_records() -> Iterator[dict]:
@@ -1022,6 +1037,25 @@ def _iter_fork(runs: list[dict], workers: int | None) -> Iterator[dict]:
     finally:
         shutil.rmtree(spool, ignore_errors=True)
     pool.shutdown(wait=True)
+
+
+def _trunk_context():
+    """How the fork executor starts its trunk workers: forked from this process when it runs no
+    other Python thread, else spawned (fresh interpreters, as :func:`_iter_process`).
+
+    Forked workers start with what this process has imported: checking the sweep
+    (:func:`check_support`) loaded every plugin and its compiled kernels, which a spawned worker
+    imports again before its trunk starts (1.5 s of CPU here, while the other core waits for the
+    first push). A trunk forks its branches in the same way. With other threads (a notebook's,
+    a Dask client's) a fork could copy a lock held by one of them, so those processes spawn.
+    """
+    import multiprocessing
+    import threading
+
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        import flatslip.core.runtime.session  # noqa: F401 - what every trunk imports first
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
 
 
 def connect_dask(address: str | None, timeout: float = 10.0):
