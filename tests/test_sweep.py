@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -351,6 +352,26 @@ def test_a_trunk_ends_once_every_run_has_branched_off(monkeypatch, tmp_path):
     records = [json.loads(p.read_text()) for p in tmp_path.glob("*.json")]
     assert sorted(r["run_id"] for r in records) == sorted(r["run_id"] for r in runs)
     assert all(r["push_applied_t"] is not None and r["log_digest"] and r["duration_s"] > 0.5 for r in records)
+
+
+def test_a_summary_only_run_keeps_the_full_runs_summary_and_log():
+    """A sweep's runs compute only the metrics their records keep (summary_only): those values,
+    the status and the log are the full run's, bit for bit; the rest is absent or None."""
+    from flatslip.core.analysis.sweep import log_digest
+    from flatslip.core.runtime.session import run_scenario
+
+    sc = SCENARIO.with_overrides(duration=0.8)
+    status, full, log = run_scenario(sc, {"backend": "mujoco"}, plots=False)
+    s_status, summary, s_log = run_scenario(sc, {"backend": "mujoco"}, plots=False, summary_only=True)
+    assert s_status == status == 0 and log_digest(s_log) == log_digest(log)
+    kept = ("fell", "fall_time_s", "fall_reason", "error", "n_stances", "n_flights", "duration_s",
+            "flight_vx_error_mps", "apex_error_m", "max_lateral_drift_m", "max_yaw_drift_rad", "status", "complete")
+    assert {k: summary[k] for k in kept} == {k: full[k] for k in kept}
+    assert full["criteria"] and full["timing"] and full["path_error_max_m"] is not None and "estimation_error" in full
+    assert summary["criteria"] is None and summary["timing"] is None and summary["passed"] is None
+    assert summary["path_error_max_m"] is None and "estimation_error" not in summary
+    with pytest.raises(InvalidInputError, match="summary_only"):
+        run_scenario(sc, {"backend": "mujoco"}, out=Path("unused"), summary_only=True)
 
 
 def test_trunk_workers_fork_only_from_a_single_threaded_process():

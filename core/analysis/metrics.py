@@ -560,7 +560,7 @@ def _estimation_error(log, robot=None, e_true: np.ndarray | None = None) -> dict
 
 def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = None,
                     fall_time_s: float | None = None, min_flight: float = 0.03, robot=None,
-                    estimation: bool = True, command: dict | None = None) -> dict:
+                    estimation: bool = True, command: dict | None = None, path: bool = True) -> dict:
     """The metrics of a run (see the module docstring).
 
     Args:
@@ -577,6 +577,8 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
             each (T,), :func:`flatslip.core.analysis.criteria.command_arrays`); the speed errors
             are taken in its heading frame and the path from it. None: straight ahead along +x
             at the log's ``cmd_vx``.
+        path: Include the path error (False: ``path_error_*`` are None, without the search for
+            the nearest point of the commanded path, ~20 ms per 4 s log).
 
     Returns:
         A JSON-friendly dict with ``fell``, ``fall_time_s``, ``n_stances``, ``n_flights``,
@@ -615,7 +617,7 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
         "max_lateral_drift_m": float(np.max(np.abs(pos[:, 1] - pos[0, 1]))) if t.size else 0.0,
         "max_yaw_drift_rad": drift,
     }
-    if command is not None or "cmd_vx" in log:
+    if path and (command is not None or "cmd_vx" in log):
         out.update(path_error(log, command, window) if t.size else {"path_error_max_m": None,
                                                                     "path_error_mean_m": None})
     else:

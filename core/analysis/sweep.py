@@ -666,6 +666,8 @@ def _prepare(run: dict) -> tuple:
         kwargs["perturbations"] = build_perturbations(params)
     if "seed" in accepted:
         kwargs["seed"] = int(params.get("seed") or 0)
+    if "summary_only" in accepted:
+        kwargs["summary_only"] = True  # a record keeps the summary: no estimation/path errors, criteria, timing
     options = run.get("options") or {}
     if options:
         kwargs["options"] = options

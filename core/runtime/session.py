@@ -262,7 +262,8 @@ def status_of(result) -> int:
 def run_scenario(scenario, names: dict | None = None, out: Path | None = None, progress=None,
                  plots: bool = True, registry=None, perturbations=None, seed: int | None = None,
                  model=None, flush_interval: float = 1.0, options: dict | None = None,
-                 speed_adaptation=None, strict: bool = False, branches=None) -> tuple[int, dict, dict]:
+                 speed_adaptation=None, strict: bool = False, branches=None,
+                 summary_only: bool = False) -> tuple[int, dict, dict]:
     """Run ``scenario`` with the components ``names`` (kind -> name, defaults for missing kinds).
 
     Args:
@@ -291,6 +292,11 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
         branches: Pushes at which the process forks
             (:class:`~flatslip.core.runtime.runner.PushBranches`, ``flatslip sweep``'s fork
             executor): each process returns its own run, judged against ``scenario``.
+        summary_only: Compute only the trajectory summary of the metrics (fall, stances, speed,
+            apex and drift; ``estimation_error`` absent, ``path_error_*``, ``timing`` and
+            ``criteria`` None, ``timing_ms`` empty, unless ``strict`` needs the criteria), what a
+            sweep's record keeps: ~60 ms less per 4 s run. Only without ``out`` (a metrics.json
+            on disk is always whole).
 
     Returns:
         (exit status, metrics dict, log arrays); exit status as in :data:`EXIT_STATUS`.
@@ -309,6 +315,9 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     if seed is not None:
         perturbations = replace(perturbations, sensor_seed=seed)
     perturbations.validate()
+    if summary_only and out is not None:
+        raise InvalidInputError("summary_only computes part of metrics.json: give out=None, or summary_only=False "
+                                "to write the outputs")
     if not (isinstance(flush_interval, (int, float)) and math.isfinite(flush_interval) and flush_interval > 0):
         raise InvalidInputError(f"flush_interval must be a positive number of seconds, got {flush_interval!r}")
     robot = load_model(model)
@@ -328,7 +337,8 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
     comps = build_stack(names, robot, registry, options=options, backend_options=backend_options)
     backend = comps["backend"]
     info = {"names": names, "scenario": scenario, "perturbations": perturbations, "robot": robot,
-            "options": {k: dict(v) for k, v in (options or {}).items() if v}, "strict": bool(strict)}
+            "options": {k: dict(v) for k, v in (options or {}).items() if v}, "strict": bool(strict),
+            "summary_only": bool(summary_only)}
     version = None
     try:
         version = backend.version
@@ -379,12 +389,14 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
     from flatslip.core.analysis.metrics import compute_metrics, timing_summary
 
     names, scenario, perturbations = info["names"], info["scenario"], info["perturbations"]
+    summary = info.get("summary_only", False)
     metrics = {"backend": names["backend"], "scenario": scenario.name,
                "plugins": {k: names[k] for k in DEFAULTS if k != "backend"},
                "plugin_options": info["options"]}
     if len(log["t"]) > 1 and not partial:
         metrics.update(compute_metrics(log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time,
-                                       robot=info["robot"], command=C.scenario_command(scenario, log["t"])))
+                                       robot=info["robot"], command=C.scenario_command(scenario, log["t"]),
+                                       estimation=not summary, path=not summary))
     elif len(log["t"]) > 1:
         # While the run goes on only what is cheap (the log is the data): the trajectory
         # metrics cost ~0.1 s per flush on a 10 s log, 10 % of the run at one flush per second.
@@ -392,12 +404,13 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
                         "fall_time_s": result.fall_time, "n_stances": None})
     else:
         metrics.update({"duration_s": 0.0, "fell": result.fell, "fall_time_s": result.fall_time, "n_stances": 0})
-    crit = C.evaluate(scenario, log, result.fell) if len(log["t"]) > 1 and not partial else []
+    judge = len(log["t"]) > 1 and not partial and (not summary or info.get("strict"))
+    crit = C.evaluate(scenario, log, result.fell) if judge else []
     status = status_of(result)
     if info.get("strict") and status == 0 and any(not c.passed for c in crit):
         status = STRICT_STATUS
     timing = None
-    if not partial:  # the statistics of every call: at the end only
+    if not partial and not summary:  # the statistics of every call: at the end only
         from flatslip.core.runtime.telemetry import layer_summary
 
         timing = layer_summary(result.timings, sim_time=result.sim_time, wall_time=result.wall_time)
@@ -406,10 +419,11 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
         "fall_reason": result.fall_reason,
         "realtime_factor": result.sim_time / result.wall_time if result.wall_time > 0 else None,
         "wall_time_s": result.wall_time,
-        "timing_ms": {k: timing_summary(v) for k, v in result.timings.items()} if not partial else {},
+        "timing_ms": {k: timing_summary(v) for k, v in result.timings.items()} if not (partial or summary) else {},
         "timing": timing,
-        "criteria": [c.as_dict() for c in crit],
-        "passed": bool(crit) and C.passed(crit) and result.error is None and not result.interrupted,
+        "criteria": [c.as_dict() for c in crit] if judge or not summary else None,
+        "passed": (bool(crit) and C.passed(crit) and result.error is None and not result.interrupted
+                   if judge or not summary else None),
         "error": result.error,
         "events": [e.as_dict() for e in result.events],
         "events_dropped": result.events_dropped,
