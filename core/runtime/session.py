@@ -51,6 +51,7 @@ a planner raising a solver error) do not stop the run: they are non-fatal ``even
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from importlib import metadata
@@ -92,7 +93,10 @@ EXIT_STATUS: dict[int, str] = {
     143: "terminated (SIGTERM)",
 }
 
+@functools.cache
 def _version(dist: str) -> str | None:
+    # Cached: importlib.metadata scans the installed distributions (4 ms), and metrics.json is
+    # written at every flush of a run; what is installed does not change while a process runs.
     try:
         return metadata.version(dist)
     except metadata.PackageNotFoundError:
