@@ -374,6 +374,19 @@ def test_a_summary_only_run_keeps_the_full_runs_summary_and_log():
         run_scenario(sc, {"backend": "mujoco"}, out=Path("unused"), summary_only=True)
 
 
+@pytest.mark.parametrize("executor", ["serial", "fork"])
+def test_on_start_runs_once_while_the_runs_are_under_way(executor):
+    """iter_results calls on_start once, before the first record arrives (the sweep imports
+    matplotlib for its report then, not after the last run)."""
+    from flatslip.core.analysis.sweep import iter_results
+
+    spec = SweepSpec(SCENARIO.with_overrides(duration=0.1), REF, ("mujoco",), parse_vary(["friction=0.6,0.8"]))
+    events = []
+    for record in iter_results(spec.runs(), executor, workers=2, on_start=lambda: events.append("start")):
+        events.append(record["run_id"])
+    assert events[0] == "start" and events.count("start") == 1 and len(events) == 3
+
+
 def test_trunk_workers_fork_only_from_a_single_threaded_process():
     import threading
 

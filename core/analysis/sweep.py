@@ -937,7 +937,7 @@ def default_executor() -> str:
 
 
 def iter_results(runs: list[dict], executor: str | None = None, workers: int | None = None,
-                 address: str | None = None) -> Iterator[dict]:
+                 address: str | None = None, on_start: Callable[[], None] | None = None) -> Iterator[dict]:
     """Execute ``runs`` and yield their records as they finish (in completion order).
 
     Args:
@@ -947,21 +947,26 @@ def iter_results(runs: list[dict], executor: str | None = None, workers: int | N
             :func:`available_cores`, every run from its start), ``"dask"`` (an existing Dask
             ``distributed`` scheduler at ``address``) or ``"serial"`` (in this process, one after
             the other). None: :func:`default_executor`.
+        on_start: Called once in this process as soon as the runs are under way in other
+            processes (before the first run with ``serial``), so that the caller's own work
+            overlaps with them (:func:`run_sweep` imports matplotlib for the report meanwhile).
     """
     executor = default_executor() if executor is None else executor
     if executor not in EXECUTORS:
         raise InvalidInputError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     if not runs:
         return
+    started = on_start or (lambda: None)
     if executor == "serial":
+        started()
         for run in runs:
             yield execute_run(run)
     elif executor == "process" or (executor == "fork" and not hasattr(os, "fork")):
-        yield from _iter_process(runs, workers)
+        yield from _iter_process(runs, workers, started)
     elif executor == "fork":
-        yield from _iter_fork(runs, workers)
+        yield from _iter_fork(runs, workers, started)
     else:
-        yield from _iter_dask(runs, address)
+        yield from _iter_dask(runs, address, started)
 
 
 def available_cores() -> int:
@@ -972,7 +977,7 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
+def _iter_process(runs: list[dict], workers: int | None, started: Callable[[], None]) -> Iterator[dict]:
     import concurrent.futures as cf
     import multiprocessing
 
@@ -982,6 +987,7 @@ def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
     pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
     futures = [pool.submit(execute_run, run) for run in runs]
     try:
+        started()
         for fut in cf.as_completed(futures):
             yield fut.result()
     except BaseException:
@@ -998,7 +1004,7 @@ def _iter_process(runs: list[dict], workers: int | None) -> Iterator[dict]:
     pool.shutdown(wait=True)
 
 
-def _iter_fork(runs: list[dict], workers: int | None) -> Iterator[dict]:
+def _iter_fork(runs: list[dict], workers: int | None, started: Callable[[], None]) -> Iterator[dict]:
     import concurrent.futures as cf
     import shutil
     import tempfile
@@ -1021,6 +1027,7 @@ def _iter_fork(runs: list[dict], workers: int | None) -> Iterator[dict]:
 
     try:
         futures = [pool.submit(execute_group, g, spool, branches) for g in groups]
+        started()  # the workers exist now (a fork pool starts them all at the first submit)
         while True:
             yield from new_records()
             running = [f for f in futures if not f.done()]
@@ -1074,13 +1081,14 @@ def connect_dask(address: str | None, timeout: float = 10.0):
         raise InvalidInputError(f"--address {address!r}: no Dask scheduler answered ({exc})") from None
 
 
-def _iter_dask(runs: list[dict], address: str | None) -> Iterator[dict]:
+def _iter_dask(runs: list[dict], address: str | None, started: Callable[[], None]) -> Iterator[dict]:
     from distributed import as_completed
 
     client = connect_dask(address)
     try:
         # Explicit keys: a resubmitted run is the same task, and the dashboard names the run.
         futures = [client.submit(execute_run, run, key=f"flatslip-run-{run['run_id']}", pure=False) for run in runs]
+        started()
         for fut in as_completed(futures):
             yield fut.result()
     finally:
@@ -1188,8 +1196,11 @@ def run_sweep(spec: SweepSpec, out: Path, executor: str | None = None, workers: 
     bar = Progress(len(runs), skipped, enabled=progress)
     bar.update(force=True)
     ran = 0
+    # The report's plots need matplotlib (0.7 s to import here): imported while the runs start
+    # (a trunk alone on one core until its first push), not after the last run.
+    preload = pyplot if report and plots and pending else None
     try:
-        for record in iter_results(pending, executor, workers, address):
+        for record in iter_results(pending, executor, workers, address, on_start=preload):
             store.append(record)
             stored[record["run_id"]] = record
             ran += 1
