@@ -215,3 +215,31 @@ def test_run_on_estimated_states_from_the_command_line(tmp_path, backend):
     assert (out / "estimation.png").stat().st_size > 10_000
     log = np.load(out / "log.npz")
     assert np.abs(log["est_base_pos"] - log["base_pos"]).max() > 1e-4
+
+
+def test_flushes_convert_only_the_new_rows_and_give_the_logs_arrays(tmp_path, monkeypatch):
+    """Each flush converts the rows appended since the previous one and joins them to the kept
+    arrays (issue 15: the whole log again at every flush grew with the square of the run): at
+    every flush and at the end the arrays are RunLog.arrays()'s, dtype and bits; log.npz too."""
+    from flatslip.core.runtime import session
+    from flatslip.core.runtime.scenarios import load_scenario
+
+    real = session._GrowingLogArrays.__call__
+    seen = []
+
+    def checked(self, log):
+        out = real(self, log)
+        whole = log.arrays()
+        assert sorted(out) == sorted(whole)
+        for k, v in whole.items():
+            assert out[k].dtype == v.dtype and out[k].shape == v.shape and out[k].tobytes() == v.tobytes(), k
+        seen.append((self.rows, len(whole["t"])))
+        return out
+
+    monkeypatch.setattr(session._GrowingLogArrays, "__call__", checked)
+    sc = load_scenario("push-lateral").with_overrides(duration=0.7)
+    _, _, log = session.run_scenario(sc, {"backend": "mujoco"}, out=tmp_path, plots=False, flush_interval=0.1)
+    assert len(seen) >= 7 and all(rows == n for rows, n in seen) and seen[-1][1] == len(log["t"])
+    assert [n for _, n in seen] == sorted(n for _, n in seen)  # a growing log, converted piecewise
+    with np.load(tmp_path / "log.npz") as saved:
+        assert all(saved[k].tobytes() == log[k].tobytes() for k in log)

@@ -359,8 +359,10 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
                                       terrain=height_map)
         state0 = initial_state(robot, scenario.command(0.0))
 
+        arrays = _GrowingLogArrays()
+
         def flush(partial) -> None:
-            log = _log_arrays(partial, scenario)
+            log = _log_arrays(partial, scenario, arrays)
             metrics = _metrics(partial, log, controller, info, version, partial=True)
             write_outputs(out, metrics, log, scenario, plots=False, compress=False)
 
@@ -370,17 +372,57 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
                           ground=None if terrain is None else TerrainHeightMap(terrain), branches=branches)
     finally:
         backend.close()
-    log = _log_arrays(result, scenario)
+    log = _log_arrays(result, scenario, arrays if out is not None else None)
     metrics = _metrics(result, log, controller, info, version, partial=False)
     if out is not None:
         write_outputs(out, metrics, log, scenario, plots, robot=robot)
     return metrics["status"], metrics, log
 
 
-def _log_arrays(result, scenario) -> dict:
-    """The log's arrays; with a terrain, ``terrain_json`` (its :meth:`TerrainSpec.to_json`, a 0-d
-    string array) so that a log alone says what ground it ran on (:func:`terrain_of_log`)."""
-    log = result.log.arrays()
+class _GrowingLogArrays:
+    """``RunLog.arrays()`` of a log that grows between calls (the flushes of one run), converting
+    only the rows appended since the previous call and joining them to the arrays kept from it.
+
+    Why: a flush every second converted the whole log so far again, a cost that grows with the
+    square of the run's length (0.17 s of the loop of an 8 s run here). The rows are converted
+    by ``RunLog.arrays()`` itself, on a log holding only the new rows, so the joined arrays are
+    its arrays, value for value and dtype for dtype (tests/test_cli_run.py compares them at every
+    flush); whatever does not fit that pattern is converted whole.
+    """
+
+    _WHOLE = ("pushes", "push_phase")  # few rows, converted whole each time
+
+    def __init__(self) -> None:
+        self.log = None
+        self.rows = 0
+        self.kept: dict[str, np.ndarray] = {}
+
+    def __call__(self, log) -> dict:
+        import dataclasses
+
+        if not dataclasses.is_dataclass(log) or (self.log is not None and log is not self.log):
+            return log.arrays()
+        per_tick = [f.name for f in dataclasses.fields(log) if f.name not in self._WHOLE]
+        if not all(isinstance(getattr(log, k), list) for k in per_tick):
+            return log.arrays()
+        n = min(len(getattr(log, k)) for k in per_tick)
+        new = dataclasses.replace(log, **{k: getattr(log, k)[self.rows:n] for k in per_tick}).arrays()
+        out = dict(new)
+        if self.rows:
+            for k in per_tick:
+                old, add = self.kept.get(k), new.get(k)
+                if old is None or add is None or (len(add) and (add.dtype != old.dtype or add.shape[1:] != old.shape[1:])):
+                    return log.arrays()
+                out[k] = np.concatenate([old, add]) if len(add) else old
+        self.log, self.rows, self.kept = log, n, {k: out[k] for k in per_tick if k in out}
+        return out
+
+
+def _log_arrays(result, scenario, arrays: _GrowingLogArrays | None = None) -> dict:
+    """The log's arrays (``arrays``: the converter of a run's flushes, None: all rows now); with
+    a terrain, ``terrain_json`` (its :meth:`TerrainSpec.to_json`, a 0-d string array) so that a
+    log alone says what ground it ran on (:func:`terrain_of_log`)."""
+    log = result.log.arrays() if arrays is None else arrays(result.log)
     terrain = getattr(scenario, "terrain", None)
     if terrain is not None:
         log["terrain_json"] = np.array(terrain.to_json())
