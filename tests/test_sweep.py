@@ -387,6 +387,27 @@ def test_on_start_runs_once_while_the_runs_are_under_way(executor):
     assert events[0] == "start" and events.count("start") == 1 and len(events) == 3
 
 
+def test_a_stopped_fork_sweep_terminates_its_trunk_workers():
+    """Stopping the fork executor (Ctrl-C, SIGTERM: the generator is closed) terminates the trunk
+    workers at once. They used to be looked up after the pool's shutdown(), which forgets them,
+    so a SIGTERMed sweep waited at exit for every remaining run of the trunk."""
+    import multiprocessing
+    import signal
+
+    from flatslip.core.analysis.sweep import iter_results
+
+    spec = SweepSpec(SCENARIO.with_overrides(duration=4.0), REF, ("mujoco",),
+                     parse_vary(["impulse=3,4,5", "direction=left,right", "phase=stance", "push_time=1.0"]))
+    results = iter_results(spec.runs(), "fork", workers=1)
+    next(results)
+    workers = multiprocessing.active_children()
+    assert workers
+    results.close()
+    for proc in workers:
+        proc.join(timeout=60)
+        assert not proc.is_alive() and proc.exitcode in (-signal.SIGTERM, 143), proc.exitcode
+
+
 def test_trunk_workers_fork_only_from_a_single_threaded_process():
     import threading
 

@@ -991,14 +991,17 @@ def _iter_process(runs: list[dict], workers: int | None, started: Callable[[], N
         for fut in cf.as_completed(futures):
             yield fut.result()
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
         # The workers' current runs are lost anyway (not stored): stop them now rather than
-        # leave them computing. terminate_workers() is Python >= 3.14; before, the processes.
+        # leave them computing. terminate_workers() is Python >= 3.14; before, the processes,
+        # taken before shutdown(), which forgets them (the interpreter's exit then waited for
+        # the runs under way).
         terminate = getattr(pool, "terminate_workers", None)
+        procs = list((getattr(pool, "_processes", None) or {}).values())
         if terminate is not None:
             terminate()
-        else:
-            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        pool.shutdown(wait=False, cancel_futures=True)
+        if terminate is None:
+            for proc in procs:
                 proc.terminate()
         raise
     pool.shutdown(wait=True)
@@ -1016,7 +1019,7 @@ def _iter_fork(runs: list[dict], workers: int | None, started: Callable[[], None
     pools = max(1, min(n, len(groups)))
     branches = max(1, n // pools)
     spool = tempfile.mkdtemp(prefix="flatslip-sweep-")
-    pool = cf.ProcessPoolExecutor(max_workers=pools, mp_context=_trunk_context())
+    pool = cf.ProcessPoolExecutor(max_workers=pools, mp_context=_trunk_context(), initializer=_default_sigterm)
     seen: set[str] = set()
 
     def new_records() -> Iterator[dict]:
@@ -1039,8 +1042,9 @@ def _iter_fork(runs: list[dict], workers: int | None, started: Callable[[], None
                 break
             cf.wait(running, timeout=0.2, return_when=cf.FIRST_COMPLETED)
     except BaseException:
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() forgets them
         pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        for proc in procs:
             proc.terminate()  # execute_group's SIGTERM handler takes its branches with it
         raise
     finally:
@@ -1065,6 +1069,13 @@ def _trunk_context():
         import flatslip.core.runtime.session  # noqa: F401 - what every trunk imports first
         return multiprocessing.get_context("fork")
     return multiprocessing.get_context("spawn")
+
+
+def _default_sigterm() -> None:
+    """In a trunk worker: SIGTERM ends the process, as in a spawned one (a forked worker would
+    inherit the sweep command's handler, which raises KeyboardInterrupt); while a trunk runs,
+    :func:`execute_group`'s own handler takes its branches with it."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def connect_dask(address: str | None, timeout: float = 10.0):
