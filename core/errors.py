@@ -84,7 +84,7 @@ class PluginError(FlatslipError):
 
     Attributes:
         layer: ``"stance_planner"``, ``"foothold_planner"``, ``"mpc"``, ``"wbc"``,
-            ``"estimator"`` or ``"controller"``.
+            ``"estimator"``, ``"controller"`` or ``"backend"``.
         kind: ``"exception"``, ``"non_finite"`` or ``"bad_shape"``.
     """
 

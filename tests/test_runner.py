@@ -297,6 +297,25 @@ def test_divergence_and_non_finite_estimates_stop_the_run_with_an_event():
     assert check_divergence(state0()) is None
 
 
+def test_a_backend_state_of_the_wrong_shape_ends_the_run_with_an_error_naming_the_field():
+    """A (3, 1) position unpacked into three one-element lists used to raise a bare TypeError
+    out of check_divergence's fast path; it is a backend's bug, reported as such."""
+    from flatslip.core.errors import PluginError
+
+    bad = replace(state0(), base_pos=np.zeros((3, 1)))
+    with pytest.raises(PluginError, match=r"base_pos of shape \(3, 1\); RobotState's base_pos is \(3,\)") as info:
+        check_divergence(bad)
+    assert (info.value.layer, info.value.kind) == ("backend", "bad_shape")
+    assert check_divergence(replace(state0(), base_pos=[0.0, 0.0, 0.4])) is None  # a list of 3 is still a position
+    backend, est, ctrl = FakeBackend(), RecordingEstimator(), ScriptedController()
+    backend.corrupt_at = 0.05
+    backend.corrupt = lambda s: replace(s, qd=np.zeros((6, 1)))
+    result = simulate(backend, est, ctrl, state0(), 0.2)
+    event = result.fatal_event
+    assert (event.layer, event.kind) == ("backend", "bad_shape") and "qd of shape (6, 1)" in event.message
+    assert result.log.t[-1] == pytest.approx(0.048) and not result.complete  # the log up to it is kept
+
+
 def test_the_quick_divergence_verdict_is_the_full_tests_on_states_across_every_threshold():
     """check_divergence answers most ticks on Python floats; it must give the full numpy test's
     verdict and message everywhere, near the thresholds included."""

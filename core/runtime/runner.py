@@ -435,9 +435,11 @@ def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
         qd = state.qd.tolist()
         rest = state.base_quat.tolist() + state.q.tolist()
         t = state.t
+        # Inside the try: a field of the wrong shape (e.g. (3, 1)) unpacks into lists, whose sum
+        # fails here; the full test then names the field.
+        total = x + y + z + vx + vy + vz + wx + wy + wz + t + sum(qd) + sum(rest)
     except (AttributeError, ValueError, TypeError):
         return _divergence(state, gravity)
-    total = x + y + z + vx + vy + vz + wx + wy + wz + t + sum(qd) + sum(rest)
     # A finite sum means every value is finite (an inf or a NaN makes it inf or NaN).
     if (math.isfinite(total) and 0.5 * (vx * vx + vy * vy + vz * vz) + gravity * z < 0.5 * DIVERGENCE_SPECIFIC_ENERGY
             and wx * wx + wy * wy + wz * wz < 0.25 * DIVERGENCE_ANG_VEL ** 2
@@ -447,7 +449,17 @@ def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
 
 
 def _divergence(state: RobotState, gravity: float) -> str | None:
-    """:func:`check_divergence`'s full test, with numpy's arithmetic for its messages."""
+    """:func:`check_divergence`'s full test, with numpy's arithmetic for its messages.
+
+    Raises:
+        PluginError: (layer ``"backend"``, kind ``"bad_shape"``) when a field of the state does
+            not have its documented shape: a backend's bug, not a divergence of the simulation.
+    """
+    for name, shape in zip(_STATE_FIELDS, _STATE_SHAPES):
+        got = np.shape(getattr(state, name, None))
+        if got != shape:
+            raise PluginError("backend", "bad_shape",
+                              f"the backend's state has {name} of shape {got}; RobotState's {name} is {shape}")
     flat = np.concatenate((state.base_pos, state.base_quat, state.base_lin_vel, state.base_ang_vel, state.q,
                            state.qd)).astype(float, copy=False)
     if not (np.isfinite(flat).all() and math.isfinite(state.t)):
@@ -468,6 +480,7 @@ def _divergence(state: RobotState, gravity: float) -> str | None:
 
 
 _STATE_SHAPES = ((3,), (4,), (3,), (3,), (6,), (6,))
+_STATE_FIELDS = ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "qd")
 
 
 def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
@@ -902,7 +915,11 @@ class _RunLoop:
         finally:
             self.step_times.append(time.perf_counter() - t0)
         new_truth = measurement.true_state if measurement.true_state is not None else backend.get_state()
-        diverged = check_divergence(new_truth)
+        try:
+            diverged = check_divergence(new_truth)
+        except PluginError as exc:  # a state of the wrong shape: the run ends with its log kept
+            self.add(_exception_event(t, exc, "backend"))
+            return None
         if diverged is not None:
             self.add(RunEvent(float(new_truth.t) if math.isfinite(new_truth.t) else t, "backend", "diverged",
                               diverged, True))
