@@ -45,18 +45,6 @@ def test_srb_angular_acceleration_equals_the_np_cross_formula():
         np.testing.assert_array_equal(LocomotionStack._angular_acc(stack, x, forces), expected)
 
 
-def test_clip_row_equals_clip_norm():
-    from flatslip.core.control.controller import _clip_norm, _clip_row
-
-    rng = np.random.default_rng(1)
-    for _ in range(500):
-        rows = rng.standard_normal((2, 3)) * rng.choice([1e-14, 0.1, 3.0, 100.0])
-        limit = float(rng.uniform(0.5, 30.0))
-        expected = _clip_norm(rows, limit)
-        for i in range(2):
-            np.testing.assert_array_equal(_clip_row(rows[i], limit), expected[i])
-
-
 def test_command_interpolation_index_equals_searchsorted():
     import bisect
 
@@ -308,16 +296,6 @@ def test_rolling_contact_kernel_equals_the_numpy_products():
         np.testing.assert_array_equal(J_c, J6[:, :3] - dyn._skew_d @ J6[:, 3:])
         np.testing.assert_array_equal(feet[:, slots["contact_drift"]], acc6[:, :3] - acc6[:, 3:] @ dyn._skew_d.T)
         np.testing.assert_array_equal(feet[:, slots["contact_point"]], centre + dyn._d)
-
-
-def test_clip_floats_equals_clip_row():
-    from flatslip.core.control.controller import _clip_floats, _clip_row
-
-    rng = np.random.default_rng(7)
-    for _ in range(500):
-        row = rng.standard_normal(3) * rng.choice([1e-14, 0.1, 3.0, 100.0])
-        limit = float(rng.uniform(0.5, 30.0))
-        np.testing.assert_array_equal(np.array(_clip_floats(*row.tolist(), limit)), _clip_row(row, limit))
 
 
 def test_daqp_rows_equal_the_numpy_operations():

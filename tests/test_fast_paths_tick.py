@@ -219,10 +219,28 @@ def test_a_singular_inertia_gets_numpys_own_answer(reference_stack):
     assert _same(ang, expected) and not np.isfinite(ang).any()
 
 
+def _clip_floats(x: float, y: float, z: float, limit: float) -> list[float]:
+    """The row (x, y, z) scaled down to a norm of at most ``limit``, on Python floats: the
+    arithmetic of RunningController._shape_swing at e008a3d."""
+    k = min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
+    return [x * k, y * k, z * k]
+
+
+def test_the_float_clip_is_numpys_norm_clip():
+    """The reference clip below is numpy's row-norm clip, bit for bit (so the kernel compared
+    with it is too)."""
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        row = rng.standard_normal(3) * rng.choice([1e-14, 0.1, 3.0, 100.0])
+        limit = float(rng.uniform(0.5, 30.0))
+        norm = np.linalg.norm(row[None, :], axis=1, keepdims=True)
+        expected = (row[None, :] * np.minimum(1.0, limit / np.maximum(norm, 1e-12)))[0]
+        np.testing.assert_array_equal(np.array(_clip_floats(*row.tolist(), limit)), expected)
+
+
 def _python_swing_references(swing, h, rate, start, pos, vel, acc, hips, reach, radius, dt, max_speed, max_acc, prev):
     """swing_references as the Python floats of RunningController._shape_swing computed it
     (e008a3d), for the comparison below: returns (pos, vel, acc) as lists."""
-    from flatslip.core.control.controller import _clip_floats
     from flatslip.core.numerics.so3 import dot3
 
     pos, vel, acc = pos.tolist(), vel.tolist(), acc.tolist()

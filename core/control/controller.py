@@ -642,26 +642,6 @@ def _interp(x: float, xp: list[float], fp: list[float]) -> float:
     return out
 
 
-def _clip_floats(x: float, y: float, z: float, limit: float) -> list[float]:
-    """:func:`_clip_row` of the row (x, y, z), as a list of floats (the same arithmetic; the
-    reference that :func:`~flatslip.core.control.kernels.swing_references`' clipping is tested
-    against)."""
-    k = min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
-    return [x * k, y * k, z * k]
-
-
-def _clip_row(row: np.ndarray, limit: float) -> np.ndarray:
-    """:func:`_clip_norm` of one row (3,) on floats (a quarter of its cost; same arithmetic)."""
-    x, y, z = row.tolist()
-    return row * min(1.0, limit / max(math.sqrt(x * x + y * y + z * z), 1e-12))
-
-
-def _clip_norm(rows: np.ndarray, limit: float) -> np.ndarray:
-    """Scale each row of ``rows`` (k, 3) down to a norm of at most ``limit``."""
-    norm = np.linalg.norm(rows, axis=1, keepdims=True)
-    return rows * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
-
-
 def build_controller(robot: RobotModel, stance_planner, foothold_planner, mpc, wbc, command,
                      stack_config=None, swing: SwingConfig | None = None,
                      speed_adaptation: SpeedAdaptation | None = None, terrain=None) -> RunningController:
