@@ -216,3 +216,18 @@ def test_the_top_view_shows_the_distance_from_the_path(tmp_path):
     assert any(label.startswith("farthest from the commanded path: 0.050 m") for label in labels), labels
     offset_line = panel.get_lines()[1]
     np.testing.assert_allclose(offset_line.get_ydata(), 100 * 0.05 * np.minimum(log["t"] / 2.0, 1.0), atol=2e-3)
+
+
+def test_the_tracking_label_says_which_flights_a_push_left_out():
+    """The flights within RECOVERY_TIME of a push are the recovery criterion's: the tracking
+    criterion skips them and its label says so (it used to read "every flight from 1.0 s"); without
+    the push the same slow flight is judged and fails."""
+    sc = load_scenario("fixed-speed").with_overrides(duration=6.0)
+    phases = [M.FlightPhase(t0, t0 + 0.1, 0.5 if abs(t0 - 1.6) < 1e-9 else 0.6, 0.41, 0.6)
+              for t0 in np.arange(1.0, 5.9, 0.3)]
+    pushed = C._tracking(sc, phases, [1.2], 6.0)
+    assert len(pushed) == 1 and pushed[0].passed
+    assert f"not those within {C.RECOVERY_TIME:g} s of a push" in pushed[0].name
+    unpushed = C._tracking(sc, phases, [], 6.0)
+    assert not unpushed[0].passed and "push" not in unpushed[0].name
+    assert unpushed[0].value == pytest.approx(0.1)

@@ -196,8 +196,14 @@ def _tracking(scenario, phases, push_times: list[float], t_end: float, forward=N
         if not judged:
             continue
         worst = max(abs(speed.get(id(p), p.mean_vx) - v) for p in judged)
+        # Say which flights were left out: with a push, "from 1.0 s" alone read as if the
+        # recovery's slow flights had been judged (and passed) too.
+        left_out = [f"within {RECOVERY_TIME:g} s of a push"] if any(a <= tp < b for tp in push_times) else []
+        if any(a <= ts < b for ts in steps):
+            left_out.append(f"within {COMMAND_SETTLE_TIME:g} s of a heading or lateral command change")
+        but = f"; not those {' or '.join(left_out)}, judged by their own criteria" if left_out else ""
         out.append(Criterion(f"every flight from {a + SETTLE_TIME:.1f} s to {b:.1f} s within "
-                             f"{tol} m/s of {v:.2f} m/s ({len(judged)} flights)",
+                             f"{tol} m/s of {v:.2f} m/s ({len(judged)} flights{but})",
                              bool(worst <= tol), _num(worst), f"<= {tol} m/s"))
     return out
 
