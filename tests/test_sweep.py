@@ -481,13 +481,17 @@ def test_a_perturbation_that_changes_no_log_is_reported():
 
 
 def test_killed_sweep_resumes_with_the_missing_runs(tmp_path):
-    """SIGTERM mid-sweep: exit 130, whole lines stored; the rerun runs only the missing runs."""
+    """SIGTERM mid-sweep: exit 130, whole lines stored; the rerun runs only the missing runs.
+
+    On the process executor with one worker, so that the runs end one after the other: on the
+    fork executor the four pushes land at the same tick and their branches run at once, so the
+    first stored line came with the last (the SIGTERM then found the sweep done, exit -15)."""
     import signal
     import time
 
     out = tmp_path / "killed"
     args = [sys.executable, "-P", "-m", "flatslip.core.cli", "sweep", "--duration", "1.6", "--workers", "1",
-            "--vary", "impulse=2,3,4,5", "direction=right", "phase=flight", "--out", str(out), "--no-plots"]
+            "--executor", "process", "--vary", "impulse=2,3,4,5", "direction=right", "phase=flight", "--out", str(out), "--no-plots"]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
     deadline = time.monotonic() + 120
