@@ -491,7 +491,8 @@ def test_killed_sweep_resumes_with_the_missing_runs(tmp_path):
 
     out = tmp_path / "killed"
     args = [sys.executable, "-P", "-m", "flatslip.core.cli", "sweep", "--duration", "1.6", "--workers", "1",
-            "--executor", "process", "--vary", "impulse=2,3,4,5", "direction=right", "phase=flight", "--out", str(out), "--no-plots"]
+            "--executor", "process", "--vary", "impulse=2,3,4,5", "direction=right", "phase=flight",
+            "--out", str(out), "--no-plots"]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
     deadline = time.monotonic() + 120
