@@ -93,7 +93,7 @@ from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import Backend, ContactAccumulator
 from flatslip.core.robot import GRAVITY, RobotModel
 from flatslip.core.terrain import TerrainSpec, floor_height, terrain_boxes
-from flatslip.core.types import ContactReading, RobotState, maker
+from flatslip.core.types import ContactReading, Measurement, RobotState, maker
 
 try:
     import mujoco
@@ -112,7 +112,9 @@ TERRAIN_GEOM_PREFIX = "flatslip_terrain_"
 TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
-_new_state = maker(RobotState)
+_new_state, _new_measurement = maker(RobotState), maker(Measurement)
+_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
+_GRAVITY_LIST = _GRAVITY_VECTOR.tolist()
 #: Contacts covered by the backend's reader of ``d.contact`` (_bind_contact_reader); a step
 #: with more reads the wrapper.
 _CONTACT_READ_SIZE = 64
@@ -356,6 +358,10 @@ class MujocoBackend(Backend):
         self._split = self.m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
         self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
                                and self._actuator.tolist() == list(range(6)))
+        self._gather = None  # _bind_gather, at the first measure()
+        #: (com, com velocity) and the feet that measure() read, for the next com() and
+        #: foot_positions() (each handed out once; None: read afresh).
+        self._com_out = self._feet_out = None
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body > 0:
@@ -394,6 +400,7 @@ class MujocoBackend(Backend):
         if not isinstance(state, RobotState):
             raise InvalidInputError(f"MujocoBackend.reset: expected a RobotState, got {type(state).__name__}")
         m, d = self.m, self.d
+        self._com_out = self._feet_out = None
         mujoco.mj_resetData(m, d)
         qa, va = self._free_qadr, self._free_vadr
         quat = np.asarray(state.base_quat, dtype=float)
@@ -449,13 +456,114 @@ class MujocoBackend(Backend):
             self._fwd_dirty = False
 
     def com(self) -> tuple[np.ndarray, np.ndarray]:
+        out = self._com_out
+        if out is not None:  # measure() read them at this state: its arrays, handed out once
+            self._com_out = None
+            return out
         self._forward()
         mujoco.mj_subtreeVel(self.m, self.d)
         return self._subtree_com.copy(), self._subtree_linvel.copy()
 
     def foot_positions(self) -> np.ndarray:
+        out = self._feet_out
+        if out is not None:  # as com()
+            self._feet_out = None
+            return out
         self._forward()
         return self._xpos[self._foot_index]  # fancy indexing copies
+
+    def measure(self) -> Measurement:
+        """:meth:`Backend.measure`, its values bit for bit, from one read of the engine.
+
+        The state, the encoder readings, the gyro, the CoM (position, velocity) and the feet
+        are gathered from MjData in one fancy-indexing copy (:meth:`_bind_gather`) into one new
+        array, and each field is a view of its own part of it (no two fields share memory).
+        The CoM and the feet go to the next :meth:`com` and :meth:`foot_positions` (the runner
+        logs them at this state), which then need no engine call of their own. The world
+        angular velocity is ``mju_rotVecQuat`` of the free joint's, as :meth:`get_state` has it.
+        """
+        gather = self._gather
+        if gather is None:
+            gather = self._bind_gather()
+        if not gather:
+            return super().measure()
+        self._forward()
+        m, d = self.m, self.d
+        mujoco.mj_subtreeVel(m, d)  # what com() reads (mj_step1 leaves it out)
+        buf = gather[0][gather[1]]  # one new array: every field below is a view of its part
+        quat, v = buf[3:7], buf[7:10]
+        omega = buf[10:13]
+        mujoco.mju_rotVecQuat(omega, self._base_omega_local, quat)
+        t = d.time  # a Python float already
+        state = _new_state(t=t, base_pos=buf[0:3], base_quat=quat, base_lin_vel=v, base_ang_vel=omega,
+                           q=buf[13:19], qd=buf[19:25])
+        feet = buf[43:49]
+        feet.shape = (2, 3)  # in place: a view, as reshape() would give, at a third of its cost
+        self._com_out, self._feet_out = (buf[37:40], buf[40:43]), feet
+        # Backend.measure's delta velocity and impulse, the same operations in the same order.
+        vx, vy, vz = v.tolist()
+        previous = self._imu_previous
+        if previous is None or t < previous[0]:
+            delta, interval = np.zeros(3), 0.0
+        elif type(previous[1]) is list:
+            interval = t - previous[0]
+            (px, py, pz), (gx, gy, gz) = previous[1], _GRAVITY_LIST
+            delta = np.array(((vx - px) - gx * interval, (vy - py) - gy * interval, (vz - pz) - gz * interval))
+        else:  # a sample Backend.measure() left
+            interval = t - previous[0]
+            delta = v - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
+        self._imu_previous = (t, [vx, vy, vz])
+        gyro = buf[49:52]
+        accel = self._imu_xmat.T.dot(self._accel_world)  # imu_reading()'s (site_xmat is current)
+        impulse = self._imu_impulse
+        if impulse is not None:
+            self._imu_impulse = None
+            if interval > 0.0:
+                accel = accel + quat_to_matrix(quat).T @ (impulse / (float(self.total_mass) * interval))
+        return _new_measurement(t=t, true_state=state, contact=self._contacts.reading(),
+                                imu_delta_velocity=delta, imu_interval=interval, imu_gyro=gyro, imu_accel=accel,
+                                joint_pos=buf[25:31], joint_vel=buf[31:37], expected_contact=None)
+
+    def _bind_gather(self):
+        """(a float64 view of the MjData memory that holds the arrays :meth:`measure` reads,
+        the indices into it of measure()'s values in its order), or ``()`` when those arrays are
+        not float64 arrays at 8-byte multiples of one another (then :meth:`Backend.measure`).
+
+        measure()'s order: base position (3), quaternion (4), linear velocity (3), the free
+        joint's angular velocity (3, base frame; overwritten by the world one), q (6), qd (6), q
+        and qd again (the encoders), CoM (3), CoM velocity (3), the two feet (6), gyro (3).
+        MjData's arrays never move for a given MjData (the views of :meth:`_bind_views` rely on
+        it too); the view spans from the first to the end of the last, and only the indexed
+        elements, each inside its own array, are ever read.
+        """
+        import ctypes
+
+        d = self.d
+        qa, va, g = self._free_qadr, self._free_vadr, self._gyro_adr
+        b = self._base_body
+        parts = [(d.qpos, [qa + k for k in range(7)]), (d.qvel, [va + k for k in range(6)]),
+                 (d.qpos, self._jq.tolist()), (d.qvel, self._jv.tolist()),
+                 (d.qpos, self._jq.tolist()), (d.qvel, self._jv.tolist()),
+                 (d.subtree_com, [3 * b + k for k in range(3)]), (d.subtree_linvel, [3 * b + k for k in range(3)]),
+                 (d.xpos, [3 * f + k for f in self._foot_bodies for k in range(3)]),
+                 (d.sensordata, [g + k for k in range(3)])]
+        self._gather = ()
+        addresses = []
+        for array, _ in parts:
+            if array.dtype != np.float64 or not array.flags.c_contiguous:
+                return ()
+            addresses.append(int(array.__array_interface__["data"][0]))
+        start = min(addresses)
+        end = max(a + array.nbytes for a, (array, _) in zip(addresses, parts))
+        if any((a - start) % 8 for a in addresses) or end - start > 1 << 30:
+            return ()
+        memory = np.ctypeslib.as_array((ctypes.c_double * ((end - start) // 8)).from_address(start))
+        index = np.array([(a - start) // 8 + i for a, (_, rows) in zip(addresses, parts) for i in rows], dtype=np.intp)
+        want = np.concatenate([array.ravel()[rows] for array, rows in parts])
+        if not np.array_equal(memory[index], want, equal_nan=True):
+            return ()
+        self._gather = (memory, index)
+        return self._gather
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
@@ -469,6 +577,7 @@ class MujocoBackend(Backend):
         # Into one buffer (the clipped torques are not kept): no new array per tick.
         tau = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._tau_buf), self._tau_max, out=self._tau_buf)
         m, d = self.m, self.d
+        self._com_out = self._feet_out = None  # measure()'s are of the state this step leaves
         if self._ctrl_in_order:
             np.divide(tau, self._gear, out=self._ctrl)  # the actuators are ctrl[0:6] in joint order
         elif self._actuator is not None:
@@ -687,6 +796,7 @@ class MujocoBackend(Backend):
         else:
             d.eq_active[self._hold_eq] = 0
         self._held = bool(fixed)
+        self._com_out = self._feet_out = None
         self._fwd_dirty = True
         self._at_step1 = False
 
@@ -695,6 +805,7 @@ class MujocoBackend(Backend):
         va = self._free_vadr
         self.d.qvel[va:va + 3] += J / self.total_mass
         self._feel_impulse(J)
+        self._com_out = self._feet_out = None
         self._fwd_dirty = True
         self._at_step1 = False
 
@@ -741,10 +852,12 @@ class MujocoBackend(Backend):
         # The contact reader is a view of this MjData's memory (no pickle): a copy binds its own.
         state = self.__dict__.copy()
         state["_contact_reader"] = None
+        state["_gather"] = None  # likewise (measure() binds its own)
         return state
 
     def close(self) -> None:
         self._contact_reader = None  # a view of d's arena: gone with it
+        self._gather = None  # a view of d's memory, likewise
         self.d = None
         self.m = None
 

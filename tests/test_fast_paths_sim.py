@@ -346,3 +346,70 @@ def test_runlog_arrays_are_the_ticks_values():
         log.not_a_column  # noqa: B018
     empty = RunLog().arrays()
     assert empty["q"].shape == (0, 6) and empty["t"].shape == (0,)
+
+
+def test_mujoco_measure_is_backend_measure_bit_for_bit():
+    """MujocoBackend.measure's one read of MjData gives what Backend.measure (get_state,
+    imu_reading, contacts) gives on a twin backend, bit for bit (the signs of zeros too), through
+    a drop, a landing, a push, a friction change and a held base; com() and foot_positions()
+    after it are the twin's; no two fields share memory; and a second com() is a fresh read."""
+    pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.core.interfaces import Backend
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    fast, plain = MujocoBackend(robot), MujocoBackend(robot)
+    state0 = RobotState.make(base_pos=[0.0, 0.0, robot.nominal_base_height + 0.03], q=robot.nominal_q, t=0.25)
+    fast.reset(state0)
+    plain.reset(state0)
+
+    def same(a, b, name):
+        if a is None or isinstance(a, float):
+            assert a == b or (a is None and b is None), name
+            return
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape and a.dtype == b.dtype, name
+        assert a.tobytes() == b.tobytes(), name  # every bit, NaN payloads and signed zeros too
+
+    rng = np.random.default_rng(4)
+    contacts = 0
+    for k in range(260):
+        for backend in (fast, plain):
+            if k == 80:
+                backend.apply_base_impulse(np.array([3.0, -2.0, 1.0]))
+            if k == 120:
+                backend.set_ground_friction(0.3)
+            if k == 170:
+                backend.hold_base(True)
+            if k == 210:
+                backend.hold_base(False)
+        got, want = fast.measure(), Backend.measure(plain)
+        for name in ("t", "imu_delta_velocity", "imu_interval", "imu_gyro", "imu_accel", "joint_pos", "joint_vel",
+                     "expected_contact"):
+            same(getattr(got, name), getattr(want, name), name)
+        for name in ("t", "base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "qd"):
+            same(getattr(got.true_state, name), getattr(want.true_state, name), name)
+        for name in ("in_contact", "forces", "max_normal_force"):
+            same(getattr(got.contact, name), getattr(want.contact, name), name)
+        assert got.contact.other_ground_contact == want.contact.other_ground_contact
+        contacts += int(got.contact.in_contact.sum())
+        com, com_vel = fast.com()
+        feet = fast.foot_positions()
+        want_com = plain.com()
+        same(com, want_com[0], "com")
+        same(com_vel, want_com[1], "com velocity")
+        same(feet, plain.foot_positions(), "feet")
+        s = got.true_state
+        arrays = [s.base_pos, s.base_quat, s.base_lin_vel, s.base_ang_vel, s.q, s.qd, got.joint_pos, got.joint_vel,
+                  got.imu_gyro, got.imu_accel, got.imu_delta_velocity, com, com_vel, feet]
+        assert not any(np.shares_memory(a, b) for i, a in enumerate(arrays) for b in arrays[i + 1:])
+        again = fast.com()
+        assert again[0] is not com and not np.shares_memory(again[0], com)
+        same(again[0], com, "com read again")
+        tau = 60.0 * (np.asarray(robot.nominal_q) - s.q) - 1.0 * s.qd + rng.normal(0.0, 3.0, 6)
+        fast.step(tau, 2)
+        plain.step(tau, 2)
+    assert contacts > 100  # it landed and ran on its feet for a while
+    fast.close()
+    plain.close()
