@@ -307,6 +307,11 @@ def test_a_backend_state_of_the_wrong_shape_ends_the_run_with_an_error_naming_th
         check_divergence(bad)
     assert (info.value.layer, info.value.kind) == ("backend", "bad_shape")
     assert check_divergence(replace(state0(), base_pos=[0.0, 0.0, 0.4])) is None  # a list of 3 is still a position
+    # Lengths that keep the count of values (a quaternion of 5, q of 5) pass no quicker test either:
+    # a state check_divergence passes has every documented shape (the runner's estimate_from relies on it).
+    for field, value in (("base_quat", np.array([1.0, 0.0, 0.0, 0.0, 0.0])), ("q", np.zeros(5)), ("qd", np.zeros(7))):
+        with pytest.raises(PluginError, match=rf"{field} of shape"):
+            check_divergence(replace(state0(), **{field: value}))
     backend, est, ctrl = FakeBackend(), RecordingEstimator(), ScriptedController()
     backend.corrupt_at = 0.05
     backend.corrupt = lambda s: replace(s, qd=np.zeros((6, 1)))

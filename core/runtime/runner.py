@@ -432,16 +432,18 @@ def check_divergence(state: RobotState, gravity: float = 9.81) -> str | None:
         x, y, z = state.base_pos.tolist()
         vx, vy, vz = state.base_lin_vel.tolist()
         wx, wy, wz = state.base_ang_vel.tolist()
-        qd = state.qd.tolist()
-        rest = state.base_quat.tolist() + state.q.tolist()
+        qd, quat, q = state.qd.tolist(), state.base_quat.tolist(), state.q.tolist()
         t = state.t
         # Inside the try: a field of the wrong shape (e.g. (3, 1)) unpacks into lists, whose sum
-        # fails here; the full test then names the field.
-        total = x + y + z + vx + vy + vz + wx + wy + wz + t + sum(qd) + sum(rest)
+        # fails here; the full test then names the field. With the lengths, a state that passes
+        # has every documented shape (what the runner's estimate_from relies on).
+        total = x + y + z + vx + vy + vz + wx + wy + wz + t + sum(qd) + sum(quat) + sum(q)
+        shaped = len(qd) == 6 and len(quat) == 4 and len(q) == 6
     except (AttributeError, ValueError, TypeError):
         return _divergence(state, gravity)
     # A finite sum means every value is finite (an inf or a NaN makes it inf or NaN).
-    if (math.isfinite(total) and 0.5 * (vx * vx + vy * vy + vz * vz) + gravity * z < 0.5 * DIVERGENCE_SPECIFIC_ENERGY
+    if (shaped and math.isfinite(total)
+            and 0.5 * (vx * vx + vy * vy + vz * vz) + gravity * z < 0.5 * DIVERGENCE_SPECIFIC_ENERGY
             and wx * wx + wy * wy + wz * wz < 0.25 * DIVERGENCE_ANG_VEL ** 2
             and max(qd) < 0.5 * DIVERGENCE_JOINT_VEL and -min(qd) < 0.5 * DIVERGENCE_JOINT_VEL):
         return None
@@ -523,13 +525,12 @@ def check_estimate(estimate, t: float | None = None) -> tuple[str, str] | None:
     return None
 
 
-def _has_state_shapes(estimate: EstimatedState) -> bool:
-    """The documented shapes of :func:`check_estimate`'s fast path (arrays whose finiteness is
-    known), and a finite time."""
-    s = estimate.state
+def _has_contact_shape(estimate: EstimatedState) -> bool:
+    """The contact flags of :func:`check_estimate`'s fast path, (2,), and a finite time: what is
+    left to check of an estimate whose state :func:`check_divergence` passed (every field finite
+    and of its documented shape)."""
     try:
-        return (tuple([p.shape for p in (s.base_pos, s.base_quat, s.base_lin_vel, s.base_ang_vel, s.q, s.qd)])
-                == _STATE_SHAPES and estimate.contact.shape == (2,) and math.isfinite(estimate.t))
+        return estimate.contact.shape == (2,) and math.isfinite(estimate.t)
     except (AttributeError, TypeError):
         return False
 
@@ -815,9 +816,10 @@ class _RunLoop:
         finally:
             self.est_times.append(time.perf_counter() - t0)
         # An estimate that passes the simulator's own state through (ground_truth) was checked
-        # finite with it (check_divergence in step()): only its shapes are left to check.
+        # finite, and of the documented shapes, with it (check_divergence in step()): only its
+        # contact flags and its time are left to check.
         bad = None if (type(est) is EstimatedState and est.state is self.finite_state
-                       and _has_state_shapes(est)) else check_estimate(est)
+                       and _has_contact_shape(est)) else check_estimate(est)
         if bad is not None:
             self.add(RunEvent(t, "estimator", bad[0], bad[1], True))
             return None
