@@ -358,6 +358,9 @@ class MujocoBackend(Backend):
         self._split = self.m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4
         self._ctrl_in_order = (self._actuator is not None and self.m.nu == 6
                                and self._actuator.tolist() == list(range(6)))
+        if self._actuator is not None:
+            self._gear_f = self._gear.tolist()
+        self._tau_max_f, self._neg_tau_max_f = self._tau_max.tolist(), self._neg_tau_max.tolist()
         self._gather = None  # _bind_gather, at the first measure()
         #: (com, com velocity) and the feet that measure() read, for the next com() and
         #: foot_positions() (each handed out once; None: read afresh).
@@ -567,23 +570,29 @@ class MujocoBackend(Backend):
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, tau: np.ndarray, n: int = 1) -> None:
-        if not (type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,)
-                and math.isfinite(sum(tau.tolist()))):
+        values = tau.tolist() if type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (6,) else None
+        if values is None or not math.isfinite(sum(values)):
             tau = check_shape("tau", tau, (6,), "MujocoBackend.step")  # converts, or says what is wrong
+            values = tau.tolist()
         if (type(n) is not int or n < 1) and (int(n) != n or n < 1):
             raise InvalidInputError(f"MujocoBackend.step: n must be a positive integer, got {n!r}")
-        # np.minimum/np.maximum are np.clip's arithmetic (tau is finite here), without its
-        # dispatch layers: this runs every control tick.
-        # Into one buffer (the clipped torques are not kept): no new array per tick.
-        tau = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._tau_buf), self._tau_max, out=self._tau_buf)
         m, d = self.m, self.d
         self._com_out = self._feet_out = None  # measure()'s are of the state this step leaves
-        if self._ctrl_in_order:
-            np.divide(tau, self._gear, out=self._ctrl)  # the actuators are ctrl[0:6] in joint order
-        elif self._actuator is not None:
-            self._ctrl[self._actuator] = tau / self._gear
+        if self._ctrl_in_order:  # the actuators are ctrl[0:6] in joint order
+            # np.clip then np.divide element by element on the floats (tau is finite): the same
+            # IEEE results (clip: the bound when beyond it, else the value), without three ufunc
+            # calls (every tick).
+            self._ctrl[:] = [(hi if x > hi else (lo if x < lo else x)) / g
+                             for x, lo, hi, g in zip(values, self._neg_tau_max_f, self._tau_max_f, self._gear_f)]
         else:
-            self._qfrc_applied[self._jv] = tau
+            # np.minimum/np.maximum are np.clip's arithmetic (tau is finite here), without its
+            # dispatch layers; into one buffer (the clipped torques are not kept).
+            tau = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._tau_buf), self._tau_max,
+                             out=self._tau_buf)
+            if self._actuator is not None:
+                self._ctrl[self._actuator] = tau / self._gear
+            else:
+                self._qfrc_applied[self._jv] = tau
         steps = int(n)
         if not self._split:  # RK4: mj_step2 would integrate with Euler
             for _ in range(steps):

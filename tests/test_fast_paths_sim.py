@@ -413,3 +413,25 @@ def test_mujoco_measure_is_backend_measure_bit_for_bit():
     assert contacts > 100  # it landed and ran on its feet for a while
     fast.close()
     plain.close()
+
+
+def test_mujoco_step_writes_np_clip_over_the_gear_into_ctrl():
+    """MujocoBackend.step's controls on Python floats are np.clip(tau, -limit, limit) / gear bit for
+    bit: inside, beyond and at the limits, and for signed zeros."""
+    pytest.importorskip("mujoco")
+    from flatslip.backends.mujoco_backend import MujocoBackend
+    from flatslip.models import load_robot
+
+    robot = load_robot()
+    backend = MujocoBackend(robot)
+    assert backend._ctrl_in_order  # the shipped model: the float path
+    limit = np.asarray(robot.torque_limits, float)
+    rng = np.random.default_rng(5)
+    cases = [rng.normal(0.0, 1.5, 6) * limit for _ in range(200)]
+    cases += [limit.copy(), -limit, np.zeros(6), -np.zeros(6), np.nextafter(limit, np.inf), 1e300 * np.ones(6)]
+    for tau in cases:
+        backend.reset(RobotState.make(base_pos=[0.0, 0.0, 1.0], q=robot.nominal_q))
+        backend.step(tau, 1)
+        want = np.divide(np.clip(tau, -limit, limit), backend._gear)
+        assert backend.d.ctrl.tobytes() == want.tobytes()
+    backend.close()
