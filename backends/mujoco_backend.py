@@ -490,7 +490,8 @@ class MujocoBackend(Backend):
             gather = self._bind_gather()
         if not gather:
             return super().measure()
-        self._forward()
+        if self._fwd_dirty:
+            self._forward()
         m, d = self.m, self.d
         mujoco.mj_subtreeVel(m, d)  # what com() reads (mj_step1 leaves it out)
         buf = gather[0][gather[1]]  # one new array: every field below is a view of its part
@@ -606,13 +607,21 @@ class MujocoBackend(Backend):
             return
         if not self._at_step1:
             self._step1()  # after a reset, a push or a change of the model
+        step1, step2, read_contacts = mujoco.mj_step1, mujoco.mj_step2, self._read_contacts
         for k in range(steps):
             if k:
-                self._step1()
-            mujoco.mj_step2(m, d)
-            self._read_contacts()
-        # The accelerometer before mj_step1 recomputes the site axes at the new state.
-        self._record_accelerometer()
+                t = d.time
+                if t == 0.0:
+                    self._step1()
+                else:  # _step1 inline (every physics step): the time stays unless the data was reset
+                    step1(m, d)
+                    if d.time != t:
+                        self._bad_state(t)
+            step2(m, d)
+            read_contacts()
+        # The accelerometer before mj_step1 recomputes the site axes at the new state
+        # (_record_accelerometer inline).
+        self._accel_world = self._imu_xmat.dot(self._accel_view)
         # A non-finite state: mj_step1's bad-state check (NaN, infinite or beyond 1e10) resets
         # the data, and _step1 raises. Only a model that disables the reset needs the test here.
         # A finite sum means every value is finite; Python's sum of the floats (a quarter of
@@ -623,7 +632,13 @@ class MujocoBackend(Backend):
                                   f"(warnings: {self.warnings()})")
         # The next step's first half, at the state this one reached: com(), foot_positions()
         # and the gyro read its kinematics (the module docstring).
-        self._step1()
+        t = d.time
+        if t == 0.0:
+            self._step1()
+        else:
+            step1(m, d)
+            if d.time != t:
+                self._bad_state(t)
         self._at_step1, self._fwd_dirty = True, False
 
     def _step1(self) -> None:
@@ -640,6 +655,10 @@ class MujocoBackend(Backend):
             mujoco.mj_step1(self.m, d)
             if self._bad_state_count() == before:
                 return
+        self._bad_state(t)
+
+    def _bad_state(self, t: float) -> None:
+        """Raise :class:`SimulationError`: mj_step1's bad-state check reset the data at ``t``."""
         self._at_step1, self._fwd_dirty = False, True
         raise SimulationError(f"MujocoBackend: the simulation diverged at t = {t:.4f} s (MuJoCo's bad-state "
                               f"check reset the data; warnings: {self.warnings()})")
