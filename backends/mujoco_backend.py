@@ -475,7 +475,7 @@ class MujocoBackend(Backend):
         self._forward()
         return self._xpos[self._foot_index]  # fancy indexing copies
 
-    def measure(self) -> Measurement:
+    def measure(self, expected_contact: np.ndarray | None = None) -> Measurement:
         """:meth:`Backend.measure`, its values bit for bit, from one read of the engine.
 
         The state, the encoder readings, the gyro, the CoM (position, velocity) and the feet
@@ -489,7 +489,7 @@ class MujocoBackend(Backend):
         if gather is None:
             gather = self._bind_gather()
         if not gather:
-            return super().measure()
+            return super().measure(expected_contact)
         if self._fwd_dirty:
             self._forward()
         m, d = self.m, self.d
@@ -526,7 +526,7 @@ class MujocoBackend(Backend):
                 accel = accel + quat_to_matrix(quat).T @ (impulse / (float(self.total_mass) * interval))
         return _new_measurement(t=t, true_state=state, contact=self._contacts.reading(),
                                 imu_delta_velocity=delta, imu_interval=interval, imu_gyro=gyro, imu_accel=accel,
-                                joint_pos=buf[25:31], joint_vel=buf[31:37], expected_contact=None)
+                                joint_pos=buf[25:31], joint_vel=buf[31:37], expected_contact=expected_contact)
 
     def _bind_gather(self):
         """(a float64 view of the MjData memory that holds the arrays :meth:`measure` reads,

@@ -495,8 +495,13 @@ class Backend(Component):
         pending = self._imu_impulse
         self._imu_impulse = np.array(impulse, dtype=float) if pending is None else pending + impulse
 
-    def measure(self) -> Measurement:
+    def measure(self, expected_contact: np.ndarray | None = None) -> Measurement:
         """Sensor data for the state estimator: IMU, joint encoders, ground truth and contacts.
+
+        ``expected_contact`` ((2,) bool, or None) is passed through into the measurement's field of
+        that name: the runner gives the controller's expectation here, so that the measurement is
+        built once with it instead of copied to add it (a backend that overrides ``measure()``
+        without this parameter still works: the runner then copies, as ``dataclasses.replace``).
 
         * ``imu_gyro`` and ``imu_accel`` come from :meth:`imu_reading` (None when the backend
           has no IMU); a base impulse applied since the previous call is added to the
@@ -550,7 +555,7 @@ class Backend(Component):
                      imu_delta_velocity=delta, imu_interval=interval,
                      imu_gyro=gyro, imu_accel=accel,
                      joint_pos=_float_copy(state.q), joint_vel=_float_copy(state.qd),
-                     expected_contact=None)
+                     expected_contact=expected_contact)
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The ideal IMU on the base origin, axes along the base frame: (gyro, accel), or None.

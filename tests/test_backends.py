@@ -127,6 +127,19 @@ def test_backend_is_a_backend_with_a_version(name, make_backend):
 
 
 @pytest.mark.parametrize("name", BACKENDS)
+def test_measure_passes_the_expected_contact_through(name, make_backend):
+    """measure(expected_contact=...) puts the runner's array into the measurement as given (the
+    runner builds each measurement once with it); measure() leaves the field None."""
+    backend = make_backend(name)
+    backend.reset(RobotState.make(base_pos=[0.0, 0.0, 1.0], q=ROBOT.nominal_q))
+    assert backend.measure().expected_contact is None
+    backend.step(np.zeros(6), 2)
+    expected = np.array([True, False])
+    m = backend.measure(expected_contact=expected)
+    assert m.expected_contact is expected and m.true_state.t == pytest.approx(2 * DT)
+
+
+@pytest.mark.parametrize("name", BACKENDS)
 def test_reset_get_state_round_trip(name, make_backend):
     backend = make_backend(name)
     s = tumbling_state()

@@ -167,9 +167,29 @@ def test_an_actuation_delay_changed_by_rounding_is_an_event():
     assert exact.events == []
 
 
-def test_expected_contact_comes_from_the_controllers_previous_tick():
+class FakeBackendTakingExpected(FakeBackend):
+    """FakeBackend with Backend.measure's ``expected_contact`` parameter (the runner passes the
+    controller's expectation to it instead of copying the measurement to add it)."""
+
+    def __init__(self):
+        super().__init__()
+        self.given = []
+
+    def measure(self, expected_contact=None) -> Measurement:
+        self.given.append(expected_contact)
+        return replace(super().measure(), expected_contact=expected_contact)
+
+
+@pytest.mark.parametrize("takes_expected", [False, True])
+def test_expected_contact_comes_from_the_controllers_previous_tick(takes_expected):
+    """Whether the backend's measure() takes the expectation (Backend.measure does) or not (the
+    runner then adds it to a copy), the estimator sees the same expected contacts."""
     ctrl = ScriptedController(phases=(("flight", 0.01), ("stance", 0.02), ("flight", 1.0)))
-    _, _, estimator, _ = run(ctrl, duration=0.05)
+    backend, estimator = (FakeBackendTakingExpected() if takes_expected else FakeBackend()), RecordingEstimator()
+    simulate(backend, estimator, ctrl, state0(), 0.05)
+    if takes_expected:  # every measurement after a step was built with it (the first, at reset, is copied)
+        assert len(backend.given) == len(estimator.seen) and backend.given[0] is None
+        assert all(m.expected_contact is g for m, g in zip(estimator.seen[1:], backend.given[1:]))
     # update k (k >= 1) sees the phase of tick k - 1 (update 0 is the one before the first tick).
     got = np.array([m.expected_contact for m in estimator.seen[1:]])
     phases = [ctrl._phase_at(0.002 * k) for k in range(len(got))]

@@ -627,6 +627,18 @@ def _with_expected_contact(m: Measurement, expected: np.ndarray | None) -> Measu
     return out
 
 
+def _takes_expected_contact(backend) -> bool:
+    """Whether ``backend.measure`` takes ``expected_contact`` by name (:meth:`Backend.measure`)."""
+    import inspect
+
+    try:
+        parameter = inspect.signature(backend.measure).parameters.get("expected_contact")
+    except (AttributeError, TypeError, ValueError):
+        return False
+    return parameter is not None and parameter.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                                                        inspect.Parameter.KEYWORD_ONLY)
+
+
 def _expected_contact(controller: Controller) -> np.ndarray | None:
     try:
         value = controller.expected_contact
@@ -771,6 +783,11 @@ class _RunLoop:
         self.layer = "backend"
         #: The last simulator state check_divergence found finite (estimate_from's shortcut).
         self.finite_state: RobotState | None = None
+        #: Whether backend.measure takes the controller's expected contact (Backend.measure does):
+        #: step() then has the measurement built with it, instead of estimate_from copying it to
+        #: add it; ``with_expected`` is the last measurement built so.
+        self.measure_takes_expected = _takes_expected_contact(backend)
+        self.with_expected: Measurement | None = None
         self.wall0 = time.perf_counter()
 
     # -- records ------------------------------------------------------------------------------
@@ -804,7 +821,7 @@ class _RunLoop:
     # -- steps --------------------------------------------------------------------------------
     def estimate_from(self, raw: Measurement, t: float) -> EstimatedState | None:
         """The estimate the controller sees for measurement ``raw``, or None after a fatal event."""
-        m = _with_expected_contact(raw, _expected_contact(self.controller))
+        m = raw if raw is self.with_expected else _with_expected_contact(raw, _expected_contact(self.controller))
         if self.sensors is not None:
             m = self.sensors.apply(m)
         t0 = time.perf_counter()
@@ -907,10 +924,16 @@ class _RunLoop:
         """Hold ``tau`` over one control period of physics and measure; None to stop (a simulator
         failure or divergence)."""
         backend = self.backend
+        # The controller's expectation for the measurement (estimate_from's, fetched here: the
+        # controller does not change between its tick and the estimate).
+        expected = _expected_contact(self.controller) if self.measure_takes_expected else None
         t0 = time.perf_counter()
         try:
             backend.step(tau, self.steps_per_tick)
-            measurement = backend.measure()
+            if self.measure_takes_expected:
+                measurement = self.with_expected = backend.measure(expected_contact=expected)
+            else:
+                measurement = backend.measure()
         except Exception as exc:  # noqa: BLE001 - a simulator failure ends the run with its log kept
             self.add(_exception_event(t, exc, "backend"))
             return None
