@@ -35,10 +35,16 @@ Choices (the paper is silent on all of these):
   lazy stages. Anything that changes the state or the model between steps (:meth:`reset`, a
   push, :meth:`hold_base`, :meth:`set_ground_friction`) makes the next step redo ``mj_step1``
   first; code that writes the backend's ``d`` or ``m`` directly between steps must do the same
-  (set ``_at_step1`` to False; nothing in flatslip does). MuJoCo's bad-state check
+  (set ``_at_step1`` to False, and ``_com_out`` and ``_feet_out`` to None: see the next item;
+  nothing in flatslip does). MuJoCo's bad-state check
   (``mj_checkPos``/``mj_checkVel``, in ``mj_step1``) would reset the data to the model's
   defaults; :meth:`step` raises :class:`SimulationError` instead, as it does for a non-finite
   state.
+* :meth:`measure` reads MjData once per tick: the state, the encoders, the gyro, the CoM and
+  its velocity and the feet in one fancy-indexing copy (of a float64 view of the MjData memory
+  they live in) into one new array whose parts are the fields; the next :meth:`com` and
+  :meth:`foot_positions` return its CoM and feet (what the runner logs at that state) instead
+  of reading the engine again. Anything that changes the state drops them.
 * Contacts are read after every physics step: the reading is the force the constraint solver
   applied during that step. ``max_normal_force`` and ``other_ground_contact`` accumulate over
   the steps since the previous :meth:`contacts` call.
