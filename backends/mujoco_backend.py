@@ -889,6 +889,13 @@ class MujocoBackend(Backend):
         state["_gather"] = None  # likewise (measure() binds its own)
         return state
 
+    def __setstate__(self, state: dict) -> None:
+        # The views of _bind_views arrive as copies of the original's arrays: a copy takes its own
+        # MjData's (else get_state() and the step would read and write arrays MuJoCo never sees).
+        self.__dict__.update(state)
+        if self.d is not None:
+            self._bind_views()
+
     def close(self) -> None:
         self._contact_reader = None  # a view of d's arena: gone with it
         self._gather = None  # a view of d's memory, likewise

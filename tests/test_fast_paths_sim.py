@@ -121,6 +121,14 @@ def test_mujoco_contact_reader_reads_what_the_wrapper_reads():
     # The reader (a view of d's memory) stays out of a pickle: the copy binds its own.
     copy = pickle.loads(pickle.dumps(backend))
     assert backend._contact_reader and copy._contact_reader is None
+    # And the copy's views are of its own MjData: it steps on as the original does, bit for bit.
+    for b in (backend, copy):
+        b.step(np.full(6, 0.5), 3)
+    got, want = copy.measure(), backend.measure()
+    for name in ("base_pos", "base_quat", "base_lin_vel", "base_ang_vel", "q", "qd"):
+        assert getattr(copy.get_state(), name).tobytes() == getattr(want.true_state, name).tobytes()
+        assert getattr(got.true_state, name).tobytes() == getattr(want.true_state, name).tobytes()
+    assert copy.com()[0].tobytes() == backend.com()[0].tobytes()
 
 
 def test_pybullet_state_floats_match_the_array_code():
