@@ -237,3 +237,121 @@ def test_malformed_inputs_still_name_the_field(cases):
     out = wbc.compute(state, other)
     for name in ("tau", "base_lin_acc", "base_ang_acc", "qdd", "forces"):
         np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
+
+
+def _terms(dyn: RobotDynamics) -> dict:
+    """Every term an update() leaves, copied (its buffers and pinocchio's M, nle, J_com)."""
+    return {"buf": dyn.buf.copy(), "M": dyn.M.copy(), "nle": dyn.nle.copy(), "J_com": dyn.J_com.copy(),
+            "oMi": np.array([p.translation for p in dyn.data.oMi])}
+
+
+def _assert_terms(dyn: RobotDynamics, expected: dict) -> None:
+    for name, value in _terms(dyn).items():
+        np.testing.assert_array_equal(value, expected[name], err_msg=name)
+        assert np.array_equal(np.signbit(value), np.signbit(expected[name])), name
+
+
+def test_update_is_keyed_on_the_state_numbers(cases):
+    """A second update() of the same numbers computes nothing; any other numbers (the same
+    object changed in place, -0.0 for +0.0, a NaN), or another method run between, compute."""
+    dyn, fresh = RobotDynamics(ROBOT), RobotDynamics(ROBOT)
+    (s1, _), (s2, _) = cases[0], cases[1]
+
+    def reference(state):
+        fresh.update(state)
+        return _terms(fresh)
+
+    dyn.update(s1)
+    ref1 = reference(s1)
+    x = dyn.com3[0, 0]
+    dyn.com3[0, 0] = x + 1.0  # a skipped pass leaves what is in place: this shows that it is skipped
+    dyn.update(s1)
+    assert dyn.com3[0, 0] == x + 1.0
+    dyn.com3[0, 0] = x
+    dyn.update(s2)
+    _assert_terms(dyn, reference(s2))
+    dyn.update(s1)
+    _assert_terms(dyn, ref1)
+    # the same object, other numbers
+    changed = dataclasses.replace(s1, qd=s1.qd.copy())
+    dyn.update(changed)
+    changed.qd[2] += 0.25
+    dyn.update(changed)
+    _assert_terms(dyn, reference(changed))
+    # -0.0 is another input than +0.0 (the sign reaches pinocchio's v)
+    zero = dataclasses.replace(s1, qd=np.where(np.arange(6) == 3, 0.0, s1.qd))
+    dyn.update(zero)
+    negative = dataclasses.replace(zero, qd=np.where(np.arange(6) == 3, -0.0, s1.qd))
+    dyn.update(negative)
+    _assert_terms(dyn, reference(negative))
+    # a NaN is never equal to itself: every update computes (and the result is NaN, not stale)
+    nan = dataclasses.replace(s1, qd=np.where(np.arange(6) == 1, np.nan, s1.qd))
+    dyn.update(nan)
+    dyn.M[0, 0] = 0.0
+    dyn.update(nan)
+    assert dyn.M[0, 0] != 0.0
+    # any other method of the object, or forget(), makes the next update compute
+    for other in (lambda: dyn.com_state(s2), lambda: dyn.com_and_feet(s2), lambda: dyn.foot_points(s2),
+                  lambda: dyn.to_pinocchio(s2), dyn.forget):
+        dyn.update(s1)
+        other()
+        pin.forwardKinematics(dyn.model, dyn.data, fresh.q_pin)  # what a caller of forget() may do
+        dyn.M[0, 0] = 0.0
+        dyn.update(s1)
+        _assert_terms(dyn, ref1)
+    # lists (the Python conversion) have no key: always computed, with the same numbers
+    listed = dataclasses.replace(s1, q=list(s1.q), qd=list(s1.qd))
+    dyn.update(listed)
+    dyn.M[0, 0] = 0.0
+    dyn.update(listed)
+    _assert_terms(dyn, ref1)
+
+
+def test_centroidal_numbers_are_com_and_feet_and_the_euler_angles(cases):
+    from flatslip.core.conventions import euler_zyx_from_quat
+    from flatslip.core.numerics.robot_dynamics import centroidal_numbers
+
+    a, b = RobotDynamics(ROBOT), RobotDynamics(ROBOT)
+    rng = np.random.default_rng(5)
+    for k, (state, _) in enumerate(cases):
+        com, com_vel, _, feet = a.com_and_feet(state)
+        b.update(state)
+        quat = state.base_quat if k % 3 else rng.standard_normal(4) * 10.0 ** rng.uniform(-3, 3)
+        if k % 7 == 0:
+            quat[rng.integers(4)] = 0.0
+        expected = np.concatenate([com, com_vel, euler_zyx_from_quat(quat), feet.ravel()])
+        np.testing.assert_array_equal(centroidal_numbers(b, quat), expected)
+        # a strided quaternion goes through numpy: the same numbers
+        strided = np.repeat(quat, 2)[::2]
+        np.testing.assert_array_equal(centroidal_numbers(b, strided), expected)
+    # a |sin| beyond 1 by rounding is clipped as euler_zyx_from_quat clips it
+    quat = np.array([0.5, 0.5, 0.5, -0.5]) * (1.0 + 1e-16)
+    np.testing.assert_array_equal(centroidal_numbers(b, quat)[6:9], euler_zyx_from_quat(quat))
+
+
+def test_the_controller_and_tsc_qp_share_one_pass(cases):
+    """With tsc_qp, the running controller's centroidal state comes from the WBC's own update
+    (one rigid-body pass per tick) and is the separate passes' one, bit for bit; so are the
+    WBC's outputs after it. Another WBC, or another robot's, is not shared."""
+    from flatslip.core.control.controller import RunningController
+    from flatslip.core.numerics.robot_dynamics import shared_dynamics
+    from flatslip.core.types import EstimatedState
+
+    wbc, alone = TaskSpaceQP(ROBOT), TaskSpaceQP(ROBOT)
+    shared = RunningController(ROBOT, stack=None, wbc=wbc, command=None)
+    separate = RunningController(ROBOT, stack=None, wbc=None, command=None)
+    assert shared.dynamics is wbc.dyn and shared._one_pass
+    assert separate.dynamics is not wbc.dyn and not separate._one_pass
+    for state, command in cases:
+        estimate = EstimatedState(t=0.5, state=state, contact=np.array(command.stance))
+        x, y = shared.centroidal(estimate), separate.centroidal(estimate)
+        for f in dataclasses.fields(x):
+            np.testing.assert_array_equal(getattr(x, f.name), getattr(y, f.name), err_msg=f.name)
+        hips = [h.translation.copy() for h in shared._hips]
+        out, ref = wbc.compute(state, command), alone.compute(state, command)
+        for name in ("tau", "base_lin_acc", "base_ang_acc", "qdd", "forces"):
+            np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
+        assert all(np.array_equal(h, s.translation) for h, s in zip(hips, separate._hips))
+    other = dataclasses.replace(ROBOT, foot_radius=ROBOT.foot_radius * 2)
+    assert shared_dynamics(wbc, other) is None and shared_dynamics(object(), ROBOT) is None
+    assert shared_dynamics(wbc, dataclasses.replace(ROBOT, name="copy")) is wbc.dyn

@@ -41,7 +41,7 @@ from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError, PluginError, SolverError
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import WholeBodyController
-from flatslip.core.numerics.robot_dynamics import RobotDynamics
+from flatslip.core.numerics.robot_dynamics import RobotDynamics, centroidal_numbers, shared_dynamics
 from flatslip.core.numerics.so3 import dot3
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import (
@@ -251,7 +251,11 @@ class RunningController:
         self._knee = knees if len(knees) == 2 else None
         self._joint_lower = np.asarray(robot.joint_lower, float)  # once, not per tick
         self.swing = swing or SwingConfig()
-        self.dynamics = RobotDynamics(robot)
+        # One rigid-body pass per tick: with a WBC that offers its RobotDynamics (tsc_qp), centroidal()
+        # runs the WBC's full update, which the WBC's compute() on the same state then finds done.
+        shared = shared_dynamics(wbc, robot)
+        self._one_pass = shared is not None
+        self.dynamics = shared if shared is not None else RobotDynamics(robot)
         self._reach = self._swing_reach(robot)
         # The hip flexion joints' placements in the dynamics' data, which every forward
         # kinematics updates in place (pinocchio returns references into data.oMi; a test checks
@@ -349,6 +353,14 @@ class RunningController:
     def centroidal(self, estimate: EstimatedState) -> CentroidalState:
         """Centroidal view of the estimated state (CoM and feet from pinocchio)."""
         state = estimate.state
+        if self._one_pass:
+            # The WBC's pass (shared_dynamics): CoM and feet are among its terms.
+            self.dynamics.update(state)
+            # [com | com_vel | euler | feet (2, 3)] in one fresh array
+            x = centroidal_numbers(self.dynamics, state.base_quat)
+            return _centroidal_state(t=estimate.t, com_pos=x[0:3], com_vel=x[3:6], euler=x[6:9],
+                                     omega=state.base_ang_vel, foot_pos=x[9:15].reshape(2, 3),
+                                     contact=np.asarray(estimate.contact, bool))
         # Only the CoM and the feet (one forward kinematics): the WBC computes the full
         # dynamics terms itself.
         com, com_vel, _, feet = self.dynamics.com_and_feet(state)

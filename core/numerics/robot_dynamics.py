@@ -42,7 +42,7 @@ import math
 import numpy as np
 
 from flatslip.core.errors import InvalidInputError
-from flatslip.core.numerics.jit import compiled, timed_import
+from flatslip.core.numerics.jit import compiled, dot, timed_import
 from flatslip.core.numerics.so3 import skew  # noqa: F401 - re-exported
 from flatslip.core.robot import RobotModel
 from flatslip.core.types import RobotState
@@ -126,18 +126,55 @@ with timed_import(__name__):
                         acc += acc6[3 + k] * dS[3 + 3 * a + k]
                 buf[o + 9 + a] = acc6[a] - acc
 
-    @compiled("boolean(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], "
-              "float64[:])")
-    def _to_pinocchio(quat, pos, lin, ang, qj, qdj, index, buf):  # pragma: no cover - compiled
+    @compiled("int64(float64[:], float64[:], float64[:], float64[:], float64[:], float64[:], int64[:], "
+              "float64[:], float64[:], boolean)")
+    def _to_pinocchio(quat, pos, lin, ang, qj, qdj, index, buf, key, check):  # pragma: no cover - compiled
         """:meth:`RobotDynamics.to_pinocchio`'s float arithmetic, compiled (the same operations in
         the same order; no fastmath, so no FMA), into ``buf`` (:func:`buffer_slots`: q, v, the
         world angular velocity copied, R). ``index`` = [q_index | v_index] (canonical joint k ->
-        pinocchio's q and v entries). False, with nothing written, when a shape is not the
-        documented one (the Python path then says what is wrong)."""
+        pinocchio's q and v entries).
+
+        ``key`` (14 + 2 nj,) = [valid | the inputs of the last conversion]: with ``check`` and
+        ``key[0] == 1`` (:meth:`RobotDynamics.update` sets it once its terms are complete), inputs
+        equal to those bit for bit (a NaN never equal, -0.0 not +0.0) return 2 and write nothing:
+        the terms in place are this state's. Otherwise the conversion is written, the inputs
+        stored in ``key`` with ``key[0] = 0``, and 1 returned. 0, with nothing written, when a
+        shape is not the documented one (the Python path then says what is wrong)."""
         nj = index.shape[0] // 2
         if (quat.shape[0] != 4 or pos.shape[0] != 3 or lin.shape[0] != 3 or ang.shape[0] != 3
-                or qj.shape[0] != nj or qdj.shape[0] != nj):
-            return False
+                or qj.shape[0] != nj or qdj.shape[0] != nj or key.shape[0] != 14 + 2 * nj):
+            return 0
+        if check and key[0] == 1.0:
+            same = True
+            for k in range(13 + 2 * nj):
+                if k < 4:
+                    x = quat[k]
+                elif k < 7:
+                    x = pos[k - 4]
+                elif k < 10:
+                    x = lin[k - 7]
+                elif k < 13:
+                    x = ang[k - 10]
+                elif k < 13 + nj:
+                    x = qj[k - 13]
+                else:
+                    x = qdj[k - 13 - nj]
+                y = key[1 + k]
+                if not (x == y and (x != 0.0 or math.copysign(1.0, x) == math.copysign(1.0, y))):
+                    same = False
+                    break
+            if same:
+                return 2
+        key[0] = 0.0
+        for k in range(4):
+            key[1 + k] = quat[k]
+        for k in range(3):
+            key[5 + k] = pos[k]
+            key[8 + k] = lin[k]
+            key[11 + k] = ang[k]
+        for k in range(nj):
+            key[14 + k] = qj[k]
+            key[14 + nj + k] = qdj[k]
         nv = nj + 6
         ov = nv + 1
         ow = ov + nv
@@ -166,7 +203,80 @@ with timed_import(__name__):
         for k in range(nj):
             buf[index[k]] = qj[k]
             buf[ov + index[nj + k]] = qdj[k]
+        return 1
+
+
+    @compiled("boolean(float64[::1], float64[::1], float64[::1])")
+    def _centroidal_into(buf, quat, out):  # pragma: no cover - compiled
+        """The centroidal numbers of the last :meth:`RobotDynamics.update` into ``out`` (15,) =
+        [CoM (3) | CoM velocity (3) | Z-Y-X Euler angles of ``quat`` (w, x, y, z) (3) | contact
+        points (2, 3), row-major]: copies of ``buf`` (:func:`buffer_slots`) and
+        :func:`flatslip.core.conventions.euler_zyx_from_quat`'s arithmetic in its order, bit for
+        bit (tests/test_fast_paths_wbc.py): the norm is the same BLAS dot (:func:`~flatslip.core.
+        numerics.jit.dot`), atan2 and asin libm's, the clip Python's max and min (a NaN passes).
+        False, with nothing written, when ``quat`` is not (4,) or ``out`` not (15,)."""
+        if quat.shape[0] != 4 or out.shape[0] != 15:
+            return False
+        nv = (buf.shape[0] - 2 * 18 - 22) // 20  # buffer_slots: 2 nv + 22 + 2 (18 + 9 nv) entries
+        ocm = 2 * nv + 13
+        of = ocm + 9
+        rl = 18 + 9 * nv
+        for a in range(6):
+            out[a] = buf[ocm + a]
+        for i in range(2):
+            for a in range(3):
+                out[9 + 3 * i + a] = buf[of + i * rl + 6 + a]
+        n = math.sqrt(dot(quat, quat))
+        w, x, y, z = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
+        out[6] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        out[8] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        s = 2.0 * (w * y - z * x)
+        if -1.0 > s:  # max(s, -1.0), then min(., 1.0), with Python's rule (the first unless the second wins)
+            s = -1.0
+        if 1.0 < s:
+            s = 1.0
+        out[7] = math.asin(s)
         return True
+
+
+def centroidal_numbers(dyn: RobotDynamics, base_quat) -> np.ndarray:
+    """The controller's centroidal numbers at ``dyn``'s last :meth:`~RobotDynamics.update`: (15,)
+    = [CoM (3), m | CoM velocity (3), m/s | Z-Y-X Euler angles (roll, pitch, yaw) of
+    ``base_quat`` (w, x, y, z), rad (3) | foot contact points (2, 3), m], world frame, one fresh
+    array. The same numbers as :meth:`RobotDynamics.com_and_feet` and
+    :func:`~flatslip.core.conventions.euler_zyx_from_quat` (a test checks it)."""
+    out = np.empty(15)
+    try:
+        if _centroidal_into(dyn.buf, base_quat, out):
+            return out
+    except TypeError:
+        pass  # not a contiguous float64 quaternion: numpy's path below
+    from flatslip.core.conventions import euler_zyx_from_quat
+
+    out[0:3], out[3:6] = dyn.com, dyn.com_vel
+    out[6:9] = euler_zyx_from_quat(base_quat)
+    out[9:15] = dyn.contact_point.ravel()
+    return out
+
+
+def shared_dynamics(component, robot: RobotModel) -> RobotDynamics | None:
+    """The :class:`RobotDynamics` that ``component`` (e.g. a whole-body controller) updates on
+    the state it is given, when it offers one for ``robot``, else None.
+
+    A component offers it as its attribute ``shared_dynamics``: then it changes that object's
+    data only through :meth:`RobotDynamics.update`, which is keyed on the state's numbers, so a
+    caller that updates it first on the same state (the running controller, for its centroidal
+    state) saves the component its own pass, and any other state still gets its own terms."""
+    dyn = getattr(component, "shared_dynamics", None)
+    if not isinstance(dyn, RobotDynamics):
+        return None
+    mine, theirs = dyn.robot, robot
+    if mine is theirs or (str(mine.urdf_path) == str(theirs.urdf_path)
+                          and tuple(mine.joint_names) == tuple(theirs.joint_names)
+                          and tuple(mine.foot_links) == tuple(theirs.foot_links)
+                          and float(mine.foot_radius) == float(theirs.foot_radius)):
+        return dyn
+    return None
 
 
 def as_slice(index: np.ndarray) -> slice | np.ndarray:
@@ -269,6 +379,8 @@ class RobotDynamics:
         self.v_pin = self.buf[slots["v_pin"]]
         self.omega = self.buf[slots["omega"]]
         self._index64 = np.concatenate([self.q_index, self.v_index]).astype(np.int64)
+        # [valid | the inputs of the last conversion] (_to_pinocchio): update()'s key.
+        self._key = np.zeros(14 + 2 * len(robot.joint_names))
         self._dS = np.concatenate([self._d, self._skew_d.ravel()])
 
         # M, nle and J_com are pinocchio's own buffers (views of its data, written in place by
@@ -345,12 +457,20 @@ class RobotDynamics:
         computed on Python floats to stay cheap inside the control loop. Also sets :attr:`R` to
         the base rotation.
         """
+        self._convert(state, False)
+        return self.q_pin, self.v_pin
+
+    def _convert(self, state: RobotState, check: bool) -> bool:
+        """:meth:`to_pinocchio` into :attr:`buf`; with ``check``, True (and nothing written) when
+        the terms in place are already those of ``state`` (:meth:`update`)."""
         try:  # compiled (float64 arrays of the documented shapes, the normal case)
-            if _to_pinocchio(state.base_quat, state.base_pos, state.base_lin_vel, state.base_ang_vel, state.q,
-                             state.qd, self._index64, self.buf):
-                return self.q_pin, self.v_pin
+            code = _to_pinocchio(state.base_quat, state.base_pos, state.base_lin_vel, state.base_ang_vel, state.q,
+                                 state.qd, self._index64, self.buf, self._key, check)
+            if code:
+                return code == 2
         except TypeError:
             pass  # not writable float64 arrays (lists, read-only or other dtypes): on floats below
+        self._key[0] = 0.0  # no key for these inputs: the next update() computes
         # On Python floats: the same IEEE operations, in the same order, as the normalisation
         # (q[3:7] /= |q|), Eigen's Quaternion::toRotationMatrix and np.matmul(v, R) on these
         # three-element vectors (checked bit for bit in tests/test_fast_paths.py), at a fraction
@@ -378,7 +498,7 @@ class RobotDynamics:
         self.omega[:] = (d, e, f)
         q[self.q_select] = state.q
         v[self.v_select] = state.qd
-        return q, v
+        return False
 
     def acc_to_world(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """pinocchio acceleration (12,) at the last :meth:`update` state -> flatslip's
@@ -401,10 +521,20 @@ class RobotDynamics:
 
     # -- computation -----------------------------------------------------------------------
     def update(self, state: RobotState) -> None:
-        """Compute every term at ``state`` (flatslip conventions)."""
+        """Compute every term at ``state`` (flatslip conventions).
+
+        Keyed on the state's numbers: when they are, bit for bit, those of the last complete
+        update and no other method of this object has run since, the terms in place are this
+        state's and nothing is computed. So one pass per tick serves every reader of the same
+        state (the controller's centroidal state and the whole-body controller,
+        :func:`shared_dynamics`). Code that runs pinocchio on :attr:`data` itself must call
+        :meth:`forget` before the next update.
+        """
+        if self._convert(state, True):
+            return
         pin = self._pin
         m, d = self.model, self.data
-        q, v = self.to_pinocchio(state)
+        q, v = self.q_pin, self.v_pin
         crba, nle_, com_, jac_com, frame_jacobian, frame_acc = self._pin_calls
         M = crba(m, d, q)
         nle = nle_(m, d, q, v)
@@ -430,6 +560,12 @@ class RobotDynamics:
         _collect(com, *self._com_views, *self._centre_views, frame_jacobian(m, d, f0, lwa),
                  frame_jacobian(m, d, f1, lwa), frame_acc(m, d, f0, lwa).vector, frame_acc(m, d, f1, lwa).vector,
                  self._dS, self.buf)
+        self._key[0] = 1.0  # complete: the next update() of the same numbers is free
+
+    def forget(self) -> None:
+        """Make the next :meth:`update` compute, whatever its state (after code other than this
+        object's methods has changed :attr:`data`)."""
+        self._key[0] = 0.0
 
     # -- convenience for the closed loop ---------------------------------------------------
     # These two reuse the model's data: they replace the terms of the last update().

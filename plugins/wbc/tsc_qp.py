@@ -575,6 +575,14 @@ class TaskSpaceQP(WholeBodyController):
         self._pin = pinocchio
         self.last_result = None
 
+    @property
+    def shared_dynamics(self) -> RobotDynamics:
+        """The :class:`~flatslip.core.numerics.robot_dynamics.RobotDynamics` that :meth:`compute`
+        updates on its state first; this controller changes its data in no other way, so a caller
+        that updates it on the same state beforehand saves the tick's second pass
+        (:func:`~flatslip.core.numerics.robot_dynamics.shared_dynamics`)."""
+        return self.dyn
+
     # -- one tick ----------------------------------------------------------------------------
     def compute(self, state: RobotState, command: WBCCommand) -> WBCOutput:
         if type(command) is not WBCCommand:
