@@ -355,3 +355,70 @@ def test_the_controller_and_tsc_qp_share_one_pass(cases):
     other = dataclasses.replace(ROBOT, foot_radius=ROBOT.foot_radius * 2)
     assert shared_dynamics(wbc, other) is None and shared_dynamics(object(), ROBOT) is None
     assert shared_dynamics(wbc, dataclasses.replace(ROBOT, name="copy")) is wbc.dyn
+
+
+def _python_path(wbc: TaskSpaceQP) -> TaskSpaceQP:
+    """``wbc`` made to solve through DenseQP.solve (the path without the one compiled call)."""
+    for lay in wbc._layouts.values():
+        lay.kernel = False
+    return wbc
+
+
+def _assert_same_output(out, ref) -> None:
+    for name in ("tau", "base_lin_acc", "base_ang_acc", "qdd", "forces"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(ref, name), err_msg=name)
+    assert (out.ok, out.status) == (ref.ok, ref.status)
+
+
+def _assert_same_result(res, ref) -> None:
+    np.testing.assert_array_equal(res.x, ref.x)
+    for name in ("ok", "status", "solver", "iterations", "exitflag"):
+        assert getattr(res, name) == getattr(ref, name), name
+    assert res.objective == ref.objective or (math.isnan(res.objective) and math.isnan(ref.objective))
+    assert res.solve_time > 0.0 if res.ok else True
+
+
+def test_the_one_call_tick_is_the_python_path(cases):
+    """compute() in one compiled call (assembly, daqp through its C entry point, the retry
+    without joint limits, the output) gives the DenseQP.solve path's output and result, bit for
+    bit: on the cases, on states whose joint-limit bounds are infeasible (the retry), and with a
+    one-iteration limit on daqp (failures: the previous torques are held)."""
+    from flatslip.core.numerics.qp import DAQP_IN_KERNELS
+
+    assert DAQP_IN_KERNELS  # the pinned daqp (the fast path is tested, not skipped)
+    past = []
+    for state, command in cases[:8]:
+        q, qd = state.q.copy(), state.qd.copy()
+        q[3] = ROBOT.joint_upper[3] + 0.05  # past the stop, and moving away from it fast
+        qd[3] = -200.0
+        past.append((dataclasses.replace(state, q=q, qd=qd), command))
+    for options, runs in (({}, cases + past), ({"solver_settings": {"iter_limit": 1}}, cases)):
+        fast, slow = TaskSpaceQP(ROBOT, **options), _python_path(TaskSpaceQP(ROBOT, **options))
+        statuses = set()
+        for state, command in runs:
+            out, ref = fast.compute(state, command), slow.compute(state, command)
+            _assert_same_output(out, ref)
+            _assert_same_result(fast.last_result, slow.last_result)
+            statuses.add(out.status)
+        assert all(lay.kernel for lay in fast._layouts.values() if lay.kernel is not None)
+        if options:
+            assert any(not s.startswith("optimal") for s in statuses)  # failures were compared
+        else:
+            assert {"optimal", "optimal (joint limits relaxed)"} <= statuses
+
+
+def test_a_copied_layout_asks_for_its_own_daqp_structures(cases):
+    """The compiled call reaches daqp through addresses of C structures that point at one
+    DenseQP's buffers: a copied layout (pickle, deepcopy) drops them and gets its own."""
+    import copy
+
+    wbc = TaskSpaceQP(ROBOT)
+    for state, command in cases[:8]:
+        wbc.compute(state, command)
+    for lay in wbc._layouts.values():
+        if not lay.kernel:
+            continue
+        twin = copy.deepcopy(lay)
+        assert twin.kernel is None and twin.qp._direct is None
+        call, x, info = twin.qp.kernel_buffers()
+        assert not np.shares_memory(x, lay.kernel[1]) and not np.any(np.isin(call, lay.kernel[0]))

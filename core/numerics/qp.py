@@ -177,6 +177,29 @@ def _daqp_direct():
     return direct if same else None
 
 
+#: The symbol under which compiled code calls daqp's ``daqp_quadprog`` (:func:`daqp_quadprog`).
+_DAQP_SYMBOL = "flatslip_daqp_quadprog"
+#: A C function of that signature that does nothing: the symbol's target when daqp cannot be
+#: called directly (kernel_buffers() then gives None, so compiled code never calls it; a kernel
+#: that names the symbol still compiles and loads from the cache).
+_DAQP_STUB = ctypes.CFUNCTYPE(None, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64)(lambda *_: None)
+
+
+def _register_daqp_symbol() -> bool:
+    """Make daqp's C entry point callable from compiled code (LLVM's symbol table, where numba
+    resolves an external function when it compiles a kernel or loads one from its cache), when
+    :func:`_daqp_direct` calls it directly, else the stub; whether it is daqp's."""
+    try:
+        found = _daqp_direct()
+    except ImportError:  # pragma: no cover - daqp is a declared dependency
+        found = None
+    import llvmlite.binding
+
+    target = found[0] if found is not None else _DAQP_STUB
+    llvmlite.binding.add_symbol(_DAQP_SYMBOL, ctypes.cast(target, ctypes.c_void_p).value)
+    return found is not None
+
+
 def available_solvers() -> list[str]:
     """Names accepted by ``solver=``: ``"daqp"`` plus every dense solver qpsolvers finds."""
     names = ["daqp"]
@@ -309,9 +332,10 @@ class DenseQP:
             except TypeError:  # e.g. a float iteration limit: daqp.solve converts it
                 return False
         else:
-            # daqp_quadprog restores any setting it changes during a solve (branch and bound, AVI
-            # iterations), and with the GIL held no two calls run at once: one structure serves all.
-            settings = default_settings
+            # This QP's own copy: daqp_quadprog changes settings during a solve (branch and bound,
+            # AVI iterations) and restores them after, and compiled callers (kernel_buffers) call
+            # it without the GIL, so two QPs solved at once must not share one structure.
+            settings = _DAQPSettings.from_buffer_copy(default_settings)
         n, m, rows = self.n, self.n + self.n_eq + self.n_ineq, self.n_eq + self.n_ineq
         # x (n) | lam (m), which daqp fills: a ctypes buffer (its address is free), seen by numpy.
         out_c = (ctypes.c_double * (n + m))()
@@ -334,6 +358,45 @@ class DenseQP:
         result = _DAQPResult(out_base, out_base + 8 * n)
         addresses = (ctypes.addressof(result), ctypes.addressof(problem), ctypes.addressof(settings))
         return fn, addresses, result, out[:n], (problem, settings, out_c)
+
+    def kernel_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """What compiled code needs to solve this QP itself with :func:`daqp_quadprog` (one call
+        from the kernel that assembles the problem, no Python in between): (``call`` (3,) int64,
+        the addresses of daqp's result, problem and settings structures for this QP's buffers,
+        ``x`` (n,) the solution buffer daqp fills, ``info`` the result structure as int32
+        entries), or None when this QP is not solved through daqp's C entry point (another solver
+        or daqp version: :data:`DAQP_IN_KERNELS`; settings that are not plain daqp parameters; a
+        subclass that overrides :meth:`solve`).
+
+        The kernel must have written ``b`` into the lower bounds and the variables' equality
+        flags (:attr:`rows_prepared`'s work). Read the outcome with :meth:`kernel_result`.
+        The addresses are this object's: a copy (pickle, deepcopy) must ask again."""
+        if not DAQP_IN_KERNELS or self.solver != "daqp" or type(self).solve is not DenseQP.solve:
+            return None  # (a subclass with its own solve(), e.g. a test's failing solver, is solved by it)
+        if self._direct is None or self._direct is True:
+            found = _daqp_direct()
+            self._direct = self._direct_call(found) if found is not None else False
+        if not self._direct:
+            return None
+        _, addresses, result, x, _ = self._direct
+        return np.array(addresses, dtype=np.int64), x, np.frombuffer(result, dtype=np.int32)
+
+    def kernel_result(self) -> QPResult:
+        """The :class:`QPResult` of the last solve compiled code made through :meth:`kernel_buffers`
+        (what :meth:`solve` returns for it: ``x`` a copy, zeros on failure). ``solve_time`` is
+        daqp's own measure of its setup and solve."""
+        _, _, res, x_buf, _ = self._direct
+        exitflag = res.exitflag
+        x = x_buf.copy()
+        ok = exitflag > 0 and _all_finite(x)
+        status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
+        elapsed = res.setup_time + res.solve_time
+        if not ok:
+            return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), res.iter, elapsed, exitflag)
+        result = _new(QPResult)
+        result.__dict__.update(x=x, ok=True, status=status, solver="daqp", objective=float(res.fval),
+                               iterations=res.iter, solve_time=elapsed, exitflag=exitflag)
+        return result
 
     def solve(self, raise_on_failure: bool = False) -> QPResult:
         """Solve the problem currently held in the arrays.
@@ -436,6 +499,37 @@ class DenseQP:
         G_rows = np.vstack([self.G[upper], -self.G[lower], eye[has_ub], -eye[has_lb]])
         h_rows = np.concatenate([self.h[upper], -self.h_lower[lower], self.ub[has_ub], -self.lb[has_lb]])
         return G_rows, h_rows
+
+
+#: Whether compiled code can solve a :class:`DenseQP` itself (:meth:`DenseQP.kernel_buffers`,
+#: :func:`daqp_quadprog`): the installed daqp is one whose C structures this module declares.
+DAQP_IN_KERNELS = _register_daqp_symbol()
+
+
+
+def _daqp_external():
+    """The symbol as a function compiled code can call. daqp's C function takes three structure
+    pointers (result, problem, settings); declared here with 64-bit integer arguments, passed in
+    the same registers as pointers on every 64-bit ABI numba targets, so that a kernel passes the
+    addresses kernel_buffers gives."""
+    from numba import types
+
+    return types.ExternalFunction(_DAQP_SYMBOL, types.void(types.int64, types.int64, types.int64))
+
+
+_daqp_c = _daqp_external()
+_EXITFLAG = _DAQPResult.exitflag.offset // 4
+
+with timed_import(__name__):
+
+    @compiled("int32(int64[:], int32[:])")
+    def daqp_quadprog(call, info):  # pragma: no cover - compiled
+        """daqp's ``daqp_quadprog`` on the structures at ``call`` = (result, problem, settings)
+        addresses (:meth:`DenseQP.kernel_buffers`), from compiled code: the call
+        :meth:`DenseQP.solve` makes through ctypes. Returns daqp's exit flag (read from ``info``,
+        the result structure's int32 entries). Only where :data:`DAQP_IN_KERNELS`."""
+        _daqp_c(call[0], call[1], call[2])
+        return info[_EXITFLAG]
 
 
 def solve_qp(

@@ -58,7 +58,7 @@ from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_sh
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.jit import compiled, timed_import
-from flatslip.core.numerics.qp import DenseQP, available_solvers
+from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DenseQP, available_solvers, daqp_quadprog
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
@@ -216,6 +216,20 @@ _C_SCALARS = 42  # w_force, joint_limit_deceleration, control_dt
 #: Entries of _Layout.ints: nc, n_swing, feet (2), swing (2), fixed_base, joint_limits, then
 #: the joints' columns (v entries), then their q entries.
 _I_FLAGS, _I_JOINTS = 6, 8
+
+#: _solve_output's modes: daqp (and its retry) then the output, or the output only (from a given x).
+_MODE_SOLVE, _MODE_OUTPUT = 0, 1
+
+
+def _inline(fn):
+    """``numba.njit(inline="always")``: compiled only inside the one kernel that calls it
+    (:func:`_solve_output`), not on its own: a kernel that calls another compiled function
+    generates the callee's machine code again, which for the assembly doubled its share of the
+    first import (2.4 s alone, 5 s with a kernel around it); the assembly stays a kernel of its own."""
+    import numba
+
+    return numba.njit(inline="always")(fn)
+
 
 with timed_import(__name__):
 
@@ -423,7 +437,7 @@ with timed_import(__name__):
             sense[i] = 5 if flat[oL + i] == flat[oU + i] else 0
         return 0
 
-    @compiled(f"void({_A1}, {_A2}, {_A1}, float64[::1], {_I1}, {_A1}, {_A1})")
+    @_inline
     def _output_into(x, M, nle, buf, ints, c, out):  # pragma: no cover - compiled
         """Torques (19) τ = (M a + nle - J_cᵀ F)_joints clipped to ±τ̄, and the accelerations in
         flatslip's conventions (RobotDynamics.acc_to_world), from the solution ``x`` = [a, F],
@@ -467,6 +481,64 @@ with timed_import(__name__):
                 out[18 + 3 * f + a] = x[nv + 3 * k + a]
 
 
+    @compiled(f"int64({_A2}, {_A1}, float64[::1], {_I1}, {_A1}, float64[::1], int32[:], {_I1}, {_A1}, int32[:], "
+              f"{_A1}, int64)")
+    def _solve_output(M, nle, buf, ints, c, flat, sense, call, x, info, out, mode):  # pragma: no cover - compiled
+        """:meth:`TaskSpaceQP.compute` after :func:`_assemble`, in one call (``mode`` =
+        :data:`_MODE_SOLVE`): daqp (:func:`~flatslip.core.numerics.qp.daqp_quadprog` on the
+        layout's DenseQP: ``call``, ``x``, ``info`` from
+        :meth:`~flatslip.core.numerics.qp.DenseQP.kernel_buffers`), the retry without the
+        joint-limit bounds (what :meth:`TaskSpaceQP._solve` does, with :meth:`DenseQP.solve`'s
+        preparation of the rows), then :func:`_output_into` from ``x`` into ``out``.
+
+        Returns daqp's exit flag when it solved (> 0; ``out`` written), 100 + the flag when it
+        solved with the joint limits relaxed, or -4 when it failed (``out`` not written).
+        :data:`_MODE_OUTPUT`: the output only, from a given ``x`` (for the solvers compiled code
+        cannot call; ``call`` and ``info`` are not read; returns 1)."""
+        flag = 1
+        relaxed = False
+        if mode == _MODE_SOLVE:
+            nv = M.shape[0]
+            nj = nv - 6
+            nc = ints[0]
+            n = nv + 3 * nc
+            flag = daqp_quadprog(call, info)
+            ok = flag > 0
+            for i in range(n):
+                ok = ok and math.isfinite(x[i])
+            if not ok and ints[_I_FLAGS + 1] != 0:
+                n_eq = 6 + 3 * nc
+                m_rows = n_eq + 4 * nc + nj
+                oU = n * n + n + m_rows * n
+                oL = oU + n + m_rows
+                for k in range(nj):
+                    col = ints[_I_JOINTS + k]
+                    flat[oL + col] = -math.inf
+                    flat[oU + col] = math.inf
+                # DenseQP.solve's _daqp_rows: b into its lower bounds, the variables' equality flags
+                for r in range(n_eq):
+                    flat[oL + n + r] = flat[oU + n + r]
+                for i in range(n):
+                    sense[i] = 5 if flat[oL + i] == flat[oU + i] else 0
+                flag = daqp_quadprog(call, info)
+                ok = flag > 0
+                for i in range(n):
+                    ok = ok and math.isfinite(x[i])
+                relaxed = ok
+            if not ok:
+                return -4
+        _output_into(x, M, nle, buf, ints, c, out)
+        return 100 + flag if relaxed else flag
+
+
+_RELAXED = "optimal (joint limits relaxed)"  # the output's status after the retry without the bounds
+
+
+def _daqp_status(flag: int) -> str:
+    """:class:`~flatslip.core.numerics.qp.QPResult`'s status for daqp's exit flag."""
+    return DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
+
+
 class _Layout:
     """Preallocated QP of one stance configuration (which feet are constrained)."""
 
@@ -504,6 +576,14 @@ class _Layout:
         self.ints[4 : 4 + len(self.swing)] = self.swing
         self.ints[_I_FLAGS + 1] = settings.joint_limits
         self.flat, self.sense = qp.flat, qp.daqp_buffers[5]  # what the compiled assembly fills
+        #: (call, x, info) of qp.kernel_buffers() for _solve_output, False where there are none, None: not
+        #: asked yet (at the first tick; a copy of this object asks again, its addresses differ).
+        self.kernel = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["kernel"] = None
+        return state
 
 
 class TaskSpaceQP(WholeBodyController):
@@ -573,7 +653,9 @@ class TaskSpaceQP(WholeBodyController):
         import pinocchio
 
         self._pin = pinocchio
-        self.last_result = None
+        self._last_result = None  # a QPResult, or the _Layout whose DenseQP a _solve_output call solved
+        # _solve_output's arguments that its output-only mode does not read: (call, info).
+        self._unused = (np.zeros(3, dtype=np.int64), np.zeros(16, dtype=np.int32))
 
     @property
     def shared_dynamics(self) -> RobotDynamics:
@@ -596,12 +678,46 @@ class TaskSpaceQP(WholeBodyController):
         except (KeyError, AttributeError):
             check_command(command, "tsc_qp")
             lay = self._layouts[(bool(command.stance[0]), bool(command.stance[1]))]
+        kernel = lay.kernel
+        if kernel is None:
+            kernel = lay.kernel = lay.qp.kernel_buffers() or False
+        if kernel:
+            # The assembly, then daqp, the retry and the output in one compiled call (_solve_output).
+            try:
+                code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.buf, command.base_quat, command.com_pos,
+                                 command.com_vel, command.com_acc, command.base_ang_vel, command.base_ang_acc,
+                                 command.foot_pos, command.foot_vel, command.foot_acc, command.forces, self._consts,
+                                 lay.ints, lay.flat, lay.sense)
+            except TypeError:  # not writable float64 arrays of the right dimensions: the path below
+                code = 1
+            if code == 0:
+                out = np.empty(24)
+                flag = _solve_output(dyn.M, dyn.nle, dyn.buf, lay.ints, self._consts, lay.flat, lay.sense, *kernel,
+                                     out, _MODE_SOLVE)
+                self._last_result = lay
+                if flag < 0:
+                    return self._fallback(lay.qp.kernel_result().status)
+                self._tau_prev = tau = out[0:6]
+                # the object _output builds, status included
+                output = _new(WBCOutput)
+                output.__dict__.update(tau=tau, base_lin_acc=out[6:9], base_ang_acc=out[9:12], qdd=out[12:18],
+                                       forces=out[18:24].reshape(2, 3), ok=True,
+                                       status=_RELAXED if flag > 100 else _daqp_status(flag))
+                return output
+            # a malformed or non-finite command (the path below says what is wrong) or arrays to copy
         self._assemble(state, command, lay)
         result, limits_relaxed = self._solve(state, lay)
-        self.last_result = result
+        self._last_result = result
         if not result.ok:
             return self._fallback(result.status)
         return self._output(result, lay, limits_relaxed)
+
+    @property
+    def last_result(self):
+        """The :class:`~flatslip.core.numerics.qp.QPResult` of the last :meth:`compute` (after a
+        retry without the joint limits, the retry's), None before the first."""
+        last = self._last_result
+        return last.qp.kernel_result() if type(last) is _Layout else last
 
     def _assemble(self, state: RobotState, command: WBCCommand, lay, retry: bool = True) -> None:
         """The whole QP of this tick into ``lay``'s buffers (:func:`_assemble`); a malformed
@@ -642,10 +758,12 @@ class TaskSpaceQP(WholeBodyController):
         """Torques (19) from the solution, clipped to the limits, with the accelerations and forces."""
         dyn = self.dyn
         out = np.empty(24)
-        _output_into(result.x, dyn.M, dyn.nle, dyn.buf, lay.ints, self._consts, out)
+        call, info = self._unused
+        _solve_output(dyn.M, dyn.nle, dyn.buf, lay.ints, self._consts, lay.flat, lay.sense, call, _f64(result.x),
+                      info, out, _MODE_OUTPUT)
         tau = out[0:6]
         self._tau_prev = tau
-        status = "optimal (joint limits relaxed)" if limits_relaxed else result.status
+        status = _RELAXED if limits_relaxed else result.status
         # WBCOutput(...) without the frozen constructor's per-field object.__setattr__ (the same
         # object; tests/test_fast_paths_wbc.py compares them).
         output = _new(WBCOutput)
