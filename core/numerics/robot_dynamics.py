@@ -542,13 +542,14 @@ class RobotDynamics:
             self.M, self.nle = M.copy(), nle.copy()
         if not self._crba_symmetric:  # C++ crba fills the upper triangle only (module docstring)
             self.M[self._lower] = self.M.T[self._lower]
-        # No computeJointJacobians: jacobianCenterOfMass(q) below runs the same forward kinematics
-        # and writes every joint's column of data.J as it does (oMi.act(S)), which the frame
-        # Jacobians read (the same bits; tests/test_fast_paths.py).
         # Forward kinematics to the acceleration level with a = 0 gives every drift term. The
         # CoM is its returned copy: jacobianCenterOfMass below recomputes data.com[0] its own way.
         com = com_(m, d, q, v, self._a0)
-        J_com = jac_com(m, d, q, False)
+        # Without q: on the joint placements that forward kinematics left (jacobianCenterOfMass(q)
+        # is forwardKinematics(q), the same placements, then this), one pass fewer. No
+        # computeJointJacobians: it writes every joint's column of data.J as that does
+        # (oMi.act(S)), which the frame Jacobians read (the same bits; tests/test_fast_paths_wbc.py).
+        J_com = jac_com(m, d, False)
         if not self._views_ok:  # pragma: no cover
             self.J_com = J_com.copy()
         if not self._frames_placed_by_jacobian:  # pragma: no cover - pinocchio 3 places them
