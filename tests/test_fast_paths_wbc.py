@@ -422,3 +422,25 @@ def test_a_copied_layout_asks_for_its_own_daqp_structures(cases):
         assert twin.kernel is None and twin.qp._direct is None
         call, x, info = twin.qp.kernel_buffers()
         assert not np.shares_memory(x, lay.kernel[1]) and not np.any(np.isin(call, lay.kernel[0]))
+
+
+def test_a_patched_solve_sees_every_wbc_qp(cases, monkeypatch):
+    """A DenseQP.solve patched in (flatslip bench records the problems that way), even after the
+    compiled path is set up, is called for every WBC solve, with the same outputs."""
+    wbc, ref = TaskSpaceQP(ROBOT), TaskSpaceQP(ROBOT)
+    for state, command in cases[:4]:
+        wbc.compute(state, command), ref.compute(state, command)
+    seen = []
+    original = DenseQP.solve
+
+    def solve(self, raise_on_failure=False):
+        seen.append(self)
+        return original(self, raise_on_failure)
+
+    monkeypatch.setattr(DenseQP, "solve", solve)
+    for state, command in cases[4:12]:
+        out = wbc.compute(state, command)
+        monkeypatch.setattr(DenseQP, "solve", original)
+        _assert_same_output(out, ref.compute(state, command))
+        monkeypatch.setattr(DenseQP, "solve", solve)
+    assert len(seen) == 8 and all(qp in [lay.qp for lay in wbc._layouts.values()] for qp in seen)

@@ -366,13 +366,14 @@ class DenseQP:
         ``x`` (n,) the solution buffer daqp fills, ``info`` the result structure as int32
         entries), or None when this QP is not solved through daqp's C entry point (another solver
         or daqp version: :data:`DAQP_IN_KERNELS`; settings that are not plain daqp parameters; a
-        subclass that overrides :meth:`solve`).
+        ``solve`` other than :data:`DENSE_QP_SOLVE`, e.g. a subclass's or a recording's, which
+        must then be called: a compiled caller checks that at every solve).
 
         The kernel must have written ``b`` into the lower bounds and the variables' equality
         flags (:attr:`rows_prepared`'s work). Read the outcome with :meth:`kernel_result`.
         The addresses are this object's: a copy (pickle, deepcopy) must ask again."""
-        if not DAQP_IN_KERNELS or self.solver != "daqp" or type(self).solve is not DenseQP.solve:
-            return None  # (a subclass with its own solve(), e.g. a test's failing solver, is solved by it)
+        if not DAQP_IN_KERNELS or self.solver != "daqp" or type(self).solve is not DENSE_QP_SOLVE:
+            return None
         if self._direct is None or self._direct is True:
             found = _daqp_direct()
             self._direct = self._direct_call(found) if found is not None else False
@@ -500,6 +501,11 @@ class DenseQP:
         h_rows = np.concatenate([self.h[upper], -self.h_lower[lower], self.ub[has_ub], -self.lb[has_lb]])
         return G_rows, h_rows
 
+
+#: :meth:`DenseQP.solve` as defined here: compiled code solves a QP itself only while its class's
+#: ``solve`` is this one (a subclass's, or one patched in to record the problems
+#: (``flatslip bench``) or to make solves fail (tests), must see every solve).
+DENSE_QP_SOLVE = DenseQP.solve
 
 #: Whether compiled code can solve a :class:`DenseQP` itself (:meth:`DenseQP.kernel_buffers`,
 #: :func:`daqp_quadprog`): the installed daqp is one whose C structures this module declares.

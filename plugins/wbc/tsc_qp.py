@@ -58,7 +58,7 @@ from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_sh
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.jit import compiled, timed_import
-from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DenseQP, available_solvers, daqp_quadprog
+from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
@@ -681,7 +681,7 @@ class TaskSpaceQP(WholeBodyController):
         kernel = lay.kernel
         if kernel is None:
             kernel = lay.kernel = lay.qp.kernel_buffers() or False
-        if kernel:
+        if kernel and type(lay.qp).solve is DENSE_QP_SOLVE:  # (else a patched solve() must see the QP)
             # The assembly, then daqp, the retry and the output in one compiled call (_solve_output).
             try:
                 code = _assemble(dyn.M, dyn.nle, dyn.J_com, dyn.buf, command.base_quat, command.com_pos,
