@@ -383,9 +383,9 @@ def test_the_one_call_tick_is_the_python_path(cases):
     without joint limits, the output) gives the DenseQP.solve path's output and result, bit for
     bit: on the cases, on states whose joint-limit bounds are infeasible (the retry), and with a
     one-iteration limit on daqp (failures: the previous torques are held)."""
-    from flatslip.core.numerics.qp import DAQP_IN_KERNELS
+    from flatslip.core.numerics.qp import _daqp_direct
 
-    assert DAQP_IN_KERNELS  # the pinned daqp (the fast path is tested, not skipped)
+    assert _daqp_direct() is not None  # the pinned daqp (the fast path is tested, not skipped)
     past = []
     for state, command in cases[:8]:
         q, qd = state.q.copy(), state.qd.copy()

@@ -179,25 +179,25 @@ def _daqp_direct():
 
 #: The symbol under which compiled code calls daqp's ``daqp_quadprog`` (:func:`daqp_quadprog`).
 _DAQP_SYMBOL = "flatslip_daqp_quadprog"
-#: A C function of that signature that does nothing: the symbol's target when daqp cannot be
-#: called directly (kernel_buffers() then gives None, so compiled code never calls it; a kernel
-#: that names the symbol still compiles and loads from the cache).
+#: A C function of that signature that does nothing: the symbol's target without daqp's library
+#: (kernel_buffers() then gives None, so compiled code never calls it; a kernel that names the
+#: symbol still compiles and loads from the cache).
 _DAQP_STUB = ctypes.CFUNCTYPE(None, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64)(lambda *_: None)
 
 
-def _register_daqp_symbol() -> bool:
-    """Make daqp's C entry point callable from compiled code (LLVM's symbol table, where numba
-    resolves an external function when it compiles a kernel or loads one from its cache), when
-    :func:`_daqp_direct` calls it directly, else the stub; whether it is daqp's."""
+def _register_daqp_symbol() -> None:
+    """Make daqp's C entry point callable from compiled code: LLVM's symbol table, where numba
+    resolves an external function when it compiles a kernel or loads one from its cache, so this
+    runs at import. Whether compiled code may call it (the installed daqp's structures are the
+    ones declared here) is :func:`_daqp_direct`'s to say, at the first solve
+    (:meth:`DenseQP.kernel_buffers`); without daqp's library the symbol is the stub."""
     try:
-        found = _daqp_direct()
-    except ImportError:  # pragma: no cover - daqp is a declared dependency
-        found = None
+        target = ctypes.PyDLL(_daqp().__file__).daqp_quadprog
+    except (ImportError, OSError, AttributeError):  # pragma: no cover - daqp is a declared dependency
+        target = _DAQP_STUB
     import llvmlite.binding
 
-    target = found[0] if found is not None else _DAQP_STUB
     llvmlite.binding.add_symbol(_DAQP_SYMBOL, ctypes.cast(target, ctypes.c_void_p).value)
-    return found is not None
 
 
 def available_solvers() -> list[str]:
@@ -365,14 +365,14 @@ class DenseQP:
         the addresses of daqp's result, problem and settings structures for this QP's buffers,
         ``x`` (n,) the solution buffer daqp fills, ``info`` the result structure as int32
         entries), or None when this QP is not solved through daqp's C entry point (another solver
-        or daqp version: :data:`DAQP_IN_KERNELS`; settings that are not plain daqp parameters; a
+        or daqp release than :data:`DAQP_DIRECT_VERSIONS`; settings that are not plain daqp parameters; a
         ``solve`` other than :data:`DENSE_QP_SOLVE`, e.g. a subclass's or a recording's, which
         must then be called: a compiled caller checks that at every solve).
 
         The kernel must have written ``b`` into the lower bounds and the variables' equality
         flags (:attr:`rows_prepared`'s work). Read the outcome with :meth:`kernel_result`.
         The addresses are this object's: a copy (pickle, deepcopy) must ask again."""
-        if not DAQP_IN_KERNELS or self.solver != "daqp" or type(self).solve is not DENSE_QP_SOLVE:
+        if self.solver != "daqp" or type(self).solve is not DENSE_QP_SOLVE:
             return None
         if self._direct is None or self._direct is True:
             found = _daqp_direct()
@@ -507,9 +507,7 @@ class DenseQP:
 #: (``flatslip bench``) or to make solves fail (tests), must see every solve).
 DENSE_QP_SOLVE = DenseQP.solve
 
-#: Whether compiled code can solve a :class:`DenseQP` itself (:meth:`DenseQP.kernel_buffers`,
-#: :func:`daqp_quadprog`): the installed daqp is one whose C structures this module declares.
-DAQP_IN_KERNELS = _register_daqp_symbol()
+_register_daqp_symbol()
 
 
 
@@ -533,7 +531,7 @@ with timed_import(__name__):
         """daqp's ``daqp_quadprog`` on the structures at ``call`` = (result, problem, settings)
         addresses (:meth:`DenseQP.kernel_buffers`), from compiled code: the call
         :meth:`DenseQP.solve` makes through ctypes. Returns daqp's exit flag (read from ``info``,
-        the result structure's int32 entries). Only where :data:`DAQP_IN_KERNELS`."""
+        the result structure's int32 entries). Only with the addresses kernel_buffers gives."""
         _daqp_c(call[0], call[1], call[2])
         return info[_EXITFLAG]
 
