@@ -201,8 +201,9 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 
 # -- compiled assembly ------------------------------------------------------------------------
 # One compiled call assembles the whole QP (tasks, cost, dynamics, contact, torque and joint-limit
-# rows) into the DenseQP's own buffers, and one turns the solution into the output: the Python
-# left per tick is the pinocchio calls and daqp (the orientation log is compiled too). Products
+# rows) into the DenseQP's own buffers, and one solves it with daqp's C entry point (the retry
+# without the joint limits included) and turns the solution into the output: the Python left
+# per tick is the pinocchio calls (the orientation log is compiled too). Products
 # (TᵀT, Tᵀe, M a, J_cᵀ F, R v) are sums in index order (no fastmath, so no FMA); numpy's BLAS
 # sums in its own order, so the QP and the torques may differ from the numpy formulation in
 # the last bit (tests/test_fast_paths_wbc.py compares them). That buys most of the speed-up: each
@@ -479,7 +480,6 @@ with timed_import(__name__):
             f = ints[2 + k]
             for a in range(3):
                 out[18 + 3 * f + a] = x[nv + 3 * k + a]
-
 
     @compiled(f"int64({_A2}, {_A1}, float64[::1], {_I1}, {_A1}, float64[::1], int32[:], {_I1}, {_A1}, int32[:], "
               f"{_A1}, int64)")
