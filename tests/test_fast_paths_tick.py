@@ -88,23 +88,132 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
         assert _same(_quat_from_euler_floats(*x_ref[0:3].tolist()), quat)
 
 
-def test_the_command_falls_back_from_the_kernel_on_arrays_it_does_not_take(reference_stack):
+def _random_tick(stack, rng, it: int):
+    """Put ``stack`` in a random tick's situation (its solution, phase, plan, foothold, flags and
+    options) and return (state, command, the stack's stance flags, stance_over, (k, w))."""
+    import bisect
+    from types import SimpleNamespace
+
+    from flatslip.core.types import Foothold, MPCSolution
+
+    n = int(rng.integers(1, 12))
+    t0 = float(rng.uniform(0.0, 2.0))
+    stack.solution = MPCSolution(forces=100.0 * rng.standard_normal((n, 2, 3)), states=rng.standard_normal((n + 1, 12)))
+    stack.solution_grid = t0 + np.concatenate([[0.0], np.cumsum(rng.uniform(0.005, 0.025, n))])
+    t = float(rng.choice([rng.uniform(t0 - 0.01, stack.solution_grid[-1] + 0.01), stack.solution_grid[it % (n + 1)]]))
+    stack.stance_pos = 0.3 * rng.standard_normal((2, 3))
+    stack.organizer.phase = int(rng.integers(0, 3))
+    stack.plan = None if it % 7 == 0 else SimpleNamespace(duration=float(rng.uniform(0.05, 0.3)))
+    stack.t_touchdown = t - float(rng.uniform(0.0, 0.4))
+    stack.foothold = None if it % 5 == 0 else Foothold(0.3 * rng.standard_normal(3), float(rng.uniform(-0.3, 0.3)),
+                                                      float(rng.uniform(0.0, 0.3)))
+    stack.next_foot = int(rng.integers(0, 2))
+    stack._same_foot = bool(rng.integers(0, 2))
+    stack.blind_level = float(rng.choice([0.0, 0.03, -0.02]))
+    cfg = stack.config
+    cfg.late_touchdown_margin = None if it % 3 == 0 else float(rng.uniform(0.0, 0.05))
+    cfg.swing_pass_margin = None if it % 4 == 0 else float(rng.uniform(0.0, 0.08))
+    cfg.swing_pass_ahead = float(rng.uniform(-0.05, 0.05))
+    com = rng.standard_normal(3) * [0.3, 0.3, 0.1] + [0.0, 0.0, float(rng.choice([0.3, 0.38, 0.45]))]
+    vel = rng.standard_normal(3)
+    if it % 6 == 0:
+        vel[2] = rng.choice([0.0, -0.0])
+    state = CentroidalState(t=t, com_pos=com, com_vel=vel, euler=np.zeros(3), omega=np.zeros(3),
+                            foot_pos=0.3 * rng.standard_normal((2, 3)), contact=np.zeros(2, bool))
+    command = GaitCommand(0.6, 0.41, heading=float(rng.choice([0.0, -0.0, rng.uniform(-3.0, 3.0)])))
+    vz = float(vel[2])
+    plan = stack.plan
+    stance_over = plan is not None and t - stack.t_touchdown >= plan.duration
+    flags = [False, False]
+    if stack.organizer.phase != 0:
+        flags[stack.organizer.phase - 1] = not ((plan is None or stance_over) and vz > 0.0)
+    grid = stack.solution_grid.tolist()
+    k = min(max(bisect.bisect_right(grid, t) - 1, 0), len(grid) - 2)
+    w = min(max(float((t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
+    return state, command, flags, stance_over, (k, w)
+
+
+class _Shaper:
+    """A SwingShaper that releases the given feet and shapes the swing feet with fixed arguments."""
+
+    def __init__(self, release, swing):
+        self.release, self.swing = release, swing
+
+    def swing_inputs(self, state, stance):
+        final = [stance[i] and not self.release[i] for i in (0, 1)]
+        return final, (not final[0], not final[1], *self.swing)
+
+
+def test_the_compiled_command_is_the_python_floats_it_replaced(reference_stack):
+    """LocomotionStack._command's compiled call gives the bits of the Python code it replaced
+    (e008a3d): the MPC state and forces interpolated at now (bisect and clip on floats), ΣF/m - g
+    of the unreleased forces, the foot targets of _foot_targets (the Python floats, blind ground
+    at the blind level), a released foot's zeroed force and lifted target, then the swing
+    references of kernels.swing_references on those targets (itself checked against the Python
+    floats below)."""
+    from flatslip.core.control.kernels import swing_references
+
+    stack = reference_stack
+    rng = np.random.default_rng(23)
+    for it in range(2000):
+        state, command, flags, stance_over, (k, w) = _random_tick(stack, rng, it)
+        release = [bool(rng.integers(0, 2)) and it % 2 == 0 for _ in (0, 1)]
+        final = [flags[i] and not release[i] for i in (0, 1)]
+        h = [float(rng.uniform()) if rng.uniform() < 0.5 else math.nan for _ in (0, 1)]
+        rate = [not final[i] and bool(rng.integers(0, 2)) for i in (0, 1)]
+        start, hips, prev = 0.3 * rng.standard_normal((2, 3)), 0.3 * rng.standard_normal((2, 3)), \
+            0.3 * rng.standard_normal((2, 2, 3))
+        reach = float(rng.uniform(0.2, 0.6)) if it % 3 else -1.0
+        args = (h[0], h[1], rate[0], rate[1], start, hips[0], hips[1], reach, 0.02, 0.002, 4.0, 30.0)
+        shaper = _Shaper(release, (*args, prev.copy())) if it % 4 else None
+        if shaper is None:
+            final = flags
+        out = stack._command(state, command, shaper)
+        states, forces = stack.solution.states, stack.solution.forces
+        x = (1 - w) * states[k] + w * states[k + 1]
+        f = forces[k].copy()
+        f[~np.array(flags)] = 0.0
+        assert _same(out.com_pos, x[3:6]) and _same(out.com_vel, x[9:12]) and _same(out.base_ang_vel, x[6:9])
+        assert _same(out.com_acc, f.sum(axis=0) / stack.srb.mass - np.array([0.0, 0.0, stack.srb.gravity]))
+        f[~np.array(final)] = 0.0
+        assert _same(out.forces, f) and out.stance.tolist() == final
+        targets = np.array(stack._foot_targets(state, command, flags, final, float(state.com_vel[2]), stance_over))
+        if shaper is None:
+            assert _same(out.foot_pos, targets), it
+            assert not out.foot_vel.any() and not out.foot_acc.any()
+        else:
+            rows, prev_ref = np.empty((3, 2, 3)), prev.copy()
+            swing_references(not final[0], not final[1], *args[:5], targets, np.zeros((2, 3)), np.zeros((2, 3)),
+                             *args[5:], prev_ref, rows)
+            for got, want in zip((out.foot_pos, out.foot_vel, out.foot_acc), rows):
+                assert _same(got, want), it
+            assert _same(shaper.swing[-1], prev_ref)
+
+
+def test_the_command_takes_arrays_the_kernel_does_not_as_their_copies(reference_stack):
+    """Fortran-ordered MPC arrays and a strided SRB inertia give the command of their C-contiguous
+    copies; a CentroidalState of the wrong shape is an InvalidInputError naming the shapes."""
+    from flatslip.core.errors import InvalidInputError
     from flatslip.core.numerics.srb import SRBParams
     from flatslip.core.types import MPCSolution
 
     stack = reference_stack
     rng = np.random.default_rng(15)
-    stack.stance_pos = rng.standard_normal((2, 3))
-    states, forces = rng.standard_normal((5, 12)), 50.0 * rng.standard_normal((4, 2, 3))
-    stack.solution = MPCSolution(forces=forces, states=states)
-    fast = stack._command_numbers(2, 0.3, [True, False])
-    stack.solution = MPCSolution(forces=np.asfortranarray(forces), states=np.asfortranarray(states))
+    state, command, *_ = _random_tick(stack, rng, 1)
+    fast = stack._command(state, command)
+    sol = stack.solution
+    stack.solution = MPCSolution(forces=np.asfortranarray(sol.forces), states=np.asfortranarray(sol.states))
     strided = np.zeros((6, 6))
     strided[::2, ::2] = stack.srb.inertia
     stack.srb = SRBParams(mass=stack.srb.mass, inertia=strided[::2, ::2])
-    slow = stack._command_numbers(2, 0.3, [True, False])
-    for a, b in zip(fast, slow):
-        assert _same(a, b)
+    slow = stack._command(state, command)
+    for name in ("stance", "com_pos", "com_vel", "com_acc", "base_quat", "base_ang_vel", "base_ang_acc", "foot_pos",
+                 "foot_vel", "foot_acc", "forces"):
+        assert _same(getattr(fast, name), getattr(slow, name)), name
+    bad = CentroidalState(t=state.t, com_pos=np.zeros(2), com_vel=state.com_vel, euler=np.zeros(3), omega=np.zeros(3),
+                          foot_pos=state.foot_pos, contact=np.zeros(2, bool))
+    with pytest.raises(InvalidInputError, match=r"com_pos \(2,\).*must be \(3,\)"):
+        stack._command(bad, command)
 
 
 def test_quaternion_of_the_predicted_euler_angles_is_quat_from_euler_zyx():
@@ -206,15 +315,13 @@ def test_a_singular_inertia_gets_numpys_own_answer(reference_stack):
 
     from flatslip.core.control.locomotion import _solve
     from flatslip.core.numerics.srb import SRBParams
-    from flatslip.core.types import MPCSolution
 
     stack = reference_stack
-    rng = np.random.default_rng(16)
-    stack.solution = MPCSolution(forces=rng.standard_normal((3, 2, 3)), states=rng.standard_normal((4, 12)))
+    state, command, *_ = _random_tick(stack, np.random.default_rng(16), 1)
     stack.srb = SRBParams(mass=20.0, inertia=np.zeros((3, 3)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        *_, ang = stack._command_numbers(1, 0.5, [True, True])
+        ang = stack._command(state, command).base_ang_acc
         expected = _solve(stack._I_world, stack._rhs)
     assert _same(ang, expected) and not np.isfinite(ang).any()
 

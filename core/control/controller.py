@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flatslip.core.control.kernels import swing_references
 from flatslip.core.control.locomotion import (
     FLIGHT,
     LocomotionStack,
@@ -297,6 +296,7 @@ class RunningController:
         self.wbc_failures = 0
         self._faults: list[RunEvent] = []
         self._tau_last = np.zeros(6)
+        self._estimate: EstimatedState | None = None  # this tick's (for _released)
 
     # -- Controller protocol (flatslip.core.runtime.runner) ---------------------------------------------
     @property
@@ -389,10 +389,11 @@ class RunningController:
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
         governed = self._governed(self._cmd)
-        command = self.stack.tick(centroidal, self._adapted(governed))
+        # The stack's command with this controller's early release and swing shaping (swing_inputs),
+        # in one compiled call.
+        self._estimate = estimate
+        command = self.stack.tick(centroidal, self._adapted(governed), self)
         self._adapt_speed(centroidal, governed)
-        command = self._release_extended(estimate, centroidal, command)
-        command = self._shape_swing(centroidal, command)
         self.last_command = command
         t0 = time.perf_counter()
         try:
@@ -433,41 +434,28 @@ class RunningController:
         return sorted(out, key=lambda f: f.t)
 
     # -- early lift-off ------------------------------------------------------------------------
-    def _release_extended(self, estimate: EstimatedState, state: CentroidalState, command: WBCCommand) -> WBCCommand:
-        """Release a stance foot whose knee is about to hit its lower stop (:class:`ExtensionRelease`)."""
-        if self._knee is None or state.com_vel[2] <= 0.0:
-            return command
-        stance = np.asarray(command.stance, bool)
-        in_stance = stance.tolist()
-        if not (in_stance[0] or in_stance[1]):
-            return command
+    def _released(self, state: CentroidalState, stance: list[bool]) -> list[bool]:
+        """The stance flags after releasing a stance foot whose knee is about to hit its lower
+        stop (:class:`ExtensionRelease`); each release is recorded in :attr:`released`. The
+        released foot's force and target are the stack's command's (its zeroed force, its target
+        lifted toward the foothold: :func:`~flatslip.core.control.kernels.command_references`)."""
+        if self._knee is None or state.com_vel[2] <= 0.0 or not (stance[0] or stance[1]):
+            return stance
         cfg = self.extension_release
-        q, qd = estimate.state.q, estimate.state.qd
+        q, qd = self._estimate.state.q, self._estimate.state.qd
         lower = self._joint_lower
-        out = None
+        out = stance
         for foot in (0, 1):
-            if not in_stance[foot]:
+            if not stance[foot]:
                 continue
             j = self._knee[foot]
             closing = min(float(qd[j]), 0.0)
             if q[j] - lower[j] < closing * closing / (2.0 * cfg.deceleration) + cfg.margin:
-                if out is None:
-                    out = stance.copy()
+                if out is stance:
+                    out = list(stance)
                 out[foot] = False
                 self.released.append((float(state.t), foot))
-        if out is None:
-            return command
-        forces = np.array(command.forces, float)
-        feet = np.array(command.foot_pos, float)
-        stack = self.stack
-        for foot in (0, 1):
-            if stance[foot] and not out[foot]:
-                forces[foot] = 0.0
-                # Up off the ground; toward the foothold when this foot steps next.
-                if foot == stack.next_foot and stack.foothold is not None:
-                    feet[foot] = np.asarray(stack.foothold.position, float)
-                feet[foot, 2] = stack.config.swing_clearance + stack.ground_under(feet[foot])
-        return replaced(command, stance=out, forces=forces, foot_pos=feet)
+        return out
 
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
@@ -564,8 +552,11 @@ class RunningController:
         return float(min(max(residual + step, -cfg.max_residual), cfg.max_residual))
 
     # -- swing shaping ----------------------------------------------------------------------------
-    def _shape_swing(self, state: CentroidalState, command: WBCCommand) -> WBCCommand:
-        """Smooth swing references with consistent velocities.
+    def swing_inputs(self, state: CentroidalState, stance: list[bool]) -> tuple[list[bool], tuple]:
+        """:class:`~flatslip.core.control.locomotion.SwingShaper`: the stance flags after the early
+        release (:meth:`_released`) and the swing arguments of
+        :func:`~flatslip.core.control.kernels.command_references`: smooth swing references with
+        consistent velocities.
 
         The stack gives each swing foot a *target* (the foothold, at a clearance height or, in
         the falling part of the flight, at the height where a leg of rest length at the
@@ -574,12 +565,13 @@ class RunningController:
         reference lags by K_D·v/K_P (5 cm at 1 m/s here). The horizontal part is blended in
         from the lift-off point over ``blend_time``, and the velocity reference is the
         reference's own rate of change, clipped so that a re-planned target does not become an
-        impulse.
+        impulse. The acceleration feedforward matters: the falling-flight target follows the CoM
+        down at -g, and without it a PD lags by g / K_P (1.1 cm at K_P = 900): the foot lands
+        late and low.
         """
-        # The flags and the blend fractions on Python floats and bools, the arithmetic on the
-        # references in one compiled call (flatslip.core.control.kernels.swing_references: the
-        # same operations in the same order as the Python floats it replaced).
-        in_stance = np.asarray(command.stance, bool).tolist()
+        in_stance = self._released(state, stance)
+        # The flags and the blend fractions on Python floats and bools; the references' arithmetic
+        # is the kernel's.
         was_stance, self._was_stance = self._was_stance, in_stance
         t = state.t
         h = [math.nan, math.nan]  # the blend's minimum-jerk fraction per swing foot (NaN: none)
@@ -606,17 +598,12 @@ class RunningController:
             # centroidal() forward kinematics put them (this tick's estimate).
             hip0, hip1 = self._hips[0].translation, self._hips[1].translation
             reach = self._reach[1]
-        rows = np.empty((3, 2, 3))  # one array, three (2, 3) views
-        swing = self.swing
-        # The acceleration feedforward matters: the falling-flight target follows the CoM down at
-        # -g, and without it a PD lags by g / K_P (1.1 cm at K_P = 900): the foot lands late and low.
-        swing_references(not in_stance[0], not in_stance[1], h[0], h[1],
-                         rates and not (in_stance[0] or was_stance[0]), rates and not (in_stance[1] or was_stance[1]),
-                         self._swing_start, _rows23(command.foot_pos), _rows23(command.foot_vel),
-                         _rows23(command.foot_acc), hip0, hip1, reach, self.dynamics.foot_radius, dt, swing.max_speed,
-                         swing.max_acceleration, self._prev, rows)
         self._have_prev, self._t_prev = True, t
-        return replaced(command, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2])
+        swing = self.swing
+        return in_stance, (not in_stance[0], not in_stance[1], h[0], h[1],
+                           rates and not (in_stance[0] or was_stance[0]), rates and not (in_stance[1] or was_stance[1]),
+                           self._swing_start, hip0, hip1, reach, self.dynamics.foot_radius, dt, swing.max_speed,
+                           swing.max_acceleration, self._prev)
 
 
 #: ``CentroidalState(...)`` with every field named (flatslip.core.types.maker).
@@ -624,14 +611,6 @@ _centroidal_state = maker(CentroidalState)
 
 #: The swing feet (a tuple of indices) for the stance flags (left, right).
 _SWINGING = {(False, False): (0, 1), (True, False): (1,), (False, True): (0,), (True, True): ()}
-
-
-def _rows23(value) -> np.ndarray:
-    """``value`` as a C-contiguous float64 (2, 3) array (itself when it is one), for swing_references."""
-    out = np.ascontiguousarray(value, dtype=float)
-    if out.shape != (2, 3):
-        raise InvalidInputError(f"a WBCCommand's per-foot rows must have shape (2, 3), got {out.shape}")
-    return out
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:

@@ -34,6 +34,8 @@ from numba.extending import intrinsic
 
 from flatslip.core.numerics.jit import compiled, lapack_gesv, lapack_int, timed_import
 
+helper = numba.njit(cache=True, nogil=True)
+
 #: numba's name of LAPACK's pivot integer type (for the kernel's signature).
 _PIVOTS = str(numba.from_dtype(np.dtype(lapack_int)))
 
@@ -51,9 +53,7 @@ def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
 
 with timed_import(__name__):
 
-    @compiled("intc(float64[:, ::1], float64[:, :, ::1], int64, float64, boolean, boolean, float64[:, ::1], "
-              "float64[:, ::1], float64, float64, float64[::1], float64[:, ::1], float64[::1], float64[::1], "
-              f"float64[:, ::1], float64[::1], float64[::1], float64[:, ::1], {_PIVOTS}[::1])")
+    @helper
     def command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc, quat,
                         I_world, rhs, ang_acc, lu, ipiv):  # pragma: no cover - compiled
         """The numbers of one stack command (:meth:`LocomotionStack._command`), into the outputs.
@@ -138,9 +138,7 @@ with timed_import(__name__):
         return lapack_gesv(ord("d"), 3, 1, lu.ctypes, 3, ipiv.ctypes, ang_acc.ctypes, 3)
 
 
-    @compiled("void(boolean, boolean, float64, float64, boolean, boolean, float64[:, ::1], float64[:, ::1], "
-              "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64, "
-              "float64, float64[:, :, ::1], float64[:, :, ::1])")
+    @helper
     def swing_references(swing0, swing1, h0, h1, rate0, rate1, start, pos, vel, acc, hip0, hip1, reach, radius, dt,
                          max_speed, max_acc, prev, out):  # pragma: no cover - compiled
         """The swing-foot references of one tick (``RunningController._shape_swing``), into ``out``.
@@ -207,4 +205,159 @@ with timed_import(__name__):
                 prev[1, i, a] = out[1, i, a]
 
 
-__all__ = ["command_numbers", "swing_references"]
+    @compiled("intc(float64[:, ::1], float64[:, :, ::1], float64[::1], float64, boolean, boolean, boolean, boolean, "
+              "boolean, float64[:, ::1], float64[:, ::1], float64, float64, float64[::1], float64[::1], float64[:, ::1], "
+              "boolean, float64[::1], float64, int64, boolean, boolean, boolean, float64, float64, float64, boolean, "
+              "float64, boolean, float64, float64, float64, "
+              "boolean, boolean, float64, float64, boolean, boolean, float64[:, ::1], float64[::1], float64[::1], "
+              "float64, float64, float64, float64, float64, float64[:, :, ::1], "
+              "float64[::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[:, :, ::1], "
+              f"float64[:, ::1], float64[::1], float64[:, ::1], {_PIVOTS}[::1])")
+    def command_references(states, forces, grid, t, stance0, stance1, final0, final1, given, stance_pos, inertia, mass,
+                           gravity, com, com_vel, feet_now, has_fh, fh_pos, td_height, next_foot, same_foot, flight,
+                           stance_over, heading, clearance, ground, late_on, late, pass_on, pass_margin, pass_ahead,
+                           wait_margin, swing0, swing1, h0, h1, rate0, rate1, start, hip0, hip1, reach, radius, dt,
+                           max_speed, max_acc, prev, x, f, acc, quat, ang_acc, rows, I_world, rhs, lu,
+                           ipiv):  # pragma: no cover - compiled
+        """The whole per-tick command of the planning stack, with the controller's early release and swing
+        shaping, in one call: :meth:`LocomotionStack._command
+        <flatslip.core.control.locomotion.LocomotionStack>`'s numbers and foot targets on blind ground
+        (``ground`` the level assumed, m), then, for a foot the controller released (``stance_i`` and not
+        ``final_i``), its force zeroed and its target lifted (``RunningController`` "early lift-off"), then
+        :func:`swing_references` on those targets. The same IEEE operations in the same order as the Python
+        floats of those methods (min and max as Python's), so the same bits (tests/test_fast_paths_tick.py).
+
+        Args:
+            states, forces, grid: The MPC solution (n + 1, 12), (n, 2, 3) and its node times (n + 1,), s.
+            t: Now, s. stance0, stance1: The stack's stance flags; final0, final1: after the release.
+            given: The foot targets are already in ``rows[0]`` (known terrain: the stack computes
+                them in Python, with the release's; only the rest is done here).
+            stance_pos, inertia, mass, gravity: As :func:`command_numbers`.
+            com, com_vel, feet_now: The estimated CoM (3,), m, its velocity (3,), m/s, and the feet's
+                contact points (2, 3), m, world.
+            has_fh, fh_pos, td_height: Whether there is a foothold, its position (3,), m, and the
+                touchdown height l0 cos(α) of its angle, m.
+            next_foot, same_foot: The foot that steps next; whether the other one steps twice.
+            flight, stance_over: The organizer is in flight; the stance has outlasted its plan.
+            heading: The reference heading, rad (the axes e, n of the running frame).
+            clearance: ``swing_clearance``, m. late_on, late: ``late_touchdown_margin`` (not None), m.
+            pass_on, pass_margin, pass_ahead: ``swing_pass_margin`` (not None) and ``swing_pass_ahead``, m.
+            wait_margin: ``waiting_foot_margin``, m.
+            swing0 ... prev: :func:`swing_references`'s arguments (its ``pos``, ``vel``, ``acc`` are the
+                targets computed here with zero velocity and acceleration); both swing flags False
+                leave the targets as they are (``prev`` is then scratch).
+            x, f, acc, quat, ang_acc: Out: :func:`command_numbers`'s (``f`` with released feet zeroed
+                after ``acc`` and ``ang_acc`` are computed from it, as the controller did).
+            rows: Out: the foot position, velocity and acceleration references (3, 2, 3).
+            I_world, rhs, lu, ipiv: :func:`command_numbers`'s scratch.
+
+        Returns:
+            0; -1 when an array has a shape the kernel does not take (nothing is written); or
+            dgesv's ``info`` > 0 for a singular inertia (``ang_acc`` is then not set; the rest is).
+        """
+        ng = grid.shape[0]
+        bad = ((ng < 2) | (states.shape[0] < ng) | (states.shape[1] != 12) | (forces.shape[0] < ng - 1)
+               | (forces.shape[1] != 2) | (forces.shape[2] != 3) | (stance_pos.shape[0] != 2)
+               | (stance_pos.shape[1] != 3) | (inertia.shape[0] != 3) | (inertia.shape[1] != 3) | (com.shape[0] != 3)
+               | (com_vel.shape[0] != 3) | (feet_now.shape[0] != 2) | (feet_now.shape[1] != 3) | (fh_pos.shape[0] != 3)
+               | (start.shape[0] != 2) | (start.shape[1] != 3) | (hip0.shape[0] != 3) | (hip1.shape[0] != 3)
+               | (prev.shape[0] != 2) | (prev.shape[1] != 2) | (prev.shape[2] != 3) | (x.shape[0] != 12)
+               | (f.shape[0] != 2) | (f.shape[1] != 3) | (acc.shape[0] != 3) | (quat.shape[0] != 4)
+               | (ang_acc.shape[0] != 3) | (rows.shape[0] != 3) | (rows.shape[1] != 2) | (rows.shape[2] != 3)
+               | (I_world.shape[0] != 3) | (I_world.shape[1] != 3) | (rhs.shape[0] != 3) | (lu.shape[0] != 3)
+               | (lu.shape[1] != 3) | (ipiv.shape[0] != 3) | (next_foot < 0) | (next_foot > 1))
+        if bad:
+            return -1
+        # bisect_right(grid, t) - 1 clipped to [0, n - 1], and the fraction of that step (Python's
+        # min and max: the first argument unless the second is strictly beyond it).
+        j = 0
+        while j < ng and not t < grid[j]:
+            j += 1
+        k = j - 1
+        if k < 0:
+            k = 0
+        if ng - 2 < k:
+            k = ng - 2
+        span = grid[k + 1] - grid[k]
+        if 1e-9 > span:
+            span = 1e-9
+        w = (t - grid[k]) / span
+        if 0.0 > w:
+            w = 0.0
+        if 1.0 < w:
+            w = 1.0
+        info = command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc,
+                               quat, I_world, rhs, ang_acc, lu, ipiv)
+        # The running frame's axes (_running_axes: e = (cos, sin, 0), n = (-e1, e0, 0)).
+        e0, e1, e2 = math.cos(heading), math.sin(heading), 0.0
+        n0, n1, n2 = -e1, e0, 0.0
+        vz = com_vel[2]
+        for i in range(2):
+            if given:
+                pass
+            elif stance0 if i == 0 else stance1:
+                rows[0, i, 0], rows[0, i, 1], rows[0, i, 2] = stance_pos[i, 0], stance_pos[i, 1], stance_pos[i, 2]
+            else:
+                side = 1.0 if i == 0 else -1.0
+                if i == next_foot and has_fh:
+                    t0, t1, t2 = fh_pos[0], fh_pos[1], fh_pos[2]
+                    gap = com[2] - td_height
+                    if (flight or stance_over) and not vz >= 0.0:
+                        # Down to meet the ground (in flight, or past the stance plan's end).
+                        t2 = gap
+                        if late_on and flight:
+                            # LocomotionStack._late_touchdown, the ground the blind level.
+                            h_late = (td_height + ground) - late
+                            z = com[2]
+                            if not (vz >= 0.0 or z >= h_late):
+                                disc = vz * vz - 2.0 * gravity * (h_late - z)
+                                if 0.0 > disc:
+                                    disc = 0.0
+                                tau = (-vz - math.sqrt(disc)) / gravity
+                                t0 += com_vel[0] * tau
+                                t1 += com_vel[1] * tau
+                    else:
+                        # clearance + max(ground under the target, ground under the foot): blind, both the level.
+                        up = clearance + ground
+                        t2 = up if up > gap else gap
+                    other_stance = stance1 if i == 0 else stance0
+                    if pass_on and other_stance:
+                        # Pass the stance leg on this foot's own side (LocomotionStack._command).
+                        o = 1 - i
+                        s0, s1, s2 = stance_pos[o, 0], stance_pos[o, 1], stance_pos[o, 2]
+                        y_st = (s0 * n0 + s1 * n1) + s2 * n2
+                        y_t = (t0 * n0 + t1 * n1) + t2 * n2
+                        ahead = ((feet_now[i, 0] - s0) * e0 + (feet_now[i, 1] - s1) * e1) + (feet_now[i, 2] - s2) * e2
+                        if ahead < pass_ahead and side * (y_t - y_st) < 0.0:
+                            d = (y_st + side * pass_margin) - y_t
+                            t0, t1, t2 = t0 + d * n0, t1 + d * n1, t2 + d * n2
+                else:
+                    t0, t1, t2 = stance_pos[i, 0] + 0.0, stance_pos[i, 1] + 0.0, stance_pos[i, 2] + clearance
+                    if same_foot:
+                        t0, t1 = com[0], com[1]
+                    if has_fh:
+                        # The waiting foot keeps to its own side of the next foothold.
+                        y_i = (t0 * n0 + t1 * n1) + t2 * n2
+                        y_next = (fh_pos[0] * n0 + fh_pos[1] * n1) + fh_pos[2] * n2
+                        own = side * y_i
+                        kept = side * y_next + wait_margin
+                        d = side * (kept if kept > own else own) - y_i
+                        t0, t1, t2 = t0 + d * n0, t1 + d * n1, t2 + d * n2
+                rows[0, i, 0], rows[0, i, 1], rows[0, i, 2] = t0, t1, t2
+            # A stance foot released by the controller: no force, up off the ground, toward the
+            # foothold when it steps next.
+            if (stance0 if i == 0 else stance1) and not (final0 if i == 0 else final1):
+                f[i, 0], f[i, 1], f[i, 2] = 0.0, 0.0, 0.0
+                if not given:
+                    if i == next_foot and has_fh:
+                        rows[0, i, 0], rows[0, i, 1] = fh_pos[0], fh_pos[1]
+                    rows[0, i, 2] = clearance + ground
+            for c in range(3):
+                rows[1, i, c] = 0.0
+                rows[2, i, c] = 0.0
+        swing_references(swing0, swing1, h0, h1, rate0, rate1, start, rows[0], rows[1], rows[2], hip0, hip1, reach,
+                         radius, dt, max_speed, max_acc, prev, rows)
+        return info
+
+
+__all__ = ["command_numbers", "command_references", "swing_references"]

@@ -181,18 +181,18 @@ solution (fatal on the very first solve, when there is none). A plugin that brea
 
 from __future__ import annotations
 
-import bisect
 import functools
 import math
 import struct
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
 
-from flatslip.core.control.kernels import command_numbers
-from flatslip.core.errors import FlatslipError, PluginError, SolverError, check_output
+from flatslip.core.control.kernels import command_references
+from flatslip.core.errors import FlatslipError, InvalidInputError, PluginError, SolverError, check_output
 from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.jit import lapack_int
@@ -217,6 +217,24 @@ FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT
 
 #: ``WBCCommand(...)`` with every field named (flatslip.core.types.maker; every tick).
 _wbc_command = maker(WBCCommand)
+
+#: A zero 3-vector for command_references' foothold without one and its hips without a reach
+#: limit (the kernel only reads them; writable, as its signature takes).
+_ZERO3 = np.zeros(3)
+
+
+class SwingShaper(Protocol):
+    """What :meth:`LocomotionStack.tick` asks of the full-body controller that shapes its swing
+    feet (:class:`~flatslip.core.control.controller.RunningController`; internal, not a plugin
+    interface): the shaping runs in the compiled call that makes the stack's command, so the
+    command is built once per tick with its final rows."""
+
+    def swing_inputs(self, state: CentroidalState, stance: list[bool]) -> tuple[list[bool], tuple]:
+        """For the stack's stance flags (left, right) at ``state``: the flags after the
+        controller's early release, and the swing arguments of
+        :func:`~flatslip.core.control.kernels.command_references` (``swing0`` to ``prev``).
+        Called once per tick; it records what the tick decides (a release, a lift-off)."""
+        ...
 
 
 #: Blind: a touchdown's contact height within this of z = 0 is flat ground, m (the contact
@@ -434,9 +452,13 @@ class LocomotionStack:
         #: Declared plugin failures worked around (module docstring, "Failures"), as
         #: :class:`~flatslip.core.events.RunEvent` s; :meth:`drain_faults` empties it.
         self.faults: list[RunEvent] = []
-        # _command's scratch (command_numbers): the 3x3 system, and dgesv's matrix and pivots.
+        # _command's scratch (command_references): the 3x3 system, and dgesv's matrix and pivots.
         self._I_world, self._rhs, self._lu = np.empty((3, 3)), np.empty(3), np.empty((3, 3))
         self._pivots = np.empty(3, dtype=lapack_int)
+        # command_references' swing arguments without a SwingShaper: no swing foot shaped (the
+        # last array is the kernel's scratch for the references it would keep).
+        self._no_swing = (False, False, math.nan, math.nan, False, False, np.zeros((2, 3)), _ZERO3, _ZERO3, -1.0, 0.0,
+                          0.0, 0.0, 0.0, np.zeros((2, 2, 3)))
         self._reset_fields()
 
     #: The known ground (:meth:`set_terrain`), or None: blind.
@@ -585,7 +607,6 @@ class LocomotionStack:
         self._catch_up_rate = 0.0  # the rate beyond the command's, rad/s
         self.solution: MPCSolution | None = None
         self.solution_grid = np.zeros(1)
-        self._grid_floats = [0.0]
         self.t_solution = -math.inf
         self.t_foothold = -math.inf
         self._next_plan: tuple[tuple, StancePlan] | None = None
@@ -598,7 +619,7 @@ class LocomotionStack:
         self._last_forces_acc = [0.0, 0.0, -self.srb.gravity]
         self._ref_key: bytes | object | None = None  # reference(): the key and the command of the last tick
         self._ref: GaitCommand | None = None
-        self._solution_floats: tuple | None = None  # _command(): the solution as float lists
+        self._fh_cache: tuple[Foothold, np.ndarray] | None = None  # _foothold_array(): the last one
         #: Times of the stance plans made again from the measured state after a push in stance.
         self.stance_replans: list[float] = []
         #: (t, foot) of every decision to step again with the foot that was last in stance.
@@ -1185,12 +1206,15 @@ class LocomotionStack:
         self.solution = sol
         self.solution_problem = problem
         self.solution_grid = state.t + np.concatenate([[0.0], np.cumsum(problem.dt)])
-        self._grid_floats = self.solution_grid.tolist()  # for bisect in _command, every tick
         self.t_solution = state.t
 
     # -- the control tick ---------------------------------------------------------------------
-    def tick(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
-        """One control tick: events, planners and MPC when due, then the WBC command."""
+    def tick(self, state: CentroidalState, command: GaitCommand, shaper: SwingShaper | None = None) -> WBCCommand:
+        """One control tick: events, planners and MPC when due, then the WBC command.
+
+        ``shaper``: the full-body controller's early release and swing shaping
+        (:class:`SwingShaper`), done in the same compiled call as the command; None: the
+        command with the stack's own foot targets (zero foot velocities and accelerations)."""
         t_start = time.perf_counter()
         cfg = self.config
         command = self.reference(state, command)
@@ -1220,7 +1244,7 @@ class LocomotionStack:
             self._update_foothold(state, command, predicted=self.organizer.phase != FLIGHT)
         if resolve or state.t - self.t_solution >= 1.0 / cfg.mpc_rate - 1e-9:
             self._solve_mpc(state, command)
-        out = self._command(state, command)
+        out = self._command(state, command, shaper)
         self.timings.tick.append(time.perf_counter() - t_start)
         return out
 
@@ -1231,53 +1255,107 @@ class LocomotionStack:
         return _srb_angular_acc(self.srb.inertia, self.stance_pos.tolist(), x.tolist(), x[6:9],
                                 np.asarray(forces, float).tolist())
 
-    def _solution_lists(self, sol: MPCSolution) -> tuple[list, list]:
-        """The solution's states and forces as nested float lists (made once per solution)."""
-        cached = self._solution_floats
-        if cached is None or cached[0] is not sol:
-            cached = self._solution_floats = (sol, np.asarray(sol.states, float).tolist(),
-                                              np.asarray(sol.forces, float).tolist())
-        return cached[1], cached[2]
+    def _command(self, state: CentroidalState, command: GaitCommand, shaper: SwingShaper | None = None) -> WBCCommand:
+        """The WBC command of this tick (module docstring, "What a tick returns"), with ``shaper``'s
+        release and swing shaping (:meth:`tick`).
 
-    def _command(self, state: CentroidalState, command: GaitCommand) -> WBCCommand:
-        # Every tick, on Python floats: numpy calls on 3-vectors cost several times their
-        # arithmetic, which is unchanged (the same IEEE operations in the same order as the
-        # array expressions in the comments; numpy's element-wise operations round each element
-        # alone, and its three-element dot sums in order: dot3).
+        One compiled call (:func:`flatslip.core.control.kernels.command_references`) does the
+        numbers: the MPC solution interpolated at now, the forces, the CoM and angular
+        accelerations, the foot targets (on known terrain computed here, by
+        :meth:`_foot_targets`, whose ground queries stay in Python), a released foot's zeroed
+        force and lifted target, and the swing references."""
         cfg = self.config
-        grid = self._grid_floats
-        # bisect and min/max on floats (the grid as a list): the same as
-        # np.searchsorted(side="right") and np.clip, at a tenth of their per-call cost on scalars.
         t = state.t
-        k = min(max(bisect.bisect_right(grid, t) - 1, 0), len(grid) - 2)
-        w = min(max(float((t - grid[k]) / max(grid[k + 1] - grid[k], 1e-9)), 0.0), 1.0)
-        # The stance flags as Python bools (numpy's bool scalars cost more than the logic).
-        in_stance = [False, False]
-        organizer = self.organizer
-        foot = organizer.stance_foot
         vz = float(state.com_vel[2])
         plan = self.plan
-        if foot is not None:
-            plan_over = plan is None or t - self.t_touchdown >= plan.duration
-            in_stance[foot] = not (plan_over and vz > 0.0)
-        x, f, acc, quat, ang_acc = self._command_numbers(k, w, in_stance)
+        phase = self.organizer.phase
+        stance_over = plan is not None and t - self.t_touchdown >= plan.duration
+        # The stance foot until its plan is over and the CoM rises (Python bools).
+        flags = [False, False]
+        if phase != FLIGHT:
+            flags[phase - 1] = not ((plan is None or stance_over) and vz > 0.0)
+        if shaper is None:
+            final, swing = flags, self._no_swing
+        else:
+            final, swing = shaper.swing_inputs(state, flags)
+        fh = self.foothold
+        if fh is None:
+            fh_pos, td_height = _ZERO3, 0.0
+        else:
+            fh_pos = self._foothold_array(fh)
+            td_height = self._touchdown_height()
+        x, f, acc, quat, ang_acc, rows = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3), \
+            np.empty((3, 2, 3))
+        given = self.terrain is not None
+        if given:
+            rows[0] = self._foot_targets(state, command, flags, final, vz, stance_over)
+        sol, srb = self.solution, self.srb
+        late, passing = cfg.late_touchdown_margin, cfg.swing_pass_margin
+        arrays = [sol.states, sol.forces, self.solution_grid, self.stance_pos, srb.inertia, state.com_pos,
+                  state.com_vel, state.foot_pos, fh_pos]
+        for attempt in (0, 1):
+            states, forces, grid, stance_pos, inertia, com, com_vel, feet, fh_arr = arrays
+            try:
+                info = command_references(
+                    states, forces, grid, t, flags[0], flags[1], final[0], final[1], given, stance_pos, inertia,
+                    srb.mass, srb.gravity, com, com_vel, feet, fh is not None, fh_arr, td_height, self.next_foot,
+                    self._same_foot, phase == FLIGHT, stance_over, float(command.heading), cfg.swing_clearance,
+                    self.blind_level, late is not None, 0.0 if late is None else late, passing is not None,
+                    0.0 if passing is None else passing, cfg.swing_pass_ahead, cfg.waiting_foot_margin, *swing,
+                    x, f, acc, quat, ang_acc, rows, self._I_world, self._rhs, self._lu, self._pivots)
+                break
+            except TypeError:
+                if attempt:
+                    raise
+                # Arrays the kernel does not take as they are (not C-contiguous float64, as a user's
+                # SRBParams or a plugin's lists could give): their float64 C-contiguous copies.
+                arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
+        if info < 0:
+            raise InvalidInputError(
+                f"LocomotionStack: an array of the tick has the wrong shape: CentroidalState com_pos "
+                f"{np.shape(state.com_pos)} and com_vel {np.shape(state.com_vel)} must be (3,), foot_pos "
+                f"{np.shape(state.foot_pos)} (2, 3); the MPC solution's states {np.shape(sol.states)} (n + 1, 12) "
+                f"and forces {np.shape(sol.forces)} (n, 2, 3) for its grid of {np.shape(self.solution_grid)} node "
+                f"times; SRB inertia {np.shape(srb.inertia)} (3, 3)")
+        if info > 0:
+            ang_acc = _solve(self._I_world, self._rhs)  # a singular inertia (never the SRB's): numpy's answer
         self._last_forces_acc = acc.tolist()
+        # The command's arrays are fresh every tick (views of this tick's outputs).
+        return _wbc_command(
+            stance=np.array(final), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
+            base_ang_vel=x[6:9], base_ang_acc=ang_acc, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2], forces=f)
+
+    def _foothold_array(self, fh: Foothold) -> np.ndarray:
+        """The foothold's position as a float64 (3,) array, made once per foothold."""
+        cached = self._fh_cache
+        if cached is None or cached[0] is not fh:
+            cached = self._fh_cache = (fh, np.ascontiguousarray(fh.position, dtype=float))
+        return cached[1]
+
+    def _foot_targets(self, state: CentroidalState, command: GaitCommand, in_stance: list[bool],
+                      final: list[bool], vz: float, stance_over: bool) -> list[list[float]]:
+        """The foot targets (2 x 3 floats, m, world) on known terrain, where the ground is queried
+        (:func:`~flatslip.core.control.kernels.command_references` does the same blind, with the
+        blind level): the contact point for a stance foot, the foothold for the next foot, the
+        waiting foot's; then a foot released by the controller (``in_stance`` but not ``final``)
+        lifted to the swing clearance over the ground, toward the foothold when it steps next."""
+        cfg = self.config
         stance_pos = self.stance_pos.tolist()
         com = np.asarray(state.com_pos, float).tolist()
         foot_now = np.asarray(state.foot_pos, float).tolist()
+        organizer = self.organizer
         fh = self.foothold
         fh_pos = None if fh is None else np.asarray(fh.position, float).tolist()
         rising = vz >= 0.0
         feet = [None, None]
         for i in range(2):
             if in_stance[i]:
-                feet[i] = stance_pos[i]
+                feet[i] = list(stance_pos[i])
                 continue
             side = 1.0 if i == 0 else -1.0
             if i == self.next_foot and fh is not None:
                 target = list(fh_pos)
                 gap = com[2] - self._touchdown_height()
-                stance_over = (plan is not None and t - self.t_touchdown >= plan.duration)
                 if (organizer.phase == FLIGHT or stance_over) and not rising:
                     # In flight, or past the stance plan's end with the CoM falling (the stance
                     # foot could not leave the ground): come down to meet the ground.
@@ -1327,44 +1405,12 @@ class LocomotionStack:
                     s_ = y_new - y_i  # target + (y_new - y_i) n
                     target = [target[0] + s_ * nrm[0], target[1] + s_ * nrm[1], target[2] + s_ * nrm[2]]
             feet[i] = target
-        return _wbc_command(
-            stance=np.array(in_stance), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
-            base_ang_vel=x[6:9], base_ang_acc=ang_acc, foot_pos=np.array(feet), foot_vel=np.zeros((2, 3)),
-            foot_acc=np.zeros((2, 3)), forces=f)
-
-    def _command_numbers(self, k: int, w: float, in_stance: list[bool]):
-        """The numbers of the command at fraction ``w`` of MPC step ``k`` with these stance flags:
-        (the predicted SRB state (12,), the forces (2, 3) with swing feet zeroed, the CoM
-        acceleration Σf/m - g (3,), the reference quaternion (4,), the SRB angular acceleration
-        (3,)), new arrays (the command keeps them).
-
-        Compiled in the normal case (:func:`flatslip.core.control.kernels.command_numbers`);
-        anything it does not take (arrays that are not C-contiguous float64, as a user's
-        SRBParams could give) goes the same arithmetic's way on floats and numpy."""
-        sol, srb = self.solution, self.srb
-        x, f, acc, quat, ang_acc = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3)
-        try:
-            if srb.inertia.shape != (3, 3):  # the kernel does not check shapes (the solution's are)
-                raise TypeError("not a 3x3 inertia")
-            info = command_numbers(sol.states, sol.forces, k, w, in_stance[0], in_stance[1], self.stance_pos,
-                                   srb.inertia, srb.mass, srb.gravity, x, f, acc, quat, self._I_world, self._rhs,
-                                   ang_acc, self._lu, self._pivots)
-            # A singular inertia (never the SRB's): numpy's own answer for it.
-            return x, f, acc, quat, ang_acc if info == 0 else _solve(self._I_world, self._rhs)
-        except TypeError:
-            pass
-        states, forces_k = self._solution_lists(sol)
-        u = 1 - w
-        # x_pred = (1 - w) states[k] + w states[k + 1]
-        x_pred = [u * a + w * b for a, b in zip(states[k], states[k + 1])]
-        forces = [row if in_stance[i] else [0.0, 0.0, 0.0] for i, row in enumerate(forces_k[k])]
-        # forces.sum(axis=0) / m - (0, 0, g) on floats: the same two-term sums and divisions.
-        (f0x, f0y, f0z), (f1x, f1y, f1z) = forces
-        m = srb.mass
-        acc = [(f0x + f1x) / m - 0.0, (f0y + f1y) / m - 0.0, (f0z + f1z) / m - srb.gravity]
-        x = np.array(x_pred)
-        ang_acc = _srb_angular_acc(srb.inertia, self.stance_pos.tolist(), x_pred, x[6:9], forces)
-        return x, np.array(forces), np.array(acc), _quat_from_euler_floats(*x_pred[0:3]), ang_acc
+        for foot in (0, 1):
+            if in_stance[foot] and not final[foot]:
+                if foot == self.next_foot and fh is not None:
+                    feet[foot] = list(fh_pos)
+                feet[foot][2] = cfg.swing_clearance + self.ground_under(feet[foot])
+        return feet
 
 
 def _quat_from_euler_floats(roll: float, pitch: float, yaw: float) -> np.ndarray:
