@@ -9,6 +9,7 @@ from flatslip.core.analysis import metrics
 from flatslip.core.errors import InvalidInputError
 from flatslip.core.runtime.scenarios import (
     BUILTIN_SCENARIOS,
+    CommandSchedule,
     Scenario,
     SpeedSchedule,
     list_scenarios,
@@ -196,3 +197,42 @@ def test_fall_and_reach_helpers():
     assert metrics.recovery_time(phases, 0.0, 0.415, 0.05, 0.01) == pytest.approx(phases[0].t_end)
     with pytest.raises(InvalidInputError, match="com_vel"):
         metrics.compute_metrics({"t": log["t"], "com_pos": pos, "contact": log["contact"]}, apex=0.41)
+
+
+def test_the_cached_command_is_the_command_computed_at_each_time():
+    """Scenario.command reuses its last GaitCommand only while every schedule holds its value:
+    over fine time sweeps of step and linear schedules (repeated values, ±0.0 segments, knots hit
+    exactly, a zero and a nonzero yaw rate, a heading ramp) each command has the fields, bit for
+    bit, of the command computed afresh at that time, and a change of value is a new command."""
+    import struct
+    from dataclasses import replace
+
+    def bits(c):
+        return struct.pack("5d", c.speed, c.apex_height, c.lateral_speed, c.heading, c.yaw_rate)
+
+    rng = np.random.default_rng(31)
+    quantities = {"speed": (-0.5, 0.0, -0.0, 0.3, 0.6), "lateral_speed": (0.0, -0.0, 0.2),
+                  "yaw_rate": (0.0, -0.0, 0.4), "heading": (0.0, -0.0, 0.5, 1.0)}
+    for it in range(150):
+        fields = {}
+        for q in ("speed", "lateral_speed"):
+            k = int(rng.integers(1, 5))
+            times = tuple(float(x) for x in np.sort(rng.choice(np.arange(0.0, 2.0, 0.25), k, replace=False)))
+            fields[q] = CommandSchedule(times, tuple(float(v) for v in rng.choice(quantities[q], k)),
+                                        str(rng.choice(["step", "linear"])), q)
+        turn = ("yaw_rate", "heading")[it % 2] if it % 3 else None
+        if turn is not None:
+            times = (0.0, 0.5, 1.0, 1.5)
+            values = tuple(float(v) for v in rng.choice(quantities[turn], 4))
+            fields[turn] = CommandSchedule(times, values, str(rng.choice(["step", "linear"])), turn)
+        sc = replace(Scenario("s", 2.0, CommandSchedule.constant(0.6)), **fields)
+        last = None
+        for t in [round(x, 3) for x in np.arange(-0.1, 2.1, 0.002).tolist()] + [0.25, 0.5, 1.0, 0.25]:
+            got = sc.command(t)
+            want = sc._command_at(t)  # computed afresh
+            assert bits(got) == bits(want), (it, t)
+            if last is not None and bits(last) != bits(got):
+                assert got is not last
+            last = got
+    sc = Scenario("s", 2.0, CommandSchedule((0.0, 1.0), (0.3, 0.6), "step", "speed"))
+    assert sc.command(0.1) is sc.command(0.9) and sc.command(1.0) is not sc.command(0.9)

@@ -193,6 +193,24 @@ class CommandSchedule:
         i = bisect.bisect_right(times, t) - 1
         return float(values[max(i, 0)])
 
+    def constant_span(self, t: float) -> tuple[float, float] | None:
+        """The interval [lo, hi) of times around ``t`` (s) over which :meth:`__call__` and
+        :meth:`rate` give the same floats (bit for bit) as at ``t``: a step's hold between two
+        knots, a linear segment between equal values, or the ends beyond the knots; None where
+        the command changes (a sloped segment; a segment of -0.0, which np.interp turns into 0.0
+        inside it; a time that is not a number)."""
+        times, values = self.times, self.values
+        if not t == t:
+            return None
+        i = bisect.bisect_right(times, t) - 1
+        lo = times[i] if i >= 0 else -math.inf
+        hi = times[i + 1] if i + 1 < len(times) else math.inf
+        if self.interpolation == "linear" and 0 <= i < len(times) - 1:
+            a, b = values[i], values[i + 1]
+            if a != b or (a == 0.0 and math.copysign(1.0, a) < 0.0):
+                return None
+        return float(lo), float(hi)
+
     def rate(self, t: float) -> float:
         """The time derivative of the command at ``t`` (s), per s: the slope of a linear
         segment, 0 elsewhere (a step is not differentiated: its change is a jump)."""
@@ -282,7 +300,37 @@ class Scenario:
 
     def command(self, t: float) -> GaitCommand:
         """The running command at time ``t`` (s): heading and yaw rate from ``heading`` (its
-        value and slope) or from ``yaw_rate`` (its integral and value)."""
+        value and slope) or from ``yaw_rate`` (its integral and value).
+
+        While no schedule changes (:meth:`CommandSchedule.constant_span`) it is the same frozen
+        GaitCommand object as the last call's: the controller asks every 2 ms tick, and a
+        command changes at a few knots per run (the same floats, tests/test_scenarios.py)."""
+        piece = self.__dict__.get("_command_piece")
+        if piece is not None and piece[0] <= t < piece[1]:
+            return piece[2]
+        out = self._command_at(t)
+        span = self._constant_span(t)
+        if span is not None:
+            object.__setattr__(self, "_command_piece", (span[0], span[1], out))
+        return out
+
+    def _constant_span(self, t: float) -> tuple[float, float] | None:
+        """Where every schedule holds its value around ``t`` (the intersection of their
+        :meth:`CommandSchedule.constant_span`), or None. A yaw rate turns the heading (its
+        integral) unless it is zero throughout."""
+        if self.yaw_rate is not None and not self.yaw_rate.is_zero():
+            return None
+        lo, hi = -math.inf, math.inf
+        for sched in (self.speed, self.lateral_speed, self.heading, self.yaw_rate):
+            if sched is None:
+                continue
+            span = sched.constant_span(t)
+            if span is None:
+                return None
+            lo, hi = max(lo, span[0]), min(hi, span[1])
+        return lo, hi
+
+    def _command_at(self, t: float) -> GaitCommand:
         heading, yaw_rate = 0.0, 0.0
         if self.heading is not None:
             heading, yaw_rate = self.heading(t), self.heading.rate(t)
