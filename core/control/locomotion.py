@@ -218,6 +218,11 @@ FLIGHT, LEFT_STANCE, RIGHT_STANCE = Phase.FLIGHT, Phase.LEFT_STANCE, Phase.RIGHT
 #: ``WBCCommand(...)`` with every field named (flatslip.core.types.maker; every tick).
 _wbc_command = maker(WBCCommand)
 
+#: command_references' arguments that _command converts to float64 C-contiguous arrays when the
+#: kernel does not take them as they are: the solution, its grid, the stance points, the
+#: inertia, the CoM, its velocity, the feet and the foothold.
+_CONVERTED = (0, 1, 2, 9, 10, 13, 14, 15, 17)
+
 #: A zero 3-vector for command_references' foothold without one and its hips without a reach
 #: limit (the kernel only reads them; writable, as its signature takes).
 _ZERO3 = np.zeros(3)
@@ -1282,8 +1287,9 @@ class LocomotionStack:
         if fh is None:
             fh_pos, td_height = _ZERO3, 0.0
         else:
-            fh_pos = self._foothold_array(fh)
-            td_height = self._touchdown_height()
+            cached = self._fh_cache
+            fh_pos = cached[1] if cached is not None and cached[0] is fh else self._foothold_array(fh)
+            td_height = self.rest_length * math.cos(fh.touchdown_angle)  # _touchdown_height()
         x, f, acc, quat, ang_acc, rows = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3), \
             np.empty((3, 2, 3))
         given = self.terrain is not None
@@ -1291,25 +1297,21 @@ class LocomotionStack:
             rows[0] = self._foot_targets(state, command, flags, final, vz, stance_over)
         sol, srb = self.solution, self.srb
         late, passing = cfg.late_touchdown_margin, cfg.swing_pass_margin
-        arrays = [sol.states, sol.forces, self.solution_grid, self.stance_pos, srb.inertia, state.com_pos,
-                  state.com_vel, state.foot_pos, fh_pos]
-        for attempt in (0, 1):
-            states, forces, grid, stance_pos, inertia, com, com_vel, feet, fh_arr = arrays
-            try:
-                info = command_references(
-                    states, forces, grid, t, flags[0], flags[1], final[0], final[1], given, stance_pos, inertia,
-                    srb.mass, srb.gravity, com, com_vel, feet, fh is not None, fh_arr, td_height, self.next_foot,
-                    self._same_foot, phase == FLIGHT, stance_over, float(command.heading), cfg.swing_clearance,
-                    self.blind_level, late is not None, 0.0 if late is None else late, passing is not None,
-                    0.0 if passing is None else passing, cfg.swing_pass_ahead, cfg.waiting_foot_margin, *swing,
-                    x, f, acc, quat, ang_acc, rows, self._I_world, self._rhs, self._lu, self._pivots)
-                break
-            except TypeError:
-                if attempt:
-                    raise
-                # Arrays the kernel does not take as they are (not C-contiguous float64, as a user's
-                # SRBParams or a plugin's lists could give): their float64 C-contiguous copies.
-                arrays = [np.ascontiguousarray(a, dtype=float) for a in arrays]
+        args = [sol.states, sol.forces, self.solution_grid, t, flags[0], flags[1], final[0], final[1], given,
+                self.stance_pos, srb.inertia, srb.mass, srb.gravity, state.com_pos, state.com_vel, state.foot_pos,
+                fh is not None, fh_pos, td_height, self.next_foot, self._same_foot, phase == FLIGHT, stance_over,
+                float(command.heading), cfg.swing_clearance, self.blind_level, late is not None,
+                0.0 if late is None else late, passing is not None, 0.0 if passing is None else passing,
+                cfg.swing_pass_ahead, cfg.waiting_foot_margin, *swing, x, f, acc, quat, ang_acc, rows, self._I_world,
+                self._rhs, self._lu, self._pivots]
+        try:
+            info = command_references(*args)
+        except TypeError:
+            # Arrays the kernel does not take as they are (not C-contiguous float64, as a user's
+            # SRBParams or a plugin's lists could give): their float64 C-contiguous copies.
+            for k in _CONVERTED:
+                args[k] = np.ascontiguousarray(args[k], dtype=float)
+            info = command_references(*args)
         if info < 0:
             raise InvalidInputError(
                 f"LocomotionStack: an array of the tick has the wrong shape: CentroidalState com_pos "
