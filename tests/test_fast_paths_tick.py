@@ -403,3 +403,25 @@ def test_swing_reference_kernel_is_the_python_floats_it_replaced():
         for got, want in zip(out, expected):
             assert _same(got, np.array(want)), it
         assert _same(prev_in[0], out[0]) and _same(prev_in[1], out[1])
+
+
+def test_the_running_line_follows_the_lateral_speed_with_the_line_reference(reference_stack):
+    """With lateral_reference="line" (its only reader) the stack's running line moves at the
+    commanded lateral speed and pivots with the heading about the point abreast of the CoM."""
+    stack = reference_stack
+    stack.config.lateral_reference = "line"
+    stack._t_last_tick = None
+    command = GaitCommand(0.6, 0.41, lateral_speed=0.3)
+    stack.reference(_flight_state(0.0), command)
+    stack.y_line = 0.01
+    for k in range(1, 51):
+        stack.reference(_flight_state(0.002 * k), command)
+    assert stack.y_line == pytest.approx(0.01 + 0.3 * 0.1)
+    # A heading step of 90°: the line pivots about the point abreast of the CoM (the offset is kept).
+    turned = GaitCommand(0.6, 0.41, lateral_speed=0.0, heading=math.pi / 2)
+    stack.config.max_heading_rate = None
+    offset = 0.01 - stack.y_line  # the CoM's y minus the line (heading 0: n = +y)
+    state = _flight_state(0.102)
+    stack.reference(state, turned)
+    n = np.array([-1.0, 0.0, 0.0])
+    assert float(np.dot(state.com_pos, n)) - stack.y_line == pytest.approx(offset)

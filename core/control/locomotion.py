@@ -603,6 +603,8 @@ class LocomotionStack:
         self.stance_pos = np.zeros((2, 3))
         self.foothold: Foothold | None = None
         self.next_foot = 0
+        #: The running line: its lateral position along the heading frame's n, m (kept from tick
+        #: to tick only with ``lateral_reference="line"``, its only reader; else where reset put it).
         self.y_line = 0.0
         self._y_ref = 0.0
         #: The heading reference the planners and the MPC follow, rad (module docstring,
@@ -732,9 +734,10 @@ class LocomotionStack:
         else:
             ref = replaced(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
             self._ref_key, self._ref = key, ref
-        if self._t_last_tick is not None:
+        if self._t_last_tick is not None and cfg.lateral_reference == "line":
             # The running line moves sideways at the lateral speed and pivots with the heading
-            # about the point abreast of the CoM (as the lateral rule's line does).
+            # about the point abreast of the CoM (as the lateral rule's line does). Only the
+            # MPC's "line" reference reads it (build_problem): with "current" it is not kept.
             c = np.asarray(state.com_pos, float).tolist()
             _, n_old = _axes_floats(previous)
             _, n_new = _axes_floats(float(ref.heading))
