@@ -19,3 +19,11 @@ def test_derivatives_match_finite_differences():
         _, dh, ddh = min_jerk(s)
         assert (min_jerk(s + h)[0] - min_jerk(s - h)[0]) / (2 * h) == pytest.approx(dh, abs=1e-6)
         assert (min_jerk(s + h)[1] - min_jerk(s - h)[1]) / (2 * h) == pytest.approx(ddh, abs=1e-4)
+
+
+def test_the_fraction_alone_is_min_jerks_first_value():
+    from flatslip.core.control.swing import min_jerk_fraction
+
+    rng = np.random.default_rng(5)
+    for s in [*rng.uniform(-0.2, 1.2, 5000).tolist(), 0.0, -0.0, 1.0, 0.5]:
+        assert min_jerk_fraction(s) == min_jerk(s)[0]

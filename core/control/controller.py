@@ -35,7 +35,7 @@ from flatslip.core.control.locomotion import (
     checked_array,
     command_key,
 )
-from flatslip.core.control.swing import min_jerk
+from flatslip.core.control.swing import min_jerk_fraction
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError, PluginError, SolverError
 from flatslip.core.events import Phase, RunEvent
@@ -584,10 +584,10 @@ class RunningController:
                 if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
                     T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
                 self._swing_blend[i] = float(T)
-            # A Python float: min_jerk's powers are libm's pow.
+            # A Python float: min_jerk's powers are libm's pow (only its position fraction is read).
             s = float((t - self._swing_t0[i]) / self._swing_blend[i])
             if s < 1.0:
-                h[i] = min_jerk(s)[0]
+                h[i] = min_jerk_fraction(s)
         dt = t - self._t_prev
         rates = self._have_prev and dt > 0
         if self._reach is None:

@@ -15,7 +15,14 @@ def min_jerk(s: float) -> tuple[float, float, float]:
     h goes from 0 to 1 with zero velocity and acceleration at both ends.
     """
     s = min(max(s, 0.0), 1.0)
-    h = s**3 * (10 - 15 * s + 6 * s**2)
+    h = min_jerk_fraction(s)
     dh = 30 * s**2 * (1 - s) ** 2
     ddh = 60 * s * (1 - s) * (1 - 2 * s)
     return h, dh, ddh
+
+
+def min_jerk_fraction(s: float) -> float:
+    """h(s) of :func:`min_jerk` alone (its first value, the same floats), s clipped to [0, 1]:
+    the controller's swing blend reads only the position fraction, every tick of a blend."""
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
