@@ -425,3 +425,24 @@ def test_the_running_line_follows_the_lateral_speed_with_the_line_reference(refe
     stack.reference(state, turned)
     n = np.array([-1.0, 0.0, 0.0])
     assert float(np.dot(state.com_pos, n)) - stack.y_line == pytest.approx(offset)
+
+
+def test_the_adapted_command_is_reused_only_for_the_same_command_and_bias_bits():
+    from flatslip.core.control.controller import RunningController
+
+    ctl = RunningController.__new__(RunningController)
+    ctl._adapted_key, ctl._adapted_last = None, None
+    cmd = GaitCommand(0.6, 0.41)
+    for bias in (0.02, 0.02, 0.0, -0.0, -0.0, 0.01, 0.02):
+        ctl.speed_bias = bias
+        out = ctl._adapted(cmd)
+        assert out.speed == 0.6 + bias and math.copysign(1.0, out.speed) == math.copysign(1.0, 0.6 + bias)
+        again = ctl._adapted(cmd)
+        assert again is out
+        assert ctl._adapted(GaitCommand(0.6, 0.41)) is out  # an equal command: the key's reuse
+    still = GaitCommand(-0.0, 0.41)
+    ctl.speed_bias = 0.0
+    zero = ctl._adapted(still)
+    ctl.speed_bias = -0.0
+    negative = ctl._adapted(still)  # the same command object, a bias of the other zero's sign
+    assert negative is not zero and math.copysign(1.0, negative.speed) < 0.0 < math.copysign(1.0, zero.speed)

@@ -240,6 +240,8 @@ class RunningController:
     #: :meth:`_feedforward`'s last (speed, bias); a class default, so that a subclass that sets up only
     #: ``speed_adaptation`` (as the envelope tests' probe does) can call :meth:`_bias`.
     _ff_last: tuple[float, float] | None = None
+    #: :meth:`_adapted`'s last (command, bias) (a class default, as ``_ff_last``).
+    _adapted_src: tuple[object, float] = (None, math.nan)
 
     def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
                  swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None,
@@ -292,6 +294,7 @@ class RunningController:
         self._cmd: GaitCommand | None = None
         self._adapted_key: bytes | object | None = None  # _adapted(): the last key and result
         self._adapted_last: GaitCommand | None = None
+        self._adapted_src = (None, math.nan)
         self.last_command: WBCCommand | None = None
         self.wbc_failures = 0
         self._faults: list[RunEvent] = []
@@ -460,8 +463,16 @@ class RunningController:
     # -- speed regulation (SpeedAdaptation) -------------------------------------------------------
     def _adapted(self, command: GaitCommand) -> GaitCommand:
         # The same command and bias as the last tick's (bit for bit) reuse its result (a frozen
-        # GaitCommand): most ticks then build none.
-        key = command_key(command, self.speed_bias, 0.0)
+        # GaitCommand): most ticks then build none. The same command object (the scenario's
+        # while its schedules hold) with an equal bias of the same sign is that, without packing
+        # the key.
+        bias = self.speed_bias
+        src = self._adapted_src
+        if (command is src[0] and bias == src[1] and self._adapted_last is not None
+                and (bias != 0.0 or math.copysign(1.0, bias) == math.copysign(1.0, src[1]))):
+            return self._adapted_last
+        self._adapted_src = (command, bias)
+        key = command_key(command, bias, 0.0)
         if key == self._adapted_key and type(command) is type(self._adapted_last):
             return self._adapted_last
         out = replaced(command, speed=command.speed + self.speed_bias)
