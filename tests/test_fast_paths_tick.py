@@ -271,6 +271,16 @@ def test_the_stack_reference_is_a_new_command_only_when_it_changes(reference_sta
     turning = stack.reference(_flight_state(0.006), GaitCommand(0.7, 0.41, heading=0.5))
     assert turning.heading == stack.heading_reference and 0.0 < turning.heading < 0.5
     assert turning.yaw_rate == stack.heading_rate > 0.0
+    # The same command object: reused while the heading reference and its rate keep their bits.
+    straight = GaitCommand(0.7, 0.41)
+    stack.config.max_heading_rate = None  # a heading step is followed at once
+    stack.reference(_flight_state(0.008), straight)  # the step: a rate for one tick
+    first = stack.reference(_flight_state(0.010), straight)
+    assert stack.reference(_flight_state(0.012), straight) is first
+    stack.config.max_heading_rate = 1.0
+    stack.heading_reference = 0.1  # turning back toward 0: other floats, a new reference
+    back = stack.reference(_flight_state(0.014), straight)
+    assert back is not first and back.heading == stack.heading_reference != first.heading
 
 
 def test_organizer_ground_flags_are_on_ground():

@@ -626,6 +626,7 @@ class LocomotionStack:
         self._last_forces_acc = [0.0, 0.0, -self.srb.gravity]
         self._ref_key: bytes | object | None = None  # reference(): the key and the command of the last tick
         self._ref: GaitCommand | None = None
+        self._ref_src: tuple = (None, math.nan, math.nan)  # reference(): (command, heading, rate) of _ref
         self._fh_cache: tuple[Foothold, np.ndarray] | None = None  # _foothold_array(): the last one
         #: Times of the stance plans made again from the measured state after a push in stance.
         self.stance_replans: list[float] = []
@@ -728,12 +729,20 @@ class LocomotionStack:
         self.heading_rate = (self.heading_reference - previous) / dt if dt > 0 else float(command.yaw_rate)
         # The same command as the last tick's (bit for bit) reuses its reference: a frozen
         # GaitCommand, never changed, so sharing it is safe, and most ticks build none.
-        key = command_key(command, self.heading_reference, self.heading_rate)
-        if key == self._ref_key and type(command) is type(self._ref):
-            ref = self._ref
+        href, hrate = self.heading_reference, self.heading_rate
+        src = self._ref_src
+        if (command is src[0] and href == src[1] and hrate == src[2] and self._ref is not None
+                and (href != 0.0 or math.copysign(1.0, href) == math.copysign(1.0, src[1]))
+                and (hrate != 0.0 or math.copysign(1.0, hrate) == math.copysign(1.0, src[2]))):
+            ref = self._ref  # the same command object and floats: no key to pack
         else:
-            ref = replaced(command, heading=self.heading_reference, yaw_rate=self.heading_rate)
-            self._ref_key, self._ref = key, ref
+            self._ref_src = (command, href, hrate)
+            key = command_key(command, href, hrate)
+            if key == self._ref_key and type(command) is type(self._ref):
+                ref = self._ref
+            else:
+                ref = replaced(command, heading=href, yaw_rate=hrate)
+                self._ref_key, self._ref = key, ref
         if self._t_last_tick is not None and cfg.lateral_reference == "line":
             # The running line moves sideways at the lateral speed and pivots with the heading
             # about the point abreast of the CoM (as the lateral rule's line does). Only the
