@@ -134,40 +134,95 @@ def _random_tick(stack, rng, it: int):
 
 
 class _Shaper:
-    """A SwingShaper that releases the given feet and shapes the swing feet with fixed arguments."""
+    """A SwingShaper with random state (the controller's arrays) that records releases."""
 
-    def __init__(self, release, swing):
-        self.release, self.swing = release, swing
+    def __init__(self, rng, it):
+        self.q, self.qd, self.lower = rng.uniform(-0.5, 0.5, 6), rng.uniform(-20.0, 20.0, 6), rng.uniform(-1.0, 0.0, 6)
+        self.knees = (2, 5) if it % 5 else None
+        # Last stance flags, lift-off times (some -inf, some recent), blend times, last tick.
+        self.state = np.array([float(rng.integers(0, 2)), float(rng.integers(0, 2)),
+                               float(rng.choice([-math.inf, rng.uniform(-0.2, 0.0)])),
+                               float(rng.choice([-math.inf, rng.uniform(-0.2, 0.0)])),
+                               float(rng.uniform(0.02, 0.15)), float(rng.uniform(0.02, 0.15)),
+                               float(rng.integers(0, 2)), float(rng.uniform(-0.004, 0.0))])
+        self.start, self.prev = 0.3 * rng.standard_normal((2, 3)), 0.3 * rng.standard_normal((2, 2, 3))
+        self.hips = 0.3 * rng.standard_normal((2, 3)) + [0.0, 0.0, 0.5]
+        self.reach = float(rng.uniform(0.2, 0.6)) if it % 3 else -1.0
+        self.ttd = float(rng.choice([math.nan, rng.uniform(0.0, 0.3)]))
+        self.flags = np.zeros(4, bool)
+        self.recorded = []
 
-    def swing_inputs(self, state, stance):
-        final = [stance[i] and not self.release[i] for i in (0, 1)]
-        return final, (not final[0], not final[1], *self.swing)
+    def swing_args(self):
+        k0, k1 = self.knees or (0, 0)
+        return (self.knees is not None, self.q, self.qd, k0, k1, self.lower, 1000.0, 0.05, self.state, 0.15, 0.6,
+                self.ttd, 2.0, 3.0, self.start, self.hips[0], self.hips[1], self.reach, 0.02, 4.0, 30.0, self.prev,
+                self.flags)
+
+    def record_release(self, t, flags):
+        self.recorded += [(float(t), foot) for foot in (0, 1) if flags[2 + foot]]
+
+
+def _python_shaping(shaper, stance, state, next_foot, has_fh):
+    """RunningController._release_extended's decision and _shape_swing's bookkeeping as the Python
+    floats of e008a3d computed them: (final flags, released feet, h, rates, dt, new swing state,
+    new lift-off points)."""
+    from flatslip.core.control.swing import min_jerk
+
+    final = list(stance)
+    released = []
+    if shaper.knees is not None and not state.com_vel[2] <= 0.0 and (stance[0] or stance[1]):
+        for foot in (0, 1):
+            j = shaper.knees[foot]
+            closing = min(float(shaper.qd[j]), 0.0)
+            if stance[foot] and shaper.q[j] - shaper.lower[j] < closing * closing / (2.0 * 1000.0) + 0.05:
+                final[foot] = False
+                released.append(foot)
+    sw, start = shaper.state.tolist(), shaper.start.copy()
+    was = [sw[0] != 0.0, sw[1] != 0.0]
+    t = state.t
+    h = [math.nan, math.nan]
+    for i in (0, 1):
+        if final[i]:
+            continue
+        if was[i]:
+            start[i] = state.foot_pos[i]
+            sw[2 + i] = t
+            T = 0.15
+            if i == next_foot and has_fh and math.isfinite(shaper.ttd):
+                T = min(T, max(0.6 * float(shaper.ttd), 0.02))
+            sw[4 + i] = float(T)
+        s = float((t - sw[2 + i]) / sw[4 + i])
+        if s < 1.0:
+            h[i] = min_jerk(s)[0]
+    dt = t - sw[7]
+    rates = sw[6] != 0.0 and dt > 0
+    rate = [rates and not (final[i] or was[i]) for i in (0, 1)]
+    sw[0:2] = [1.0 if final[0] else 0.0, 1.0 if final[1] else 0.0]
+    sw[6:8] = [1.0, t]
+    return final, released, h, rate, dt, np.array(sw), start
 
 
 def test_the_compiled_command_is_the_python_floats_it_replaced(reference_stack):
     """LocomotionStack._command's compiled call gives the bits of the Python code it replaced
     (e008a3d): the MPC state and forces interpolated at now (bisect and clip on floats), ΣF/m - g
     of the unreleased forces, the foot targets of _foot_targets (the Python floats, blind ground
-    at the blind level), a released foot's zeroed force and lifted target, then the swing
-    references of kernels.swing_references on those targets (itself checked against the Python
-    floats below)."""
+    at the blind level), the controller's early release (its decision, the released foot's zeroed
+    force and lifted target, its record) and swing bookkeeping (lift-off points, minimum-jerk
+    blend fractions with libm's pow, rates, time step), then the swing references of
+    kernels.swing_references on those targets (itself checked against the Python floats below)."""
     from flatslip.core.control.kernels import swing_references
 
     stack = reference_stack
     rng = np.random.default_rng(23)
-    for it in range(2000):
+    for it in range(3000):
         state, command, flags, stance_over, (k, w) = _random_tick(stack, rng, it)
-        release = [bool(rng.integers(0, 2)) and it % 2 == 0 for _ in (0, 1)]
-        final = [flags[i] and not release[i] for i in (0, 1)]
-        h = [float(rng.uniform()) if rng.uniform() < 0.5 else math.nan for _ in (0, 1)]
-        rate = [not final[i] and bool(rng.integers(0, 2)) for i in (0, 1)]
-        start, hips, prev = 0.3 * rng.standard_normal((2, 3)), 0.3 * rng.standard_normal((2, 3)), \
-            0.3 * rng.standard_normal((2, 2, 3))
-        reach = float(rng.uniform(0.2, 0.6)) if it % 3 else -1.0
-        args = (h[0], h[1], rate[0], rate[1], start, hips[0], hips[1], reach, 0.02, 0.002, 4.0, 30.0)
-        shaper = _Shaper(release, (*args, prev.copy())) if it % 4 else None
+        shaper = _Shaper(rng, it) if it % 4 else None
         if shaper is None:
             final = flags
+        else:
+            before = (shaper.state.copy(), shaper.start.copy(), shaper.prev.copy())
+            final, released, h, rate, dt, sw, start = _python_shaping(shaper, flags, state, stack.next_foot,
+                                                                     stack.foothold is not None)
         out = stack._command(state, command, shaper)
         states, forces = stack.solution.states, stack.solution.forces
         x = (1 - w) * states[k] + w * states[k + 1]
@@ -176,18 +231,21 @@ def test_the_compiled_command_is_the_python_floats_it_replaced(reference_stack):
         assert _same(out.com_pos, x[3:6]) and _same(out.com_vel, x[9:12]) and _same(out.base_ang_vel, x[6:9])
         assert _same(out.com_acc, f.sum(axis=0) / stack.srb.mass - np.array([0.0, 0.0, stack.srb.gravity]))
         f[~np.array(final)] = 0.0
-        assert _same(out.forces, f) and out.stance.tolist() == final
+        assert _same(out.forces, f) and out.stance.tolist() == final, it
         targets = np.array(stack._foot_targets(state, command, flags, final, float(state.com_vel[2]), stance_over))
         if shaper is None:
             assert _same(out.foot_pos, targets), it
             assert not out.foot_vel.any() and not out.foot_acc.any()
-        else:
-            rows, prev_ref = np.empty((3, 2, 3)), prev.copy()
-            swing_references(not final[0], not final[1], *args[:5], targets, np.zeros((2, 3)), np.zeros((2, 3)),
-                             *args[5:], prev_ref, rows)
-            for got, want in zip((out.foot_pos, out.foot_vel, out.foot_acc), rows):
-                assert _same(got, want), it
-            assert _same(shaper.swing[-1], prev_ref)
+            continue
+        assert shaper.recorded == [(state.t, foot) for foot in released]
+        assert _same(shaper.state, sw) and _same(shaper.start, start), it
+        rows, prev_ref = np.empty((3, 2, 3)), before[2].copy()
+        swing_references(not final[0], not final[1], h[0], h[1], rate[0], rate[1], start, targets, np.zeros((2, 3)),
+                         np.zeros((2, 3)), shaper.hips[0], shaper.hips[1], shaper.reach, 0.02, dt, 4.0, 30.0, prev_ref,
+                         rows)
+        for got, want in zip((out.foot_pos, out.foot_vel, out.foot_acc), rows):
+            assert _same(got, want), it
+        assert _same(shaper.prev, prev_ref)
 
 
 def test_the_command_takes_arrays_the_kernel_does_not_as_their_copies(reference_stack):

@@ -35,7 +35,6 @@ from flatslip.core.control.locomotion import (
     checked_array,
     command_key,
 )
-from flatslip.core.control.swing import min_jerk_fraction
 from flatslip.core.conventions import euler_zyx_from_quat
 from flatslip.core.errors import InvalidInputError, PluginError, SolverError
 from flatslip.core.events import Phase, RunEvent
@@ -250,7 +249,7 @@ class RunningController:
         self.extension_release = extension_release or ExtensionRelease()
         knees = [i for i, name in enumerate(robot.joint_names) if name.endswith("knee")]
         self._knee = knees if len(knees) == 2 else None
-        self._joint_lower = np.asarray(robot.joint_lower, float)  # once, not per tick
+        self._joint_lower = np.array(robot.joint_lower, float)  # once, not per tick (writable: a kernel argument)
         self.swing = swing or SwingConfig()
         # One rigid-body pass per tick: with a WBC that offers its RobotDynamics (tsc_qp), centroidal()
         # runs the WBC's full update, which the WBC's compute() on the same state then finds done.
@@ -279,18 +278,24 @@ class RunningController:
         self._n_events = 0
         self._wbc_times: list[float] = []
         self._tick_times: list[float] = []
-        # Per foot: the lift-off point (2, 3), m (for swing_references); its time (s) and the blend
-        # time (s) as Python floats.
+        # The swing shaping's state, which command_references updates: per foot the lift-off point
+        # (2, 3), m; the last tick's stance flags (0/1), each foot's lift-off time and blend time
+        # (s), whether there is a last tick (0/1) and its time (s), in _swing_state (8,); the last
+        # tick's swing references, positions (m) and velocities (m/s), (2, 2, 3); the final stance
+        # flags and the releases of the tick (4,).
         self._swing_start = np.zeros((2, 3))
-        self._swing_t0 = [-math.inf, -math.inf]
-        self._swing_blend = [float(self.swing.blend_time)] * 2
-        self._was_stance = [False, False]
-        # The last tick's swing references, positions (m) and velocities (m/s), (2, 2, 3), once
-        # there is one (_have_prev), and its time (s).
+        blend = float(self.swing.blend_time)
+        self._swing_state = np.array([0.0, 0.0, -math.inf, -math.inf, blend, blend, 0.0, -math.inf])
         self._prev = np.zeros((2, 2, 3))
-        self._have_prev = False
-        self._t_prev = -math.inf
-        self._no_hip = np.zeros(3)  # swing_references' hip placement without a reach limit
+        self._flags = np.zeros(4, bool)
+        # The hip flexion axes' positions: views of the placements' translations, which every
+        # forward kinematics updates in place (a test checks it); zeros without a reach limit.
+        if self._hips is None:
+            self._hip0 = self._hip1 = np.zeros(3)
+            self._reach_m = -1.0
+        else:
+            self._hip0, self._hip1 = self._hips[0].translation, self._hips[1].translation
+            self._reach_m = float(self._reach[1])
         self._cmd: GaitCommand | None = None
         self._adapted_key: bytes | object | None = None  # _adapted(): the last key and result
         self._adapted_last: GaitCommand | None = None
@@ -299,7 +304,7 @@ class RunningController:
         self.wbc_failures = 0
         self._faults: list[RunEvent] = []
         self._tau_last = np.zeros(6)
-        self._estimate: EstimatedState | None = None  # this tick's (for _released)
+        self._estimate: EstimatedState | None = None  # this tick's (for the release)
 
     # -- Controller protocol (flatslip.core.runtime.runner) ---------------------------------------------
     @property
@@ -382,17 +387,17 @@ class RunningController:
         self.stack.reset(centroidal, self._adapted(self._cmd))
         self.last_command = None  # expected_contact then follows the organizer's phase
         self._n_events = len(self.stack.events)
-        self._was_stance = [False, False]
         self._swing_start = np.array(centroidal.foot_pos, float)
-        self._swing_t0 = [-math.inf, -math.inf]  # the first swing starts in flight: no lift-off to blend from
-        self._have_prev, self._t_prev = False, -math.inf
+        # No last stance, no lift-off time (the first swing starts in flight: no lift-off to blend
+        # from), no last tick; the blend times stay.
+        self._swing_state[[0, 1, 2, 3, 6, 7]] = [0.0, 0.0, -math.inf, -math.inf, 0.0, -math.inf]
 
     def tick(self, estimate: EstimatedState) -> np.ndarray:
         t_tick = time.perf_counter()
         centroidal = self.centroidal(estimate)
         self._cmd = self.command(estimate.t)
         governed = self._governed(self._cmd)
-        # The stack's command with this controller's early release and swing shaping (swing_inputs),
+        # The stack's command with this controller's early release and swing shaping (swing_args),
         # in one compiled call.
         self._estimate = estimate
         command = self.stack.tick(centroidal, self._adapted(governed), self)
@@ -437,11 +442,13 @@ class RunningController:
         return sorted(out, key=lambda f: f.t)
 
     # -- early lift-off ------------------------------------------------------------------------
-    def _released(self, state: CentroidalState, stance: list[bool]) -> list[bool]:
-        """The stance flags after releasing a stance foot whose knee is about to hit its lower
-        stop (:class:`ExtensionRelease`); each release is recorded in :attr:`released`. The
-        released foot's force and target are the stack's command's (its zeroed force, its target
-        lifted toward the foothold: :func:`~flatslip.core.control.kernels.command_references`)."""
+    def release_flags(self, state: CentroidalState, stance: list[bool]) -> list[bool]:
+        """:class:`~flatslip.core.control.locomotion.SwingShaper`: the stance flags after releasing a
+        stance foot whose knee is about to hit its lower stop (:class:`ExtensionRelease`); each
+        release is recorded in :attr:`released`. On known terrain only (the stack computes the
+        targets there in Python); blind, :func:`~flatslip.core.control.kernels.command_references`
+        decides with the same floats. The released foot's force is zeroed and its target lifted
+        toward the foothold by the stack's command."""
         if self._knee is None or state.com_vel[2] <= 0.0 or not (stance[0] or stance[1]):
             return stance
         cfg = self.extension_release
@@ -563,65 +570,45 @@ class RunningController:
         return float(min(max(residual + step, -cfg.max_residual), cfg.max_residual))
 
     # -- swing shaping ----------------------------------------------------------------------------
-    def swing_inputs(self, state: CentroidalState, stance: list[bool]) -> tuple[list[bool], tuple]:
-        """:class:`~flatslip.core.control.locomotion.SwingShaper`: the stance flags after the early
-        release (:meth:`_released`) and the swing arguments of
-        :func:`~flatslip.core.control.kernels.command_references`: smooth swing references with
-        consistent velocities.
+    def swing_args(self) -> tuple:
+        """:class:`~flatslip.core.control.locomotion.SwingShaper`: this tick's release and swing
+        shaping arguments of :func:`~flatslip.core.control.kernels.command_references`, which
+        does both: the early release (:class:`ExtensionRelease`, as :meth:`release_flags`) and smooth
+        swing references with consistent velocities.
 
         The stack gives each swing foot a *target* (the foothold, at a clearance height or, in
         the falling part of the flight, at the height where a leg of rest length at the
         touchdown angle meets the ground). That target moves, with the CoM and with
         re-planning, but comes with zero velocity; a PD on a moving target with a zero velocity
         reference lags by K_D·v/K_P (5 cm at 1 m/s here). The horizontal part is blended in
-        from the lift-off point over ``blend_time``, and the velocity reference is the
-        reference's own rate of change, clipped so that a re-planned target does not become an
-        impulse. The acceleration feedforward matters: the falling-flight target follows the CoM
-        down at -g, and without it a PD lags by g / K_P (1.1 cm at K_P = 900): the foot lands
-        late and low.
+        from the lift-off point over ``blend_time`` (:func:`~flatslip.core.control.swing.min_jerk`),
+        and the velocity reference is the reference's own rate of change, clipped so that a
+        re-planned target does not become an impulse. The acceleration feedforward matters: the
+        falling-flight target follows the CoM down at -g, and without it a PD lags by g / K_P
+        (1.1 cm at K_P = 900): the foot lands late and low. The reference is kept within reach
+        of the hip flexion axis (``SwingConfig.knee_margin``), where this tick's centroidal()
+        forward kinematics put the axes.
         """
-        in_stance = self._released(state, stance)
-        # The flags and the blend fractions on Python floats and bools; the references' arithmetic
-        # is the kernel's.
-        was_stance, self._was_stance = self._was_stance, in_stance
-        t = state.t
-        h = [math.nan, math.nan]  # the blend's minimum-jerk fraction per swing foot (NaN: none)
-        for i in _SWINGING[in_stance[0], in_stance[1]]:
-            if was_stance[i]:  # lift-off
-                self._swing_start[i] = state.foot_pos[i]
-                self._swing_t0[i] = t
-                T = self.swing.blend_time
-                fh = self.stack.foothold
-                if i == self.stack.next_foot and fh is not None and math.isfinite(fh.time_to_touchdown):
-                    T = min(T, max(self.swing.blend_fraction * float(fh.time_to_touchdown), 0.02))
-                self._swing_blend[i] = float(T)
-            # A Python float: min_jerk's powers are libm's pow (only its position fraction is read).
-            s = float((t - self._swing_t0[i]) / self._swing_blend[i])
-            if s < 1.0:
-                h[i] = min_jerk_fraction(s)
-        dt = t - self._t_prev
-        rates = self._have_prev and dt > 0
-        if self._reach is None:
-            hip0 = hip1 = self._no_hip
-            reach = -1.0
-        else:
-            # Within reach of the hip (SwingConfig.knee_margin): the flexion axes where the last
-            # centroidal() forward kinematics put them (this tick's estimate).
-            hip0, hip1 = self._hips[0].translation, self._hips[1].translation
-            reach = self._reach[1]
-        self._have_prev, self._t_prev = True, t
-        swing = self.swing
-        return in_stance, (not in_stance[0], not in_stance[1], h[0], h[1],
-                           rates and not (in_stance[0] or was_stance[0]), rates and not (in_stance[1] or was_stance[1]),
-                           self._swing_start, hip0, hip1, reach, self.dynamics.foot_radius, dt, swing.max_speed,
-                           swing.max_acceleration, self._prev)
+        swing, release, est = self.swing, self.extension_release, self._estimate.state
+        fh = self.stack.foothold
+        knees = self._knee
+        k0, k1 = (0, 0) if knees is None else knees
+        return (knees is not None, est.q, est.qd, k0, k1, self._joint_lower, release.deceleration, release.margin,
+                self._swing_state, swing.blend_time, swing.blend_fraction,
+                math.nan if fh is None else float(fh.time_to_touchdown), 2.0, 3.0, self._swing_start, self._hip0,
+                self._hip1, self._reach_m, self.dynamics.foot_radius, swing.max_speed, swing.max_acceleration,
+                self._prev, self._flags)
+
+    def record_release(self, t: float, flags: np.ndarray) -> None:
+        """:class:`~flatslip.core.control.locomotion.SwingShaper`: the releases the kernel decided."""
+        for foot in (0, 1):
+            if flags[2 + foot]:
+                self.released.append((float(t), foot))
 
 
 #: ``CentroidalState(...)`` with every field named (flatslip.core.types.maker).
 _centroidal_state = maker(CentroidalState)
 
-#: The swing feet (a tuple of indices) for the stance flags (left, right).
-_SWINGING = {(False, False): (0, 1), (True, False): (1,), (False, True): (0,), (True, True): ()}
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:

@@ -209,15 +209,18 @@ with timed_import(__name__):
               "boolean, float64[:, ::1], float64[:, ::1], float64, float64, float64[::1], float64[::1], float64[:, ::1], "
               "boolean, float64[::1], float64, int64, boolean, boolean, boolean, float64, float64, float64, boolean, "
               "float64, boolean, float64, float64, float64, "
-              "boolean, boolean, float64, float64, boolean, boolean, float64[:, ::1], float64[::1], float64[::1], "
-              "float64, float64, float64, float64, float64, float64[:, :, ::1], "
+              "boolean, boolean, boolean, float64[::1], float64[::1], int64, int64, float64[::1], float64, float64, "
+              "float64[::1], float64, float64, float64, float64, float64, float64[:, ::1], float64[::1], float64[::1], "
+              "float64, float64, float64, float64, float64[:, :, ::1], boolean[::1], "
               "float64[::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[:, :, ::1], "
               f"float64[:, ::1], float64[::1], float64[:, ::1], {_PIVOTS}[::1])")
     def command_references(states, forces, grid, t, stance0, stance1, final0, final1, given, stance_pos, inertia, mass,
                            gravity, com, com_vel, feet_now, has_fh, fh_pos, td_height, next_foot, same_foot, flight,
                            stance_over, heading, clearance, ground, late_on, late, pass_on, pass_margin, pass_ahead,
-                           wait_margin, swing0, swing1, h0, h1, rate0, rate1, start, hip0, hip1, reach, radius, dt,
-                           max_speed, max_acc, prev, x, f, acc, quat, ang_acc, rows, I_world, rhs, lu,
+                           wait_margin, shape, decide, release_on, q, qd, knee0, knee1, lower, deceleration,
+                           release_margin, swing_state, blend_time, blend_fraction, time_to_touchdown, p2, p3, start,
+                           hip0, hip1, reach, radius, max_speed, max_acc, prev, flags, x, f, acc, quat, ang_acc, rows,
+                           I_world, rhs, lu,
                            ipiv):  # pragma: no cover - compiled
         """The whole per-tick command of the planning stack, with the controller's early release and swing
         shaping, in one call: :meth:`LocomotionStack._command
@@ -243,9 +246,28 @@ with timed_import(__name__):
             clearance: ``swing_clearance``, m. late_on, late: ``late_touchdown_margin`` (not None), m.
             pass_on, pass_margin, pass_ahead: ``swing_pass_margin`` (not None) and ``swing_pass_ahead``, m.
             wait_margin: ``waiting_foot_margin``, m.
-            swing0 ... prev: :func:`swing_references`'s arguments (its ``pos``, ``vel``, ``acc`` are the
-                targets computed here with zero velocity and acceleration); both swing flags False
-                leave the targets as they are (``prev`` is then scratch).
+            shape: The controller's early release and swing shaping (``RunningController``); False:
+                the stack's targets as they are, with zero velocities and accelerations (``final``
+                is then ``stance``, and ``prev`` scratch).
+            decide: Decide the release here (blind): a stance foot whose knee ``q[knee_i]`` (rad) is
+                closer to its ``lower`` stop than it needs to stop at ``deceleration`` (rad/s²) from
+                its closing rate ``qd[knee_i]`` plus ``release_margin`` (rad), once the CoM rises
+                (``ExtensionRelease``; ``release_on``: the model has the knees). Else ``final0``,
+                ``final1`` are the controller's decision (known terrain).
+            swing_state: (8,) the controller's swing bookkeeping, updated here: the last tick's
+                stance flags (2, 0/1), each foot's lift-off time (2, s) and blend time (2, s),
+                whether there is a last tick (0/1) and its time (s).
+            blend_time, blend_fraction, time_to_touchdown: ``SwingConfig``'s blend and the
+                foothold's predicted time to touchdown (s, NaN: none): a foot lifting off to
+                step next blends over min(blend_time, max(blend_fraction ttd, 0.02)).
+            p2, p3: 2.0 and 3.0, the minimum-jerk profile's exponents, passed in so that the
+                powers stay libm's ``pow`` as in Python (LLVM turns a constant ``x ** 2.0`` into
+                ``x * x``, which differs from glibc's pow in the last bit for 0.08 % of x).
+            start, hip0 ... prev: :func:`swing_references`'s (``start`` is set here at a
+                lift-off, from ``feet_now``; the blend fractions, rates and time step from
+                ``swing_state``).
+            flags: Out (4,): the final stance flags and whether each foot was released here
+                (with ``decide``).
             x, f, acc, quat, ang_acc: Out: :func:`command_numbers`'s (``f`` with released feet zeroed
                 after ``acc`` and ``ang_acc`` are computed from it, as the controller did).
             rows: Out: the foot position, velocity and acceleration references (3, 2, 3).
@@ -265,7 +287,11 @@ with timed_import(__name__):
                | (f.shape[0] != 2) | (f.shape[1] != 3) | (acc.shape[0] != 3) | (quat.shape[0] != 4)
                | (ang_acc.shape[0] != 3) | (rows.shape[0] != 3) | (rows.shape[1] != 2) | (rows.shape[2] != 3)
                | (I_world.shape[0] != 3) | (I_world.shape[1] != 3) | (rhs.shape[0] != 3) | (lu.shape[0] != 3)
-               | (lu.shape[1] != 3) | (ipiv.shape[0] != 3) | (next_foot < 0) | (next_foot > 1))
+               | (lu.shape[1] != 3) | (ipiv.shape[0] != 3) | (next_foot < 0) | (next_foot > 1)
+               | (swing_state.shape[0] != 8) | (flags.shape[0] != 4))
+        if release_on and shape and decide:
+            for j in (knee0, knee1):
+                bad = bad | (j < 0) | (j >= q.shape[0]) | (j >= qd.shape[0]) | (j >= lower.shape[0])
         if bad:
             return -1
         # bisect_right(grid, t) - 1 clipped to [0, n - 1], and the fraction of that step (Python's
@@ -288,6 +314,24 @@ with timed_import(__name__):
             w = 1.0
         info = command_numbers(states, forces, k, w, stance0, stance1, stance_pos, inertia, mass, gravity, x, f, acc,
                                quat, I_world, rhs, ang_acc, lu, ipiv)
+        # The early release (RunningController._released's floats and comparisons).
+        rel0 = rel1 = False
+        if not shape:
+            final0, final1 = stance0, stance1
+        elif decide:
+            final0, final1 = stance0, stance1
+            if release_on and not com_vel[2] <= 0.0 and (stance0 or stance1):
+                for i in range(2):
+                    if not (stance0 if i == 0 else stance1):
+                        continue
+                    j = knee0 if i == 0 else knee1
+                    closing = 0.0 if 0.0 < qd[j] else qd[j]  # Python's min(qd, 0.0)
+                    if q[j] - lower[j] < closing * closing / (2.0 * deceleration) + release_margin:
+                        if i == 0:
+                            final0, rel0 = False, True
+                        else:
+                            final1, rel1 = False, True
+        flags[0], flags[1], flags[2], flags[3] = final0, final1, rel0, rel1
         # The running frame's axes (_running_axes: e = (cos, sin, 0), n = (-e1, e0, 0)).
         e0, e1, e2 = math.cos(heading), math.sin(heading), 0.0
         n0, n1, n2 = -e1, e0, 0.0
@@ -355,8 +399,47 @@ with timed_import(__name__):
             for c in range(3):
                 rows[1, i, c] = 0.0
                 rows[2, i, c] = 0.0
-        swing_references(swing0, swing1, h0, h1, rate0, rate1, start, rows[0], rows[1], rows[2], hip0, hip1, reach,
-                         radius, dt, max_speed, max_acc, prev, rows)
+        # The swing bookkeeping (RunningController.swing_inputs' floats): lift-offs, blend fractions,
+        # the time step and which feet get rates.
+        h0 = h1 = math.nan
+        rate0 = rate1 = False
+        dt = 0.0
+        if shape:
+            was0, was1 = swing_state[0] != 0.0, swing_state[1] != 0.0
+            swing_state[0], swing_state[1] = 1.0 if final0 else 0.0, 1.0 if final1 else 0.0
+            for i in range(2):
+                if final0 if i == 0 else final1:
+                    continue
+                if was0 if i == 0 else was1:  # lift-off
+                    start[i, 0], start[i, 1], start[i, 2] = feet_now[i, 0], feet_now[i, 1], feet_now[i, 2]
+                    swing_state[2 + i] = t
+                    T = blend_time
+                    if i == next_foot and has_fh and math.isfinite(time_to_touchdown):
+                        m = blend_fraction * time_to_touchdown
+                        if 0.02 > m:
+                            m = 0.02
+                        if m < T:
+                            T = m
+                    swing_state[4 + i] = T
+                s = (t - swing_state[2 + i]) / swing_state[4 + i]
+                if s < 1.0:
+                    # swing.min_jerk_fraction: s clipped to [0, 1], s³ (10 - 15 s + 6 s²) with libm's pow.
+                    if 0.0 > s:
+                        s = 0.0
+                    if 1.0 < s:
+                        s = 1.0
+                    hs = s**p3 * ((10.0 - 15.0 * s) + 6.0 * s**p2)
+                    if i == 0:
+                        h0 = hs
+                    else:
+                        h1 = hs
+            dt = t - swing_state[7]
+            rates = swing_state[6] != 0.0 and dt > 0
+            rate0 = rates and not (final0 or was0)
+            rate1 = rates and not (final1 or was1)
+            swing_state[6], swing_state[7] = 1.0, t
+        swing_references(not final0 and shape, not final1 and shape, h0, h1, rate0, rate1, start, rows[0], rows[1],
+                         rows[2], hip0, hip1, reach, radius, dt, max_speed, max_acc, prev, rows)
         return info
 
 

@@ -220,8 +220,8 @@ _wbc_command = maker(WBCCommand)
 
 #: command_references' arguments that _command converts to float64 C-contiguous arrays when the
 #: kernel does not take them as they are: the solution, its grid, the stance points, the
-#: inertia, the CoM, its velocity, the feet and the foothold.
-_CONVERTED = (0, 1, 2, 9, 10, 13, 14, 15, 17)
+#: inertia, the CoM, its velocity, the feet, the foothold and the estimate's joint q and qd.
+_CONVERTED = (0, 1, 2, 9, 10, 13, 14, 15, 17, 35, 36)
 
 #: A zero 3-vector for command_references' foothold without one and its hips without a reach
 #: limit (the kernel only reads them; writable, as its signature takes).
@@ -231,14 +231,23 @@ _ZERO3 = np.zeros(3)
 class SwingShaper(Protocol):
     """What :meth:`LocomotionStack.tick` asks of the full-body controller that shapes its swing
     feet (:class:`~flatslip.core.control.controller.RunningController`; internal, not a plugin
-    interface): the shaping runs in the compiled call that makes the stack's command, so the
-    command is built once per tick with its final rows."""
+    interface): its early release and swing shaping run in the compiled call that makes the
+    stack's command (:func:`~flatslip.core.control.kernels.command_references`), so the command
+    is built once per tick with its final rows."""
 
-    def swing_inputs(self, state: CentroidalState, stance: list[bool]) -> tuple[list[bool], tuple]:
-        """For the stack's stance flags (left, right) at ``state``: the flags after the
-        controller's early release, and the swing arguments of
-        :func:`~flatslip.core.control.kernels.command_references` (``swing0`` to ``prev``).
-        Called once per tick; it records what the tick decides (a release, a lift-off)."""
+    def swing_args(self) -> tuple:
+        """This tick's arguments of ``command_references`` from ``release_on`` to ``flags`` (the
+        controller's arrays, which the kernel updates: its swing bookkeeping, the lift-off
+        points, the last references, the final flags)."""
+        ...
+
+    def release_flags(self, state: CentroidalState, stance: list[bool]) -> list[bool]:
+        """The stance flags (left, right) after the early release, decided in Python (known
+        terrain, where the stack computes the targets itself); records each release."""
+        ...
+
+    def record_release(self, t: float, flags: np.ndarray) -> None:
+        """Record the releases the kernel decided at ``t`` (s): ``flags[2 + foot]``."""
         ...
 
 
@@ -460,10 +469,11 @@ class LocomotionStack:
         # _command's scratch (command_references): the 3x3 system, and dgesv's matrix and pivots.
         self._I_world, self._rhs, self._lu = np.empty((3, 3)), np.empty(3), np.empty((3, 3))
         self._pivots = np.empty(3, dtype=lapack_int)
-        # command_references' swing arguments without a SwingShaper: no swing foot shaped (the
-        # last array is the kernel's scratch for the references it would keep).
-        self._no_swing = (False, False, math.nan, math.nan, False, False, np.zeros((2, 3)), _ZERO3, _ZERO3, -1.0, 0.0,
-                          0.0, 0.0, 0.0, np.zeros((2, 2, 3)))
+        # command_references' shaping arguments without a SwingShaper (none is read but the final
+        # flags it writes; the arrays are scratch of the right shapes).
+        self._no_swing = (False, np.zeros(1), np.zeros(1), 0, 0, np.zeros(1), 1.0, 0.0, np.zeros(8), 0.0, 0.0, math.nan,
+                          2.0, 3.0, np.zeros((2, 3)), _ZERO3, _ZERO3, -1.0, 0.0, 0.0, 0.0, np.zeros((2, 2, 3)),
+                          np.zeros(4, bool))
         self._reset_fields()
 
     #: The known ground (:meth:`set_terrain`), or None: blind.
@@ -1291,10 +1301,7 @@ class LocomotionStack:
         flags = [False, False]
         if phase != FLIGHT:
             flags[phase - 1] = not ((plan is None or stance_over) and vz > 0.0)
-        if shaper is None:
-            final, swing = flags, self._no_swing
-        else:
-            final, swing = shaper.swing_inputs(state, flags)
+        shaping = self._no_swing if shaper is None else shaper.swing_args()
         fh = self.foothold
         if fh is None:
             fh_pos, td_height = _ZERO3, 0.0
@@ -1305,7 +1312,11 @@ class LocomotionStack:
         x, f, acc, quat, ang_acc, rows = np.empty(12), np.empty((2, 3)), np.empty(3), np.empty(4), np.empty(3), \
             np.empty((3, 2, 3))
         given = self.terrain is not None
+        final = flags
         if given:
+            # Known terrain: the targets' ground queries in Python, so the release decided first.
+            if shaper is not None:
+                final = shaper.release_flags(state, flags)
             rows[0] = self._foot_targets(state, command, flags, final, vz, stance_over)
         sol, srb = self.solution, self.srb
         late, passing = cfg.late_touchdown_margin, cfg.swing_pass_margin
@@ -1314,8 +1325,8 @@ class LocomotionStack:
                 fh is not None, fh_pos, td_height, self.next_foot, self._same_foot, phase == FLIGHT, stance_over,
                 float(command.heading), cfg.swing_clearance, self.blind_level, late is not None,
                 0.0 if late is None else late, passing is not None, 0.0 if passing is None else passing,
-                cfg.swing_pass_ahead, cfg.waiting_foot_margin, *swing, x, f, acc, quat, ang_acc, rows, self._I_world,
-                self._rhs, self._lu, self._pivots]
+                cfg.swing_pass_ahead, cfg.waiting_foot_margin, shaper is not None, not given, *shaping, x, f, acc,
+                quat, ang_acc, rows, self._I_world, self._rhs, self._lu, self._pivots]
         try:
             info = command_references(*args)
         except TypeError:
@@ -1334,9 +1345,12 @@ class LocomotionStack:
         if info > 0:
             ang_acc = _solve(self._I_world, self._rhs)  # a singular inertia (never the SRB's): numpy's answer
         self._last_forces_acc = acc.tolist()
+        out_flags = shaping[-1]
+        if shaper is not None and (out_flags[2] or out_flags[3]):
+            shaper.record_release(t, out_flags)
         # The command's arrays are fresh every tick (views of this tick's outputs).
         return _wbc_command(
-            stance=np.array(final), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
+            stance=out_flags[0:2].copy(), com_pos=x[3:6], com_vel=x[9:12], com_acc=acc, base_quat=quat,
             base_ang_vel=x[6:9], base_ang_acc=ang_acc, foot_pos=rows[0], foot_vel=rows[1], foot_acc=rows[2], forces=f)
 
     def _foothold_array(self, fh: Foothold) -> np.ndarray:
