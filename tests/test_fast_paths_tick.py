@@ -514,3 +514,33 @@ def test_the_adapted_command_is_reused_only_for_the_same_command_and_bias_bits()
     ctl.speed_bias = -0.0
     negative = ctl._adapted(still)  # the same command object, a bias of the other zero's sign
     assert negative is not zero and math.copysign(1.0, negative.speed) < 0.0 < math.copysign(1.0, zero.speed)
+
+
+def test_the_speed_bias_and_governed_command_are_reused_only_while_their_inputs_are_the_same():
+    """Without an observation _adapt_speed's bias is _bias of the decayed residual, reused while
+    the command object and the committed residual are the same; _governed likewise."""
+    from types import SimpleNamespace
+
+    from flatslip.core.control.controller import RunningController, SpeedAdaptation
+    from flatslip.core.control.locomotion import LEFT_STANCE
+
+    ctl = RunningController.__new__(RunningController)
+    ctl.speed_adaptation = SpeedAdaptation()
+    ctl.stack = SimpleNamespace(events=[], phase=LEFT_STANCE, plan=None, heading_reference=0.0)
+    ctl._n_events, ctl._residual, ctl._residual_cmd, ctl._governor_anchor = 0, 0.03, 0.5, 0.6
+    cmd = GaitCommand(0.6, 0.41)
+    state = _flight_state(0.0)
+    ctl._adapt_speed(state, cmd)
+    first = ctl.speed_bias
+    assert first == ctl._bias(cmd, ctl._decayed_residual(cmd)) and first != ctl._bias(cmd, 0.03)
+    ctl._adapt_speed(state, cmd)
+    assert ctl.speed_bias is first
+    ctl._residual = 0.05  # committed at a touchdown: computed again
+    ctl._adapt_speed(state, cmd)
+    assert ctl.speed_bias == ctl._bias(cmd, ctl._decayed_residual(cmd)) != first
+    fast = GaitCommand(1.5, 0.41)
+    governed = ctl._governed(fast)
+    assert governed.speed == 0.6 + 0.6 and ctl._governed(fast) is governed
+    ctl._governor_anchor = 0.7  # a new anchor (a touchdown): governed again
+    again = ctl._governed(fast)
+    assert again is not governed and again.speed == 0.7 + 0.6

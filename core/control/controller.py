@@ -241,6 +241,10 @@ class RunningController:
     _ff_last: tuple[float, float] | None = None
     #: :meth:`_adapted`'s last (command, bias) (a class default, as ``_ff_last``).
     _adapted_src: tuple[object, float] = (None, math.nan)
+    #: :meth:`_governed`'s last (command, anchor, step, result) and :meth:`_adapt_speed`'s last
+    #: unobserved (command, residual, residual command, bias) (class defaults, as ``_ff_last``).
+    _governed_last: tuple = (None, None, None, None)
+    _bias_last: tuple = (None, None, None, None)
 
     def __init__(self, robot: RobotModel, stack: LocomotionStack, wbc: WholeBodyController, command,
                  swing: SwingConfig | None = None, speed_adaptation: SpeedAdaptation | None = None,
@@ -507,8 +511,13 @@ class RunningController:
         """The command with its speed within ``max_command_step`` of the speed governed at the
         last touchdown (SpeedAdaptation's docstring)."""
         step = self.speed_adaptation.max_command_step
+        last = self._governed_last
+        if last[0] is command and last[1] is self._governor_anchor and last[2] == step:
+            return last[3]  # the same command object and anchor (a float assigned at touchdowns)
         v = min(max(float(command.speed), self._governor_anchor - step), self._governor_anchor + step)
-        return command if v == command.speed else replaced(command, speed=v)
+        out = command if v == command.speed else replaced(command, speed=v)
+        self._governed_last = (command, self._governor_anchor, step, out)
+        return out
 
     def _adapt_speed(self, state: CentroidalState, command: GaitCommand) -> None:
         """Update the bias after a tick (SpeedAdaptation's docstring): observe the flight, commit
@@ -516,8 +525,8 @@ class RunningController:
         events = self.stack.events
         touched = len(events) > self._n_events and any(kind == "touchdown" for _, kind, _ in events[self._n_events:])
         self._n_events = len(events)
-        residual = self._decayed_residual(command)
         if touched:
+            residual = self._decayed_residual(command)
             self._governor_anchor = float(command.speed)
             # The flight is over: its observation is final (the estimate is no longer ballistic).
             self._residual, self._residual_cmd = self._observed(residual, command), float(command.speed)
@@ -529,7 +538,19 @@ class RunningController:
             self._flight_n += 1
             # The plan of the stance this flight left (at the touchdown tick the stack holds the next).
             self._flight_plan = self.stack.plan
-            residual = self._observed(residual, command)
+            residual = self._observed(self._decayed_residual(command), command)
+        else:
+            # Nothing observed: the bias is a function of the command and the committed residual
+            # alone, the last tick's while they are the same objects (the residual and its command
+            # are floats assigned at touchdowns): most stance ticks compute no exp.
+            last = self._bias_last
+            if last[0] is command and last[1] is self._residual and last[2] is self._residual_cmd:
+                self.speed_bias = last[3]
+                return
+            bias = self._bias(command, self._decayed_residual(command))
+            self._bias_last = (command, self._residual, self._residual_cmd, bias)
+            self.speed_bias = bias
+            return
         self.speed_bias = self._bias(command, residual)
 
     def _pushed(self, state: CentroidalState) -> bool:
