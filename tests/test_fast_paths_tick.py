@@ -363,8 +363,12 @@ def test_cached_hip_placements_follow_every_forward_kinematics():
     RunningController.__init__(ctl, robot, stack=None, wbc=None, command=None)
     for state, _ in _states_and_commands(robot, 10, seed=4):
         ctl.dynamics.com_and_feet(state)
-        for hip, j in zip(ctl._hips, ctl._reach[0]):
+        for hip, view, j in zip(ctl._hips, (ctl._hip0, ctl._hip1), ctl._reach[0]):
             assert np.array_equal(hip.translation, ctl.dynamics.data.oMi[j].translation)
+            assert np.array_equal(view, ctl.dynamics.data.oMi[j].translation)  # the kernel's views
+        ctl.dynamics.update(state)  # the full update (the shared dynamics' pass) too
+        for view, j in zip((ctl._hip0, ctl._hip1), ctl._reach[0]):
+            assert np.array_equal(view, ctl.dynamics.data.oMi[j].translation)
 
 
 @pytest.fixture
