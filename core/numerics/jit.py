@@ -243,5 +243,78 @@ lapack_gesv, lapack_int = _lapack_gesv()
 #: callable from compiled code (see :func:`_lapack_qr`).
 lapack_geqrf, lapack_orgqr = _lapack_qr()
 
-__all__ = ["compiled", "dot", "lapack_geqrf", "lapack_gesv", "lapack_int", "lapack_orgqr", "lapack_potrf",
-           "matmul_into", "matvec_into", "timed_import", "warm_up_time"]
+
+
+def _daqp_quadprog():
+    """daqp's C entry point ``daqp_quadprog(result, problem, settings)`` for compiled code: its
+    address in the loaded daqp extension registered with LLVM under a flatslip name (as numba's
+    own BLAS and LAPACK bindings are), so a cached kernel links it again in every process."""
+    import ctypes
+
+    import daqp
+    from llvmlite import binding
+    from numba import types
+
+    fn = ctypes.PyDLL(daqp.__file__).daqp_quadprog
+    binding.add_symbol("flatslip_daqp_quadprog", ctypes.cast(fn, ctypes.c_void_p).value)
+    return types.ExternalFunction("flatslip_daqp_quadprog", types.void(types.voidptr, types.voidptr, types.voidptr))
+
+
+#: ``daqp_quadprog(result, problem, settings)`` callable from compiled code, each argument a
+#: uint8 array's ``.ctypes`` holding the C structure (:class:`DaqpWorkspace`).
+daqp_quadprog = _daqp_quadprog()
+
+
+class DaqpWorkspace:
+    """One daqp QP of fixed size for compiled code: min ½ xᵀHx + fᵀx s.t. lower <= A x <= upper
+    (``m`` general rows, no bounds), the call ``daqp.solve(H, f, A, upper, lower, sense)`` makes
+    with daqp's default settings, its C structures built once over preallocated buffers.
+
+    Write ``H`` (n, n), ``f`` (n,), ``A`` (m, n), ``upper``, ``lower`` (m,) and ``sense`` (m,
+    int32; 0: an inequality); a kernel calls ``daqp_quadprog(result.ctypes, problem.ctypes,
+    settings.ctypes)``; the solution is ``x`` (n,) and the exit flag ``exitflag[0]`` (1:
+    optimal). The layouts are daqp 0.11's (:data:`flatslip.core.numerics.qp.DAQP_DIRECT_VERSIONS`,
+    pinned in pyproject.toml): :meth:`available` is False for any other release, and callers then
+    use ``daqp.solve``. Not to be shared between threads (one set of buffers)."""
+
+    def __init__(self, n: int, m: int):
+        import ctypes
+
+        from flatslip.core.numerics.qp import _daqp_direct, _DAQPProblem, _DAQPResult, _DAQPSettings
+
+        self.n, self.m = int(n), int(m)
+        self.H = np.zeros((self.n, self.n))
+        self.f = np.zeros(self.n)
+        self.A = np.zeros((self.m, self.n))
+        self.upper = np.zeros(self.m)
+        self.lower = np.zeros(self.m)
+        self.sense = np.zeros(self.m, dtype=np.int32)
+        self._out = np.zeros(self.n + self.m)  # x | lam, which daqp fills
+        self.x = self._out[:self.n]
+        direct = _daqp_direct()
+        self.problem = np.zeros(ctypes.sizeof(_DAQPProblem), dtype=np.uint8)
+        self.settings = np.zeros(ctypes.sizeof(_DAQPSettings), dtype=np.uint8)
+        self.result = np.zeros(ctypes.sizeof(_DAQPResult), dtype=np.uint8)
+        off = _DAQPResult.exitflag.offset
+        self.exitflag = self.result[off:off + 4].view(np.int32)
+        if direct is None:
+            return
+        # The structures live in the uint8 buffers (their addresses are the buffers').
+        prob = _DAQPProblem.from_buffer(self.problem)
+        prob.n, prob.m, prob.ms = self.n, self.m, 0  # daqp.solve: ms = len(upper) - rows of A
+        prob.H, prob.f, prob.A = self.H.ctypes.data, self.f.ctypes.data, self.A.ctypes.data
+        prob.bupper, prob.blower, prob.sense = self.upper.ctypes.data, self.lower.ctypes.data, self.sense.ctypes.data
+        ctypes.memmove(self.settings.ctypes.data, ctypes.addressof(direct[2]), ctypes.sizeof(_DAQPSettings))
+        res = _DAQPResult.from_buffer(self.result)
+        res.x, res.lam = self._out.ctypes.data, self._out.ctypes.data + 8 * self.n
+        self._ok = True
+
+    _ok = False
+
+    def available(self) -> bool:
+        """Whether the structures were built (the installed daqp is the declared release)."""
+        return self._ok
+
+
+__all__ = ["DaqpWorkspace", "compiled", "daqp_quadprog", "dot", "lapack_geqrf", "lapack_gesv", "lapack_int",
+           "lapack_orgqr", "lapack_potrf", "matmul_into", "matvec_into", "timed_import", "warm_up_time"]

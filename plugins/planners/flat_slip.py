@@ -86,7 +86,9 @@ from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
 from flatslip.core.numerics.jit import (
+    DaqpWorkspace,
     compiled,
+    daqp_quadprog,
     dot,
     lapack_geqrf,
     lapack_gesv,
@@ -357,6 +359,8 @@ class FlatSlipPlanner(StancePlanner):
         self._kernel_buffers = (np.zeros((self._n_rows, n_var)), np.zeros(self._n_rows), np.zeros(n_var),
                                 np.zeros((n_null, n_null)), np.zeros(n_null), np.zeros((n_ineq, n_null)),
                                 np.zeros(n_ineq), np.zeros(n_var))
+        # The foothold search's constrained QPs, solved inside the compiled search (search_compiled).
+        self._search_qp = DaqpWorkspace(n_null, n_ineq)
 
     @staticmethod
     def _weights(name: str, w) -> np.ndarray:
@@ -655,6 +659,38 @@ class FlatSlipPlanner(StancePlanner):
             return self._solve(touchdown, command).value
         except SolverError:
             return float("inf")
+
+    def search_compiled(self, height: float, ve: float, vz: float, lo: float, hi: float, xatol: float,
+                        guess: float, command: GaitCommand) -> tuple[float, float, int] | None:
+        """The touchdown angle in [lo, hi] (rad) minimising V_S after a ballistic flight at
+        ``height`` (m above the ground) with forward and vertical speeds ``ve``, ``vz`` (m/s),
+        to ``xatol`` (rad), in one compiled call (:func:`_search_kernel`): (angle, cost, V_S
+        evaluations), the cost 1e9 (1 + |angle - guess|) where no feasible touchdown was found
+        (the penalty of :meth:`FlatSlipValuePlanner.search`). None when the compiled path does not
+        apply (:meth:`reference` replaced, or a daqp release whose C structures are unknown);
+        then the caller searches with :meth:`value`.
+
+        Why (issue 15): a search is 8-9 V_S evaluations, and through scipy's ``minimize_scalar``
+        and :meth:`value` each cost about 100 µs, of which the compiled V_S is 25 and the rest
+        Python (the minimiser's steps, the touchdown state, the checks, the constrained QP through
+        ``daqp.solve``). The minimiser's steps are Brent's, not scipy's code, so the optimum agrees
+        with scipy's within about ``xatol``, not bit for bit; the QP's row norms are sequential
+        sums (numpy's einsum sums in SIMD lanes), so V_S can differ from :meth:`value`'s in the
+        last bits. tests/test_planners.py compares the two searches."""
+        reference = self.reference
+        qp = self._search_qp
+        if (getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self
+                or not qp.available()):
+            return None
+        target = self.target(command)
+        p = self.params
+        angle, cost, n_eval = _search_kernel(
+            float(lo), float(hi), float(xatol), float(guess), float(height), float(ve), float(vz),
+            float(self.nominal_stance_time(command)), target.x, target.xd, target.z, target.zd, self.friction,
+            self.mu, self.dt, p.stiffness, p.rest_length, p.mass, p.gravity, *self._kernel_args,
+            *self._kernel_buffers, qp.H, qp.f, qp.A, qp.upper, qp.lower, qp.sense, qp.x, qp.exitflag, qp.problem,
+            qp.settings, qp.result)
+        return angle, cost, int(n_eval)
 
     def solve_info(self, touchdown: SagittalState, command: GaitCommand) -> dict:
         """Diagnostics of one solve: value, duration, whether the fallback reference was
@@ -1046,6 +1082,158 @@ with timed_import(__name__):
             return T, fallback, True, np.nan
         value = _finish_into(gamma_p, null, Rf_inv, v_star, R, r, gamma)
         return T, fallback, False, value
+
+    @compiled(f"float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+              f"boolean, float64, float64, float64, float64, float64, float64, "
+              f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
+              f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
+              f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1}, "
+              f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1])")
+    def _angle_cost(angle, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
+                    fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                    eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                    R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
+                    H, f, A, upper, lower, sense, x, exitflag, problem, settings, result):  # pragma: no cover - compiled
+        """The foothold search's cost of touchdown ``angle`` (rad) after a flight at ``height`` (m)
+        with speeds ``ve``, ``vz`` (m/s): V_S of the touchdown it reaches, or 1e9 (1 + |angle -
+        guess|) when it reaches none or its QP is infeasible (FlatSlipValuePlanner.search's
+        ``cost`` with ``touchdown_from_flight`` and FlatSlipPlanner.value, in one call; the
+        constrained QP through daqp's C call on the buffers after ``gamma``, see
+        :meth:`FlatSlipPlanner.search_compiled`)."""
+        penalty = 1e9 * (1.0 + abs(angle - guess))
+        # touchdown_from_flight
+        z_td = l0 * math.cos(angle)
+        disc = vz * vz + 2.0 * g * (height - z_td)
+        if disc < 0.0:
+            return penalty
+        t = (vz + math.sqrt(disc)) / g
+        if not t >= 0.0:
+            return penalty
+        x0, z0, xd0, zd0 = -l0 * math.sin(angle), z_td, ve, vz - g * t
+        # _passive_acc and the friction check of the initial force (a SolverError: no value)
+        ll = math.hypot(x0, z0)
+        a = k * max(l0 - ll, 0.0) / (ll * m)
+        a0x, a0z = a * x0, a * z0 - g
+        if friction and abs(m * a0x) > mu * (m * (a0z + g)) + 1e-9 * m * g:
+            return penalty
+        T, fallback, violated, value = _value_kernel(
+            x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, ll >= l0 * (1 - 1e-6), dt, k / m, k, l0, m, g,
+            fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+            eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+            R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma)
+        if violated:
+            # _solve_constrained: min ||v - v*||² s.t. Gv v >= hv, rows normalised (the norms as a
+            # sequential sum, where numpy's einsum sums in SIMD lanes: the last bits differ).
+            nn = v_star.shape[0]
+            for i in range(hv.shape[0]):
+                acc = 0.0
+                for j in range(nn):
+                    acc += Gv[i, j] * Gv[i, j]
+                nrm = math.sqrt(acc)
+                if nrm == 0.0:
+                    nrm = 1.0
+                for j in range(nn):
+                    A[i, j] = Gv[i, j] / nrm
+                lower[i] = hv[i] / nrm
+                upper[i] = 1e30
+                sense[i] = 0
+            for i in range(nn):
+                for j in range(nn):
+                    H[i, j] = 1.0 if i == j else 0.0
+                f[i] = -v_star[i]
+            exitflag[0] = 0
+            daqp_quadprog(result.ctypes, problem.ctypes, settings.ctypes)
+            if exitflag[0] != 1:
+                return penalty
+            value = _finish_into(gamma_p, null, Rf_inv, x, R, r, gamma)
+        if not math.isfinite(value):
+            return penalty
+        return value
+
+    @compiled(f"UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, float64, "
+              f"float64, float64, float64, float64, boolean, float64, float64, float64, float64, float64, float64, "
+              f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
+              f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
+              f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1}, "
+              f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1])")
+    def _search_kernel(lo, hi, xatol, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
+                       fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                       eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                       R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
+                       H, f, A, upper, lower, sense, x, exitflag, problem, settings, result):  # pragma: no cover
+        """Brent's minimisation (golden sections and parabolic steps, R. P. Brent, "Algorithms for
+        Minimization without Derivatives", 1973, ch. 5) of :func:`_angle_cost` over [lo, hi] to
+        the absolute tolerance ``xatol`` (rad), as scipy's bounded ``minimize_scalar`` does (the
+        same stopping rule, |x - mid| <= 2 tol - (b - a) / 2 with tol = √ε |x| + xatol / 3, and the
+        same first point; the steps can differ in detail, so the optimum agrees within about
+        xatol). Returns (angle, cost, evaluations)."""
+        golden = 0.5 * (3.0 - math.sqrt(5.0))
+        sqrt_eps = math.sqrt(2.2e-16)
+        a, b = lo, hi
+        xf = a + golden * (b - a)
+        fx = _angle_cost(xf, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
+                         fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                         eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                         R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
+                         H, f, A, upper, lower, sense, x, exitflag, problem, settings, result)
+        n_eval = 1
+        w, v = xf, xf
+        fw, fv = fx, fx
+        d, e = 0.0, 0.0
+        for _ in range(500):
+            mid = 0.5 * (a + b)
+            tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+            tol2 = 2.0 * tol1
+            if abs(xf - mid) <= tol2 - 0.5 * (b - a):
+                break
+            parabolic = False
+            if abs(e) > tol1:
+                # The parabola through (x, fx), (w, fw), (v, fv): its vertex at x + p / q.
+                rr = (xf - w) * (fx - fv)
+                q = (xf - v) * (fx - fw)
+                p = (xf - v) * q - (xf - w) * rr
+                q = 2.0 * (q - rr)
+                if q > 0.0:
+                    p = -p
+                q = abs(q)
+                e_prev = e
+                e = d
+                # Accepted when it falls inside (a, b) and moves less than half the step before last.
+                if abs(p) < abs(0.5 * q * e_prev) and p > q * (a - xf) and p < q * (b - xf):
+                    d = p / q
+                    u = xf + d
+                    if u - a < tol2 or b - u < tol2:
+                        d = tol1 if mid >= xf else -tol1
+                    parabolic = True
+            if not parabolic:
+                e = (b - xf) if xf < mid else (a - xf)
+                d = golden * e
+            u = xf + (d if abs(d) >= tol1 else (tol1 if d > 0.0 else -tol1))
+            fu = _angle_cost(u, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
+                             fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                             eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                             R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
+                             H, f, A, upper, lower, sense, x, exitflag, problem, settings, result)
+            n_eval += 1
+            if fu <= fx:
+                if u >= xf:
+                    a = xf
+                else:
+                    b = xf
+                v, fv = w, fw
+                w, fw = xf, fx
+                xf, fx = u, fu
+            else:
+                if u < xf:
+                    a = u
+                else:
+                    b = u
+                if fu <= fw or w == xf:
+                    v, fv = w, fw
+                    w, fw = u, fu
+                elif fu <= fv or v == xf or v == w:
+                    v, fv = u, fu
+        return xf, fx, float(n_eval)
 
 
 

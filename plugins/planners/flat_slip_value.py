@@ -361,6 +361,10 @@ class FlatSlipValuePlanner(FootholdPlanner):
         self.lateral = LateralRule(lateral_rule, robot, hip_width, lateral_velocity_gain,
                                    lateral_position_gain, lateral_reference, lateral_friction_ratio)
         self.last_evaluations = 0
+        #: Search with the stance planner's compiled search when it has one
+        #: (:meth:`FlatSlipPlanner.search_compiled`); False: scipy's ``minimize_scalar`` on
+        #: ``stance_planner.value`` (the reference the compiled search is checked against).
+        self.compiled = True
         #: Whether the last :meth:`foothold` reused the previous search (see there).
         self.last_search_cached = False
         self._last_search: tuple[tuple, tuple[float, float, int]] | None = None
@@ -423,6 +427,9 @@ class FlatSlipValuePlanner(FootholdPlanner):
 
         best = (float("nan"), float("inf"))
         center = guess
+        # flat_slip's compiled search (FlatSlipPlanner.search_compiled): the same minimisation in
+        # one call per interval, several times faster; any other stance planner through value().
+        compiled_search = getattr(self.stance_planner, "search_compiled", None) if self.compiled else None
         for _ in range(4):
             intervals = admissible(center - self.window, center + self.window)
             if not intervals:
@@ -434,9 +441,18 @@ class FlatSlipValuePlanner(FootholdPlanner):
                 continue
             shifted = False
             for lo, hi in intervals:
-                res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": self.angle_tol})
-                if res.fun < best[1]:
-                    best = (float(res.x), float(res.fun))
+                found = None
+                if compiled_search is not None:
+                    found = compiled_search(flight.height, flight.ve, flight.vz, lo, hi, self.angle_tol, guess, command)
+                if found is not None:
+                    x_lo, f_lo, n_lo = found
+                    evaluations += n_lo
+                else:
+                    compiled_search = None
+                    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": self.angle_tol})
+                    x_lo, f_lo = res.x, res.fun
+                if f_lo < best[1]:
+                    best = (float(x_lo), float(f_lo))
             a_best = best[0]
             edge = 3 * self.angle_tol
             if best[1] < 1e9 and any(
