@@ -318,3 +318,38 @@ def test_a_replaced_reference_is_used_by_the_numpy_path():
             return super().reference(touchdown, cmd)
 
     assert Shifted().value(td, command) == expected and len(calls) == 2
+
+
+def test_compiled_foothold_search_matches_scipy_on_value():
+    """FlatSlipPlanner.search_compiled (Brent's steps, V_S and the constrained QP in one compiled
+    call) against the reference search, scipy's minimize_scalar on FlatSlipPlanner.value, over
+    random flights and commands: the same feasibility, the optimum within 1e-9 rad (the tolerance
+    of the search is 1e-4 rad; measured: below 1e-12), V_S within 1e-9 relative (measured: below
+    1e-12) and the same number of V_S evaluations (Brent's steps are scipy's, the values differ in
+    the last bits only: the QP's row norms are sequential sums, numpy's einsum sums in SIMD lanes)."""
+    from flatslip.plugins.planners.flat_slip_value import FlatSlipValuePlanner, Flight
+
+    stance = FlatSlipPlanner()
+    compiled, reference = FlatSlipValuePlanner(stance_planner=stance), FlatSlipValuePlanner(stance_planner=stance)
+    reference.compiled = False
+    rng = np.random.default_rng(7)
+    e, n = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    feasible = 0
+    for _ in range(60):
+        speed = float(rng.uniform(-0.3, 1.5))
+        command = GaitCommand(speed, float(rng.uniform(0.41, 0.6)))
+        flight = Flight(np.zeros(3), e, n, float(rng.uniform(0.38, 0.6)), speed + float(rng.uniform(-0.5, 0.5)),
+                        float(rng.uniform(-1.5, 1.5)), 0.0, 0.0, 0.0, 0.0)
+        a1, v1, n1 = compiled.search(flight, command)
+        a2, v2, n2 = reference.search(flight, command)
+        assert math.isfinite(v1) == math.isfinite(v2)
+        assert n1 == n2
+        if math.isfinite(v2):
+            feasible += 1
+            assert abs(a1 - a2) <= 1e-9
+            assert abs(v1 - v2) <= 1e-9 * abs(v2)
+    assert feasible >= 40
+    # Only flat_slip's own reference is compiled: a replaced reference searches through value().
+    assert compiled.stance_planner.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41))
+    stance.reference = lambda touchdown, command: FlatSlipPlanner.reference(stance, touchdown, command)
+    assert stance.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41)) is None
