@@ -1083,73 +1083,6 @@ with timed_import(__name__):
         value = _finish_into(gamma_p, null, Rf_inv, v_star, R, r, gamma)
         return T, fallback, False, value
 
-    @compiled(f"float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
-              f"boolean, float64, float64, float64, float64, float64, float64, "
-              f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
-              f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
-              f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1}, "
-              f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1])")
-    def _angle_cost(angle, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
-                    fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                    eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                    R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
-                    H, f, A, upper, lower, sense, x, exitflag, problem, settings, result):  # pragma: no cover - compiled
-        """The foothold search's cost of touchdown ``angle`` (rad) after a flight at ``height`` (m)
-        with speeds ``ve``, ``vz`` (m/s): V_S of the touchdown it reaches, or 1e9 (1 + |angle -
-        guess|) when it reaches none or its QP is infeasible (FlatSlipValuePlanner.search's
-        ``cost`` with ``touchdown_from_flight`` and FlatSlipPlanner.value, in one call; the
-        constrained QP through daqp's C call on the buffers after ``gamma``, see
-        :meth:`FlatSlipPlanner.search_compiled`)."""
-        penalty = 1e9 * (1.0 + abs(angle - guess))
-        # touchdown_from_flight
-        z_td = l0 * math.cos(angle)
-        disc = vz * vz + 2.0 * g * (height - z_td)
-        if disc < 0.0:
-            return penalty
-        t = (vz + math.sqrt(disc)) / g
-        if not t >= 0.0:
-            return penalty
-        x0, z0, xd0, zd0 = -l0 * math.sin(angle), z_td, ve, vz - g * t
-        # _passive_acc and the friction check of the initial force (a SolverError: no value)
-        ll = math.hypot(x0, z0)
-        a = k * max(l0 - ll, 0.0) / (ll * m)
-        a0x, a0z = a * x0, a * z0 - g
-        if friction and abs(m * a0x) > mu * (m * (a0z + g)) + 1e-9 * m * g:
-            return penalty
-        T, fallback, violated, value = _value_kernel(
-            x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, ll >= l0 * (1 - 1e-6), dt, k / m, k, l0, m, g,
-            fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-            eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-            R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma)
-        if violated:
-            # _solve_constrained: min ||v - v*||² s.t. Gv v >= hv, rows normalised (the norms as a
-            # sequential sum, where numpy's einsum sums in SIMD lanes: the last bits differ).
-            nn = v_star.shape[0]
-            for i in range(hv.shape[0]):
-                acc = 0.0
-                for j in range(nn):
-                    acc += Gv[i, j] * Gv[i, j]
-                nrm = math.sqrt(acc)
-                if nrm == 0.0:
-                    nrm = 1.0
-                for j in range(nn):
-                    A[i, j] = Gv[i, j] / nrm
-                lower[i] = hv[i] / nrm
-                upper[i] = 1e30
-                sense[i] = 0
-            for i in range(nn):
-                for j in range(nn):
-                    H[i, j] = 1.0 if i == j else 0.0
-                f[i] = -v_star[i]
-            exitflag[0] = 0
-            daqp_quadprog(result.ctypes, problem.ctypes, settings.ctypes)
-            if exitflag[0] != 1:
-                return penalty
-            value = _finish_into(gamma_p, null, Rf_inv, x, R, r, gamma)
-        if not math.isfinite(value):
-            return penalty
-        return value
-
     @compiled(f"UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, float64, "
               f"float64, float64, float64, float64, boolean, float64, float64, float64, float64, float64, float64, "
               f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
@@ -1162,59 +1095,112 @@ with timed_import(__name__):
                        R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
                        H, f, A, upper, lower, sense, x, exitflag, problem, settings, result):  # pragma: no cover
         """Brent's minimisation (golden sections and parabolic steps, R. P. Brent, "Algorithms for
-        Minimization without Derivatives", 1973, ch. 5) of :func:`_angle_cost` over [lo, hi] to
+        Minimization without Derivatives", 1973, ch. 5) of the foothold search's cost of the
+        touchdown angle (V_S after a flight at ``height`` with speeds ``ve``, ``vz``) over [lo, hi] to
         the absolute tolerance ``xatol`` (rad), as scipy's bounded ``minimize_scalar`` does (the
         same stopping rule, |x - mid| <= 2 tol - (b - a) / 2 with tol = √ε |x| + xatol / 3, and the
-        same first point; the steps can differ in detail, so the optimum agrees within about
-        xatol). Returns (angle, cost, evaluations)."""
+        same first point and step rules; measured on random flights: the same steps and number of
+        evaluations, the optimum within 5e-13 rad of scipy's, the V_S values differing in their
+        last bits only). Returns (angle, cost, evaluations)."""
         golden = 0.5 * (3.0 - math.sqrt(5.0))
         sqrt_eps = math.sqrt(2.2e-16)
         a, b = lo, hi
         xf = a + golden * (b - a)
-        fx = _angle_cost(xf, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
-                         fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                         eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                         R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
-                         H, f, A, upper, lower, sense, x, exitflag, problem, settings, result)
-        n_eval = 1
+        u = xf
         w, v = xf, xf
-        fw, fv = fx, fx
+        fx, fw, fv = 0.0, 0.0, 0.0
         d, e = 0.0, 0.0
-        for _ in range(500):
-            mid = 0.5 * (a + b)
-            tol1 = sqrt_eps * abs(xf) + xatol / 3.0
-            tol2 = 2.0 * tol1
-            if abs(xf - mid) <= tol2 - 0.5 * (b - a):
+        n_eval = 0
+        # One evaluation site (the first point's evaluation is the loop's first pass): each call
+        # site of the long V_S kernel costs its compilation again.
+        for _ in range(501):
+            if n_eval > 0:
+                mid = 0.5 * (a + b)
+                tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+                tol2 = 2.0 * tol1
+                if abs(xf - mid) <= tol2 - 0.5 * (b - a):
+                    break
+                parabolic = False
+                if abs(e) > tol1:
+                    # The parabola through (x, fx), (w, fw), (v, fv): its vertex at x + p / q.
+                    rr = (xf - w) * (fx - fv)
+                    q = (xf - v) * (fx - fw)
+                    p = (xf - v) * q - (xf - w) * rr
+                    q = 2.0 * (q - rr)
+                    if q > 0.0:
+                        p = -p
+                    q = abs(q)
+                    e_prev = e
+                    e = d
+                    # Accepted inside (a, b) when it moves less than half the step before last.
+                    if abs(p) < abs(0.5 * q * e_prev) and p > q * (a - xf) and p < q * (b - xf):
+                        d = p / q
+                        u = xf + d
+                        if u - a < tol2 or b - u < tol2:
+                            d = tol1 if mid >= xf else -tol1
+                        parabolic = True
+                if not parabolic:
+                    e = (b - xf) if xf < mid else (a - xf)
+                    d = golden * e
+                u = xf + (d if abs(d) >= tol1 else (tol1 if d > 0.0 else -tol1))
+            # The cost of angle u (FlatSlipValuePlanner.search's ``cost``: touchdown_from_flight
+            # and FlatSlipPlanner.value): V_S, or the penalty when no touchdown is reached, the
+            # initial force is outside the friction pyramid or the QP is infeasible. One pass of
+            # the ``while``: a ``break`` leaves the penalty. (Written here rather than as a
+            # compiled helper: a kernel calling the long V_S kernel compiles it again, 2.4 s.)
+            fu = 1e9 * (1.0 + abs(u - guess))
+            while True:
+                z_td = l0 * math.cos(u)
+                disc = vz * vz + 2.0 * g * (height - z_td)
+                if disc < 0.0:
+                    break
+                t = (vz + math.sqrt(disc)) / g
+                if not t >= 0.0:
+                    break
+                x0, z0, xd0, zd0 = -l0 * math.sin(u), z_td, ve, vz - g * t
+                ll = math.hypot(x0, z0)
+                acc0 = k * max(l0 - ll, 0.0) / (ll * m)  # _passive_acc
+                a0x, a0z = acc0 * x0, acc0 * z0 - g
+                if friction and abs(m * a0x) > mu * (m * (a0z + g)) + 1e-9 * m * g:
+                    break  # _check_initial_force's SolverError
+                _, _, violated, value = _value_kernel(
+                    x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, ll >= l0 * (1 - 1e-6), dt, k / m, k, l0, m,
+                    g, fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                    eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                    R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma)
+                if violated:
+                    # _solve_constrained: min ||v - v*||² s.t. Gv v >= hv, rows normalised (their
+                    # norms as sequential sums, where numpy's einsum sums in SIMD lanes: the last
+                    # bits can differ), through daqp's C call on the workspace buffers.
+                    nn = v_star.shape[0]
+                    for i in range(hv.shape[0]):
+                        sq = 0.0
+                        for j in range(nn):
+                            sq += Gv[i, j] * Gv[i, j]
+                        nrm = math.sqrt(sq)
+                        if nrm == 0.0:
+                            nrm = 1.0
+                        for j in range(nn):
+                            A[i, j] = Gv[i, j] / nrm
+                        lower[i] = hv[i] / nrm
+                        upper[i] = 1e30
+                        sense[i] = 0
+                    for i in range(nn):
+                        for j in range(nn):
+                            H[i, j] = 1.0 if i == j else 0.0
+                        f[i] = -v_star[i]
+                    exitflag[0] = 0
+                    daqp_quadprog(result.ctypes, problem.ctypes, settings.ctypes)
+                    if exitflag[0] != 1:
+                        break
+                    value = _finish_into(gamma_p, null, Rf_inv, x, R, r, gamma)
+                if math.isfinite(value):
+                    fu = value
                 break
-            parabolic = False
-            if abs(e) > tol1:
-                # The parabola through (x, fx), (w, fw), (v, fv): its vertex at x + p / q.
-                rr = (xf - w) * (fx - fv)
-                q = (xf - v) * (fx - fw)
-                p = (xf - v) * q - (xf - w) * rr
-                q = 2.0 * (q - rr)
-                if q > 0.0:
-                    p = -p
-                q = abs(q)
-                e_prev = e
-                e = d
-                # Accepted when it falls inside (a, b) and moves less than half the step before last.
-                if abs(p) < abs(0.5 * q * e_prev) and p > q * (a - xf) and p < q * (b - xf):
-                    d = p / q
-                    u = xf + d
-                    if u - a < tol2 or b - u < tol2:
-                        d = tol1 if mid >= xf else -tol1
-                    parabolic = True
-            if not parabolic:
-                e = (b - xf) if xf < mid else (a - xf)
-                d = golden * e
-            u = xf + (d if abs(d) >= tol1 else (tol1 if d > 0.0 else -tol1))
-            fu = _angle_cost(u, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
-                             fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                             eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                             R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
-                             H, f, A, upper, lower, sense, x, exitflag, problem, settings, result)
             n_eval += 1
+            if n_eval == 1:
+                fx, fw, fv = fu, fu, fu
+                continue
             if fu <= fx:
                 if u >= xf:
                     a = xf
