@@ -5,8 +5,9 @@ is "forward", n = (-sin ψ, cos ψ, 0) "lateral". In flight the CoM is ballistic
 angle θ (from the vertical, positive with the foot ahead) gives a unique touchdown: the CoM
 descends to the height l0 cos θ above the ground after time t(θ), and the touchdown state
 relative to the foot is (-l0 sin θ, l0 cos θ, v_e, v_z - g t). The planner minimises the
-stance planner's optimal value V_S over θ with :func:`scipy.optimize.minimize_scalar`
-(bounded Brent), in a window around a guess (the nominal angle plus a speed-error term),
+stance planner's optimal value V_S over θ by bounded Brent (``flat_slip``'s compiled search,
+:meth:`~flatslip.plugins.planners.flat_slip.FlatSlipPlanner.search_compiled`; any other stance
+planner through :func:`scipy.optimize.minimize_scalar` on its ``value``), in a window around a guess (the nominal angle plus a speed-error term),
 re-centred when the optimum lands on a window edge. Negative angles are allowed (the foot
 behind the CoM, after a backward push). The commanded speed is signed (0 hops in place, see
 :mod:`flatslip.core.numerics.slip`); for a negative command the angle bounds are mirrored, so the
