@@ -311,6 +311,13 @@ class DaqpWorkspace:
 
     _ok = False
 
+    @property
+    def buffers(self) -> tuple:
+        """(H, f, A, upper, lower, sense, x, exitflag, problem, settings, result): what a kernel
+        takes to set up, call and read the solve."""
+        return (self.H, self.f, self.A, self.upper, self.lower, self.sense, self.x, self.exitflag, self.problem,
+                self.settings, self.result)
+
     def available(self) -> bool:
         """Whether the structures were built (the installed daqp is the declared release)."""
         return self._ok

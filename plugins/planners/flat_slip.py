@@ -494,10 +494,11 @@ class FlatSlipPlanner(StancePlanner):
         # The reference's test of a grazing touchdown (FlatSlipPlanner.reference), in Python's hypot.
         at_touchdown = math.hypot(touchdown.x, touchdown.z) >= p.rest_length * (1 - 1e-6)
         buf = self._kernel_buffers
-        T, fallback, violated, value = _value_kernel(
+        T, fallback, violated, value, _ = _value_kernel(
+            False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.friction, self.mu,
             touchdown.x, touchdown.z, touchdown.xd, touchdown.zd, a0[0], a0[1], target.x, target.xd, target.z,
             target.zd, float(t_nom), at_touchdown, self.dt, p.stiffness / p.mass, p.stiffness, p.rest_length, p.mass,
-            p.gravity, *self._kernel_args, *buf)
+            p.gravity, *self._kernel_args, *buf, *self._search_qp.buffers)
         R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma = buf
         status = "unconstrained"
         if violated:
@@ -664,7 +665,7 @@ class FlatSlipPlanner(StancePlanner):
                         guess: float, command: GaitCommand) -> tuple[float, float, int] | None:
         """The touchdown angle in [lo, hi] (rad) minimising V_S after a ballistic flight at
         ``height`` (m above the ground) with forward and vertical speeds ``ve``, ``vz`` (m/s),
-        to ``xatol`` (rad), in one compiled call (:func:`_search_kernel`): (angle, cost, V_S
+        to ``xatol`` (rad), in one compiled call (:func:`_value_kernel`'s search): (angle, cost, V_S
         evaluations), the cost 1e9 (1 + |angle - guess|) where no feasible touchdown was found
         (the penalty of :meth:`FlatSlipValuePlanner.search`). None when the compiled path does not
         apply (:meth:`reference` replaced, or a daqp release whose C structures are unknown);
@@ -684,12 +685,11 @@ class FlatSlipPlanner(StancePlanner):
             return None
         target = self.target(command)
         p = self.params
-        angle, cost, n_eval = _search_kernel(
-            float(lo), float(hi), float(xatol), float(guess), float(height), float(ve), float(vz),
-            float(self.nominal_stance_time(command)), target.x, target.xd, target.z, target.zd, self.friction,
-            self.mu, self.dt, p.stiffness, p.rest_length, p.mass, p.gravity, *self._kernel_args,
-            *self._kernel_buffers, qp.H, qp.f, qp.A, qp.upper, qp.lower, qp.sense, qp.x, qp.exitflag, qp.problem,
-            qp.settings, qp.result)
+        angle, _, _, cost, n_eval = _value_kernel(
+            True, float(lo), float(hi), float(xatol), float(guess), float(height), float(ve), float(vz),
+            self.friction, self.mu, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, target.x, target.xd, target.z, target.zd,
+            float(self.nominal_stance_time(command)), False, self.dt, 0.0, p.stiffness, p.rest_length, p.mass,
+            p.gravity, *self._kernel_args, *self._kernel_buffers, *qp.buffers)
         return angle, cost, int(n_eval)
 
     def solve_info(self, touchdown: SagittalState, command: GaitCommand) -> dict:
@@ -894,284 +894,283 @@ with timed_import(__name__):
             res[i] = res[i] - r[i]
         return dot(res, res)
 
-    @compiled(f"Tuple((float64, boolean, boolean, float64))"
-              f"(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+    @compiled(f"Tuple((float64, boolean, boolean, float64, int64))"
+              f"(boolean, float64, float64, float64, float64, float64, float64, float64, boolean, float64, "
+              f"float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
               f"boolean, float64, float64, float64, float64, float64, float64, "
-              f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
-              f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
-              f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1})")
-    def _value_kernel(x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, at_touchdown, dt, c_spring, k, l0, m, g,
-                      fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                      eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                      R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma):  # pragma: no cover - compiled
-        """One V_S (see above). (x0, z0, xd0, zd0): the state at the start, (a0x, a0z) its passive
-        acceleration, (tx, txd, tz, tzd) the lift-off target, ``t_nom`` the nominal stance time,
-        ``at_touchdown`` whether the state is a touchdown (l = l0), ``c_spring`` = k/m (the
-        integrator's), ``terminal`` rows (axis, order, √q2), ``running`` the axes with a running
-        cost; the rest are the planner's constant matrices; ``two`` and ``four`` are 2.0 and 4.0
-        passed at run time, so that pow(T, 2) stays libm's pow, as Python's ``T**2`` (LLVM folds a
-        constant exponent into a product). Writes R, r, γ_p, Rf⁻¹, v*, Gv, hv and (when no
-        inequality is violated: v = v*) γ into the buffers after ``four``.
-
-        Returns (T, fallback, violated, V_S): V_S is NaN when ``violated`` (DAQP's turn).
-        """
-        # FlatSlipPlanner.reference: the passive stance, or the fallback of fixed duration.
-        ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 3.0 * t_nom, np.nan, c_spring, l0, g, two)
-        valid = code <= 1 and st[st.shape[0] - 1, 3] > 0.0
-        fallback = False
-        if not (valid and (ts[ts.shape[0] - 1] >= 0.25 * t_nom or not at_touchdown)):
-            ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 1.0, t_nom, c_spring, l0, g, two)
-            fallback = True
-        T = ts[ts.shape[0] - 1]
-        # Array expressions are written as loops below (the same operations): less to compile.
-        fit_t = np.empty(fit_s.shape[0])
-        for i in range(fit_s.shape[0]):
-            fit_t[i] = fit_s[i] * T
-        samples, acc = hermite_sample_kernel(ts, st, accs, fit_t, T, k, l0, m, g)
-        nc = g0.shape[0]
-        y_d = np.empty(6)
-        y_d[0], y_d[1], y_d[2], y_d[3], y_d[4], y_d[5] = tx, txd, 0.0, tz, tzd, -g
-        T2 = math.pow(T, two)
-        T4 = math.pow(T, four)
-        # _fit_reference: rhs = [x; T ẋ; T² ẍ] samples, coefficients = fit_pinv @ rhs.
-        ns = samples.shape[0]
-        rhs = np.empty((3 * ns, 2))
-        TT = T * T
-        for i in range(ns):
-            rhs[i, 0] = samples[i, 0]
-            rhs[i, 1] = samples[i, 1]
-            rhs[ns + i, 0] = T * samples[i, 2]
-            rhs[ns + i, 1] = T * samples[i, 3]
-            rhs[2 * ns + i, 0] = TT * acc[i, 0]
-            rhs[2 * ns + i, 1] = TT * acc[i, 1]
-        c_ref2 = np.empty((fit_pinv.shape[0], 2))
-        matmul_into(fit_pinv, False, rhs, False, c_ref2)
-        c_ref = np.empty(2 * nc)  # x coefficients, then z
-        for i in range(nc):
-            c_ref[i] = c_ref2[i, 0]
-            c_ref[nc + i] = c_ref2[i, 1]
-        M = np.empty((nc, nc))
-        # _cost_rows
-        R[:, :] = 0.0
-        r[:] = 0.0
-        row = 0
-        for axis in running:
-            w0, w1, w2 = q1[3 * axis], q1[3 * axis + 1], q1[3 * axis + 2]
-            c1, c2 = w1 / T2, w2 / T4
-            for i in range(nc):
-                for j in range(nc):
-                    M[i, j] = T * (w0 * g0[i, j] + c1 * g1[i, j] + c2 * g2[i, j])
-            lt_c = _cholesky_t(M)
-            # numpy's layout of Lᵀ: the transpose of a C-order L (so ``Lᵀ @ seg`` below is
-            # numpy's call on the transposed operand).
-            low = np.ascontiguousarray(lt_c.T)
-            for i in range(nc):
-                for j in range(nc):
-                    R[row + i, axis * nc + j] = lt_c[i, j]
-            seg = np.empty(nc)
-            for i in range(nc):
-                seg[i] = c_ref[axis * nc + i]
-            rs = np.empty(nc)
-            matvec_into(low, True, seg, rs)
-            for i in range(nc):
-                r[row + i] = rs[i]
-            row += nc
-        for j in range(terminal.shape[0]):
-            axis = int(terminal[j, 0])
-            order = int(terminal[j, 1])
-            sw = terminal[j, 2]
-            if order == 0:
-                R[row, axis * nc + nc - 1] = sw
-            else:
-                f = sw / T
-                for c in range(nc):
-                    R[row, axis * nc + c] = f * d1_last[c]
-            r[row] = sw * y_d[3 * axis + order]
-            row += 1
-        if hip_w > 0:
-            ref_q = np.empty((qb0.shape[0], 2))
-            matmul_into(qb0, False, c_ref2, False, ref_q)
-            acc_q = np.empty((qb2.shape[0], 2))
-            matmul_into(qb2, False, c_ref2, False, acc_q)
-            nq = quad_w.shape[0]
-            sw = np.empty(nq)
-            hT = hip_w * T
-            for i in range(nq):
-                acc_q[i, 0] = acc_q[i, 0] / T2
-                acc_q[i, 1] = acc_q[i, 1] / T2
-                sw[i] = math.sqrt(hT * quad_w[i]) * m
-            jx = np.empty((nq, nc))
-            jz = np.empty((nq, nc))
-            u2r = np.empty(nq)
-            for i in range(nq):
-                xr, zr = ref_q[i, 0], ref_q[i, 1]
-                xddr, zddr = acc_q[i, 0], acc_q[i, 1]
-                u2r[i] = m * (xr * (zddr + g) - zr * xddr)
-                ax = sw[i] * (zddr + g)
-                bx = sw[i] * zr / T2
-                az = sw[i] * xr / T2
-                bz = sw[i] * xddr
-                for c in range(nc):
-                    jx[i, c] = ax * qb0[i, c] - bx * qb2[i, c]
-                    jz[i, c] = az * qb2[i, c] - bz * qb0[i, c]
-            for i in range(nq):
-                for c in range(nc):
-                    R[row + i, c] = jx[i, c]
-                    R[row + i, nc + c] = jz[i, c]
-            cx = np.empty(nc)
-            cz = np.empty(nc)
-            for c in range(nc):
-                cx[c] = c_ref[c]
-                cz[c] = c_ref[nc + c]
-            rx = np.empty(nq)
-            matvec_into(jx, False, cx, rx)
-            rz = np.empty(nq)
-            matvec_into(jz, False, cz, rz)
-            for i in range(nq):
-                r[row + i] = rx[i] + rz[i] - (sw[i] / m) * u2r[i]
-            row += nq
-        # _reduce_equalities
-        e_vec = np.empty(8)
-        e_vec[0], e_vec[1], e_vec[2], e_vec[3] = x0, T * xd0, T * T * a0x, z0
-        e_vec[4], e_vec[5], e_vec[6], e_vec[7] = T * zd0, T * T * a0z, 0.0, -g * T * T
-        matvec_into(eq_pinv, False, e_vec, gamma_p)
-        RZ = np.empty((R.shape[0], null.shape[1]))
-        matmul_into(R, False, null, False, RZ)
-        rt = np.empty(R.shape[0])
-        matvec_into(R, False, gamma_p, rt)
-        for i in range(rt.shape[0]):
-            rt[i] = r[i] - rt[i]
-        # Reduced QR as _qr_reduced makes it: dgeqrf, then dorgqr, on RZ's Fortran copy.
-        mm, nn = RZ.shape
-        qf = np.ascontiguousarray(RZ.T)  # C order of RZᵀ: RZ in Fortran order
-        tau = np.empty(nn)
-        lapack_geqrf(ord("d"), mm, nn, qf.ctypes, mm, tau.ctypes)
-        a = np.zeros((nn, nn))  # Rf in Fortran order (Rf[j, i] = qf[i, j], j <= i), for dgesv below
-        for i in range(nn):
-            for j in range(i + 1):
-                a[i, j] = qf[i, j]
-        info = lapack_orgqr(ord("d"), mm, nn, nn, qf.ctypes, mm, tau.ctypes)
-        Qf = np.ascontiguousarray(qf.T)  # Q (mm, nn) in C order, as _qr_reduced returns it
-        if info != 0:
-            Qf[:, :] = np.nan
-        # Rf⁻¹ as np.linalg.inv makes it: dgesv(Rf, I) on Rf's Fortran copy.
-        x = np.zeros((nn, nn))  # I (the same in either order); dgesv overwrites it with Rf⁻¹ in Fortran order
-        for i in range(nn):
-            x[i, i] = 1.0
-        ipiv = np.empty(nn, dtype=lapack_int)
-        info = lapack_gesv(ord("d"), nn, nn, a.ctypes, nn, ipiv.ctypes, x.ctypes, nn)
-        for i in range(nn):
-            for j in range(nn):
-                Rf_inv[i, j] = x[j, i] if info == 0 else np.nan
-        matvec_into(Qf, True, rt, v_star)  # numba's ``Qf.T @ rt``
-        # The test of _enforce_inequalities (the friction check of the initial force is Python's).
-        matmul_into(ineq_GZ, False, Rf_inv, False, Gv)
-        Gg = np.empty(ineq_G.shape[0])
-        matvec_into(ineq_G, False, gamma_p, Gg)
-        ni = hv.shape[0]
-        for i in range(ni):
-            h_i = eps * T if i == ni - 1 else ineq_h_unit[i] * TT
-            hv[i] = h_i - Gg[i]
-        gv = np.empty(Gv.shape[0])
-        matvec_into(Gv, False, v_star, gv)
-        violated = False
-        for i in range(hv.shape[0]):
-            if gv[i] < hv[i] - 1e-12 * (1.0 + abs(hv[i])):
-                violated = True
-        if violated:
-            return T, fallback, True, np.nan
-        value = _finish_into(gamma_p, null, Rf_inv, v_star, R, r, gamma)
-        return T, fallback, False, value
-
-    @compiled(f"UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, float64, "
-              f"float64, float64, float64, float64, boolean, float64, float64, float64, float64, float64, float64, "
               f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
               f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
               f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1}, "
               f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1])")
-    def _search_kernel(lo, hi, xatol, guess, height, ve, vz, t_nom, tx, txd, tz, tzd, friction, mu, dt, k, l0, m, g,
-                       fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                       eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                       R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
-                       H, f, A, upper, lower, sense, x, exitflag, problem, settings, result):  # pragma: no cover
-        """Brent's minimisation (golden sections and parabolic steps, R. P. Brent, "Algorithms for
-        Minimization without Derivatives", 1973, ch. 5) of the foothold search's cost of the
-        touchdown angle (V_S after a flight at ``height`` with speeds ``ve``, ``vz``) over [lo, hi] to
-        the absolute tolerance ``xatol`` (rad), as scipy's bounded ``minimize_scalar`` does (the
-        same stopping rule, |x - mid| <= 2 tol - (b - a) / 2 with tol = √ε |x| + xatol / 3, and the
-        same first point and step rules; measured on random flights: the same steps and number of
-        evaluations, the optimum within 5e-13 rad of scipy's, the V_S values differing in their
-        last bits only). Returns (angle, cost, evaluations)."""
+    def _value_kernel(search, lo, hi, xatol, guess, height, ve, vz, friction, mu,
+                      x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, at_touchdown, dt, c_spring, k, l0, m, g,
+                      fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
+                      eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
+                      R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
+                      qp_H, qp_f, qp_A, qp_upper, qp_lower, qp_sense, qp_x, qp_exit, qp_problem, qp_settings,
+                      qp_result):  # pragma: no cover - compiled
+        """One V_S, or (``search``) the foothold search's minimisation of V_S over the touchdown angle.
+
+        **One V_S** (``search`` False; the arguments before ``x0`` unused). (x0, z0, xd0, zd0): the
+        state at the start, (a0x, a0z) its passive acceleration, (tx, txd, tz, tzd) the lift-off
+        target, ``t_nom`` the nominal stance time, ``at_touchdown`` whether the state is a
+        touchdown (l = l0), ``c_spring`` = k/m (the integrator's), ``terminal`` rows (axis,
+        order, √q2), ``running`` the axes with a running cost; the rest are the planner's
+        constant matrices; ``two`` and ``four`` are 2.0 and 4.0 passed at run time, so that
+        pow(T, 2) stays libm's pow, as Python's ``T**2`` (LLVM folds a constant exponent into a
+        product). Writes R, r, γ_p, Rf⁻¹, v*, Gv, hv and (when no inequality is violated: v = v*)
+        γ into the buffers after ``four``. Returns (T, fallback, violated, V_S, 1): V_S is NaN
+        when ``violated`` (DAQP's turn, in Python).
+
+        **The search** (``search`` True; x0 ... a0z, ``at_touchdown`` and ``c_spring`` unused):
+        Brent's minimisation (golden sections and parabolic steps, R. P. Brent, "Algorithms for
+        Minimization without Derivatives", 1973, ch. 5) over [lo, hi] to the absolute tolerance
+        ``xatol`` (rad) of the cost of FlatSlipValuePlanner.search: V_S of the touchdown that
+        the angle reaches after a ballistic flight at ``height`` (m above the ground) with speeds
+        ``ve``, ``vz`` (touchdown_from_flight), or 1e9 (1 + |angle - guess|) when it reaches none,
+        its initial force is outside the friction pyramid (``friction``, ``mu``) or its QP is
+        infeasible; the constrained QPs through daqp's C call on the ``qp_`` buffers
+        (jit.DaqpWorkspace). The stopping rule (|x - mid| <= 2 tol - (b - a) / 2, tol = √ε |x| +
+        xatol / 3), the first point and the step rules are those of scipy's bounded
+        ``minimize_scalar``; measured on random flights: the same evaluations, the optimum within
+        5e-13 rad of scipy's, V_S differing in the last bits only (the QP's row norms are
+        sequential sums, numpy's einsum sums in SIMD lanes). Returns (angle, False, False, cost,
+        evaluations).
+
+        Why one kernel for both: a kernel that calls this long one links its code and optimises it
+        again, 2.8 s more of the first import.
+        """
         golden = 0.5 * (3.0 - math.sqrt(5.0))
         sqrt_eps = math.sqrt(2.2e-16)
-        a, b = lo, hi
-        xf = a + golden * (b - a)
-        u = xf
-        w, v = xf, xf
-        fx, fw, fv = 0.0, 0.0, 0.0
-        d, e = 0.0, 0.0
+        b_a, b_b = lo, hi
+        b_x = b_a + golden * (b_b - b_a)
+        b_u = b_x
+        b_w, b_v = b_x, b_x
+        b_fx, b_fw, b_fv = 0.0, 0.0, 0.0
+        b_d, b_e = 0.0, 0.0
         n_eval = 0
-        # One evaluation site (the first point's evaluation is the loop's first pass): each call
-        # site of the long V_S kernel costs its compilation again.
         for _ in range(501):
-            if n_eval > 0:
-                mid = 0.5 * (a + b)
-                tol1 = sqrt_eps * abs(xf) + xatol / 3.0
-                tol2 = 2.0 * tol1
-                if abs(xf - mid) <= tol2 - 0.5 * (b - a):
-                    break
-                parabolic = False
-                if abs(e) > tol1:
-                    # The parabola through (x, fx), (w, fw), (v, fv): its vertex at x + p / q.
-                    rr = (xf - w) * (fx - fv)
-                    q = (xf - v) * (fx - fw)
-                    p = (xf - v) * q - (xf - w) * rr
-                    q = 2.0 * (q - rr)
-                    if q > 0.0:
-                        p = -p
-                    q = abs(q)
-                    e_prev = e
-                    e = d
-                    # Accepted inside (a, b) when it moves less than half the step before last.
-                    if abs(p) < abs(0.5 * q * e_prev) and p > q * (a - xf) and p < q * (b - xf):
-                        d = p / q
-                        u = xf + d
-                        if u - a < tol2 or b - u < tol2:
-                            d = tol1 if mid >= xf else -tol1
-                        parabolic = True
-                if not parabolic:
-                    e = (b - xf) if xf < mid else (a - xf)
-                    d = golden * e
-                u = xf + (d if abs(d) >= tol1 else (tol1 if d > 0.0 else -tol1))
-            # The cost of angle u (FlatSlipValuePlanner.search's ``cost``: touchdown_from_flight
-            # and FlatSlipPlanner.value): V_S, or the penalty when no touchdown is reached, the
-            # initial force is outside the friction pyramid or the QP is infeasible. One pass of
-            # the ``while``: a ``break`` leaves the penalty. (Written here rather than as a
-            # compiled helper: a kernel calling the long V_S kernel compiles it again, 2.4 s.)
-            fu = 1e9 * (1.0 + abs(u - guess))
-            while True:
-                z_td = l0 * math.cos(u)
+            feasible = True
+            b_fu = 0.0
+            if search:
+                if n_eval > 0:
+                    mid = 0.5 * (b_a + b_b)
+                    tol1 = sqrt_eps * abs(b_x) + xatol / 3.0
+                    tol2 = 2.0 * tol1
+                    if abs(b_x - mid) <= tol2 - 0.5 * (b_b - b_a):
+                        break
+                    parabolic = False
+                    if abs(b_e) > tol1:
+                        # The parabola through (x, fx), (w, fw), (v, fv): its vertex at x + p / q.
+                        rr = (b_x - b_w) * (b_fx - b_fv)
+                        qq = (b_x - b_v) * (b_fx - b_fw)
+                        pp = (b_x - b_v) * qq - (b_x - b_w) * rr
+                        qq = 2.0 * (qq - rr)
+                        if qq > 0.0:
+                            pp = -pp
+                        qq = abs(qq)
+                        e_prev = b_e
+                        b_e = b_d
+                        # Accepted inside (a, b) when it moves less than half the step before last.
+                        if abs(pp) < abs(0.5 * qq * e_prev) and pp > qq * (b_a - b_x) and pp < qq * (b_b - b_x):
+                            b_d = pp / qq
+                            b_u = b_x + b_d
+                            if b_u - b_a < tol2 or b_b - b_u < tol2:
+                                b_d = tol1 if mid >= b_x else -tol1
+                            parabolic = True
+                    if not parabolic:
+                        b_e = (b_b - b_x) if b_x < mid else (b_a - b_x)
+                        b_d = golden * b_e
+                    b_u = b_x + (b_d if abs(b_d) >= tol1 else (tol1 if b_d > 0.0 else -tol1))
+                b_fu = 1e9 * (1.0 + abs(b_u - guess))
+                # touchdown_from_flight, _passive_acc and the friction check of the initial force.
+                z_td = l0 * math.cos(b_u)
                 disc = vz * vz + 2.0 * g * (height - z_td)
-                if disc < 0.0:
-                    break
-                t = (vz + math.sqrt(disc)) / g
-                if not t >= 0.0:
-                    break
-                x0, z0, xd0, zd0 = -l0 * math.sin(u), z_td, ve, vz - g * t
-                ll = math.hypot(x0, z0)
-                acc0 = k * max(l0 - ll, 0.0) / (ll * m)  # _passive_acc
-                a0x, a0z = acc0 * x0, acc0 * z0 - g
-                if friction and abs(m * a0x) > mu * (m * (a0z + g)) + 1e-9 * m * g:
-                    break  # _check_initial_force's SolverError
-                _, _, violated, value = _value_kernel(
-                    x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, ll >= l0 * (1 - 1e-6), dt, k / m, k, l0, m,
-                    g, fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
-                    eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
-                    R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma)
+                t_fl = (vz + math.sqrt(disc)) / g if disc >= 0.0 else -1.0
+                if not t_fl >= 0.0:
+                    feasible = False
+                else:
+                    x0, z0, xd0, zd0 = -l0 * math.sin(b_u), z_td, ve, vz - g * t_fl
+                    ll = math.hypot(x0, z0)
+                    acc0 = k * max(l0 - ll, 0.0) / (ll * m)
+                    a0x, a0z = acc0 * x0, acc0 * z0 - g
+                    at_touchdown = ll >= l0 * (1 - 1e-6)
+                    c_spring = k / m
+                    if friction and abs(m * a0x) > mu * (m * (a0z + g)) + 1e-9 * m * g:
+                        feasible = False  # _check_initial_force's SolverError
+            if feasible:
+                # FlatSlipPlanner.reference: the passive stance, or the fallback of fixed duration.
+                ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 3.0 * t_nom, np.nan, c_spring, l0, g, two)
+                valid = code <= 1 and st[st.shape[0] - 1, 3] > 0.0
+                fallback = False
+                if not (valid and (ts[ts.shape[0] - 1] >= 0.25 * t_nom or not at_touchdown)):
+                    ts, st, accs, code = passive_stance_kernel(x0, z0, xd0, zd0, dt, 1.0, t_nom, c_spring, l0, g, two)
+                    fallback = True
+                T = ts[ts.shape[0] - 1]
+                # Array expressions are written as loops below (the same operations): less to compile.
+                fit_t = np.empty(fit_s.shape[0])
+                for i in range(fit_s.shape[0]):
+                    fit_t[i] = fit_s[i] * T
+                samples, acc = hermite_sample_kernel(ts, st, accs, fit_t, T, k, l0, m, g)
+                nc = g0.shape[0]
+                y_d = np.empty(6)
+                y_d[0], y_d[1], y_d[2], y_d[3], y_d[4], y_d[5] = tx, txd, 0.0, tz, tzd, -g
+                T2 = math.pow(T, two)
+                T4 = math.pow(T, four)
+                # _fit_reference: rhs = [x; T ẋ; T² ẍ] samples, coefficients = fit_pinv @ rhs.
+                ns = samples.shape[0]
+                rhs = np.empty((3 * ns, 2))
+                TT = T * T
+                for i in range(ns):
+                    rhs[i, 0] = samples[i, 0]
+                    rhs[i, 1] = samples[i, 1]
+                    rhs[ns + i, 0] = T * samples[i, 2]
+                    rhs[ns + i, 1] = T * samples[i, 3]
+                    rhs[2 * ns + i, 0] = TT * acc[i, 0]
+                    rhs[2 * ns + i, 1] = TT * acc[i, 1]
+                c_ref2 = np.empty((fit_pinv.shape[0], 2))
+                matmul_into(fit_pinv, False, rhs, False, c_ref2)
+                c_ref = np.empty(2 * nc)  # x coefficients, then z
+                for i in range(nc):
+                    c_ref[i] = c_ref2[i, 0]
+                    c_ref[nc + i] = c_ref2[i, 1]
+                M = np.empty((nc, nc))
+                # _cost_rows
+                R[:, :] = 0.0
+                r[:] = 0.0
+                row = 0
+                for axis in running:
+                    w0, w1, w2 = q1[3 * axis], q1[3 * axis + 1], q1[3 * axis + 2]
+                    c1, c2 = w1 / T2, w2 / T4
+                    for i in range(nc):
+                        for j in range(nc):
+                            M[i, j] = T * (w0 * g0[i, j] + c1 * g1[i, j] + c2 * g2[i, j])
+                    lt_c = _cholesky_t(M)
+                    # numpy's layout of Lᵀ: the transpose of a C-order L (so ``Lᵀ @ seg`` below is
+                    # numpy's call on the transposed operand).
+                    low = np.ascontiguousarray(lt_c.T)
+                    for i in range(nc):
+                        for j in range(nc):
+                            R[row + i, axis * nc + j] = lt_c[i, j]
+                    seg = np.empty(nc)
+                    for i in range(nc):
+                        seg[i] = c_ref[axis * nc + i]
+                    rs = np.empty(nc)
+                    matvec_into(low, True, seg, rs)
+                    for i in range(nc):
+                        r[row + i] = rs[i]
+                    row += nc
+                for j in range(terminal.shape[0]):
+                    axis = int(terminal[j, 0])
+                    order = int(terminal[j, 1])
+                    sw = terminal[j, 2]
+                    if order == 0:
+                        R[row, axis * nc + nc - 1] = sw
+                    else:
+                        f = sw / T
+                        for c in range(nc):
+                            R[row, axis * nc + c] = f * d1_last[c]
+                    r[row] = sw * y_d[3 * axis + order]
+                    row += 1
+                if hip_w > 0:
+                    ref_q = np.empty((qb0.shape[0], 2))
+                    matmul_into(qb0, False, c_ref2, False, ref_q)
+                    acc_q = np.empty((qb2.shape[0], 2))
+                    matmul_into(qb2, False, c_ref2, False, acc_q)
+                    nq = quad_w.shape[0]
+                    sw = np.empty(nq)
+                    hT = hip_w * T
+                    for i in range(nq):
+                        acc_q[i, 0] = acc_q[i, 0] / T2
+                        acc_q[i, 1] = acc_q[i, 1] / T2
+                        sw[i] = math.sqrt(hT * quad_w[i]) * m
+                    jx = np.empty((nq, nc))
+                    jz = np.empty((nq, nc))
+                    u2r = np.empty(nq)
+                    for i in range(nq):
+                        xr, zr = ref_q[i, 0], ref_q[i, 1]
+                        xddr, zddr = acc_q[i, 0], acc_q[i, 1]
+                        u2r[i] = m * (xr * (zddr + g) - zr * xddr)
+                        ax = sw[i] * (zddr + g)
+                        bx = sw[i] * zr / T2
+                        az = sw[i] * xr / T2
+                        bz = sw[i] * xddr
+                        for c in range(nc):
+                            jx[i, c] = ax * qb0[i, c] - bx * qb2[i, c]
+                            jz[i, c] = az * qb2[i, c] - bz * qb0[i, c]
+                    for i in range(nq):
+                        for c in range(nc):
+                            R[row + i, c] = jx[i, c]
+                            R[row + i, nc + c] = jz[i, c]
+                    cx = np.empty(nc)
+                    cz = np.empty(nc)
+                    for c in range(nc):
+                        cx[c] = c_ref[c]
+                        cz[c] = c_ref[nc + c]
+                    rx = np.empty(nq)
+                    matvec_into(jx, False, cx, rx)
+                    rz = np.empty(nq)
+                    matvec_into(jz, False, cz, rz)
+                    for i in range(nq):
+                        r[row + i] = rx[i] + rz[i] - (sw[i] / m) * u2r[i]
+                    row += nq
+                # _reduce_equalities
+                e_vec = np.empty(8)
+                e_vec[0], e_vec[1], e_vec[2], e_vec[3] = x0, T * xd0, T * T * a0x, z0
+                e_vec[4], e_vec[5], e_vec[6], e_vec[7] = T * zd0, T * T * a0z, 0.0, -g * T * T
+                matvec_into(eq_pinv, False, e_vec, gamma_p)
+                RZ = np.empty((R.shape[0], null.shape[1]))
+                matmul_into(R, False, null, False, RZ)
+                rt = np.empty(R.shape[0])
+                matvec_into(R, False, gamma_p, rt)
+                for i in range(rt.shape[0]):
+                    rt[i] = r[i] - rt[i]
+                # Reduced QR as _qr_reduced makes it: dgeqrf, then dorgqr, on RZ's Fortran copy.
+                mm, nn = RZ.shape
+                qf = np.ascontiguousarray(RZ.T)  # C order of RZᵀ: RZ in Fortran order
+                tau = np.empty(nn)
+                lapack_geqrf(ord("d"), mm, nn, qf.ctypes, mm, tau.ctypes)
+                a = np.zeros((nn, nn))  # Rf in Fortran order (Rf[j, i] = qf[i, j], j <= i), for dgesv below
+                for i in range(nn):
+                    for j in range(i + 1):
+                        a[i, j] = qf[i, j]
+                info = lapack_orgqr(ord("d"), mm, nn, nn, qf.ctypes, mm, tau.ctypes)
+                Qf = np.ascontiguousarray(qf.T)  # Q (mm, nn) in C order, as _qr_reduced returns it
+                if info != 0:
+                    Qf[:, :] = np.nan
+                # Rf⁻¹ as np.linalg.inv makes it: dgesv(Rf, I) on Rf's Fortran copy.
+                x = np.zeros((nn, nn))  # I (the same in either order); dgesv overwrites it with Rf⁻¹ in Fortran order
+                for i in range(nn):
+                    x[i, i] = 1.0
+                ipiv = np.empty(nn, dtype=lapack_int)
+                info = lapack_gesv(ord("d"), nn, nn, a.ctypes, nn, ipiv.ctypes, x.ctypes, nn)
+                for i in range(nn):
+                    for j in range(nn):
+                        Rf_inv[i, j] = x[j, i] if info == 0 else np.nan
+                matvec_into(Qf, True, rt, v_star)  # numba's ``Qf.T @ rt``
+                # The test of _enforce_inequalities (the friction check of the initial force is Python's).
+                matmul_into(ineq_GZ, False, Rf_inv, False, Gv)
+                Gg = np.empty(ineq_G.shape[0])
+                matvec_into(ineq_G, False, gamma_p, Gg)
+                ni = hv.shape[0]
+                for i in range(ni):
+                    h_i = eps * T if i == ni - 1 else ineq_h_unit[i] * TT
+                    hv[i] = h_i - Gg[i]
+                gv = np.empty(Gv.shape[0])
+                matvec_into(Gv, False, v_star, gv)
+                violated = False
+                for i in range(hv.shape[0]):
+                    if gv[i] < hv[i] - 1e-12 * (1.0 + abs(hv[i])):
+                        violated = True
+
+                value = np.nan
+                if not violated:
+                    value = _finish_into(gamma_p, null, Rf_inv, v_star, R, r, gamma)
+                if not search:
+                    return T, fallback, violated, value, 1
                 if violated:
                     # _solve_constrained: min ||v - v*||² s.t. Gv v >= hv, rows normalised (their
-                    # norms as sequential sums, where numpy's einsum sums in SIMD lanes: the last
-                    # bits can differ), through daqp's C call on the workspace buffers.
+                    # norms as sequential sums), through daqp's C call.
                     nn = v_star.shape[0]
                     for i in range(hv.shape[0]):
                         sq = 0.0
@@ -1181,46 +1180,43 @@ with timed_import(__name__):
                         if nrm == 0.0:
                             nrm = 1.0
                         for j in range(nn):
-                            A[i, j] = Gv[i, j] / nrm
-                        lower[i] = hv[i] / nrm
-                        upper[i] = 1e30
-                        sense[i] = 0
+                            qp_A[i, j] = Gv[i, j] / nrm
+                        qp_lower[i] = hv[i] / nrm
+                        qp_upper[i] = 1e30
+                        qp_sense[i] = 0
                     for i in range(nn):
                         for j in range(nn):
-                            H[i, j] = 1.0 if i == j else 0.0
-                        f[i] = -v_star[i]
-                    exitflag[0] = 0
-                    daqp_quadprog(result.ctypes, problem.ctypes, settings.ctypes)
-                    if exitflag[0] != 1:
-                        break
-                    value = _finish_into(gamma_p, null, Rf_inv, x, R, r, gamma)
+                            qp_H[i, j] = 1.0 if i == j else 0.0
+                        qp_f[i] = -v_star[i]
+                    qp_exit[0] = 0
+                    daqp_quadprog(qp_result.ctypes, qp_problem.ctypes, qp_settings.ctypes)
+                    if qp_exit[0] == 1:
+                        value = _finish_into(gamma_p, null, Rf_inv, qp_x, R, r, gamma)
                 if math.isfinite(value):
-                    fu = value
-                break
+                    b_fu = value
             n_eval += 1
             if n_eval == 1:
-                fx, fw, fv = fu, fu, fu
+                b_fx, b_fw, b_fv = b_fu, b_fu, b_fu
                 continue
-            if fu <= fx:
-                if u >= xf:
-                    a = xf
+            if b_fu <= b_fx:
+                if b_u >= b_x:
+                    b_a = b_x
                 else:
-                    b = xf
-                v, fv = w, fw
-                w, fw = xf, fx
-                xf, fx = u, fu
+                    b_b = b_x
+                b_v, b_fv = b_w, b_fw
+                b_w, b_fw = b_x, b_fx
+                b_x, b_fx = b_u, b_fu
             else:
-                if u < xf:
-                    a = u
+                if b_u < b_x:
+                    b_a = b_u
                 else:
-                    b = u
-                if fu <= fw or w == xf:
-                    v, fv = w, fw
-                    w, fw = u, fu
-                elif fu <= fv or v == xf or v == w:
-                    v, fv = u, fu
-        return xf, fx, float(n_eval)
-
+                    b_b = b_u
+                if b_fu <= b_fw or b_w == b_x:
+                    b_v, b_fv = b_w, b_fw
+                    b_w, b_fw = b_u, b_fu
+                elif b_fu <= b_fv or b_v == b_x or b_v == b_w:
+                    b_v, b_fv = b_u, b_fu
+        return b_x, False, False, b_fx, n_eval
 
 
 def _passive_acc(state: SagittalState, p: SlipParams) -> tuple[float, float]:

@@ -1,18 +1,19 @@
 """Foothold planner ``flat_slip_value``: the touchdown angle that minimises V_S (section II.C).
 
-Sagittal placement. The running direction is the commanded heading ψ: e = (cos ψ, sin ψ, 0)
-is "forward", n = (-sin ψ, cos ψ, 0) "lateral". In flight the CoM is ballistic, so each leg
-angle θ (from the vertical, positive with the foot ahead) gives a unique touchdown: the CoM
-descends to the height l0 cos θ above the ground after time t(θ), and the touchdown state
-relative to the foot is (-l0 sin θ, l0 cos θ, v_e, v_z - g t). The planner minimises the
-stance planner's optimal value V_S over θ by bounded Brent (``flat_slip``'s compiled search,
+Sagittal placement. The running direction is the commanded heading ψ: e = (cos ψ, sin ψ, 0) is
+"forward", n = (-sin ψ, cos ψ, 0) "lateral". In flight the CoM is ballistic, so each leg angle
+θ (from the vertical, positive with the foot ahead) gives a unique touchdown: the CoM descends
+to the height l0 cos θ above the ground after time t(θ), and the touchdown state relative to
+the foot is (-l0 sin θ, l0 cos θ, v_e, v_z - g t). The planner minimises the stance planner's
+optimal value V_S over θ by bounded Brent (``flat_slip``'s compiled search,
 :meth:`~flatslip.plugins.planners.flat_slip.FlatSlipPlanner.search_compiled`; any other stance
-planner through :func:`scipy.optimize.minimize_scalar` on its ``value``), in a window around a guess (the nominal angle plus a speed-error term),
-re-centred when the optimum lands on a window edge. Negative angles are allowed (the foot
-behind the CoM, after a backward push). The commanded speed is signed (0 hops in place, see
-:mod:`flatslip.core.numerics.slip`); for a negative command the angle bounds are mirrored, so the
-search is the mirror image of the forward one. When the CoM's apex is below l0 the angles with
-l0 cos θ above the apex have no touchdown; the search then covers both admissible intervals.
+planner through :func:`scipy.optimize.minimize_scalar` on its ``value``), in a window around a
+guess (the nominal angle plus a speed-error term), re-centred when the optimum lands on a
+window edge. Negative angles are allowed (the foot behind the CoM, after a backward push). The
+commanded speed is signed (0 hops in place, see :mod:`flatslip.core.numerics.slip`); for a
+negative command the angle bounds are mirrored, so the search is the mirror image of the
+forward one. When the CoM's apex is below l0 the angles with l0 cos θ above the apex have no
+touchdown; the search then covers both admissible intervals.
 The foothold is the contact point on the ground (height ``ground_height``, flat ground),
 l0 sin θ ahead of the CoM at touchdown along e. (The foot sphere's centre is
 ``robot.foot_radius`` above it; the SLIP leg is CoM to contact point.)
