@@ -91,7 +91,7 @@ def test_compiled_mpc_pass_matches_the_numpy_reference(mpc_problems):
     """_condense_kernel sums the structurally nonzero terms only (srb_convex's comment on it):
     free, S and the QP's P and q within 1e-12 of condense() and the numpy assembly, the solved
     forces and predicted states within 1e-9, the QP status the same."""
-    from flatslip.plugins.mpc.srb_convex import _GRAVITY, SRBConvexMPC, _condense_kernel
+    from flatslip.plugins.mpc.srb_convex import _GRAVITY, _NO_UPDATE, SRBConvexMPC, _condense_kernel
 
     fast, ref = SRBConvexMPC(), SRBConvexMPC()
     rng = np.random.default_rng(3)
@@ -109,7 +109,7 @@ def test_compiled_mpc_pass_matches_the_numpy_reference(mpc_problems):
             n_stance += 1
             P, q = np.empty((3 * m, 3 * m)), np.empty(3 * m)
             free, S = _condense_kernel(le, lp, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, _GRAVITY,
-                                       fast._Q, fast._R, weight, fast.force_unit, 2.0, P, q)
+                                       fast._Q, fast._R, weight, fast.force_unit, 2.0, P, q, 0, *_NO_UPDATE)
             free_r, S_r, _ = ref.condense(problem, le, lp)
             Ss = S_r * weight
             QS = np.tile(ref.Q, n)[:, None] * Ss
@@ -123,6 +123,7 @@ def test_compiled_mpc_pass_matches_the_numpy_reference(mpc_problems):
         _close(a[1], b[1], 1e-9)
         assert a[2:] == b[2:]
         # The whole update (three passes) against one made of reference passes.
+        ref.compiled = False
         ref._pass = lambda prep, lin_euler, lin_pos: ref._solve_once_reference(prep[0], lin_euler, lin_pos)
         sa, sb = fast.solve(problem), ref.solve(problem)
         del ref._pass
@@ -318,6 +319,30 @@ def test_a_replaced_reference_is_used_by_the_numpy_path():
             return super().reference(touchdown, cmd)
 
     assert Shifted().value(td, command) == expected and len(calls) == 2
+
+
+def test_compiled_mpc_update_gives_the_bits_of_the_python_passes(mpc_problems):
+    """SRBConvexMPC's update in one compiled call (its passes and daqp's C calls in the kernel)
+    against the Python passes through DenseQP: the same forces, states, linearisation points,
+    status and QP count, bit for bit; and the same fallback when the QP is infeasible."""
+    from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
+
+    fast, ref = SRBConvexMPC(), SRBConvexMPC()
+    ref.compiled = False
+    for problem in mpc_problems:
+        sa, sb = fast.solve(problem), ref.solve(problem)
+        np.testing.assert_array_equal(sa.forces, sb.forces)
+        np.testing.assert_array_equal(sa.states, sb.states)
+        assert (sa.ok, sa.status, fast.last_qp_count) == (sb.ok, sb.status, ref.last_qp_count)
+        for a, b in zip(fast.last_linearization, ref.last_linearization):
+            np.testing.assert_array_equal(a, b)
+    # An infeasible QP (a normal-force floor above the ceiling): the fallback, as the Python path's.
+    stance = next(p for p in mpc_problems if np.asarray(p.contact).any())
+    fast.fz_min = ref.fz_min = 2.0 * stance.fz_max
+    sa, sb = fast.solve(stance), ref.solve(stance)
+    assert not sa.ok and (sa.ok, sa.status) == (sb.ok, sb.status)
+    np.testing.assert_array_equal(sa.forces, sb.forces)
+    np.testing.assert_array_equal(sa.states, sb.states)
 
 
 def test_compiled_foothold_search_matches_scipy_on_value():

@@ -266,30 +266,34 @@ daqp_quadprog = _daqp_quadprog()
 
 
 class DaqpWorkspace:
-    """One daqp QP of fixed size for compiled code: min ½ xᵀHx + fᵀx s.t. lower <= A x <= upper
-    (``m`` general rows, no bounds), the call ``daqp.solve(H, f, A, upper, lower, sense)`` makes
-    with daqp's default settings, its C structures built once over preallocated buffers.
+    """One daqp QP of fixed size for compiled code: min ½ xᵀHx + fᵀx s.t. lower <= [x; A x] <=
+    upper with ``bounds`` (n bounds, then m rows: what :class:`~flatslip.core.numerics.qp.DenseQP`
+    passes), else lower <= A x <= upper (m rows: the call ``daqp.solve(H, f, A, upper, lower,
+    sense)`` makes), daqp's default settings, its C structures built once over preallocated
+    buffers.
 
-    Write ``H`` (n, n), ``f`` (n,), ``A`` (m, n), ``upper``, ``lower`` (m,) and ``sense`` (m,
-    int32; 0: an inequality); a kernel calls ``daqp_quadprog(result.ctypes, problem.ctypes,
-    settings.ctypes)``; the solution is ``x`` (n,) and the exit flag ``exitflag[0]`` (1:
-    optimal). The layouts are daqp 0.11's (:data:`flatslip.core.numerics.qp.DAQP_DIRECT_VERSIONS`,
-    pinned in pyproject.toml): :meth:`available` is False for any other release, and callers then
-    use ``daqp.solve``. Not to be shared between threads (one set of buffers)."""
+    Write ``H`` (n, n), ``f`` (n,), ``A`` (m, n), ``upper``, ``lower`` and ``sense`` (n + m with
+    bounds, else m; int32: 0 an inequality, 5 an equality); a kernel calls
+    ``daqp_quadprog(result.ctypes, problem.ctypes, settings.ctypes)``; the solution is ``x``
+    (n,) and the exit flag ``exitflag[0]`` (1: optimal). The layouts are daqp 0.11's
+    (:data:`flatslip.core.numerics.qp.DAQP_DIRECT_VERSIONS`, pinned in pyproject.toml):
+    :meth:`available` is False for any other release, and callers then solve otherwise. Not to
+    be shared between threads (one set of buffers)."""
 
-    def __init__(self, n: int, m: int):
+    def __init__(self, n: int, m: int, bounds: bool = False):
         import ctypes
 
         from flatslip.core.numerics.qp import _daqp_direct, _DAQPProblem, _DAQPResult, _DAQPSettings
 
         self.n, self.m = int(n), int(m)
+        rows = self.m + (self.n if bounds else 0)
         self.H = np.zeros((self.n, self.n))
         self.f = np.zeros(self.n)
         self.A = np.zeros((self.m, self.n))
-        self.upper = np.zeros(self.m)
-        self.lower = np.zeros(self.m)
-        self.sense = np.zeros(self.m, dtype=np.int32)
-        self._out = np.zeros(self.n + self.m)  # x | lam, which daqp fills
+        self.upper = np.zeros(rows)
+        self.lower = np.zeros(rows)
+        self.sense = np.zeros(rows, dtype=np.int32)
+        self._out = np.zeros(self.n + rows)  # x | lam, which daqp fills
         self.x = self._out[:self.n]
         direct = _daqp_direct()
         self.problem = np.zeros(ctypes.sizeof(_DAQPProblem), dtype=np.uint8)
@@ -301,8 +305,10 @@ class DaqpWorkspace:
             return
         # The structures live in the uint8 buffers (their addresses are the buffers').
         prob = _DAQPProblem.from_buffer(self.problem)
-        prob.n, prob.m, prob.ms = self.n, self.m, 0  # daqp.solve: ms = len(upper) - rows of A
-        prob.H, prob.f, prob.A = self.H.ctypes.data, self.f.ctypes.data, self.A.ctypes.data
+        # daqp.solve and DenseQP: ms = the number of bounds (the first entries of upper, lower).
+        prob.n, prob.m, prob.ms = self.n, rows, self.n if bounds else 0
+        prob.H, prob.f = self.H.ctypes.data, self.f.ctypes.data
+        prob.A = self.A.ctypes.data if self.m else None
         prob.bupper, prob.blower, prob.sense = self.upper.ctypes.data, self.lower.ctypes.data, self.sense.ctypes.data
         ctypes.memmove(self.settings.ctypes.data, ctypes.addressof(direct[2]), ctypes.sizeof(_DAQPSettings))
         res = _DAQPResult.from_buffer(self.result)

@@ -58,8 +58,8 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
-from flatslip.core.numerics.jit import compiled, timed_import
-from flatslip.core.numerics.qp import DenseQP, available_solvers
+from flatslip.core.numerics.jit import DaqpWorkspace, compiled, daqp_quadprog, matvec_into, timed_import
+from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DenseQP, available_solvers
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -143,9 +143,11 @@ with timed_import(__name__):
         return acc
 
     @compiled(f"Tuple(({_F2}, {_F2}))({_F2}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
-              f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1})")
+              f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1}, int64, {_F1}, {_F1}, "
+              f"int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1], {_F3}, {_F2}, int64[::1])")
     def _condense_kernel(lin_euler, lin_pos, feet, dt, x0, x_ref, steps, feet_of, inertia_inv, mass, gravity,
-                         Q, R, weight, force_unit, two, P, q):  # pragma: no cover - compiled
+                         Q, R, weight, force_unit, two, P, q, passes, qp_upper, qp_lower, qp_sense, qp_x,
+                         qp_exit, qp_problem, qp_settings, qp_result, forces, path, info):  # pragma: no cover - compiled
         """Condensed prediction and QP cost of one pass (see above).
 
         Args: lin_euler (n, 3), lin_pos (n, 3): the linearisation points (R(Θ) and E(Θ)⁻¹ as
@@ -156,175 +158,249 @@ with timed_import(__name__):
         two: 2.0 at run time (Python's ``**`` through libm's pow). P (3m, 3m), q (3m,): written.
 
         Returns (free (n, 12), S (12 n, 3 m)), S in N⁻¹ (unscaled forces).
+
+        With ``passes`` > 0, the whole update of SRBConvexMPC.solve in one call (m > 0): the first
+        linearisation about the reference's midpoints, then ``passes`` condense + QP passes, each
+        re-linearised about the midpoints of the path predicted by the one before (``lin_euler``,
+        ``lin_pos`` are written: the last pass's points), the QP solved by daqp's C call on a
+        jit.DaqpWorkspace of DenseQP's layout (``P``, ``q`` its H and f; its rows set by the caller;
+        ``qp_upper``, ``qp_lower``: the bounds, then the rows'; the flags, x, the exit flag, the
+        structures), as
+        DenseQP.solve makes it (the equality flag of a variable whose bounds are equal, then
+        ``daqp_quadprog``), so the same bits as the Python passes. Writes ``forces`` (n, 2, 3), N,
+        and ``path`` (n + 1, 12) = [x0; predicted states] of the last successful pass, and ``info``
+        = (passes solved, daqp's exit flag of the last, 1 if that pass succeeded else 0).
         """
-        n = dt.shape[0]
-        m = steps.shape[0]
-        # linearize
-        A = np.zeros((n, NX, NX))
-        B = np.zeros((n, NX, 6))
-        inv_mass = 1.0 / mass
-        Rk = np.empty((3, 3))
-        RI = np.empty((3, 3))
-        iw_inv = np.empty((3, 3))
-        blk = np.empty((3, 3))
-        for k in range(n):
-            cr, sr = math.cos(lin_euler[k, 0]), math.sin(lin_euler[k, 0])
-            cp, sp = math.cos(lin_euler[k, 1]), math.sin(lin_euler[k, 1])
-            cy, sy = math.cos(lin_euler[k, 2]), math.sin(lin_euler[k, 2])
-            # euler_rate_inverse
-            A[k, 0, 6] = cy / cp
-            A[k, 0, 7] = sy / cp
-            A[k, 1, 6] = -sy
-            A[k, 1, 7] = cy
-            A[k, 2, 6] = cy * sp / cp
-            A[k, 2, 7] = sy * sp / cp
-            A[k, 2, 8] = 1.0
-            A[k, 3, 9] = 1.0
-            A[k, 4, 10] = 1.0
-            A[k, 5, 11] = 1.0
-            # rotation_zyx
-            Rk[0, 0] = cy * cp
-            Rk[0, 1] = cy * sp * sr - sy * cr
-            Rk[0, 2] = cy * sp * cr + sy * sr
-            Rk[1, 0] = sy * cp
-            Rk[1, 1] = sy * sp * sr + cy * cr
-            Rk[1, 2] = sy * sp * cr - cy * sr
-            Rk[2, 0] = -sp
-            Rk[2, 1] = cp * sr
-            Rk[2, 2] = cp * cr
-            _mul3(Rk, False, inertia_inv, RI)
-            _mul3(RI, True, Rk, iw_inv)  # (R I⁻¹) Rᵀ
-            sk = np.zeros((3, 3))
-            for foot in range(2):
-                lx = feet[k, foot, 0] - lin_pos[k, 0]
-                ly = feet[k, foot, 1] - lin_pos[k, 1]
-                lz = feet[k, foot, 2] - lin_pos[k, 2]
-                sk[0, 1] = -lz
-                sk[0, 2] = ly
-                sk[1, 0] = lz
-                sk[1, 2] = -lx
-                sk[2, 0] = -ly
-                sk[2, 1] = lx
-                _mul3(iw_inv, False, sk, blk)
+        n_pass = max(passes, 1)
+        if passes > 0:
+            # The first linearisation: step k at the midpoint of [x0; x_ref] (x0 for k = 0).
+            for k in range(dt.shape[0]):
                 for i in range(3):
-                    for j in range(3):
-                        B[k, 6 + i, 3 * foot + j] = blk[i, j]
-                B[k, 9, 3 * foot] = inv_mass
-                B[k, 10, 3 * foot + 1] = inv_mass
-                B[k, 11, 3 * foot + 2] = inv_mass
-        g_c = np.zeros(NX)
-        g_c[11] = -gravity
-        # discretize
-        A_d = np.empty((n, NX, NX))
-        B_d = np.empty((n, NX, 6))
-        g_d = np.empty((n, NX))
-        AB = np.empty((NX, 6))
-        Ag = np.empty(NX)
-        for k in range(n):
-            h = dt[k]
-            hh = 0.5 * (h * h)
-            for i in range(NX):
-                for j in range(NX):
-                    A_d[k, i, j] = (1.0 if i == j else 0.0) + A[k, i, j] * h
-            for i in range(NX):
-                for j in range(6):
-                    AB[i, j] = _dot_top(A[k], i, B[k], j)
-            for i in range(NX):
-                for j in range(6):
-                    B_d[k, i, j] = B[k, i, j] * h + AB[i, j] * hh
-            for i in range(NX):
-                Ag[i] = _dot_top_vec(A[k], i, g_c)
-            for i in range(NX):
-                g_d[k, i] = g_c[i] * h + Ag[i] * hh
-        # condense: D_k = Σ_{i<=k} (A_d,i − I), free = x0 + D x0 + G + D G − Σ D g_d
-        D = np.empty((n, NX, NX))
-        G = np.empty((n, NX))
-        DG = np.empty((n, NX))
-        free = np.empty((n, NX))
-        Dg = np.empty(NX)
-        for k in range(n):
-            for i in range(NX):
-                for j in range(NX):
-                    d = A_d[k, i, j] - (1.0 if i == j else 0.0)
-                    D[k, i, j] = d if k == 0 else D[k - 1, i, j] + d
-                G[k, i] = g_d[k, i] if k == 0 else G[k - 1, i] + g_d[k, i]
-            for i in range(NX):
-                Dg[i] = _dot_top_vec(D[k], i, g_d[k])
-            for i in range(NX):
-                DG[k, i] = Dg[i] if k == 0 else DG[k - 1, i] + Dg[i]
-        Dx = np.empty(NX)
-        DGk = np.empty(NX)
-        for k in range(n):
-            for i in range(NX):
-                Dx[i] = _dot_top_vec(D[k], i, x0)
-                DGk[i] = _dot_top_vec(D[k], i, G[k])
-            for i in range(NX):
-                free[k, i] = x0[i] + Dx[i] + G[k, i] + DGk[i] - DG[k, i]
-        S = np.zeros((n * NX, 3 * m))
-        if m == 0:
-            return free, S
-        # From here on the kernel exploits the structure of the condensed prediction and is no
-        # longer bit-identical to condense() and the numpy assembly (decision, issue 15: the
-        # blockwise sums below cost several times less than the dense BLAS products they replace,
-        # and change only the summation order, the last bits; tests/test_fast_paths_planning.py
-        # bounds S, P and q against the numpy reference at 1e-12 relative, the solved forces at
-        # 1e-9). The structure: D_k = Σ (A_d,i − I) = Σ A_i h_i is zero outside rows 0-5, columns
-        # 6-11 (A_c's only nonzeros), so block (k, a) of S, (I + D_k − D_j(a)) B_a, has rows 6-11
-        # equal to B_a's for every k >= j(a) (and is zero for k < j(a)).
-        djb = np.empty(6)
-        for a in range(m):
-            j = steps[a]
-            f = feet_of[a]
-            for c in range(3):
-                col = 3 * a + c
-                for i in range(6):
-                    acc = 0.0
-                    for ll in range(6, NX):
-                        acc += D[j, i, ll] * B_d[j, ll, 3 * f + c]
-                    djb[i] = acc
-                for k in range(j, n):
+                    lin_euler[k, i] = 0.5 * ((x0[i] if k == 0 else x_ref[k - 1, i]) + x_ref[k, i])
+                    lin_pos[k, i] = 0.5 * ((x0[3 + i] if k == 0 else x_ref[k - 1, 3 + i]) + x_ref[k, 3 + i])
+            info[0], info[1], info[2] = 0, 0, 0
+        free = np.empty((0, NX))
+        S = np.empty((0, 0))
+        for it in range(n_pass):
+            n = dt.shape[0]
+            m = steps.shape[0]
+            # linearize
+            A = np.zeros((n, NX, NX))
+            B = np.zeros((n, NX, 6))
+            inv_mass = 1.0 / mass
+            Rk = np.empty((3, 3))
+            RI = np.empty((3, 3))
+            iw_inv = np.empty((3, 3))
+            blk = np.empty((3, 3))
+            for k in range(n):
+                cr, sr = math.cos(lin_euler[k, 0]), math.sin(lin_euler[k, 0])
+                cp, sp = math.cos(lin_euler[k, 1]), math.sin(lin_euler[k, 1])
+                cy, sy = math.cos(lin_euler[k, 2]), math.sin(lin_euler[k, 2])
+                # euler_rate_inverse
+                A[k, 0, 6] = cy / cp
+                A[k, 0, 7] = sy / cp
+                A[k, 1, 6] = -sy
+                A[k, 1, 7] = cy
+                A[k, 2, 6] = cy * sp / cp
+                A[k, 2, 7] = sy * sp / cp
+                A[k, 2, 8] = 1.0
+                A[k, 3, 9] = 1.0
+                A[k, 4, 10] = 1.0
+                A[k, 5, 11] = 1.0
+                # rotation_zyx
+                Rk[0, 0] = cy * cp
+                Rk[0, 1] = cy * sp * sr - sy * cr
+                Rk[0, 2] = cy * sp * cr + sy * sr
+                Rk[1, 0] = sy * cp
+                Rk[1, 1] = sy * sp * sr + cy * cr
+                Rk[1, 2] = sy * sp * cr - cy * sr
+                Rk[2, 0] = -sp
+                Rk[2, 1] = cp * sr
+                Rk[2, 2] = cp * cr
+                _mul3(Rk, False, inertia_inv, RI)
+                _mul3(RI, True, Rk, iw_inv)  # (R I⁻¹) Rᵀ
+                sk = np.zeros((3, 3))
+                for foot in range(2):
+                    lx = feet[k, foot, 0] - lin_pos[k, 0]
+                    ly = feet[k, foot, 1] - lin_pos[k, 1]
+                    lz = feet[k, foot, 2] - lin_pos[k, 2]
+                    sk[0, 1] = -lz
+                    sk[0, 2] = ly
+                    sk[1, 0] = lz
+                    sk[1, 2] = -lx
+                    sk[2, 0] = -ly
+                    sk[2, 1] = lx
+                    _mul3(iw_inv, False, sk, blk)
+                    for i in range(3):
+                        for j in range(3):
+                            B[k, 6 + i, 3 * foot + j] = blk[i, j]
+                    B[k, 9, 3 * foot] = inv_mass
+                    B[k, 10, 3 * foot + 1] = inv_mass
+                    B[k, 11, 3 * foot + 2] = inv_mass
+            g_c = np.zeros(NX)
+            g_c[11] = -gravity
+            # discretize
+            A_d = np.empty((n, NX, NX))
+            B_d = np.empty((n, NX, 6))
+            g_d = np.empty((n, NX))
+            AB = np.empty((NX, 6))
+            Ag = np.empty(NX)
+            for k in range(n):
+                h = dt[k]
+                hh = 0.5 * (h * h)
+                for i in range(NX):
+                    for j in range(NX):
+                        A_d[k, i, j] = (1.0 if i == j else 0.0) + A[k, i, j] * h
+                for i in range(NX):
+                    for j in range(6):
+                        AB[i, j] = _dot_top(A[k], i, B[k], j)
+                for i in range(NX):
+                    for j in range(6):
+                        B_d[k, i, j] = B[k, i, j] * h + AB[i, j] * hh
+                for i in range(NX):
+                    Ag[i] = _dot_top_vec(A[k], i, g_c)
+                for i in range(NX):
+                    g_d[k, i] = g_c[i] * h + Ag[i] * hh
+            # condense: D_k = Σ_{i<=k} (A_d,i − I), free = x0 + D x0 + G + D G − Σ D g_d
+            D = np.empty((n, NX, NX))
+            G = np.empty((n, NX))
+            DG = np.empty((n, NX))
+            free = np.empty((n, NX))
+            Dg = np.empty(NX)
+            for k in range(n):
+                for i in range(NX):
+                    for j in range(NX):
+                        d = A_d[k, i, j] - (1.0 if i == j else 0.0)
+                        D[k, i, j] = d if k == 0 else D[k - 1, i, j] + d
+                    G[k, i] = g_d[k, i] if k == 0 else G[k - 1, i] + g_d[k, i]
+                for i in range(NX):
+                    Dg[i] = _dot_top_vec(D[k], i, g_d[k])
+                for i in range(NX):
+                    DG[k, i] = Dg[i] if k == 0 else DG[k - 1, i] + Dg[i]
+            Dx = np.empty(NX)
+            DGk = np.empty(NX)
+            for k in range(n):
+                for i in range(NX):
+                    Dx[i] = _dot_top_vec(D[k], i, x0)
+                    DGk[i] = _dot_top_vec(D[k], i, G[k])
+                for i in range(NX):
+                    free[k, i] = x0[i] + Dx[i] + G[k, i] + DGk[i] - DG[k, i]
+            S = np.zeros((n * NX, 3 * m))
+            if m == 0 and it >= passes:  # no stance force (only one pass: the update is then Python's)
+                return free, S
+            # From here on the kernel exploits the structure of the condensed prediction and is no
+            # longer bit-identical to condense() and the numpy assembly (decision, issue 15: the
+            # blockwise sums below cost several times less than the dense BLAS products they replace,
+            # and change only the summation order, the last bits; tests/test_fast_paths_planning.py
+            # bounds S, P and q against the numpy reference at 1e-12 relative, the solved forces at
+            # 1e-9). The structure: D_k = Σ (A_d,i − I) = Σ A_i h_i is zero outside rows 0-5, columns
+            # 6-11 (A_c's only nonzeros), so block (k, a) of S, (I + D_k − D_j(a)) B_a, has rows 6-11
+            # equal to B_a's for every k >= j(a) (and is zero for k < j(a)).
+            djb = np.empty(6)
+            for a in range(m):
+                j = steps[a]
+                f = feet_of[a]
+                for c in range(3):
+                    col = 3 * a + c
                     for i in range(6):
                         acc = 0.0
                         for ll in range(6, NX):
-                            acc += D[k, i, ll] * B_d[j, ll, 3 * f + c]
-                        S[k * NX + i, col] = B_d[j, i, 3 * f + c] + acc - djb[i]
-                    for i in range(6, NX):
-                        S[k * NX + i, col] = B_d[j, i, 3 * f + c]
-        # The cost of _solve_once, forces in body weights: P = Ssᵀ Q Ss + R, q = (Q Ss)ᵀ e0 with
-        # Ss = S m g, summed only over the rows where both columns' blocks are nonzero
-        # (k >= j of the later block), rows 6-11 of a column once, times their count.
-        w2 = weight * weight
-        e0 = np.empty(n * NX)
-        for k in range(n):
-            for i in range(NX):
-                e0[k * NX + i] = free[k, i] - x_ref[k, i]
-        for r in range(3 * m):
-            kr = steps[r // 3]
-            for c in range(r + 1):
-                kk = max(kr, steps[c // 3])  # the first step where both blocks are nonzero
-                acc = 0.0
-                for k in range(kk, n):
-                    base = k * NX
-                    for i in range(6):
-                        acc += Q[i] * S[base + i, r] * S[base + i, c]
-                bot = 0.0
-                base = kk * NX
-                for i in range(6, NX):
-                    bot += Q[i] * S[base + i, r] * S[base + i, c]
-                v = (acc + bot * (n - kk)) * w2
-                P[r, c] = v
-                P[c, r] = v
-            accq = 0.0
-            for k in range(kr, n):
-                base = k * NX
+                            acc += D[j, i, ll] * B_d[j, ll, 3 * f + c]
+                        djb[i] = acc
+                    for k in range(j, n):
+                        for i in range(6):
+                            acc = 0.0
+                            for ll in range(6, NX):
+                                acc += D[k, i, ll] * B_d[j, ll, 3 * f + c]
+                            S[k * NX + i, col] = B_d[j, i, 3 * f + c] + acc - djb[i]
+                        for i in range(6, NX):
+                            S[k * NX + i, col] = B_d[j, i, 3 * f + c]
+            # The cost of _solve_once, forces in body weights: P = Ssᵀ Q Ss + R, q = (Q Ss)ᵀ e0 with
+            # Ss = S m g, summed only over the rows where both columns' blocks are nonzero
+            # (k >= j of the later block), rows 6-11 of a column once, times their count.
+            w2 = weight * weight
+            e0 = np.empty(n * NX)
+            for k in range(n):
                 for i in range(NX):
-                    accq += Q[i] * S[base + i, r] * e0[base + i]
-            q[r] = accq * weight
-        scale = math.pow(weight / force_unit, two)
-        for a in range(m):
-            for c in range(3):
-                P[3 * a + c, 3 * a + c] += R[c] * scale
+                    e0[k * NX + i] = free[k, i] - x_ref[k, i]
+            for r in range(3 * m):
+                kr = steps[r // 3]
+                for c in range(r + 1):
+                    kk = max(kr, steps[c // 3])  # the first step where both blocks are nonzero
+                    acc = 0.0
+                    for k in range(kk, n):
+                        base = k * NX
+                        for i in range(6):
+                            acc += Q[i] * S[base + i, r] * S[base + i, c]
+                    bot = 0.0
+                    base = kk * NX
+                    for i in range(6, NX):
+                        bot += Q[i] * S[base + i, r] * S[base + i, c]
+                    v = (acc + bot * (n - kk)) * w2
+                    P[r, c] = v
+                    P[c, r] = v
+                accq = 0.0
+                for k in range(kr, n):
+                    base = k * NX
+                    for i in range(NX):
+                        accq += Q[i] * S[base + i, r] * e0[base + i]
+                q[r] = accq * weight
+            scale = math.pow(weight / force_unit, two)
+            for a in range(m):
+                for c in range(3):
+                    P[3 * a + c, 3 * a + c] += R[c] * scale
+
+            if it >= passes:  # passes = 0: the one pass of the Python update (a test on ``it``, not on
+                return free, S  # ``passes`` alone, which LLVM would hoist, cloning the whole loop body)
+            # DenseQP.solve: a variable whose bounds are equal is an equality (daqp's flag 5).
+            nv = 3 * m
+            for i in range(nv):
+                qp_sense[i] = 5 if qp_lower[i] == qp_upper[i] else 0
+            daqp_quadprog(qp_result.ctypes, qp_problem.ctypes, qp_settings.ctypes)
+            flag = qp_exit[0]
+            info[0], info[1] = it + 1, flag
+            ok = flag > 0
+            for i in range(nv):
+                if not math.isfinite(qp_x[i]):
+                    ok = False
+            if not ok:
+                info[2] = 0
+                return free, S
+            # U = x m g; the forces; states = free + S U (matvec_into: numpy's dgemv, its bits).
+            U = np.empty(nv)
+            for i in range(nv):
+                U[i] = qp_x[i] * weight
+            SU = np.empty(n * NX)
+            matvec_into(S, False, U, SU)
+            for k in range(n):
+                for c in range(2):
+                    for j in range(3):
+                        forces[k, c, j] = 0.0
+            for a in range(m):
+                for j in range(3):
+                    forces[steps[a], feet_of[a], j] = U[3 * a + j]
+            for i in range(NX):
+                path[0, i] = x0[i]
+            for k in range(n):
+                for i in range(NX):
+                    path[k + 1, i] = free[k, i] + SU[k * NX + i]
+            info[2] = 1
+            if it < passes - 1:
+                for k in range(n):
+                    for i in range(3):
+                        lin_euler[k, i] = 0.5 * (path[k, i] + path[k + 1, i])
+                        lin_pos[k, i] = 0.5 * (path[k, 3 + i] + path[k + 1, 3 + i])
         return free, S
+
+
+def _no_update() -> tuple:
+    """The arguments of _condense_kernel's whole update when it makes one pass (passes = 0)."""
+    u8 = np.zeros(1, dtype=np.uint8)
+    return (np.zeros(1), np.zeros(1), np.zeros(1, dtype=np.int32), np.zeros(1), np.zeros(1, dtype=np.int32), u8, u8,
+            u8, np.zeros((1, 2, 3)), np.zeros((1, NX)), np.zeros(3, dtype=np.int64))
+
+
+_NO_UPDATE = _no_update()
 
 
 class SRBConvexMPC(MPC):
@@ -370,6 +446,11 @@ class SRBConvexMPC(MPC):
         self.last_linearization: tuple[np.ndarray, np.ndarray] | None = None
         #: Number of QP solves of the last update.
         self.last_qp_count = 0
+        #: Solve each update in one compiled call (:meth:`_solve_compiled`, the same bits);
+        #: False: the Python passes (:meth:`_pass`), the reference.
+        self.compiled = True
+        self._workspaces: dict[int, DaqpWorkspace] = {}
+        self._workspace_keys: dict[int, tuple] = {}
 
     # -- validation ----------------------------------------------------------------------------
     @staticmethod
@@ -477,7 +558,7 @@ class SRBConvexMPC(MPC):
         c = np.ascontiguousarray
         free, S = _condense_kernel(c(lin_euler, dtype=float), c(lin_pos, dtype=float), foot_pos, dt, x0, x_ref,
                                    steps64, feet64, inertia_inv, mass, _GRAVITY, self._Q, self._R, weight,
-                                   self.force_unit, 2.0, qp.P, qp.q)
+                                   self.force_unit, 2.0, qp.P, qp.q, 0, *_NO_UPDATE)
         self._fill_bounds(qp, m, float(problem.mu), problem.fz_max / weight, weight)
         result = qp.solve()
         if not result.ok:
@@ -546,6 +627,10 @@ class SRBConvexMPC(MPC):
         self._check(problem)
         prep = self._prepare(problem)  # the problem's arrays, once for all passes
         x0, x_ref = prep[6], prep[7]
+        if self.compiled and self.solver == "daqp" and prep[2].shape[0] > 0:
+            done = self._solve_compiled(prep, t_start)
+            if done is not None:
+                return done
         # First pass: step k linearised at the midpoint of the reference (x_0 for k = 0).
         path = np.concatenate((x0[None, :], x_ref))
         lin = 0.5 * (path[:-1] + path[1:])
@@ -572,6 +657,64 @@ class SRBConvexMPC(MPC):
         return MPCSolution(forces=forces, states=states, ok=False,
                            status=f"solver failed ({status}); previous solution shifted",
                            solve_time=time.perf_counter() - t_start)
+
+    def _solve_compiled(self, prep: tuple, t_start: float) -> MPCSolution | None:
+        """:meth:`solve`'s update (1 + ``relinearize`` passes) in one compiled call
+        (:func:`_condense_kernel` with ``passes``), its QPs through daqp's C call on a
+        :class:`~flatslip.core.numerics.jit.DaqpWorkspace` of :class:`DenseQP`'s layout: the bits
+        of the Python passes (tests/test_fast_paths_planning.py). None when daqp's C structures
+        are unknown (another daqp release): the Python passes then run.
+
+        Why (issue 15): an update was three Python passes around the kernel, each a dozen numpy
+        calls and a DenseQP solve (about 45 % of the update's 0.35 ms on recorded problems)."""
+        problem, n, steps, feet, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, weight = prep
+        m = steps.shape[0]
+        ws = self._workspace(m)
+        if ws is None:
+            return None
+        self._fill_workspace_bounds(ws, m, float(problem.mu), problem.fz_max / weight, weight)
+        lin_euler, lin_pos = np.empty((n, 3)), np.empty((n, 3))
+        forces, path, info = np.zeros((n, 2, 3)), np.empty((n + 1, NX)), np.zeros(3, dtype=np.int64)
+        passes = 1 + max(self.relinearize, 0)
+        _condense_kernel(lin_euler, lin_pos, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, _GRAVITY,
+                         self._Q, self._R, weight, self.force_unit, 2.0, ws.H, ws.f, passes, ws.upper, ws.lower,
+                         ws.sense, ws.x, ws.exitflag, ws.problem, ws.settings, ws.result, forces, path, info)
+        count, flag, ok = (int(v) for v in info)
+        self.last_qp_count = count
+        status = DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
+        if ok:
+            self.last_linearization = (lin_euler, lin_pos)
+            t_grid = problem.t0 + np.concatenate(([0.0], np.cumsum(dt)[:-1]))
+            self._previous = (t_grid, forces.copy())
+            return MPCSolution(forces=forces, states=path, ok=True, status=status,
+                               solve_time=time.perf_counter() - t_start)
+        lin = np.concatenate((lin_euler, lin_pos), axis=1)
+        forces, states = self._fallback(problem, lin)
+        return MPCSolution(forces=forces, states=states, ok=False,
+                           status=f"solver failed (daqp: {status}); previous solution shifted",
+                           solve_time=time.perf_counter() - t_start)
+
+    def _workspace(self, m: int) -> DaqpWorkspace | None:
+        """The daqp workspace of the QP with m stance-force blocks (DenseQP(3m, 0, 4m)'s layout:
+        the friction-pyramid rows, the rows' upper bound 0), or None when unavailable."""
+        ws = self._workspaces.get(m)
+        if ws is None:
+            ws = DaqpWorkspace(3 * m, 4 * m, bounds=True)
+            ws.A[:] = np.kron(np.eye(m), np.array([[1, 0, -1], [-1, 0, -1], [0, 1, -1], [0, -1, -1]], float))
+            ws.upper[3 * m:] = 0.0
+            ws.lower[3 * m:] = -np.inf
+            self._workspaces[m] = ws
+        return ws if ws.available() else None
+
+    def _fill_workspace_bounds(self, ws: DaqpWorkspace, m: int, mu: float, fz_max: float, weight: float) -> None:
+        """:meth:`_fill_bounds` for a workspace (the same numbers in the same places)."""
+        key = (mu, fz_max, weight, self.fz_min)
+        if self._workspace_keys.get(m) == key:
+            return
+        ws.A[np.arange(4 * m), np.repeat(3 * np.arange(m) + 2, 4)] = -mu
+        ws.lower[:3 * m] = np.tile([-mu * fz_max, -mu * fz_max, max(self.fz_min, 0.0) / weight], m)
+        ws.upper[:3 * m] = np.tile([mu * fz_max, mu * fz_max, fz_max], m)
+        self._workspace_keys[m] = key
 
     def _fallback(self, problem: MPCProblem, lin: np.ndarray):
         n = np.asarray(problem.dt).shape[0]
