@@ -197,7 +197,7 @@ from flatslip.core.events import Phase, RunEvent
 from flatslip.core.interfaces import MPC, FootholdPlanner, StancePlanner
 from flatslip.core.numerics.jit import lapack_int
 from flatslip.core.numerics.so3 import dot3
-from flatslip.core.numerics.srb import NX, SRBParams
+from flatslip.core.numerics.srb import NX, SRBParams, reference_rows
 from flatslip.core.terrain import LevelGround
 from flatslip.core.types import (
     COMMAND_APEX_RANGE,
@@ -1116,14 +1116,29 @@ class LocomotionStack:
         segs = self._segments(state, command)
         t_end = state.t + cfg.horizon
         edges, seg_of = [], []
+        # Per segment: stance or not, its foot (stance) or start state (flight), its t0.
+        n_seg = len(segs)
+        seg_stance = np.zeros(n_seg, bool)
+        seg_data = np.zeros((n_seg, 6))
+        seg_t0 = np.zeros(n_seg)
+        mpc_dt = cfg.mpc_dt
         for i, s in enumerate(segs):
             a, b = s.t0, min(s.t1, t_end)
             if b - a <= 1e-6:
                 continue
-            k = max(1, int(math.ceil((b - a) / cfg.mpc_dt - 1e-9)))
-            edges.extend(np.linspace(a, b, k + 1)[1:])
+            k = max(1, int(math.ceil((b - a) / mpc_dt - 1e-9)))
+            # np.linspace(a, b, k + 1)[1:] on floats: numpy's j * ((b - a) / k) + a, the last b.
+            step = (b - a) / k
+            edges.extend([j * step + a for j in range(1, k)])
+            edges.append(b)
             seg_of.extend([i] * k)
-        t_nodes = np.asarray(edges)
+            if s.foot is not None:
+                seg_stance[i] = True
+                seg_data[i, 0:3] = s.foot_pos
+            else:
+                seg_data[i] = s.start
+                seg_t0[i] = s.t0
+        t_nodes = np.array(edges, dtype=float)
         dt = np.diff(np.concatenate([[state.t], t_nodes]))
         n = dt.shape[0]
         e, nrm = self._axes(command)
@@ -1131,25 +1146,11 @@ class LocomotionStack:
         # wrapped; the estimate's yaw is in (-π, π]): the MPC linearises between the two.
         yaw0 = float(state.euler[2])
         yaw_now = yaw0 + math.remainder(float(command.heading) - yaw0, 2.0 * math.pi)
-        c_now = np.asarray(state.com_pos, float)[:2]
         x_ref = np.zeros((n, NX))
         contact = np.zeros((n, 2), bool)
         foot_pos = np.zeros((n, 2, 3))
         foot_pos[:] = np.asarray(state.foot_pos, float)
-        g = self.srb.gravity
-        # The references on Python floats: per node the element-wise operations of the 3-vector
-        # numpy expressions they replace, in the same order (the "+ 0.0" of the zero components
-        # included; a 3-element np.dot is the sequential sum of its products), so the same bits at a
-        # fraction of the cost of ~15 small-array calls per node.
-        e0, e1, e2 = e.tolist()
-        n0, n1, n2 = nrm.tolist()
-        lat = command.lateral_speed
-        y_ref = self._y_ref
-        t_state = state.t
-        t_list = t_nodes.tolist()
-        yaw_rate = command.yaw_rate
-        rows = []  # x_ref's rows as float lists, one array at the end (not 4 slice writes per node)
-        turns = []
+        pv = np.zeros((n, 4))  # the stance plans' (x, z, ẋ, ż) at their nodes
         k = 0
         for i, s in enumerate(segs):
             k1 = k
@@ -1162,45 +1163,28 @@ class LocomotionStack:
                 # evaluate per time; flat_slip's gives the bits of evaluate at each time).
                 t_td = s.t_td
                 try:
-                    pos2, vel2, _ = self.stance_planner.evaluate_many(s.plan, [t - t_td for t in t_list[k:k1]])
+                    pos2, vel2, _ = self.stance_planner.evaluate_many(s.plan, [t - t_td for t in edges[k:k1]])
                 except Exception as exc:
                     raise _plugin_exception("stance_planner", exc) from exc
-                pos2 = checked_array("stance_planner", "evaluate_many() positions", pos2, (k1 - k, 2))
-                vel2 = checked_array("stance_planner", "evaluate_many() velocities", vel2, (k1 - k, 2))
+                pv[k:k1, 0:2] = checked_array("stance_planner", "evaluate_many() positions", pos2, (k1 - k, 2))
+                pv[k:k1, 2:4] = checked_array("stance_planner", "evaluate_many() velocities", vel2, (k1 - k, 2))
                 contact[k:k1, s.foot] = True
                 foot_pos[k:k1, s.foot] = s.foot_pos
-                f0, f1, f2 = s.foot_pos.tolist()
-                nodes = zip(t_list[k:k1], pos2.tolist(), vel2.tolist())  # (t, (x, z), (ẋ, ż))
-            else:
-                s0, s1, s2, u0, u1, u2 = s.start.tolist()
-                t0 = s.t0
-                nodes = ((t, None, None) for t in t_list[k:k1])
-            for t, pos_row, vel_row in nodes:
-                if pos_row is not None:
-                    (a, z), (va, vz) = pos_row, vel_row
-                    p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
-                    v0, v1, v2 = va * e0 + 0.0, va * e1 + 0.0, va * e2 + vz
-                else:
-                    tau = t - t0
-                    p0, p1, p2 = (s0 + u0 * tau) + 0.0, (s1 + u1 * tau) + 0.0, (s2 + u2 * tau) + -0.5 * g * tau * tau
-                    v0, v1, v2 = u0 + 0.0, u1 + 0.0, u2 + -g * tau
-                d = p0 * n0 + p1 * n1 + p2 * n2
-                c = y_ref + lat * (t - t_state)
-                p0, p1, p2 = (p0 - d * n0) + c * n0, (p1 - d * n1) + c * n1, (p2 - d * n2) + c * n2
-                d = v0 * n0 + v1 * n1 + v2 * n2
-                v0, v1, v2 = (v0 - d * n0) + lat * n0, (v1 - d * n1) + lat * n1, (v2 - d * n2) + lat * n2
-                turn = yaw_rate * (t - t_state)
-                turns.append(turn)
-                rows.append((0.0, 0.0, yaw_now + turn, p0, p1, p2, 0.0, 0.0, yaw_rate, v0, v1, v2))
             k = k1
-        if rows:
-            x_ref[:] = rows
-        for k, turn in enumerate(turns):
-            if turn != 0.0:
-                # Turning: the path ahead curves. A point reached after turning by Δψ lies along
-                # the chord, Δψ/2 off the heading; the velocity there points Δψ off it.
-                x_ref[k, 3:5] = c_now + _rotate2(x_ref[k, 3:5] - c_now, 0.5 * turn)
-                x_ref[k, 9:11] = _rotate2(x_ref[k, 9:11], turn)
+        # The references (reference_rows: the element-wise operations of the 3-vector numpy
+        # expressions they replace, in the same order, so the same bits) in one compiled call.
+        turns = np.empty(n)
+        reference_rows(t_nodes, np.array(seg_of, dtype=np.int64), seg_stance, seg_data, seg_t0, pv, *e.tolist(),
+                       *nrm.tolist(), float(command.lateral_speed), float(self._y_ref), float(state.t), yaw_now,
+                       float(command.yaw_rate), float(self.srb.gravity), x_ref, turns)
+        if command.yaw_rate != 0.0:
+            c_now = np.asarray(state.com_pos, float)[:2]
+            for k, turn in enumerate(turns.tolist()):
+                if turn != 0.0:
+                    # Turning: the path ahead curves. A point reached after turning by Δψ lies
+                    # along the chord, Δψ/2 off the heading; the velocity there points Δψ off it.
+                    x_ref[k, 3:5] = c_now + _rotate2(x_ref[k, 3:5] - c_now, 0.5 * turn)
+                    x_ref[k, 9:11] = _rotate2(x_ref[k, 9:11], turn)
         x0 = np.concatenate([state.euler, state.com_pos, state.omega, state.com_vel])
         return MPCProblem(x0=x0, x_ref=x_ref, dt=dt, contact=contact, foot_pos=foot_pos, mass=self.srb.mass,
                           inertia=self.srb.inertia, mu=cfg.mu, fz_max=cfg.fz_max, t0=state.t)

@@ -65,6 +65,7 @@ import numpy as np
 
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.events import FALL_COM_HEIGHT, FALL_TILT
+from flatslip.core.numerics.jit import compiled, timed_import
 from flatslip.core.numerics.so3 import (  # noqa: F401 - re-exported: the SRB's rotation helpers
     euler_rate_inverse,
     euler_zyx_from_matrix,
@@ -81,6 +82,57 @@ OMEGA = slice(6, 9)
 VEL = slice(9, 12)
 NX = 12
 NU = 6
+
+with timed_import(__name__):
+
+    @compiled("void(float64[::1], int64[::1], boolean[::1], float64[:, ::1], float64[::1], float64[:, ::1], "
+              "float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+              "float64, float64[:, ::1], float64[::1])")
+    def reference_rows(t, seg_of, stance, seg_data, seg_t0, pv, e0, e1, e2, n0, n1, n2, lat, y_ref, t_state, yaw_now,
+                       yaw_rate, g, x_ref, turns):  # pragma: no cover - compiled
+        """The MPC's reference states at the nodes ``t`` (n,), s (LocomotionStack.build_problem):
+        node k lies in segment ``seg_of[k]``, a stance (``stance``; ``seg_data[i, 0:3]`` its foot,
+        world, m; ``pv[k]`` the stance plan's (x, z, ẋ, ż) at the node, relative to the foot in
+        the sagittal plane along e = (e0, e1, e2)) or a ballistic flight (``seg_data[i]`` its world CoM
+        state (p, v) at ``seg_t0[i]``, gravity ``g``). The lateral components are replaced by
+        the running line's (``y_ref`` + ``lat`` (t - ``t_state``) along (n0, n1, n2), the lateral
+        speed ``lat``), the yaw by ``yaw_now`` + ``yaw_rate`` (t - ``t_state``), the yaw rate by
+        ``yaw_rate``; roll, pitch and their rates are 0. Writes ``x_ref`` (n, 12) and the turn
+        ``yaw_rate`` (t - ``t_state``) of each node into ``turns`` (n,).
+
+        The element-wise operations of the 3-vector numpy expressions the Python floats of
+        build_problem replaced, in the same order (the "+ 0.0" of the zero components included;
+        a 3-element np.dot as the sequential sum of its products), so the same bits."""
+        for k in range(t.shape[0]):
+            tk = t[k]
+            i = seg_of[k]
+            if stance[i]:
+                f0, f1, f2 = seg_data[i, 0], seg_data[i, 1], seg_data[i, 2]
+                a, z, va, vz = pv[k, 0], pv[k, 1], pv[k, 2], pv[k, 3]
+                p0, p1, p2 = (f0 + a * e0) + 0.0, (f1 + a * e1) + 0.0, (f2 + a * e2) + z
+                v0, v1, v2 = va * e0 + 0.0, va * e1 + 0.0, va * e2 + vz
+            else:
+                s0, s1, s2 = seg_data[i, 0], seg_data[i, 1], seg_data[i, 2]
+                u0, u1, u2 = seg_data[i, 3], seg_data[i, 4], seg_data[i, 5]
+                tau = tk - seg_t0[i]
+                p0, p1, p2 = (s0 + u0 * tau) + 0.0, (s1 + u1 * tau) + 0.0, (s2 + u2 * tau) + -0.5 * g * tau * tau
+                v0, v1, v2 = u0 + 0.0, u1 + 0.0, u2 + -g * tau
+            d = p0 * n0 + p1 * n1 + p2 * n2
+            c = y_ref + lat * (tk - t_state)
+            p0, p1, p2 = (p0 - d * n0) + c * n0, (p1 - d * n1) + c * n1, (p2 - d * n2) + c * n2
+            d = v0 * n0 + v1 * n1 + v2 * n2
+            v0, v1, v2 = (v0 - d * n0) + lat * n0, (v1 - d * n1) + lat * n1, (v2 - d * n2) + lat * n2
+            turn = yaw_rate * (tk - t_state)
+            turns[k] = turn
+            x_ref[k, 0] = 0.0
+            x_ref[k, 1] = 0.0
+            x_ref[k, 2] = yaw_now + turn
+            x_ref[k, 3], x_ref[k, 4], x_ref[k, 5] = p0, p1, p2
+            x_ref[k, 6] = 0.0
+            x_ref[k, 7] = 0.0
+            x_ref[k, 8] = yaw_rate
+            x_ref[k, 9], x_ref[k, 10], x_ref[k, 11] = v0, v1, v2
+
 
 #: Table I of the paper: mass (kg) and principal inertia at the nominal posture (kg·m²).
 TABLE_I_MASS = 7.95
