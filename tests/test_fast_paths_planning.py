@@ -378,3 +378,30 @@ def test_compiled_foothold_search_matches_scipy_on_value():
     assert compiled.stance_planner.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41))
     stance.reference = lambda touchdown, command: FlatSlipPlanner.reference(stance, touchdown, command)
     assert stance.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41)) is None
+
+
+def test_plan_samples_in_one_call_equal_linspace_eval_force_and_inputs():
+    """FlatSlipPlanner.plan's samples, ground force and inputs come from one _eval_kernel call;
+    they are the bits of np.linspace, _eval, ground_force and flat_inputs (the code it replaced)."""
+    from flatslip.core.numerics.slip import flat_inputs, ground_force
+
+    planner = FlatSlipPlanner()
+    rng = np.random.default_rng(11)
+    command = GaitCommand(0.6, 0.41)
+    count = 0
+    for td in _touchdowns(planner, command, rng, 30):
+        try:
+            plan = planner.plan(td, command)
+        except SolverError:
+            continue
+        count += 1
+        t = np.linspace(0.0, plan.duration, planner.n_samples)
+        pos, vel, acc = planner._eval(plan.coefficients, plan.duration, t)
+        force = ground_force(acc[:, 0], acc[:, 1], planner.params)
+        u1, u2 = flat_inputs(pos[:, 0], pos[:, 1], acc[:, 0], acc[:, 1], planner.params, force=force)
+        for got, want in ((plan.t, t), (plan.x, pos[:, 0]), (plan.z, pos[:, 1]), (plan.xd, vel[:, 0]),
+                          (plan.zd, vel[:, 1]), (plan.xdd, acc[:, 0]), (plan.zdd, acc[:, 1]), (plan.force, force),
+                          (plan.u1, u1), (plan.u2, u2)):
+            np.testing.assert_array_equal(got, want)
+        assert plan.liftoff == SagittalState(float(pos[-1, 0]), float(pos[-1, 1]), float(vel[-1, 0]), float(vel[-1, 1]))
+    assert count > 20

@@ -104,8 +104,6 @@ from flatslip.core.numerics.slip import (
     PassiveStance,
     SlipParams,
     check_speed,
-    flat_inputs,
-    ground_force,
     hermite_sample_kernel,
     liftoff_vertical_speed,
     passive_fixed_point,
@@ -701,10 +699,15 @@ class FlatSlipPlanner(StancePlanner):
     def plan(self, touchdown: SagittalState, command: GaitCommand) -> StancePlan:
         sol = self._solve(touchdown, command)
         T = sol.duration
-        t = np.linspace(0.0, T, self.n_samples)
-        pos, vel, acc = self._eval(sol.gamma, T, t)
-        force = ground_force(acc[:, 0], acc[:, 1], self.params)
-        u1, u2 = flat_inputs(pos[:, 0], pos[:, 1], acc[:, 0], acc[:, 1], self.params, force=force)
+        # The samples, the ground force and the inputs in one call: _eval_kernel's ``full``, the
+        # bits of np.linspace(0, T, n_samples), _eval, ground_force and flat_inputs.
+        t = np.empty(self.n_samples)
+        p = self.params
+        out = _eval_kernel(np.ascontiguousarray(sol.gamma, dtype=float), float(T), t, *self._eval_args, False, True,
+                           p.mass, p.gravity, p.stiffness,
+                           p.rest_length)
+        pos, vel, acc, force = out[0], out[1], out[2], out[3]
+        u1, u2 = out[4, :, 0], out[4, :, 1]
         lo = SagittalState(float(pos[-1, 0]), float(pos[-1, 1]), float(vel[-1, 0]), float(vel[-1, 1]))
         return StancePlan(
             duration=T, t=t, x=pos[:, 0], z=pos[:, 1], xd=vel[:, 0], zd=vel[:, 1], xdd=acc[:, 0], zdd=acc[:, 1],
@@ -718,7 +721,7 @@ class FlatSlipPlanner(StancePlanner):
         :meth:`_eval_reference`."""
         out = _eval_kernel(np.ascontiguousarray(gamma, dtype=float), float(T),
                            np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1)),
-                           *self._eval_args, False)
+                           *self._eval_args, False, False, 0.0, 0.0, 0.0, 0.0)
         return out[0], out[1], out[2]
 
     def _eval_reference(self, gamma: np.ndarray, T: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -751,7 +754,7 @@ class FlatSlipPlanner(StancePlanner):
                 f"of x and z from this planner's degree {self.basis.n}), got {coeffs.shape}"
             )
         out = _eval_kernel(coeffs, float(plan.duration), np.array(times, dtype=float).reshape(-1), *self._eval_args,
-                           True)
+                           True, False, 0.0, 0.0, 0.0, 0.0)
         return out[0], out[1], out[2]
 
 
@@ -791,15 +794,31 @@ _F2 = "float64[:, ::1]"
 
 with timed_import(__name__):
 
-    @compiled(f"float64[:, :, ::1]({_F2}, float64, {_F1}, {_F1}, {_F1}, {_F1}, {_F2}, {_F2}, float64, boolean)")
-    def _eval_kernel(gamma, T, t, binom0, binom1, binom2, d1, d2, two, per_row):  # pragma: no cover - compiled
+    @compiled(f"float64[:, :, ::1]({_F2}, float64, {_F1}, {_F1}, {_F1}, {_F1}, {_F2}, {_F2}, float64, boolean, "
+              f"boolean, float64, float64, float64, float64)")
+    def _eval_kernel(gamma, T, t, binom0, binom1, binom2, d1, d2, two, per_row, full, mass, g, k_leg,
+                     l0):  # pragma: no cover - compiled
         """FlatSlipPlanner._eval_reference: (3, k, 2) = positions, velocities, accelerations at
         ``t`` (k,) of the plan ``gamma`` (2, n+1) of duration ``T``. The Bernstein terms as in
         :func:`bernstein` ((C(n, i) s^i) (1 - s)^(n-i), libm's pow), the products through BLAS
         in numpy's layouts (γᵀ is a transposed view), T**2 through libm's pow. ``per_row``: each
         time as its own one-row product (BLAS's vector calls, as numpy makes them for one time:
-        the bits of ``_eval_reference`` at each time alone, which a (k, ·) product does not give)."""
+        the bits of ``_eval_reference`` at each time alone, which a (k, ·) product does not give).
+
+        ``full`` (FlatSlipPlanner.plan): ``t`` is written first, np.linspace(0, T, k)'s numbers
+        (j (T / (k - 1)) + 0.0, the last T), and the output is (5, k, 2): positions, velocities,
+        accelerations, the ground force (ground_force: m (ẍ, z̈ + g)) and the inputs (u1, u2)
+        (flat_inputs; ``mass``, gravity ``g``, stiffness ``k_leg``, rest length ``l0``), numpy's
+        element-wise operations of those functions in their order (so their bits)."""
         k = t.shape[0]
+        if full:
+            if k > 1:
+                step = T / (k - 1)
+                for j in range(k):
+                    t[j] = j * step + 0.0
+                t[k - 1] = T
+            elif k == 1:
+                t[0] = 0.0
         n = binom0.shape[0] - 1
         s = np.empty(k)
         for j in range(k):
@@ -824,7 +843,7 @@ with timed_import(__name__):
                 b1[j, i] = binom1[i] * ps[i] * pr[n - 1 - i]
             for i in range(n - 1):
                 b2[j, i] = binom2[i] * ps[i] * pr[n - 2 - i]
-        out = np.empty((3, k, 2))
+        out = np.empty((5 if full else 3, k, 2))
         vel = np.empty((k, 2))
         acc = np.empty((k, 2))
         rows = k if per_row else 1
@@ -862,6 +881,16 @@ with timed_import(__name__):
             for c in range(2):
                 out[1, j, c] = vel[j, c] / T
                 out[2, j, c] = acc[j, c] / T2
+        if full:
+            for j in range(k):
+                x, z = out[0, j, 0], out[0, j, 1]
+                fx = mass * out[2, j, 0]
+                fz = mass * (out[2, j, 1] + g)
+                out[3, j, 0] = fx
+                out[3, j, 1] = fz
+                ll = math.sqrt(x * x + z * z)
+                out[4, j, 0] = (fx * x + fz * z) / (ll * k_leg) - l0 + ll
+                out[4, j, 1] = fz * x - fx * z
         return out
 
     @compiled(f"{_F2}({_F2})")
