@@ -45,7 +45,9 @@ Decisions (the paper is silent or ambiguous):
   successful solve the fallback shares the body weight between the stance feet. Never NaN.
 
 The QP is solved through :mod:`flatslip.core.numerics.qp` (daqp native by default; any dense
-qpsolvers backend by name with ``solver=``).
+qpsolvers backend by name with ``solver=``). With daqp, an update runs in one compiled call
+(:meth:`SRBConvexMPC._solve_compiled`: the passes and their daqp solves in the kernel, the bits
+of the Python passes, which stay as the reference with ``compiled = False``).
 """
 
 from __future__ import annotations
