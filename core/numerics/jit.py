@@ -281,12 +281,8 @@ class DaqpWorkspace:
     be shared between threads (one set of buffers)."""
 
     def __init__(self, n: int, m: int, bounds: bool = False):
-        import ctypes
-
-        from flatslip.core.numerics.qp import _daqp_direct, _DAQPProblem, _DAQPResult, _DAQPSettings
-
-        self.n, self.m = int(n), int(m)
-        rows = self.m + (self.n if bounds else 0)
+        self.n, self.m, self.bounds = int(n), int(m), bool(bounds)
+        rows = self.m + (self.n if self.bounds else 0)
         self.H = np.zeros((self.n, self.n))
         self.f = np.zeros(self.n)
         self.A = np.zeros((self.m, self.n))
@@ -294,19 +290,29 @@ class DaqpWorkspace:
         self.lower = np.zeros(rows)
         self.sense = np.zeros(rows, dtype=np.int32)
         self._out = np.zeros(self.n + rows)  # x | lam, which daqp fills
+        self._build()
+
+    def _build(self) -> None:
+        """The C structures over the buffers (again after a copy: they hold the buffers' addresses)."""
+        import ctypes
+
+        from flatslip.core.numerics.qp import _daqp_direct, _DAQPProblem, _DAQPResult, _DAQPSettings
+
+        rows = self.upper.shape[0]
         self.x = self._out[:self.n]
-        direct = _daqp_direct()
         self.problem = np.zeros(ctypes.sizeof(_DAQPProblem), dtype=np.uint8)
         self.settings = np.zeros(ctypes.sizeof(_DAQPSettings), dtype=np.uint8)
         self.result = np.zeros(ctypes.sizeof(_DAQPResult), dtype=np.uint8)
         off = _DAQPResult.exitflag.offset
         self.exitflag = self.result[off:off + 4].view(np.int32)
+        self._ok = False
+        direct = _daqp_direct()
         if direct is None:
             return
         # The structures live in the uint8 buffers (their addresses are the buffers').
         prob = _DAQPProblem.from_buffer(self.problem)
         # daqp.solve and DenseQP: ms = the number of bounds (the first entries of upper, lower).
-        prob.n, prob.m, prob.ms = self.n, rows, self.n if bounds else 0
+        prob.n, prob.m, prob.ms = self.n, rows, self.n if self.bounds else 0
         prob.H, prob.f = self.H.ctypes.data, self.f.ctypes.data
         prob.A = self.A.ctypes.data if self.m else None
         prob.bupper, prob.blower, prob.sense = self.upper.ctypes.data, self.lower.ctypes.data, self.sense.ctypes.data
@@ -314,6 +320,15 @@ class DaqpWorkspace:
         res = _DAQPResult.from_buffer(self.result)
         res.x, res.lam = self._out.ctypes.data, self._out.ctypes.data + 8 * self.n
         self._ok = True
+
+    def __getstate__(self) -> dict:
+        # The structures hold this object's buffer addresses: a copy (deepcopy, pickle) builds its own.
+        keep = ("n", "m", "bounds", "H", "f", "A", "upper", "lower", "sense", "_out")
+        return {k: self.__dict__[k] for k in keep}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._build()
 
     _ok = False
 
