@@ -403,6 +403,8 @@ def _no_update() -> tuple:
 
 
 _NO_UPDATE = _no_update()
+#: DenseQP.solve as defined (SRBConvexMPC.solve compares it with the current one).
+_DENSE_QP_SOLVE = DenseQP.solve
 
 
 class SRBConvexMPC(MPC):
@@ -629,7 +631,9 @@ class SRBConvexMPC(MPC):
         self._check(problem)
         prep = self._prepare(problem)  # the problem's arrays, once for all passes
         x0, x_ref = prep[6], prep[7]
-        if self.compiled and self.solver == "daqp" and prep[2].shape[0] > 0:
+        # The compiled update solves its QPs itself; while DenseQP.solve is replaced (flatslip bench's
+        # recorder, record_qps), the Python passes run, so that every QP goes through it.
+        if self.compiled and self.solver == "daqp" and prep[2].shape[0] > 0 and DenseQP.solve is _DENSE_QP_SOLVE:
             done = self._solve_compiled(prep, t_start)
             if done is not None:
                 return done
