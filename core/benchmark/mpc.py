@@ -74,9 +74,6 @@ def run(repeat: int = 20, duration: float = 3.0) -> dict:
     robot = api.load_robot()
     mpc_full = _reference(robot, ("mpc",))["mpc"]
     mpc_single = _reference(robot, ("mpc",), relinearize=0)["mpc"]
-    # The QP alone: srb_convex's Python pass fills its DenseQP (its compiled update solves inside).
-    mpc_qp = _reference(robot, ("mpc",), relinearize=0)["mpc"]
-    mpc_qp.compiled = False
     # Warm-up (allocations of the per-size DenseQP buffers).
     for p in problems[:5]:
         mpc_full.solve(p)
@@ -94,8 +91,7 @@ def run(repeat: int = 20, duration: float = 3.0) -> dict:
             t0 = time.perf_counter()
             mpc_single.condense(p, lin[:, 0:3], lin[:, 3:6])
             condense.append(time.perf_counter() - t0)
-            mpc_qp.solve(p)
-            qp = mpc_qp._qps.get(int(np.count_nonzero(p.contact)))  # filled by this problem's solve
+            qp = mpc_single._qps.get(int(np.count_nonzero(p.contact)))  # filled by this problem's solve
             if qp is not None:
                 solve_only.append(qp.solve().solve_time)
     steps = [len(p.dt) for p in problems]

@@ -60,8 +60,8 @@ import numpy as np
 from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
-from flatslip.core.numerics.jit import DaqpWorkspace, compiled, daqp_quadprog, matvec_into, timed_import
-from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DenseQP, available_solvers
+from flatslip.core.numerics.jit import compiled, matvec_into, timed_import
+from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -146,10 +146,10 @@ with timed_import(__name__):
 
     @compiled(f"Tuple(({_F2}, {_F2}))({_F2}, {_F2}, {_F3}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, {_F2}, "
               f"float64, float64, {_F1}, {_F1}, float64, float64, float64, {_F2}, {_F1}, int64, {_F1}, {_F1}, "
-              f"int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1], {_F3}, {_F2}, int64[::1])")
+              f"int32[::1], int64[::1], {_F1}, int32[::1], {_F3}, {_F2}, int64[::1])")
     def _condense_kernel(lin_euler, lin_pos, feet, dt, x0, x_ref, steps, feet_of, inertia_inv, mass, gravity,
-                         Q, R, weight, force_unit, two, P, q, passes, qp_upper, qp_lower, qp_sense, qp_x,
-                         qp_exit, qp_problem, qp_settings, qp_result, forces, path, info):  # pragma: no cover - compiled
+                         Q, R, weight, force_unit, two, P, q, passes, qp_upper, qp_lower, qp_sense, qp_call,
+                         qp_x, qp_info, forces, path, info):  # pragma: no cover - compiled
         """Condensed prediction and QP cost of one pass (see above).
 
         Args: lin_euler (n, 3), lin_pos (n, 3): the linearisation points (R(Θ) and E(Θ)⁻¹ as
@@ -165,9 +165,8 @@ with timed_import(__name__):
         linearisation about the reference's midpoints, then ``passes`` condense + QP passes, each
         re-linearised about the midpoints of the path predicted by the one before (``lin_euler``,
         ``lin_pos`` are written: the last pass's points), the QP solved by daqp's C call on a
-        jit.DaqpWorkspace of DenseQP's layout (``P``, ``q`` its H and f; its rows set by the caller;
-        ``qp_upper``, ``qp_lower``: the bounds, then the rows'; the flags, x, the exit flag, the
-        structures), as
+        DenseQP (``P``, ``q`` its P and q; ``qp_upper``, ``qp_lower``, ``qp_sense`` its daqp buffers;
+        ``qp_call``, ``qp_x``, ``qp_info`` what DenseQP.kernel_buffers gives), as
         DenseQP.solve makes it (the equality flag of a variable whose bounds are equal, then
         ``daqp_quadprog``), so the same bits as the Python passes. Writes ``forces`` (n, 2, 3), N,
         and ``path`` (n + 1, 12) = [x0; predicted states] of the last successful pass, and ``info``
@@ -358,8 +357,7 @@ with timed_import(__name__):
             nv = 3 * m
             for i in range(nv):
                 qp_sense[i] = 5 if qp_lower[i] == qp_upper[i] else 0
-            daqp_quadprog(qp_result.ctypes, qp_problem.ctypes, qp_settings.ctypes)
-            flag = qp_exit[0]
+            flag = daqp_quadprog(qp_call, qp_info)
             info[0], info[1] = it + 1, flag
             ok = flag > 0
             for i in range(nv):
@@ -397,14 +395,11 @@ with timed_import(__name__):
 
 def _no_update() -> tuple:
     """The arguments of _condense_kernel's whole update when it makes one pass (passes = 0)."""
-    u8 = np.zeros(1, dtype=np.uint8)
-    return (np.zeros(1), np.zeros(1), np.zeros(1, dtype=np.int32), np.zeros(1), np.zeros(1, dtype=np.int32), u8, u8,
-            u8, np.zeros((1, 2, 3)), np.zeros((1, NX)), np.zeros(3, dtype=np.int64))
+    return (np.zeros(1), np.zeros(1), np.zeros(1, dtype=np.int32), np.zeros(3, dtype=np.int64), np.zeros(1),
+            np.zeros(1, dtype=np.int32), np.zeros((1, 2, 3)), np.zeros((1, NX)), np.zeros(3, dtype=np.int64))
 
 
 _NO_UPDATE = _no_update()
-#: DenseQP.solve as defined (SRBConvexMPC.solve compares it with the current one).
-_DENSE_QP_SOLVE = DenseQP.solve
 
 
 class SRBConvexMPC(MPC):
@@ -453,8 +448,6 @@ class SRBConvexMPC(MPC):
         #: Solve each update in one compiled call (:meth:`_solve_compiled`, the same bits);
         #: False: the Python passes (:meth:`_pass`), the reference.
         self.compiled = True
-        self._workspaces: dict[int, DaqpWorkspace] = {}
-        self._workspace_keys: dict[int, tuple] = {}
 
     # -- validation ----------------------------------------------------------------------------
     @staticmethod
@@ -633,7 +626,7 @@ class SRBConvexMPC(MPC):
         x0, x_ref = prep[6], prep[7]
         # The compiled update solves its QPs itself; while DenseQP.solve is replaced (flatslip bench's
         # recorder, record_qps), the Python passes run, so that every QP goes through it.
-        if self.compiled and self.solver == "daqp" and prep[2].shape[0] > 0 and DenseQP.solve is _DENSE_QP_SOLVE:
+        if self.compiled and self.solver == "daqp" and prep[2].shape[0] > 0:
             done = self._solve_compiled(prep, t_start)
             if done is not None:
                 return done
@@ -666,25 +659,29 @@ class SRBConvexMPC(MPC):
 
     def _solve_compiled(self, prep: tuple, t_start: float) -> MPCSolution | None:
         """:meth:`solve`'s update (1 + ``relinearize`` passes) in one compiled call
-        (:func:`_condense_kernel` with ``passes``), its QPs through daqp's C call on a
-        :class:`~flatslip.core.numerics.jit.DaqpWorkspace` of :class:`DenseQP`'s layout: the bits
-        of the Python passes (tests/test_fast_paths_planning.py). None when daqp's C structures
-        are unknown (another daqp release): the Python passes then run.
+        (:func:`_condense_kernel` with ``passes``), its QPs solved by the kernel on the pass's
+        :class:`DenseQP` (:meth:`DenseQP.kernel_buffers`, daqp's C call :meth:`DenseQP.solve`
+        makes): the bits of the Python passes (tests/test_fast_paths_planning.py). None when the
+        QP is not solved through daqp's C entry point (another daqp release, or a replaced
+        ``solve``: flatslip bench's recorder): the Python passes then run.
 
         Why (issue 15): an update was three Python passes around the kernel, each a dozen numpy
         calls and a DenseQP solve (about 45 % of the update's 0.35 ms on recorded problems)."""
         problem, n, steps, feet, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, weight = prep
         m = steps.shape[0]
-        ws = self._workspace(m)
-        if ws is None:
+        qp = self._qp(m)
+        self._fill_bounds(qp, m, float(problem.mu), problem.fz_max / weight, weight)
+        kernel = qp.kernel_buffers()
+        if kernel is None or type(qp).solve is not DENSE_QP_SOLVE:
             return None
-        self._fill_workspace_bounds(ws, m, float(problem.mu), problem.fz_max / weight, weight)
+        call, x, info_qp = kernel
+        _, _, _, upper, lower, sense = qp.daqp_buffers
         lin_euler, lin_pos = np.empty((n, 3)), np.empty((n, 3))
         forces, path, info = np.zeros((n, 2, 3)), np.empty((n + 1, NX)), np.zeros(3, dtype=np.int64)
         passes = 1 + max(self.relinearize, 0)
         _condense_kernel(lin_euler, lin_pos, foot_pos, dt, x0, x_ref, steps64, feet64, inertia_inv, mass, _GRAVITY,
-                         self._Q, self._R, weight, self.force_unit, 2.0, ws.H, ws.f, passes, ws.upper, ws.lower,
-                         ws.sense, ws.x, ws.exitflag, ws.problem, ws.settings, ws.result, forces, path, info)
+                         self._Q, self._R, weight, self.force_unit, 2.0, qp.P, qp.q, passes, upper, lower, sense,
+                         call, x, info_qp, forces, path, info)
         count, flag, ok = (int(v) for v in info)
         self.last_qp_count = count
         status = DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
@@ -699,28 +696,6 @@ class SRBConvexMPC(MPC):
         return MPCSolution(forces=forces, states=states, ok=False,
                            status=f"solver failed (daqp: {status}); previous solution shifted",
                            solve_time=time.perf_counter() - t_start)
-
-    def _workspace(self, m: int) -> DaqpWorkspace | None:
-        """The daqp workspace of the QP with m stance-force blocks (DenseQP(3m, 0, 4m)'s layout:
-        the friction-pyramid rows, the rows' upper bound 0), or None when unavailable."""
-        ws = self._workspaces.get(m)
-        if ws is None:
-            ws = DaqpWorkspace(3 * m, 4 * m, bounds=True)
-            ws.A[:] = np.kron(np.eye(m), np.array([[1, 0, -1], [-1, 0, -1], [0, 1, -1], [0, -1, -1]], float))
-            ws.upper[3 * m:] = 0.0
-            ws.lower[3 * m:] = -np.inf
-            self._workspaces[m] = ws
-        return ws if ws.available() else None
-
-    def _fill_workspace_bounds(self, ws: DaqpWorkspace, m: int, mu: float, fz_max: float, weight: float) -> None:
-        """:meth:`_fill_bounds` for a workspace (the same numbers in the same places)."""
-        key = (mu, fz_max, weight, self.fz_min)
-        if self._workspace_keys.get(m) == key:
-            return
-        ws.A[np.arange(4 * m), np.repeat(3 * np.arange(m) + 2, 4)] = -mu
-        ws.lower[:3 * m] = np.tile([-mu * fz_max, -mu * fz_max, max(self.fz_min, 0.0) / weight], m)
-        ws.upper[:3 * m] = np.tile([mu * fz_max, mu * fz_max, fz_max], m)
-        self._workspace_keys[m] = key
 
     def _fallback(self, problem: MPCProblem, lin: np.ndarray):
         n = np.asarray(problem.dt).shape[0]
