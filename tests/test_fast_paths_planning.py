@@ -408,27 +408,23 @@ def test_plan_samples_in_one_call_equal_linspace_eval_force_and_inputs():
 
 
 def test_copies_of_the_compiled_search_and_mpc_solve_on_their_own_buffers(mpc_problems):
-    """The daqp workspaces hold their buffers' addresses: a deep copy (the conformance kit copies
-    instances) or a pickled copy builds its own, so it gives the original's numbers and leaves the
-    original's buffers alone, also after the original is gone."""
+    """The compiled search and MPC update solve on DenseQPs, whose C structures hold their buffers'
+    addresses: a deep copy (the conformance kit copies instances) or a pickled copy builds its own,
+    so it gives the original's numbers and leaves the original's buffers alone, also after the
+    original is gone."""
     import copy
     import gc
     import pickle
 
-    from flatslip.core.numerics.jit import DaqpWorkspace
     from flatslip.plugins.mpc.srb_convex import SRBConvexMPC
 
-    ws = DaqpWorkspace(3, 2)
-    clone = copy.deepcopy(ws)
-    assert clone.available() == ws.available()
-    assert not np.shares_memory(clone.x, ws.x) and np.shares_memory(clone.x, clone._out)
     command = GaitCommand(0.6, 0.41)
     stance = FlatSlipPlanner()
     expected = stance.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, command)
     for copied in (copy.deepcopy(stance), pickle.loads(pickle.dumps(stance))):
-        before = stance._search_qp.x.copy()
+        before = stance._search_qp.kernel_buffers()[1].copy()
         assert copied.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, command) == expected
-        np.testing.assert_array_equal(stance._search_qp.x, before)
+        np.testing.assert_array_equal(stance._search_qp.kernel_buffers()[1], before)
     problem = next(p for p in mpc_problems if np.asarray(p.contact).any())
     mpc = SRBConvexMPC()
     want = mpc.solve(problem)

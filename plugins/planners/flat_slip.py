@@ -86,9 +86,7 @@ from flatslip.core.errors import InvalidInputError, SolverError
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import StancePlanner
 from flatslip.core.numerics.jit import (
-    DaqpWorkspace,
     compiled,
-    daqp_quadprog,
     dot,
     lapack_geqrf,
     lapack_gesv,
@@ -99,6 +97,8 @@ from flatslip.core.numerics.jit import (
     matvec_into,
     timed_import,
 )
+from flatslip.core.numerics.qp import DENSE_QP_SOLVE, DenseQP
+from flatslip.core.numerics.qp import daqp_quadprog as daqp_solve
 from flatslip.core.numerics.slip import (
     FixedPoint,
     PassiveStance,
@@ -358,7 +358,13 @@ class FlatSlipPlanner(StancePlanner):
                                 np.zeros((n_null, n_null)), np.zeros(n_null), np.zeros((n_ineq, n_null)),
                                 np.zeros(n_ineq), np.zeros(n_var))
         # The foothold search's constrained QPs, solved inside the compiled search (search_compiled).
-        self._search_qp = DaqpWorkspace(n_null, n_ineq)
+        # min ||v - v*||² s.t. Gv v >= hv as a DenseQP (rows' lower bounds; upper bounds and the
+        # variables' bounds unbounded), solved by the kernel (DenseQP.kernel_buffers).
+        self._search_qp = DenseQP(n_null, 0, n_ineq)
+        # What the kernel writes: the arrays daqp reads (P, q, C = the rows, upper and lower = the
+        # variables' bounds, then the rows', the flags), which a copy of the DenseQP keeps as such.
+        self._search_qp_arrays = self._search_qp.daqp_buffers
+        self._no_search_qp = (np.zeros(3, dtype=np.int64), np.zeros(n_null), np.zeros(1, dtype=np.int32))
 
     @staticmethod
     def _weights(name: str, w) -> np.ndarray:
@@ -496,7 +502,7 @@ class FlatSlipPlanner(StancePlanner):
             False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.friction, self.mu,
             touchdown.x, touchdown.z, touchdown.xd, touchdown.zd, a0[0], a0[1], target.x, target.xd, target.z,
             target.zd, float(t_nom), at_touchdown, self.dt, p.stiffness / p.mass, p.stiffness, p.rest_length, p.mass,
-            p.gravity, *self._kernel_args, *buf, *self._search_qp.buffers)
+            p.gravity, *self._kernel_args, *buf, *self._search_qp_arrays, *self._no_search_qp)
         R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma = buf
         status = "unconstrained"
         if violated:
@@ -677,9 +683,10 @@ class FlatSlipPlanner(StancePlanner):
         sums (numpy's einsum sums in SIMD lanes), so V_S can differ from :meth:`value`'s in the
         last bits. tests/test_planners.py compares the two searches."""
         reference = self.reference
-        qp = self._search_qp
-        if (getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self
-                or not qp.available()):
+        if getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self:
+            return None
+        kernel = self._search_qp.kernel_buffers()
+        if kernel is None or type(self._search_qp).solve is not DENSE_QP_SOLVE:
             return None
         target = self.target(command)
         p = self.params
@@ -687,7 +694,7 @@ class FlatSlipPlanner(StancePlanner):
             True, float(lo), float(hi), float(xatol), float(guess), float(height), float(ve), float(vz),
             self.friction, self.mu, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, target.x, target.xd, target.z, target.zd,
             float(self.nominal_stance_time(command)), False, self.dt, 0.0, p.stiffness, p.rest_length, p.mass,
-            p.gravity, *self._kernel_args, *self._kernel_buffers, *qp.buffers)
+            p.gravity, *self._kernel_args, *self._kernel_buffers, *self._search_qp_arrays, *kernel)
         return angle, cost, int(n_eval)
 
     def solve_info(self, touchdown: SagittalState, command: GaitCommand) -> dict:
@@ -930,14 +937,14 @@ with timed_import(__name__):
               f"{_F1}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, int64[::1], {_F2}, {_F1}, {_F2}, {_F2}, {_F1}, float64, "
               f"{_F2}, {_F2}, {_F2}, {_F2}, {_F1}, float64, int64, float64, float64, "
               f"{_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2}, {_F1}, {_F1}, "
-              f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], {_F1}, int32[::1], uint8[::1], uint8[::1], uint8[::1])")
+              f"{_F2}, {_F1}, {_F2}, {_F1}, {_F1}, int32[::1], int64[::1], {_F1}, int32[::1])")
     def _value_kernel(search, lo, hi, xatol, guess, height, ve, vz, friction, mu,
                       x0, z0, xd0, zd0, a0x, a0z, tx, txd, tz, tzd, t_nom, at_touchdown, dt, c_spring, k, l0, m, g,
                       fit_s, fit_pinv, g0, g1, g2, q1, running, terminal, d1_last, qb0, qb2, quad_w, hip_w,
                       eq_pinv, null, ineq_G, ineq_GZ, ineq_h_unit, eps, n_rows, two, four,
                       R, r, gamma_p, Rf_inv, v_star, Gv, hv, gamma,
-                      qp_H, qp_f, qp_A, qp_upper, qp_lower, qp_sense, qp_x, qp_exit, qp_problem, qp_settings,
-                      qp_result):  # pragma: no cover - compiled
+                      qp_H, qp_f, qp_A, qp_upper, qp_lower, qp_sense, qp_call, qp_x,
+                      qp_info):  # pragma: no cover - compiled
         """One V_S, or (``search``) the foothold search's minimisation of V_S over the touchdown angle.
 
         **One V_S** (``search`` False; the arguments before ``x0`` unused). (x0, z0, xd0, zd0): the
@@ -959,7 +966,8 @@ with timed_import(__name__):
         ``ve``, ``vz`` (touchdown_from_flight), or 1e9 (1 + |angle - guess|) when it reaches none,
         its initial force is outside the friction pyramid (``friction``, ``mu``) or its QP is
         infeasible; the constrained QPs through daqp's C call on the ``qp_`` buffers
-        (jit.DaqpWorkspace). The stopping rule (|x - mid| <= 2 tol - (b - a) / 2, tol = √ε |x| +
+        (a DenseQP: P, q, the rows, their upper and lower bounds, the flags, then what
+        DenseQP.kernel_buffers gives). The stopping rule (|x - mid| <= 2 tol - (b - a) / 2, tol = √ε |x| +
         xatol / 3), the first point and the step rules are those of scipy's bounded
         ``minimize_scalar``; measured on random flights: the same evaluations, the optimum within
         5e-13 rad of scipy's, V_S differing in the last bits only (the QP's row norms are
@@ -1210,16 +1218,15 @@ with timed_import(__name__):
                             nrm = 1.0
                         for j in range(nn):
                             qp_A[i, j] = Gv[i, j] / nrm
-                        qp_lower[i] = hv[i] / nrm
-                        qp_upper[i] = 1e30
-                        qp_sense[i] = 0
+                        qp_lower[nn + i] = hv[i] / nrm  # the rows' bounds follow the variables'
+                        qp_upper[nn + i] = 1e30
+                    for i in range(qp_sense.shape[0]):
+                        qp_sense[i] = 0  # no equalities (DenseQP.solve's flags: no variable has lb == ub)
                     for i in range(nn):
                         for j in range(nn):
                             qp_H[i, j] = 1.0 if i == j else 0.0
                         qp_f[i] = -v_star[i]
-                    qp_exit[0] = 0
-                    daqp_quadprog(qp_result.ctypes, qp_problem.ctypes, qp_settings.ctypes)
-                    if qp_exit[0] == 1:
+                    if daqp_solve(qp_call, qp_info) == 1:
                         value = _finish_into(gamma_p, null, Rf_inv, qp_x, R, r, gamma)
                 if math.isfinite(value):
                     b_fu = value
