@@ -201,9 +201,22 @@ class WholeBodyController(Component):
 
 
 class StateEstimator(Component):
-    """Turns sensor measurements into the state a controller may see."""
+    """Turns sensor measurements into the state a controller may see.
+
+    Attributes:
+        reads_sensors: Whether :meth:`reset` and :meth:`update` read the sensor fields of a
+            :class:`~flatslip.core.types.Measurement` (``imu_gyro``, ``imu_accel``,
+            ``joint_pos``, ``joint_vel``). True by default. An estimator that reads only the
+            simulator's ``true_state``, the ``contact`` reading, the time and the expected
+            contact (``ground_truth``) declares False: the runner then skips the sensor model
+            (:class:`~flatslip.core.runtime.sensors.SensorModel`, its noise drawn for nobody,
+            every tick) and hands it the ideal measurement. The conformance kit checks the
+            declaration (``check_estimator_reads_sensors``: with False, the estimates must not
+            change when the sensor fields do).
+    """
 
     kind = "estimator"
+    reads_sensors: bool = True
 
     def reset(self, measurement: Measurement) -> None:
         """Initialise from a first measurement (default: nothing to do)."""

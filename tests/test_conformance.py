@@ -229,6 +229,14 @@ class NoisyEstimator(GroundTruthEstimator):
         return replace(e, state=replace(s, base_pos=s.base_pos + np.random.default_rng().normal(0, 1e-4, 3)))
 
 
+class EncoderReadingEstimator(GroundTruthEstimator):
+    """Inherits ground_truth's reads_sensors = False but takes the joints from the encoders."""
+
+    def update(self, measurement):
+        e = super().update(measurement)
+        return replace(e, state=replace(e.state, q=np.asarray(measurement.joint_pos, float)))
+
+
 class BadDeclarations(RaibertPlanner):
     capabilities = frozenset({"deterministic", "telepathic"})
     known_deviations = {"check_that_does_not_exist": "typo"}
@@ -255,6 +263,7 @@ class StaleDeviation(RaibertPlanner):
     (InflatedForceMPC, {"check_mpc_prediction_is_physical"}),
     (LocalVelocityBackend, {"check_backend_reset_roundtrip", "check_backend_model_consistent"}),
     (NoisyEstimator, {"check_estimator_deterministic"}),
+    (EncoderReadingEstimator, {"check_estimator_reads_sensors"}),
     (BadDeclarations, {"check_declarations"}),
 ], ids=lambda v: v.__name__ if isinstance(v, type) else "")
 def test_kit_catches_broken_components(component, failing):

@@ -250,6 +250,37 @@ def test_sensor_noise_reaches_the_estimator_only():
     np.testing.assert_array_equal(gyro, [m.imu_gyro for m in estimator2.seen])
 
 
+def test_an_estimator_that_does_not_read_the_sensors_gets_the_ideal_measurements():
+    """reads_sensors = False (StateEstimator): the runner skips the sensor model, so the
+    estimator is handed the backend's own readings, and the state noise (its own stream) and
+    the log are those of the run with the sensor model."""
+    from flatslip.core.runtime.sensors import SensorNoise
+
+    class TruthOnly(RecordingEstimator):
+        reads_sensors = False
+
+    pert = Perturbations(sensor_noise=SensorNoise.default().scaled(10.0), sensor_seed=1, state_noise=1.0)
+    runs = []
+    for estimator in (RecordingEstimator(), TruthOnly()):
+        backend, controller = FakeBackend(), ScriptedController()
+        runs.append((simulate(backend, estimator, controller, state0(), 0.1, perturbations=pert), estimator))
+    (noisy_result, noisy), (ideal_result, ideal) = runs
+    assert np.std([m.imu_gyro for m in noisy.seen]) > 0
+    assert len(ideal.seen) == len(noisy.seen) > 10
+    for m in ideal.seen:  # the fake backend's exact readings: zero gyro, q = 0.1, no quantization
+        np.testing.assert_array_equal(m.imu_gyro, np.zeros(3))
+        np.testing.assert_array_equal(m.joint_pos, np.full(6, 0.1))
+    a, b = noisy_result.log.arrays(), ideal_result.log.arrays()
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    # A declaration that is not the bool False keeps the sensor model (the default is True).
+    TruthOnly.reads_sensors = 0
+    estimator = TruthOnly()
+    simulate(FakeBackend(), estimator, ScriptedController(), state0(), 0.02, perturbations=pert)
+    assert np.std([m.imu_gyro for m in estimator.seen]) > 0
+
+
 @pytest.mark.parametrize("kind, fraction", [("stance", 0.0), ("stance", 0.5), ("flight", 0.25), ("flight", 0.9)])
 def test_phase_timed_push_lands_at_the_fraction_of_the_phase(kind, fraction):
     # flight 0.1, stance 0.2, flight 0.1, stance 0.2, ...: a push after t = 0.05 waits for

@@ -2226,6 +2226,31 @@ def check_estimator_deterministic(ctx: CheckContext) -> None:
 
 
 @_check("estimator")
+def check_estimator_reads_sensors(ctx: CheckContext) -> None:
+    """``reads_sensors`` is a bool; an estimator that declares False (the runner then skips the
+    sensor noise for it) gives the same estimates when every sensor reading is perturbed."""
+    est = _new(ctx)
+    reads = getattr(est, "reads_sensors", True)
+    ctx.expect(type(reads) is bool, f"reads_sensors must be True or False, got {reads!r}")
+    if reads is not False:
+        return  # it reads them: the runner applies the sensor model, nothing to verify here
+    rng = np.random.default_rng(5)
+    ms = _measurements()
+
+    def perturbed(m: Measurement) -> Measurement:
+        return replace(m, **{f: np.asarray(getattr(m, f), float) + rng.normal(size=np.shape(getattr(m, f)))
+                             for f in ("imu_gyro", "imu_accel", "joint_pos", "joint_vel")})
+
+    runs = []
+    for stream in (ms, [(label, perturbed(m)) for label, m in ms]):
+        est = _new(ctx)
+        est.reset(stream[0][1])
+        runs.append([ctx.call(f"update({label})", est.update, m) for label, m in stream])
+    ctx.expect(_same(runs[0], runs[1]), "declares reads_sensors = False, but its estimates change with the sensor "
+                                        "readings (imu_gyro, imu_accel, joint_pos, joint_vel): declare True")
+
+
+@_check("estimator")
 def check_estimator_bad_input(ctx: CheckContext) -> None:
     """A measurement that is not a Measurement raises a flatslip error naming the estimator."""
     est = _new(ctx)

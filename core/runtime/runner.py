@@ -9,7 +9,8 @@ One control tick (period ``control_period``, whole physics steps)
 ----------------------------------------------------------------
 1. The measurement of the previous step gets ``expected_contact`` from the controller
    (its gait phase of the previous tick), then the sensor noise (``Perturbations.sensor_noise``,
-   :class:`flatslip.core.runtime.sensors.SensorModel`), and goes to the estimator.
+   :class:`flatslip.core.runtime.sensors.SensorModel`; skipped for an estimator that declares
+   ``reads_sensors = False``, which never sees those fields), and goes to the estimator.
 2. The estimate is checked (finite, documented shapes) and, with ``Perturbations.state_noise``,
    perturbed (:data:`STATE_NOISE_SIGMA`); that is what the controller sees.
 3. The controller's torques are checked (6 finite values) and queued: with
@@ -753,7 +754,12 @@ class _RunLoop:
         self.backend, self.estimator, self.controller = backend, estimator, controller
         self.duration, self.progress, self.stop_on_fall = duration, progress, stop_on_fall
         self.on_flush, self.flush_interval = on_flush, flush_interval
-        self.sensors = _sensor_model(perturbations)
+        self.sensors = _sensor_model(perturbations)  # built anyway: bad noise is bad input for any estimator
+        if self.sensors is not None and getattr(estimator, "reads_sensors", True) is False:
+            # Its noisy readings would be drawn for nobody (18 normals and a new Measurement per
+            # tick, ~30 us): nothing else reads them (the log, metrics and sweep records come
+            # from the true state), and the state noise has its own stream (state_rng).
+            self.sensors = None
         self.state_noise = float(perturbations.state_noise) if perturbations is not None else 0.0
         self.state_rng = np.random.default_rng([int(perturbations.sensor_seed) if perturbations else 0, 0x57A7E])
         tick_dt = max(1, int(round(control_period / backend.dt))) * backend.dt

@@ -20,6 +20,8 @@ class GroundTruthEstimator(StateEstimator):
     """Ground truth: the simulator's state and contact flags, unchanged."""
 
     capabilities = frozenset({"deterministic"})
+    #: It reads true_state, contact and t only: the runner skips the sensor noise for it.
+    reads_sensors = False
 
     def __init__(self, robot=None, contact_threshold: float = 1.0):
         self.robot = robot
