@@ -479,3 +479,47 @@ def test_a_signal_during_a_tick_is_raised_between_ticks():
     finally:
         signal.signal(signal.SIGTERM, previous)
         signal.signal(signal.SIGINT, previous_int)
+
+
+def test_log_arrays_of_estimates_that_are_the_truths_own_rows_are_the_plain_conversion():
+    """RunLog.arrays converts an est_* field whose rows are the truth's own arrays (ground truth)
+    once; whatever the rows, each array is np.asarray of its rows, in the documented order."""
+    import dataclasses
+
+    from flatslip.core.runtime.runner import RunLog
+
+    rng = np.random.default_rng(2)
+
+    def state(k):
+        return RobotState.make(base_pos=rng.normal(size=3), base_quat=[1.0, 0.0, 0.0, 0.0], q=rng.normal(size=6),
+                               qd=rng.normal(size=6), base_lin_vel=rng.normal(size=3),
+                               base_ang_vel=rng.normal(size=3))
+
+    for kind in ("truth", "copies", "mixed"):
+        log = RunLog()
+        for k in range(40):
+            s = replace(state(k), t=0.002 * k)
+            est_state = s if kind == "truth" or (kind == "mixed" and k != 17) else replace(
+                s, base_pos=s.base_pos.copy(), q=s.q + 1e-3)
+            com = (rng.normal(size=3), rng.normal(size=3))
+            log.append(s, com, rng.normal(size=6), np.array([k % 2 == 0, False]), rng.normal(size=(2, 3)), 0.5,
+                       k % 3, EstimatedState(s.t, est_state, np.array([True, k % 2 == 1])))
+        got = log.arrays()
+        per_tick = [f.name for f in dataclasses.fields(log) if f.name not in ("pushes", "push_phase")]
+        assert list(got)[:len(per_tick)] == list(runner_per_tick())
+        for name in per_tick:
+            want = np.asarray(getattr(log, name))
+            want = want.astype(bool) if name in ("contact", "est_contact") else want.astype(int) if name == "phase" \
+                else want
+            assert got[name].dtype == want.dtype and got[name].shape == want.shape, name
+            np.testing.assert_array_equal(got[name], want, err_msg=f"{kind}: {name}")
+        np.testing.assert_array_equal(got["est_q"] == got["q"], np.full((40, 6), kind == "truth") | (
+            (np.arange(40) != 17)[:, None] & (kind == "mixed")))
+        got["q"][0, 0] = 99.0  # the copy is an array of its own
+        assert got["est_q"][0, 0] != 99.0
+
+
+def runner_per_tick():
+    from flatslip.core.runtime.runner import _PER_TICK
+
+    return _PER_TICK

@@ -82,6 +82,7 @@ import contextlib
 import functools
 import math
 import numbers
+import operator
 import signal
 import threading
 import time
@@ -287,6 +288,11 @@ class Perturbations:
 _EST = ("est_base_pos", "est_base_quat", "est_base_lin_vel", "est_base_ang_vel", "est_q", "est_qd", "est_contact")
 _PER_TICK = ("t", "com_pos", "com_vel", "base_pos", "base_quat", "base_omega", "q", "qd", "tau", "contact",
              "foot_pos", "cmd_vx", "phase", *_EST, "base_vel")
+#: Estimated fields and the ground-truth field whose rows are the same objects when the
+#: estimator passes the simulator's state through (ground_truth): converted once (RunLog.arrays).
+_EST_TWIN = {"est_base_pos": "base_pos", "est_base_quat": "base_quat", "est_base_lin_vel": "base_vel",
+             "est_base_ang_vel": "base_omega", "est_q": "q", "est_qd": "qd"}
+_CONVERT_ORDER = tuple(sorted(_PER_TICK, key=lambda name: name in _EST_TWIN))  # each twin before its copy
 _SHAPES = {"com_pos": (3,), "com_vel": (3,), "base_pos": (3,), "base_quat": (4,), "base_omega": (3,),
            "base_vel": (3,),
            "q": (6,), "qd": (6,), "tau": (6,), "contact": (2,), "foot_pos": (2, 3),
@@ -299,8 +305,14 @@ _FLOAT, _BOOL = np.dtype(float), np.dtype(bool)
 
 def _as_float(x) -> np.ndarray:
     """``np.asarray(x, float)``: ``x`` itself when it is a float64 array already (the log's rows,
-    every tick), without asarray's argument parsing."""
-    return x if type(x) is np.ndarray and x.dtype is _FLOAT else np.asarray(x, float)
+    every tick), without asarray's argument parsing.
+
+    ``==`` after ``is``: a float64 array may carry an equal dtype that is not numpy's instance
+    (``'<f8'``, the MuJoCo backend's views of its engine's memory), for which ``np.asarray(x,
+    float)`` would make a new view of ``x`` (6 per tick for the estimate's rows), and the
+    estimate's rows would no longer be the truth's own arrays (RunLog.arrays converts those once).
+    """
+    return x if type(x) is np.ndarray and (x.dtype is _FLOAT or x.dtype == _FLOAT) else np.asarray(x, float)
 
 
 @dataclass
@@ -372,12 +384,20 @@ class RunLog:
         """
         out = {}
         n = min(len(getattr(self, name)) for name in _PER_TICK)
-        for name in _PER_TICK:
-            values = getattr(self, name)[:n]
-            if values:
+        rows = {}
+        for name in _CONVERT_ORDER:
+            values = rows[name] = getattr(self, name)[:n]
+            twin = _EST_TWIN.get(name)
+            if values and twin in out and all(map(operator.is_, values, rows[twin])):
+                # Every row is the truth's own array (ground_truth's estimate is the simulator's
+                # state): its conversion, copied. Converting a list of small arrays costs ~0.5 us
+                # a row, ~20 ms for a 4 s log, a few % of a sweep run.
+                out[name] = out[twin].copy()
+            elif values:
                 out[name] = np.asarray(values)
             else:
                 out[name] = np.zeros((0, *_SHAPES.get(name, ())))
+        out = {name: out[name] for name in _PER_TICK}  # the documented order
         for name in ("contact", "est_contact"):
             out[name] = out[name].astype(bool)
         out["phase"] = out["phase"].astype(int)
