@@ -72,6 +72,9 @@ def test_estimation_error_with_reused_rows_is_the_per_row_computation():
     assert err["roll_rms_rad"] == rms(ref["de"][:, 0]) and err["pitch_max_rad"] == ref["de"][:, 1].max()
     assert err["yaw_max_rad"] == ref["de"][:, 2].max()
     assert M.compute_metrics(log, apex=0.41, robot=robot)["estimation_error"] == err
+    # Without the yaw drift (a sweep's summary) the estimation error still has the base's angles.
+    no_yaw = M.compute_metrics(log, apex=0.41, robot=robot, yaw=False)
+    assert no_yaw["estimation_error"] == err and no_yaw["max_yaw_drift_rad"] is None
 
 
 def test_rows_are_reused_only_where_every_input_has_the_same_bits():

@@ -365,10 +365,11 @@ def test_a_summary_only_run_keeps_the_full_runs_summary_and_log():
     s_status, summary, s_log = run_scenario(sc, {"backend": "mujoco"}, plots=False, summary_only=True)
     assert s_status == status == 0 and log_digest(s_log) == log_digest(log)
     kept = ("fell", "fall_time_s", "fall_reason", "error", "n_stances", "n_flights", "duration_s",
-            "flight_vx_error_mps", "apex_error_m", "max_lateral_drift_m", "max_yaw_drift_rad", "status", "complete")
+            "flight_vx_error_mps", "apex_error_m", "max_lateral_drift_m", "status", "complete")
     assert {k: summary[k] for k in kept} == {k: full[k] for k in kept}
     assert full["criteria"] and full["timing"] and full["path_error_max_m"] is not None and "estimation_error" in full
     assert summary["criteria"] is None and summary["timing"] is None and summary["passed"] is None
+    assert full["max_yaw_drift_rad"] is not None and summary["max_yaw_drift_rad"] is None  # no record keeps it
     assert summary["path_error_max_m"] is None and "estimation_error" not in summary
     with pytest.raises(InvalidInputError, match="summary_only"):
         run_scenario(sc, {"backend": "mujoco"}, out=Path("unused"), summary_only=True)

@@ -560,7 +560,8 @@ def _estimation_error(log, robot=None, e_true: np.ndarray | None = None) -> dict
 
 def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = None,
                     fall_time_s: float | None = None, min_flight: float = 0.03, robot=None,
-                    estimation: bool = True, command: dict | None = None, path: bool = True) -> dict:
+                    estimation: bool = True, command: dict | None = None, path: bool = True,
+                    yaw: bool = True) -> dict:
     """The metrics of a run (see the module docstring).
 
     Args:
@@ -579,6 +580,9 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
             at the log's ``cmd_vx``.
         path: Include the path error (False: ``path_error_*`` are None, without the search for
             the nearest point of the commanded path, ~20 ms per 4 s log).
+        yaw: Include ``max_yaw_drift_rad`` (False: None, without the Euler angles of every
+            row, ~7 ms per 4 s log; they are computed row by row for their bits, and a sweep
+            record does not keep the yaw drift). The estimation error computes them anyway.
 
     Returns:
         A JSON-friendly dict with ``fell``, ``fall_time_s``, ``n_stances``, ``n_flights``,
@@ -598,8 +602,10 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
     t_end = float(t[-1]) if t.size else 0.0
     last = in_window(phases, t_end - window, t_end)
     # The base's Euler angles once, for the yaw drift and the estimation error.
-    euler = euler_rows(log["base_quat"]) if "base_quat" in log and len(log["base_quat"]) else None
-    drift = yaw_drift(log, euler)
+    estimating = estimation and has_estimates(log) and "base_omega" in log and "q" in log
+    euler = (euler_rows(log["base_quat"]) if (yaw or estimating) and "base_quat" in log and len(log["base_quat"])
+             else None)
+    drift = yaw_drift(log, euler) if yaw else None
 
     def clean(v):
         return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
@@ -622,7 +628,7 @@ def compute_metrics(log, apex: float, window: float = 5.0, fell: bool | None = N
                                                                     "path_error_mean_m": None})
     else:
         out.update({"path_error_max_m": None, "path_error_mean_m": None})
-    if estimation and has_estimates(log) and "base_omega" in log and "q" in log:
+    if estimating:
         _check_estimates(log)
         out["estimation_error"] = _estimation_error(log, robot, e_true=euler)
     return out

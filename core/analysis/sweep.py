@@ -759,6 +759,10 @@ def execute_group(runs: list[dict], spool: str, branches: int = 1) -> int:
 
     Returns the number of records written. POSIX only (``os.fork``).
     """
+    # criteria and metrics: what every run imports after its loop (session's metrics), here,
+    # once per trunk, not in each forked branch (30 ms of CPU a branch, 4 % of a 4 s run's).
+    import flatslip.core.analysis.criteria  # noqa: F401
+    import flatslip.core.analysis.metrics  # noqa: F401
     from flatslip.core.runtime.runner import PushBranches
     from flatslip.core.runtime.session import run_scenario
 

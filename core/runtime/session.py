@@ -297,10 +297,10 @@ def run_scenario(scenario, names: dict | None = None, out: Path | None = None, p
             (:class:`~flatslip.core.runtime.runner.PushBranches`, ``flatslip sweep``'s fork
             executor): each process returns its own run, judged against ``scenario``.
         summary_only: Compute only the trajectory summary of the metrics (fall, stances, speed,
-            apex and drift; ``estimation_error`` absent, ``path_error_*``, ``timing`` and
-            ``criteria`` None, ``timing_ms`` empty, unless ``strict`` needs the criteria), what a
-            sweep's record keeps: ~60 ms less per 4 s run. Only without ``out`` (a metrics.json
-            on disk is always whole).
+            apex and lateral drift; ``estimation_error`` absent, ``path_error_*``,
+            ``max_yaw_drift_rad``, ``timing`` and ``criteria`` None, ``timing_ms`` empty, unless
+            ``strict`` needs the criteria), what a sweep's record keeps: ~70 ms less per 4 s
+            run. Only without ``out`` (a metrics.json on disk is always whole).
 
     Returns:
         (exit status, metrics dict, log arrays); exit status as in :data:`EXIT_STATUS`.
@@ -442,7 +442,7 @@ def _metrics(result, log: dict, controller, info: dict, version, partial: bool) 
     if len(log["t"]) > 1 and not partial:
         metrics.update(compute_metrics(log, scenario.apex, fell=result.fell, fall_time_s=result.fall_time,
                                        robot=info["robot"], command=C.scenario_command(scenario, log["t"]),
-                                       estimation=not summary, path=not summary))
+                                       estimation=not summary, path=not summary, yaw=not summary))
     elif len(log["t"]) > 1:
         # While the run goes on only what is cheap (the log is the data): the trajectory
         # metrics cost ~0.1 s per flush on a 10 s log, 10 % of the run at one flush per second.
