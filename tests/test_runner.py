@@ -495,16 +495,26 @@ def test_log_arrays_of_estimates_that_are_the_truths_own_rows_are_the_plain_conv
                                qd=rng.normal(size=6), base_lin_vel=rng.normal(size=3),
                                base_ang_vel=rng.normal(size=3))
 
-    for kind in ("truth", "copies", "mixed"):
+    for kind, keep_at in (("truth", None), ("copies", None), ("mixed", None), ("truth", 15), ("mixed", 15),
+                          ("retyped", 15), ("truth", 40)):
         log = RunLog()
         for k in range(40):
+            if k == keep_at:
+                log.keep_converted()  # what a trunk does before it forks (PushBranches)
             s = replace(state(k), t=0.002 * k)
-            est_state = s if kind == "truth" or (kind == "mixed" and k != 17) else replace(
+            est_state = s if kind in ("truth", "retyped") or (kind == "mixed" and k != 17) else replace(
                 s, base_pos=s.base_pos.copy(), q=s.q + 1e-3)
             com = (rng.normal(size=3), rng.normal(size=3))
-            log.append(s, com, rng.normal(size=6), np.array([k % 2 == 0, False]), rng.normal(size=(2, 3)), 0.5,
+            cmd_vx = 1 if kind == "retyped" and k >= 15 else 0.5  # ints after the kept rows: converted whole
+            log.append(s, com, rng.normal(size=6), np.array([k % 2 == 0, False]), rng.normal(size=(2, 3)), cmd_vx,
                        k % 3, EstimatedState(s.t, est_state, np.array([True, k % 2 == 1])))
+        if keep_at == 40:
+            log.keep_converted()
         got = log.arrays()
+        retyped = kind == "retyped"
+        if retyped:
+            assert got["cmd_vx"].dtype == np.float64 and got["cmd_vx"][-1] == 1.0
+            kind = "truth"
         per_tick = [f.name for f in dataclasses.fields(log) if f.name not in ("pushes", "push_phase")]
         assert list(got)[:len(per_tick)] == list(runner_per_tick())
         for name in per_tick:
@@ -517,6 +527,10 @@ def test_log_arrays_of_estimates_that_are_the_truths_own_rows_are_the_plain_conv
             (np.arange(40) != 17)[:, None] & (kind == "mixed")))
         got["q"][0, 0] = 99.0  # the copy is an array of its own
         assert got["est_q"][0, 0] != 99.0
+        if keep_at is not None and not retyped:  # kept rows are not read again (a branch converts its own)
+            first = log.base_pos[0].copy()
+            log.base_pos[0] = np.full(3, 7.0)
+            np.testing.assert_array_equal(log.arrays()["base_pos"][0], first)
 
 
 def runner_per_tick():

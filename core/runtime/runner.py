@@ -376,17 +376,55 @@ class RunLog:
         c = estimate.contact
         self.est_contact.append(c if type(c) is np.ndarray and c.dtype is _BOOL else np.asarray(c, bool))
 
+    def __post_init__(self) -> None:
+        #: (rows, their per-tick arrays) kept by :meth:`keep_converted`, or None.
+        self._converted: tuple[int, dict[str, np.ndarray]] | None = None
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The log as numpy arrays with the documented shapes.
 
         All per-tick arrays have the same length: a tick interrupted while being appended
         (``KeyboardInterrupt``) is dropped.
         """
-        out = {}
         n = min(len(getattr(self, name)) for name in _PER_TICK)
+        kept = self._converted
+        out = None
+        if kept is not None and 0 < kept[0] <= n:
+            k, head = kept
+            if k == n:
+                out = {name: head[name].copy() for name in _PER_TICK}
+            else:
+                tail = self._convert(k, n)
+                if all(tail[name].dtype == head[name].dtype and tail[name].shape[1:] == head[name].shape[1:]
+                       for name in _PER_TICK):
+                    out = {name: np.concatenate([head[name], tail[name]]) for name in _PER_TICK}
+        if out is None:  # nothing kept, or rows whose types changed since (converted whole, as asarray would)
+            out = self._convert(0, n)
+        k = min(len(self.pushes), len(self.push_phase))
+        out["pushes"] = np.asarray(self.pushes[:k], dtype=float).reshape(-1, 4)
+        out["push_phase"] = np.asarray(self.push_phase[:k], dtype=float).reshape(-1, 2)
+        return out
+
+    def keep_converted(self) -> None:
+        """Convert the rows so far and keep their arrays: :meth:`arrays` then converts only the
+        rows appended after (the same arrays, joined to these).
+
+        The fork executor's trunk calls it before it forks its branches (:class:`PushBranches`),
+        so that each branch converts only its own rows: the trunk's rows are in the memory it
+        shares with them, spread over its heap, and converting them in every branch cost it
+        cache misses and the copy-on-write of the pages their reference counts are in.
+        """
+        out = self.arrays()
+        n = len(out["t"])
+        if n:
+            self._converted = (n, {name: out[name] for name in _PER_TICK})
+
+    def _convert(self, lo: int, hi: int) -> dict[str, np.ndarray]:
+        """The per-tick arrays of rows ``lo:hi``, in the documented order."""
+        out = {}
         rows = {}
         for name in _CONVERT_ORDER:
-            values = rows[name] = getattr(self, name)[:n]
+            values = rows[name] = getattr(self, name)[lo:hi]
             twin = _EST_TWIN.get(name)
             if values and twin in out and all(map(operator.is_, values, rows[twin])):
                 # Every row is the truth's own array (ground_truth's estimate is the simulator's
@@ -401,9 +439,6 @@ class RunLog:
         for name in ("contact", "est_contact"):
             out[name] = out[name].astype(bool)
         out["phase"] = out["phase"].astype(int)
-        k = min(len(self.pushes), len(self.push_phase))
-        out["pushes"] = np.asarray(self.pushes[:k], dtype=float).reshape(-1, 4)
-        out["push_phase"] = np.asarray(self.push_phase[:k], dtype=float).reshape(-1, 2)
         return out
 
 
@@ -792,6 +827,7 @@ class _RunLoop:
         self.branch_index = {id(p): i for i, p in enumerate(branches.pushes)} if branches is not None else {}
         self.scheduler = _PushScheduler([*(pushes or []), *(branches.pushes if branches else ())], tick_dt)
         self.log = RunLog()
+        self.log_kept_at: float | None = None  # the tick of the last RunLog.keep_converted (forks)
         self.events: list[RunEvent] = []
         requested_delay = float(perturbations.actuation_delay) if perturbations else 0.0
         if abs(n_delay * tick_dt - requested_delay) > 1e-9:
@@ -933,6 +969,10 @@ class _RunLoop:
         self.scheduler.observe(t, phase)
         for push, fraction in self.scheduler.due(t, phase) if self.scheduler.pending else ():
             if id(push) in self.branch_index:
+                if self.branches is not None and self.log_kept_at != t:
+                    # Before the first fork of the tick: each branch then converts only its own rows.
+                    self.log.keep_converted()
+                    self.log_kept_at = t
                 if self.branches is None or not self.branches.fork(self.branch_index[id(push)]):
                     continue  # the trunk runs on unpushed (or a branch skips the others due now)
                 # This process is the branch that takes this push: the others are not its own.
