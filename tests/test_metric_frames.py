@@ -9,7 +9,9 @@ circle of radius v / ω)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -231,3 +233,21 @@ def test_the_tracking_label_says_which_flights_a_push_left_out():
     unpushed = C._tracking(sc, phases, [], 6.0)
     assert not unpushed[0].passed and "push" not in unpushed[0].name
     assert unpushed[0].value == pytest.approx(0.1)
+
+
+def test_recovery_waits_for_flights_within_the_settled_tolerance():
+    """A flight 0.08 m/s off after a push is not recovered yet (the criterion's old 0.1 m/s called
+    push-lateral recovered while its flights still swung by up to 0.09 m/s); on terrain the
+    terrain tolerance applies."""
+    sc = load_scenario("push-lateral")
+    speeds = {1.3: 0.52, 1.6: 0.68, 1.9: 0.62}  # then every flight on command
+    phases = [M.FlightPhase(t0, t0 + 0.1, speeds.get(round(t0, 1), 0.6), 0.41, 0.6)
+              for t0 in np.arange(1.3, 5.9, 0.3)]
+    log = {"t": np.array([0.0, 6.0]), "com_pos": np.zeros((2, 3)), "com_vel": np.zeros((2, 3)),
+           "contact": np.zeros((2, 2), bool)}  # no stances: nothing to alternate
+    flat = C._recovery(sc, log, phases, np.array([[1.2, 0.0, 6.5, 0.0]]), 6.0)
+    assert flat[0].value == pytest.approx(2.0 - 1.2) and "within 0.05 m/s" in flat[0].name
+    steps = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "terrain" / "steps-3cm.toml")
+    rough = C._recovery(dataclasses.replace(sc, terrain=steps.terrain), log, phases,
+                        np.array([[1.2, 0.0, 6.5, 0.0]]), 6.0)
+    assert rough[0].value == pytest.approx(1.4 - 1.2) and "within 0.1 m/s" in rough[0].name

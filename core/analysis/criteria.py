@@ -19,8 +19,8 @@ the pushes from ``pushes``. Every scenario, built-in or a user's TOML file, is j
   push waiting for a flight that never came was never applied, and a push scenario whose push
   never happened is not a pass);
 * **recovery from each push**: within :data:`RECOVERY_TIME` of the impulse a flight from which
-  on, up to the next push, every flight is within 0.1 m/s of its command and 0.03 m of the
-  commanded apex, and the stances from :data:`RECOVERY_TIME` after the push on alternate
+  on, up to the next push, every flight is within 0.05 m/s of its command (0.1 m/s with terrain)
+  and 0.03 m of the commanded apex, and the stances from :data:`RECOVERY_TIME` after the push on alternate
   left/right. (The recovery itself may use any sequence of stances.)
 
 On a scenario with a ``[terrain]`` the tracking tolerance is :data:`TERRAIN_SPEED_TOL`
@@ -101,8 +101,13 @@ SETTLED_SPEED_TOL: float = 0.05
 TERRAIN_SPEED_TOL: float = 0.1
 #: Time within which a push must be recovered, s.
 RECOVERY_TIME: float = 3.0
-#: Recovery tolerances: flight speed (m/s) and apex (m).
-RECOVERY_SPEED_TOL: float = 0.1
+#: Recovery tolerances: flight speed (m/s; the settled tolerance, :data:`TERRAIN_SPEED_TOL` on a
+#: scenario with terrain) and apex (m). The speed's was 0.1 m/s, which called push-lateral
+#: recovered 0.38 s after the push while its flights still swung between 0.52 and 0.69 m/s for
+#: another second (velocity_height.png); at 0.05 m/s it reads 1.25 s, what the plot shows, and
+#: every built-in push scenario still recovers within RECOVERY_TIME on MuJoCo and PyBullet
+#: (0.63-1.25 s).
+RECOVERY_SPEED_TOL: float = SETTLED_SPEED_TOL
 RECOVERY_APEX_TOL: float = 0.03
 #: Time after a lateral-speed change or a heading step before tracking is judged, s (issue 16).
 COMMAND_SETTLE_TIME: float = 1.5
@@ -212,10 +217,11 @@ def _recovery(scenario, log, phases, pushes: np.ndarray, t_end: float) -> list[C
     out = []
     st = M.stances(log)
     times = [float(r[0]) for r in pushes]
+    tol = TERRAIN_SPEED_TOL if getattr(scenario, "terrain", None) is not None else RECOVERY_SPEED_TOL
     for i, tp in enumerate(times):
         t_next = times[i + 1] if i + 1 < len(times) else t_end + 1.0
         window = [p for p in phases if p.t_start >= tp and p.t_end < t_next]
-        dt = M.recovery_time(window, tp, scenario.apex, RECOVERY_SPEED_TOL, RECOVERY_APEX_TOL)
+        dt = M.recovery_time(window, tp, scenario.apex, tol, RECOVERY_APEX_TOL)
         ok = dt <= RECOVERY_TIME
         if ok:
             # Issue 13: "from 3 s after the push: alternating stances"; before that the recovery
@@ -223,7 +229,7 @@ def _recovery(scenario, log, phases, pushes: np.ndarray, t_end: float) -> list[C
             # often while the flight speed is already back within tolerance).
             t_alt = tp + RECOVERY_TIME
             ok = M.alternates([s for s in st if t_alt <= s.t_start < t_next])
-        out.append(Criterion(f"recovered after impulse at {tp:.2f} s (speed within {RECOVERY_SPEED_TOL} m/s, "
+        out.append(Criterion(f"recovered after impulse at {tp:.2f} s (speed within {tol:g} m/s, "
                              f"apex within {RECOVERY_APEX_TOL} m, alternating stances)", bool(ok), _num(dt),
                              f"<= {RECOVERY_TIME:g} s"))
     return out
