@@ -65,6 +65,12 @@ DAQP_EXITFLAGS: dict[int, str] = {
     -7: "time limit reached",
 }
 
+
+def daqp_status(flag: int) -> str:
+    """:class:`QPResult`'s status for daqp's exit flag ``flag`` (its meaning, or the number)."""
+    return DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
+
+
 _DAQP_EQUALITY = 5  # daqp "sense" flag of an equality row
 _new = object.__new__
 
@@ -390,7 +396,7 @@ class DenseQP:
         exitflag = res.exitflag
         x = x_buf.copy()
         ok = exitflag > 0 and _all_finite(x)
-        status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
+        status = daqp_status(exitflag)
         elapsed = res.setup_time + res.solve_time
         if not ok:
             return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), res.iter, elapsed, exitflag)
@@ -452,7 +458,7 @@ class DenseQP:
             if type(x) is not np.ndarray or x.dtype != np.float64:  # pragma: no cover - daqp returns float64 arrays
                 x = np.asarray(x, dtype=np.float64)
         ok = exitflag > 0 and _all_finite(x)
-        status = DAQP_EXITFLAGS.get(exitflag) or f"daqp exit flag {exitflag}"
+        status = daqp_status(exitflag)
         if not ok:
             return QPResult(np.zeros(self.n), False, status, "daqp", float("nan"), iterations, elapsed, exitflag)
         # The object QPResult(...) builds, without the frozen constructor's per-field

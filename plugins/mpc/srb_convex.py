@@ -61,7 +61,7 @@ from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
 from flatslip.core.numerics.jit import compiled, matvec_into, timed_import
-from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog
+from flatslip.core.numerics.qp import DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog, daqp_status
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -684,7 +684,7 @@ class SRBConvexMPC(MPC):
                          call, x, info_qp, forces, path, info)
         count, flag, ok = (int(v) for v in info)
         self.last_qp_count = count
-        status = DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
+        status = daqp_status(flag)
         if ok:
             self.last_linearization = (lin_euler, lin_pos)
             t_grid = problem.t0 + np.concatenate(([0.0], np.cumsum(dt)[:-1]))

@@ -58,7 +58,7 @@ from flatslip.core.errors import InvalidInputError, UnknownOptionError, check_sh
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import WholeBodyController
 from flatslip.core.numerics.jit import compiled, timed_import
-from flatslip.core.numerics.qp import DAQP_EXITFLAGS, DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog
+from flatslip.core.numerics.qp import DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog, daqp_status
 from flatslip.core.numerics.robot_dynamics import RobotDynamics, as_slice
 from flatslip.core.registry import check_option_values
 from flatslip.core.robot import RobotModel
@@ -534,11 +534,6 @@ with timed_import(__name__):
 _RELAXED = "optimal (joint limits relaxed)"  # the output's status after the retry without the bounds
 
 
-def _daqp_status(flag: int) -> str:
-    """:class:`~flatslip.core.numerics.qp.QPResult`'s status for daqp's exit flag."""
-    return DAQP_EXITFLAGS.get(flag) or f"daqp exit flag {flag}"
-
-
 class _Layout:
     """Preallocated QP of one stance configuration (which feet are constrained)."""
 
@@ -702,7 +697,7 @@ class TaskSpaceQP(WholeBodyController):
                 output = _new(WBCOutput)
                 output.__dict__.update(tau=tau, base_lin_acc=out[6:9], base_ang_acc=out[9:12], qdd=out[12:18],
                                        forces=out[18:24].reshape(2, 3), ok=True,
-                                       status=_RELAXED if flag > 100 else _daqp_status(flag))
+                                       status=_RELAXED if flag > 100 else daqp_status(flag))
                 return output
             # a malformed or non-finite command (the path below says what is wrong) or arrays to copy
         self._assemble(state, command, lay)
