@@ -26,25 +26,6 @@ def test_com_and_feet_equals_com_state_and_foot_points():
         np.testing.assert_array_equal(points2, points)
 
 
-def test_srb_angular_acceleration_equals_the_np_cross_formula():
-    from flatslip.core.control.locomotion import LocomotionStack
-    from flatslip.core.numerics.srb import SRBParams, rotation_zyx
-
-    class Stack:
-        srb = SRBParams()
-
-    rng = np.random.default_rng(0)
-    stack = Stack()
-    for _ in range(200):
-        x, forces, stance_pos = rng.standard_normal(12), 100 * rng.standard_normal((2, 3)), rng.standard_normal((2, 3))
-        stack.stance_pos = stance_pos
-        R = rotation_zyx(x[0:3])
-        moment = np.cross(stance_pos - x[3:6], forces).sum(axis=0)
-        I_world = R @ stack.srb.inertia @ R.T
-        expected = np.linalg.solve(I_world, moment - np.cross(x[6:9], I_world @ x[6:9]))
-        np.testing.assert_array_equal(LocomotionStack._angular_acc(stack, x, forces), expected)
-
-
 def test_command_interpolation_index_equals_searchsorted():
     import bisect
 

@@ -32,10 +32,9 @@ def _numpy_euler(q) -> np.ndarray:
 def test_command_kernel_is_the_numpy_expressions_it_replaced():
     """The compiled command numbers are numpy's: the interpolated state and forces, ΣF/m - g,
     quat_from_euler_zyx, R I Rᵀ (rotation_zyx, matmul on OpenBLAS) and Σ (c - p) × f - ω × (I ω)
-    (the np.cross formula) and np.linalg.solve's answer, zeros' signs included;
-    the float fallback of LocomotionStack._command agrees too."""
+    (the np.cross formula) and np.linalg.solve's answer, zeros' signs included."""
     from flatslip.core.control.kernels import command_numbers
-    from flatslip.core.control.locomotion import _quat_from_euler_floats, _solve, _srb_angular_acc
+    from flatslip.core.control.locomotion import _solve
     from flatslip.core.conventions import quat_from_euler_zyx
     from flatslip.core.numerics.jit import lapack_int
     from flatslip.core.numerics.srb import SRBParams, rotation_zyx
@@ -82,10 +81,6 @@ def test_command_kernel_is_the_numpy_expressions_it_replaced():
         assert _same(I_world, I_ref) and _same(rhs, rhs_ref)
         expected = np.linalg.solve(I_ref, rhs_ref)
         assert _same(ang, expected) and _same(_solve(I_world, rhs), expected)
-        # The fallback (arrays the kernel does not take): floats and numpy, the same bits.
-        assert _same(_srb_angular_acc(srb.inertia, stance.tolist(), x_ref.tolist(), x_ref[6:9], f_ref.tolist()),
-                     expected)
-        assert _same(_quat_from_euler_floats(*x_ref[0:3].tolist()), quat)
 
 
 def _random_tick(stack, rng, it: int):
@@ -272,16 +267,6 @@ def test_the_command_takes_arrays_the_kernel_does_not_as_their_copies(reference_
                           foot_pos=state.foot_pos, contact=np.zeros(2, bool))
     with pytest.raises(InvalidInputError, match=r"com_pos \(2,\).*must be \(3,\)"):
         stack._command(bad, command)
-
-
-def test_quaternion_of_the_predicted_euler_angles_is_quat_from_euler_zyx():
-    from flatslip.core.control.locomotion import _quat_from_euler_floats
-    from flatslip.core.conventions import quat_from_euler_zyx
-
-    rng = np.random.default_rng(12)
-    for e in np.concatenate([rng.uniform(-math.pi, math.pi, (3000, 3)), rng.normal(0.0, 0.05, (3000, 3)),
-                             np.zeros((1, 3)), -np.zeros((1, 3))]):
-        assert _same(_quat_from_euler_floats(*e.tolist()), quat_from_euler_zyx(e))
 
 
 def test_euler_from_quaternion_is_the_numpy_formula():

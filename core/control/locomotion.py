@@ -1259,13 +1259,6 @@ class LocomotionStack:
         self.timings.tick.append(time.perf_counter() - t_start)
         return out
 
-    def _angular_acc(self, x_pred: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """World angular acceleration of the SRB under ``forces`` (2, 3) at the predicted state
-        ``x_pred`` (12,) (6c)."""
-        x = np.asarray(x_pred, float)
-        return _srb_angular_acc(self.srb.inertia, self.stance_pos.tolist(), x.tolist(), x[6:9],
-                                np.asarray(forces, float).tolist())
-
     def _command(self, state: CentroidalState, command: GaitCommand, shaper: SwingShaper | None = None) -> WBCCommand:
         """The WBC command of this tick (module docstring, "What a tick returns"), with ``shaper``'s
         release and swing shaping (:meth:`tick`).
@@ -1423,49 +1416,6 @@ class LocomotionStack:
                     feet[foot] = list(fh_pos)
                 feet[foot][2] = cfg.swing_clearance + self.ground_under(feet[foot])
         return feet
-
-
-def _quat_from_euler_floats(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """:func:`~flatslip.core.conventions.quat_from_euler_zyx` on three floats (every tick).
-
-    math's cos and sin are libm's, which numpy's float64 cos and sin also call where it has no
-    SIMD version of them (x86 without AVX-512, as on the machines that measured this: the same
-    bits, tests/test_fast_paths.py); with AVX-512 numpy's may differ in the last bit."""
-    hr, hp, hy = roll / 2.0, pitch / 2.0, yaw / 2.0
-    cr, cp, cy = math.cos(hr), math.cos(hp), math.cos(hy)
-    sr, sp, sy = math.sin(hr), math.sin(hp), math.sin(hy)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
-def _srb_angular_acc(inertia: np.ndarray, stance: list, x_pred: list, omega: np.ndarray, forces: list) -> np.ndarray:
-    """World angular acceleration (3,) of the SRB at the predicted state ``x_pred`` (12 floats;
-    ``omega`` its entries 6:9 as an array) under ``forces`` at the stance points ``stance``
-    (each 2 x 3 floats), with body inertia ``inertia`` (3, 3): the solution of
-    I_world α = Σ (c_i - p) × F_i - ω × (I_world ω) (6c).
-
-    The rotation is :func:`~flatslip.core.numerics.so3.rotation_zyx_one`'s products on math's
-    cos and sin (see :func:`_quat_from_euler_floats`), the cross products written out on floats
-    (np.cross's arithmetic: bit-identical, tests/test_fast_paths.py); the matrix products and
-    the solve stay numpy's (BLAS and LAPACK, with their FMA and summation order)."""
-    r, p, y = x_pred[0:3]
-    cr, cp, cy = math.cos(r), math.cos(p), math.cos(y)
-    sr, sp, sy = math.sin(r), math.sin(p), math.sin(y)
-    R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                  [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                  [-sp, cp * sr, cp * cr]])
-    px, py, pz = x_pred[3:6]
-    (s0x, s0y, s0z), (s1x, s1y, s1z) = stance
-    ax, ay, az = s0x - px, s0y - py, s0z - pz
-    bx, by, bz = s1x - px, s1y - py, s1z - pz
-    (fx, fy, fz), (gx, gy, gz) = forces
-    I_world = R @ inertia @ R.T
-    wx, wy, wz = x_pred[6:9]
-    hx, hy, hz = (I_world @ omega).tolist()
-    rhs = np.array([((ay * fz - az * fy) + (by * gz - bz * gy)) - (wy * hz - wz * hy),
-                    ((az * fx - ax * fz) + (bz * gx - bx * gz)) - (wz * hx - wx * hz),
-                    ((ax * fy - ay * fx) + (bx * gy - by * gx)) - (wx * hy - wy * hx)])
-    return _solve(I_world, rhs)
 
 
 try:
