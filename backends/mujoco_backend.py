@@ -119,8 +119,6 @@ TERRAIN_PRIORITY = 2
 #: Names of the IMU site and sensors in the MJCF (see models/generate.py).
 IMU_SITE, GYRO_SENSOR, ACCEL_SENSOR = "imu", "imu_gyro", "imu_accel"
 _new_state, _new_measurement = maker(RobotState), maker(Measurement)
-_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])
-_GRAVITY_LIST = _GRAVITY_VECTOR.tolist()
 #: Contacts covered by the backend's reader of ``d.contact`` (_bind_contact_reader); a step
 #: with more reads the wrapper.
 _CONTACT_READ_SIZE = 64
@@ -510,26 +508,9 @@ class MujocoBackend(Backend):
         feet = buf[43:49]
         feet.shape = (2, 3)  # in place: a view, as reshape() would give, at a third of its cost
         self._com_out, self._feet_out = (buf[37:40], buf[40:43]), feet
-        # Backend.measure's delta velocity and impulse, the same operations in the same order.
-        vx, vy, vz = v.tolist()
-        previous = self._imu_previous
-        if previous is None or t < previous[0]:
-            delta, interval = np.zeros(3), 0.0
-        elif type(previous[1]) is list:
-            interval = t - previous[0]
-            (px, py, pz), (gx, gy, gz) = previous[1], _GRAVITY_LIST
-            delta = np.array(((vx - px) - gx * interval, (vy - py) - gy * interval, (vz - pz) - gz * interval))
-        else:  # a sample Backend.measure() left
-            interval = t - previous[0]
-            delta = v - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
-        self._imu_previous = (t, [vx, vy, vz])
+        delta, interval = self._imu_delta(t, v.tolist())
         gyro = buf[49:52]
-        accel = self._imu_xmat.T.dot(self._accel_world)  # imu_reading()'s (site_xmat is current)
-        impulse = self._imu_impulse
-        if impulse is not None:
-            self._imu_impulse = None
-            if interval > 0.0:
-                accel = accel + quat_to_matrix(quat).T @ (impulse / (float(self.total_mass) * interval))
+        accel = self._impulse_accel(self._imu_xmat.T.dot(self._accel_world), quat, interval)  # imu_reading()'s
         return _new_measurement(t=t, true_state=state, contact=self._contacts.reading(),
                                 imu_delta_velocity=delta, imu_interval=interval, imu_gyro=gyro, imu_accel=accel,
                                 joint_pos=buf[25:31], joint_vel=buf[31:37], expected_contact=expected_contact)

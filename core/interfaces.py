@@ -539,6 +539,21 @@ class Backend(Component):
             v = np.array(v, dtype=float)
         if v.shape == (3,):
             v = v.tolist()
+        delta, interval = self._imu_delta(t, v)
+        imu = self.imu_reading()
+        gyro, accel = (None, None) if imu is None else imu
+        accel = self._impulse_accel(accel, state.base_quat, interval)
+        return _new_measurement(t=state.t, true_state=state, contact=self.contacts(),
+                     imu_delta_velocity=delta, imu_interval=interval,
+                     imu_gyro=gyro, imu_accel=accel,
+                     joint_pos=_float_copy(state.q), joint_vel=_float_copy(state.qd),
+                     expected_contact=expected_contact)
+
+    def _imu_delta(self, t: float, v) -> tuple[np.ndarray, float]:
+        """:meth:`measure`'s delta velocity (3,), m/s, and its interval, s, for the base linear
+        velocity ``v`` (world frame; three floats as a list, or an array) at time ``t``, s:
+        (v − v_prev) − g·(t − t_prev) since the previous call, zeros over 0 s after a reset (or a
+        time earlier than the remembered one). Remembers (t, v) for the next call."""
         previous = self._imu_previous
         if previous is None or t < previous[0]:
             delta, interval = np.zeros(3), 0.0
@@ -554,21 +569,22 @@ class Backend(Component):
             interval = t - previous[0]
             delta = np.asarray(v) - np.asarray(previous[1]) - _GRAVITY_VECTOR * interval
         self._imu_previous = (t, v)
-        imu = self.imu_reading()
-        gyro, accel = (None, None) if imu is None else imu
-        impulse = self._imu_impulse
-        if impulse is not None:
-            self._imu_impulse = None
-            if accel is not None and interval > 0.0:
-                from flatslip.core.conventions import quat_to_matrix
+        return delta, interval
 
-                mass = float(self.total_mass or self.robot.total_mass)
-                accel = accel + quat_to_matrix(state.base_quat).T @ (impulse / (mass * interval))
-        return _new_measurement(t=state.t, true_state=state, contact=self.contacts(),
-                     imu_delta_velocity=delta, imu_interval=interval,
-                     imu_gyro=gyro, imu_accel=accel,
-                     joint_pos=_float_copy(state.q), joint_vel=_float_copy(state.qd),
-                     expected_contact=expected_contact)
+    def _impulse_accel(self, accel: np.ndarray | None, base_quat: np.ndarray, interval: float) -> np.ndarray | None:
+        """``accel`` (3,), m/s², base frame, with the base impulse felt since the previous
+        :meth:`measure` (:meth:`_feel_impulse`) added as its mean over ``interval`` s: Rᵀ J / (m Δt),
+        R from ``base_quat`` (w, x, y, z). Consumes the impulse."""
+        impulse = self._imu_impulse
+        if impulse is None:
+            return accel
+        self._imu_impulse = None
+        if accel is not None and interval > 0.0:
+            from flatslip.core.conventions import quat_to_matrix
+
+            mass = float(self.total_mass or self.robot.total_mass)
+            accel = accel + quat_to_matrix(base_quat).T @ (impulse / (mass * interval))
+        return accel
 
     def imu_reading(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The ideal IMU on the base origin, axes along the base frame: (gyro, accel), or None.
