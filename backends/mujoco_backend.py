@@ -35,8 +35,7 @@ Choices (the paper is silent on all of these):
   lazy stages. Anything that changes the state or the model between steps (:meth:`reset`, a
   push, :meth:`hold_base`, :meth:`set_ground_friction`) makes the next step redo ``mj_step1``
   first; code that writes the backend's ``d`` or ``m`` directly between steps must do the same
-  (set ``_at_step1`` to False, and ``_com_out`` and ``_feet_out`` to None: see the next item;
-  nothing in flatslip does). MuJoCo's bad-state check
+  (call :meth:`state_changed`; nothing in flatslip does). MuJoCo's bad-state check
   (``mj_checkPos``/``mj_checkVel``, in ``mj_step1``) would reset the data to the model's
   defaults; :meth:`step` raises :class:`SimulationError` instead, as it does for a non-finite
   state.
@@ -811,6 +810,12 @@ class MujocoBackend(Backend):
         else:
             d.eq_active[self._hold_eq] = 0
         self._held = bool(fixed)
+        self.state_changed()
+
+    def state_changed(self) -> None:
+        """Say that ``d``'s state or ``m`` changed outside :meth:`step` (a push, a held base, or
+        code writing them directly): the next step redoes ``mj_step1`` first, the lazy kinematics
+        run before the next read, and :meth:`measure`'s CoM and feet are not handed out."""
         self._com_out = self._feet_out = None
         self._fwd_dirty = True
         self._at_step1 = False
@@ -820,9 +825,7 @@ class MujocoBackend(Backend):
         va = self._free_vadr
         self.d.qvel[va:va + 3] += J / self.total_mass
         self._feel_impulse(J)
-        self._com_out = self._feet_out = None
-        self._fwd_dirty = True
-        self._at_step1 = False
+        self.state_changed()
 
     # -- diagnostics -----------------------------------------------------------------------
     @property
