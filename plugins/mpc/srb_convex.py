@@ -61,7 +61,7 @@ from flatslip.core.errors import InvalidInputError, check_shape
 from flatslip.core.hookspecs import hookimpl
 from flatslip.core.interfaces import MPC
 from flatslip.core.numerics.jit import compiled, matvec_into, timed_import
-from flatslip.core.numerics.qp import DENSE_QP_SOLVE, DenseQP, available_solvers, daqp_quadprog, daqp_status
+from flatslip.core.numerics.qp import DenseQP, available_solvers, daqp_quadprog, daqp_status
 from flatslip.core.numerics.srb import NX, SRBParams, discretize, linearize
 from flatslip.core.types import MPCProblem, MPCSolution
 
@@ -672,7 +672,7 @@ class SRBConvexMPC(MPC):
         qp = self._qp(m)
         self._fill_bounds(qp, m, float(problem.mu), problem.fz_max / weight, weight)
         kernel = qp.kernel_buffers()
-        if kernel is None or type(qp).solve is not DENSE_QP_SOLVE:
+        if kernel is None:  # not daqp's C entry point, or DenseQP.solve replaced (a recording)
             return None
         call, x, info_qp = kernel
         _, _, _, upper, lower, sense = qp.daqp_buffers

@@ -97,7 +97,7 @@ from flatslip.core.numerics.jit import (
     matvec_into,
     timed_import,
 )
-from flatslip.core.numerics.qp import DENSE_QP_SOLVE, DenseQP
+from flatslip.core.numerics.qp import DenseQP
 from flatslip.core.numerics.qp import daqp_quadprog as daqp_solve
 from flatslip.core.numerics.slip import (
     FixedPoint,
@@ -686,7 +686,7 @@ class FlatSlipPlanner(StancePlanner):
         if getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self:
             return None
         kernel = self._search_qp.kernel_buffers()
-        if kernel is None or type(self._search_qp).solve is not DENSE_QP_SOLVE:
+        if kernel is None:  # not daqp's C entry point, or DenseQP.solve replaced (a recording)
             return None
         target = self.target(command)
         p = self.params
