@@ -379,6 +379,12 @@ def test_compiled_foothold_search_matches_scipy_on_value():
     stance.reference = lambda touchdown, command: FlatSlipPlanner.reference(stance, touchdown, command)
     assert stance.search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41)) is None
 
+    class Penalised(FlatSlipPlanner):  # a subclass whose V_S the compiled kernel does not know
+        def value(self, touchdown, command):
+            return super().value(touchdown, command) + 1.0
+
+    assert Penalised().search_compiled(0.5, 0.6, 0.2, 0.0, 0.3, 1e-4, 0.1, GaitCommand(0.6, 0.41)) is None
+
 
 def test_plan_samples_in_one_call_equal_linspace_eval_force_and_inputs():
     """FlatSlipPlanner.plan's samples, ground force and inputs come from one _eval_kernel call;

@@ -685,6 +685,9 @@ class FlatSlipPlanner(StancePlanner):
         reference = self.reference
         if getattr(reference, "__func__", None) is not FlatSlipPlanner.reference or reference.__self__ is not self:
             return None
+        value = self.value  # what the scipy search minimises: a replaced value() is searched there
+        if getattr(value, "__func__", None) is not FlatSlipPlanner.value or value.__self__ is not self:
+            return None
         kernel = self._search_qp.kernel_buffers()
         if kernel is None:  # not daqp's C entry point, or DenseQP.solve replaced (a recording)
             return None
